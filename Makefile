@@ -1,0 +1,37 @@
+# Every target that runs code first makes sure .venv matches requirements.lock (a no-op when it does).
+SHELL := /bin/bash
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+# Python 3.12 first (JAX >= 0.11 needs it; the GPU image runs it), then any python3 >= 3.11.
+PYTHON ?= $(shell for p in python3.12 $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 python3; do \
+  "$$p" -c 'import sys; assert sys.version_info >= (3, 11)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
+ARGS ?=
+
+.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.lock pyproject.toml
+	@test -n "$(PYTHON)" || { echo "error: no Python >= 3.11 found (set PYTHON=...)"; exit 1; }
+	@echo "setting up $(VENV) with $(PYTHON)"
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --disable-pip-version-check -r requirements.lock
+	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . \
+	  || $(BIN)/python -m pip install -q --disable-pip-version-check --no-deps -e .
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q $(ARGS)
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow $(ARGS)
+
+run-halfcheetah: $(STAMP)
+	$(BIN)/python -m mbrl_jax run halfcheetah --preset cpu $(ARGS)
+
+run-halfcheetah-paper: $(STAMP)
+	$(BIN)/python -m mbrl_jax run halfcheetah --preset paper $(ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .jax_cache

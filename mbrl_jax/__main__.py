@@ -1,0 +1,4 @@
+import sys
+from mbrl_jax.cli import main
+
+sys.exit(main())

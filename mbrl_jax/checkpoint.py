@@ -1,0 +1,59 @@
+"""Orbax checkpoints of a run: arrays (model, optimizer, normalizer, datasets, PRNG key, iteration)
+plus the config and the metrics history as JSON, one step per Algorithm-1 iteration.
+
+Orbax writes each step to a temporary directory and renames it when complete, so `latest_step()`
+never returns a half-written checkpoint of a killed run.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional
+
+import jax
+import orbax.checkpoint as ocp
+
+from mbrl_jax.configs import MBRLConfig
+
+
+class Checkpointer:
+  """One CheckpointManager per run directory; `state` is any pytree of arrays."""
+
+  def __init__(self, directory: Path, max_to_keep: Optional[int] = None):
+    self.directory = Path(directory).absolute()  # orbax needs absolute paths
+    self._manager = ocp.CheckpointManager(
+        self.directory,
+        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+        item_names=("state", "config", "metrics"))
+
+  def save(self, step: int, state: Any, config: MBRLConfig, metrics: list) -> None:
+    self._manager.save(step, args=ocp.args.Composite(
+        state=ocp.args.StandardSave(state),
+        config=ocp.args.JsonSave(config.to_dict()),
+        metrics=ocp.args.JsonSave(metrics)))
+
+  def latest_step(self) -> Optional[int]:
+    return self._manager.latest_step()
+
+  def all_steps(self) -> list:
+    return list(self._manager.all_steps())
+
+  def restore(self, step: int, like: Any):
+    """Restores (state, metrics) of `step`; `like` is a pytree (or its `jax.eval_shape`) of the
+    state's structure, without which NamedTuples and dataclasses would come back as dicts."""
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    out = self._manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract),
+        config=ocp.args.JsonRestore(),
+        metrics=ocp.args.JsonRestore()))
+    return out.state, list(out.metrics)
+
+  def restore_config(self, step: int) -> MBRLConfig:
+    out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
+    return MBRLConfig.from_dict(out.config)
+
+  def wait(self) -> None:
+    self._manager.wait_until_finished()
+
+  def close(self) -> None:
+    self._manager.wait_until_finished()
+    self._manager.close()

@@ -1,0 +1,223 @@
+"""The command line: `python -m mbrl_jax run halfcheetah [--preset cpu|paper] [options]`.
+
+Every value is checked before anything is written: a bad one gets a one-line error naming the
+option and exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+from mbrl_jax import configs
+
+EXIT_USAGE = 2
+
+# CLI option -> dotted MBRLConfig field.
+OVERRIDES = {
+    "iterations": "iterations",
+    "horizon": "planner.horizon",
+    "candidates": "planner.num_candidates",
+    "episode_length": "env.episode_length",
+    "seed": "seed",
+    "random_episodes": "data.random_episodes",
+    "mpc_episodes": "data.mpc_episodes",
+    "rl_fraction": "data.rl_fraction",
+    "epochs": "dynamics.epochs",
+    "batch_size": "dynamics.batch_size",
+    "lr": "dynamics.learning_rate",
+    "hidden": "dynamics.hidden_sizes",
+    "ensemble_size": "dynamics.ensemble_size",
+}
+FIELD_TO_OPTION = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in OVERRIDES.items()}
+FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation"})
+
+
+class UsageError(Exception):
+  pass
+
+
+class _Parser(argparse.ArgumentParser):
+  def error(self, message):  # one line, not argparse's usage block
+    raise UsageError(message)
+
+
+def _int_at_least(low: int):
+  def parse(text: str) -> int:
+    try:
+      value = int(text)
+    except ValueError:
+      raise argparse.ArgumentTypeError(f"must be an integer >= {low} (got {text!r})")
+    if value < low:
+      raise argparse.ArgumentTypeError(f"must be an integer >= {low} (got {text!r})")
+    return value
+  return parse
+
+
+def _float_in(low: float, high: float, low_open: bool = False):
+  def parse(text: str) -> float:
+    try:
+      value = float(text)
+    except ValueError:
+      raise argparse.ArgumentTypeError(f"must be a number (got {text!r})")
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+      raise argparse.ArgumentTypeError(f"must be in {'(' if low_open else '['}{low}, {high}] (got {text!r})")
+    return value
+  return parse
+
+
+def _widths(text: str) -> tuple:
+  try:
+    widths = tuple(int(w) for w in text.split(","))
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, e.g. 500,500 (got {text!r})")
+  if not widths or min(widths) < 1:
+    raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, e.g. 500,500 (got {text!r})")
+  return widths
+
+
+def build_parser() -> argparse.ArgumentParser:
+  parser = _Parser(prog="python -m mbrl_jax", description=__doc__.split("\n")[0])
+  sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
+  run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
+  run.add_argument("env", help=f"environment: one of {', '.join(configs.ENV_NAMES)}")
+  run.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
+  run.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
+  run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+  run.add_argument("--iterations", type=_int_at_least(1), help="Algorithm-1 iterations")
+  run.add_argument("--horizon", type=_int_at_least(1), help="H, planning horizon")
+  run.add_argument("--candidates", type=_int_at_least(1), help="K, candidate action sequences")
+  run.add_argument("--episode-length", type=_int_at_least(16), help="control steps per episode")
+  run.add_argument("--seed", type=_int_at_least(0), help="PRNG seed")
+  run.add_argument("--random-episodes", type=_int_at_least(1), help="episodes of random actions in D_RAND")
+  run.add_argument("--mpc-episodes", type=_int_at_least(1), help="MPC episodes (batched envs) per iteration")
+  run.add_argument("--rl-fraction", type=_float_in(0.0, 1.0), help="share of each minibatch from D_RL")
+  run.add_argument("--epochs", type=_int_at_least(1), help="model training epochs per iteration")
+  run.add_argument("--batch-size", type=_int_at_least(1), help="model minibatch size")
+  run.add_argument("--lr", type=_float_in(0.0, 1.0, low_open=True), help="model learning rate")
+  run.add_argument("--hidden", type=_widths, help="hidden layer widths, e.g. 500,500")
+  run.add_argument("--ensemble-size", type=_int_at_least(1), help="ensemble members E")
+  run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
+  run.add_argument("--no-aggregation", action="store_true",
+                   help="train on D_RAND and only the latest iteration's D_RL")
+  return parser
+
+
+def _option_for(message: str) -> str:
+  field = message.split(":", 1)[0].split(".")[-1]
+  return FIELD_TO_OPTION.get(field, field)
+
+
+def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
+  """Preset + explicit options -> a validated config; raises UsageError naming the option."""
+  if args.env not in configs.ENV_NAMES:
+    raise UsageError(f"argument env: unknown environment {args.env!r} (choose from {', '.join(configs.ENV_NAMES)})")
+  if args.preset not in configs.PRESETS:
+    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.PRESETS)})")
+  overrides = {field: getattr(args, opt) for opt, field in OVERRIDES.items() if getattr(args, opt) is not None}
+  if args.predict is not None:
+    overrides["dynamics.predict_delta"] = args.predict == "delta"
+  if args.no_aggregation:
+    overrides["data.aggregate"] = False
+  try:
+    return configs.replace(configs.get_preset(args.preset), **overrides)
+  except ValueError as e:
+    raise UsageError(f"argument {_option_for(str(e))}: {str(e).split(': ', 1)[-1]}")
+
+
+def _explicit_overrides(args: argparse.Namespace) -> list:
+  given = ["--" + o.replace("_", "-") for o in OVERRIDES if getattr(args, o) is not None]
+  if args.predict is not None:
+    given.append("--predict")
+  if args.no_aggregation:
+    given.append("--no-aggregation")
+  return given
+
+
+def prepare_run(args: argparse.Namespace):
+  """Validates everything and decides the run directory; writes nothing."""
+  if args.resume:
+    if args.out is None:
+      raise UsageError("argument --resume: needs --out DIR, the run to continue")
+    if not (args.out / "config.json").is_file():
+      raise UsageError(f"argument --resume: {args.out} holds no run (no config.json)")
+    given = _explicit_overrides(args)
+    if given:
+      raise UsageError(f"argument --resume: continues {args.out} with its saved config; drop {', '.join(given)}")
+    try:
+      config = configs.MBRLConfig.from_json((args.out / "config.json").read_text())
+    except (ValueError, TypeError) as e:
+      raise UsageError(f"argument --resume: {args.out}/config.json is not a valid config ({e})")
+    return config, args.out
+  config = resolve_config(args)
+  out = args.out
+  if out is None:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path("runs") / f"{args.env}-{args.preset}-s{config.seed}-{stamp}"
+  if out.exists() and not out.is_dir():
+    raise UsageError(f"argument --out: {out} is a file, not a directory")
+  if (out / "config.json").exists():
+    raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
+  return config, out
+
+
+def _setup_jax() -> None:
+  import jax
+  cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
+  if cache:  # MBRL_JAX_CACHE= (empty) turns the persistent compilation cache off
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+  config, out = prepare_run(args)
+  _setup_jax()
+  import jax
+  from mbrl_jax import mbrl, reporting
+
+  out.mkdir(parents=True, exist_ok=True)
+  if not args.resume:
+    (out / "config.json").write_text(config.to_json() + "\n")
+  print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
+        f"{config.iterations} iterations, K={config.planner.num_candidates} H={config.planner.horizon}, "
+        f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}")
+  print(f"run directory: {out}")
+  title = (f"{args.env}: K={config.planner.num_candidates}, H={config.planner.horizon}, "
+           f"seed {config.seed}")
+
+  def on_progress(p: "mbrl.Progress"):
+    # Rewritten after every iteration, so a killed run keeps its metrics and plot.
+    print(reporting.progress_line(p), flush=True)
+    reporting.write_metrics_csv(out / "metrics.csv", p.history)
+    reporting.plot_rewards(out / "reward.png", p.history, title)
+
+  history = mbrl.run(config, out, resume=args.resume, progress_fn=on_progress)
+  reporting.write_metrics_csv(out / "metrics.csv", history)
+  reporting.plot_rewards(out / "reward.png", history, title)
+  print()
+  print(reporting.summary_table(history, config.eval_horizons))
+  print()
+  print("outputs:")
+  for name in ("config.json", "metrics.csv", "reward.png", "checkpoints"):
+    print(f"  {out / name}")
+  return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+  parser = build_parser()
+  try:
+    args = parser.parse_args(argv)
+    if args.command == "run":
+      return cmd_run(args)
+  except UsageError as e:
+    print(f"mbrl_jax: error: {e}", file=sys.stderr)
+    return EXIT_USAGE
+  except KeyboardInterrupt:
+    print("\ninterrupted; continue with --resume --out DIR", file=sys.stderr)
+    return 130
+  return 0

@@ -1,0 +1,229 @@
+"""Frozen, validated configs and named presets.
+
+Every field that fixes a shape or a trip count (K, H, ensemble size, widths, episode length, epochs)
+lives here, so that a config closed over by a `make_*` factory determines one XLA program.
+Values derived from a config come from functions, never written back into it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any, Optional
+
+ENV_NAMES = ("halfcheetah",)
+
+
+def _check(cond: bool, field: str, msg: str, value: Any) -> None:
+  if not cond:
+    raise ValueError(f"{field}: {msg} (got {value!r})")
+
+
+def _check_int(obj: Any, field: str, low: int, high: Optional[int] = None) -> None:
+  value = getattr(obj, field)
+  ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+  if high is not None:
+    ok = ok and value <= high
+  rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+  _check(ok, field, f"must be an integer {rng}", value)
+
+
+def _check_float(obj: Any, field: str, low: float, high: float, low_open: bool = False) -> None:
+  value = getattr(obj, field)
+  ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+  ok = ok and (value > low if low_open else value >= low) and value <= high
+  bracket = "(" if low_open else "["
+  _check(ok, field, f"must be a number in {bracket}{low}, {high}]", value)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  """The simulated task.
+
+  Attributes:
+    name: environment name (only 'halfcheetah').
+    episode_length: control steps per episode; episodes never reset mid-way.
+    backend: brax physics backend; 'mjx' is the design's choice.
+  """
+  name: str = "halfcheetah"
+  episode_length: int = 1000
+  backend: str = "mjx"
+
+  def __post_init__(self):
+    _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
+    _check_int(self, "episode_length", 1)
+    _check(self.backend in ("mjx", "generalized", "positional", "spring"), "env.backend",
+           "must be a brax backend name", self.backend)
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsConfig:
+  """Ensemble of MLPs predicting normalized state deltas (or next states).
+
+  Attributes:
+    hidden_sizes: widths of the hidden layers (ReLU).
+    ensemble_size: members E; E = 1 is the paper's single network.
+    predict_delta: True predicts s' - s (the paper); False predicts s' (the report's Fig 4.1 ablation).
+    learning_rate: Adam step size.
+    batch_size: minibatch size per member.
+    epochs: passes over the training set per Algorithm-1 iteration.
+    val_fraction: share of each collected batch held out for validation.
+    norm_eps: standard deviations below this are replaced by 1 when normalizing.
+  """
+  hidden_sizes: tuple = (500, 500)
+  ensemble_size: int = 1
+  predict_delta: bool = True
+  learning_rate: float = 1e-3
+  batch_size: int = 512
+  epochs: int = 60
+  val_fraction: float = 0.1
+  norm_eps: float = 1e-4
+
+  def __post_init__(self):
+    object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
+    _check(len(self.hidden_sizes) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
+           "hidden_sizes", "must be one or more positive integers", self.hidden_sizes)
+    _check_int(self, "ensemble_size", 1)
+    _check(isinstance(self.predict_delta, bool), "predict_delta", "must be a bool", self.predict_delta)
+    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
+    _check_int(self, "batch_size", 1)
+    _check_int(self, "epochs", 1)
+    _check_float(self, "val_fraction", 0.0, 0.5)
+    _check_float(self, "norm_eps", 0.0, 1.0, low_open=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+  """Random-shooting MPC.
+
+  Attributes:
+    horizon: H, actions per candidate sequence.
+    num_candidates: K, candidate sequences per control step.
+    action_low, action_high: bounds of the uniform proposal (the env's action box).
+  """
+  horizon: int = 15
+  num_candidates: int = 1000
+  action_low: float = -1.0
+  action_high: float = 1.0
+
+  def __post_init__(self):
+    _check_int(self, "horizon", 1)
+    _check_int(self, "num_candidates", 1)
+    _check(self.action_low < self.action_high, "action_low", "must be below action_high",
+           (self.action_low, self.action_high))
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+  """What Algorithm 1 collects and how it is mixed.
+
+  Attributes:
+    random_episodes: episodes of uniform random actions in D_RAND (collected as a batch of envs).
+    mpc_episodes: MPC episodes per iteration (a batch of envs stepped together).
+    aggregate: True keeps every iteration's D_RL; False trains on D_RAND plus the latest D_RL only.
+    rl_fraction: if set, the share of each minibatch drawn from D_RL (once D_RL holds data);
+      None samples uniformly from the union.
+  """
+  random_episodes: int = 10
+  mpc_episodes: int = 1
+  aggregate: bool = True
+  rl_fraction: Optional[float] = None
+
+  def __post_init__(self):
+    _check_int(self, "random_episodes", 1)
+    _check_int(self, "mpc_episodes", 1)
+    _check(isinstance(self.aggregate, bool), "aggregate", "must be a bool", self.aggregate)
+    if self.rl_fraction is not None:
+      _check_float(self, "rl_fraction", 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MBRLConfig:
+  """Algorithm 1 end to end.
+
+  Attributes:
+    iterations: train -> MPC -> aggregate rounds.
+    seed: root of every PRNG key of the run.
+    eval_horizons: open-loop prediction-error horizons reported per iteration.
+    eval_stride: spacing of the open-loop evaluation start states along each episode.
+  """
+  env: EnvConfig = EnvConfig()
+  dynamics: DynamicsConfig = DynamicsConfig()
+  planner: PlannerConfig = PlannerConfig()
+  data: DataConfig = DataConfig()
+  iterations: int = 15
+  seed: int = 0
+  eval_horizons: tuple = (1, 5, 10, 15)
+  eval_stride: int = 10
+
+  def __post_init__(self):
+    object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))
+    _check_int(self, "iterations", 1)
+    _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < 2**31,
+           "seed", "must be an integer in [0, 2**31)", self.seed)
+    _check(len(self.eval_horizons) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.eval_horizons),
+           "eval_horizons", "must be positive integers", self.eval_horizons)
+    _check_int(self, "eval_stride", 1)
+    _check(max(self.eval_horizons) < self.env.episode_length, "eval_horizons",
+           f"must be shorter than env.episode_length={self.env.episode_length}", self.eval_horizons)
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  def to_json(self) -> str:
+    return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "MBRLConfig":
+    d = dict(d)
+    sub = {"env": EnvConfig, "dynamics": DynamicsConfig, "planner": PlannerConfig, "data": DataConfig}
+    for name, klass in sub.items():
+      if name in d:
+        d[name] = klass(**d[name])
+    return cls(**d)
+
+  @classmethod
+  def from_json(cls, text: str) -> "MBRLConfig":
+    return cls.from_dict(json.loads(text))
+
+
+def replace(config: MBRLConfig, **overrides: Any) -> MBRLConfig:
+  """Returns a copy with dotted overrides, e.g. replace(c, **{"planner.horizon": 5, "seed": 1})."""
+  groups: dict = {}
+  top: dict = {}
+  for key, value in overrides.items():
+    if "." in key:
+      group, field = key.split(".", 1)
+      groups.setdefault(group, {})[field] = value
+    else:
+      top[key] = value
+  for group, fields in groups.items():
+    top[group] = dataclasses.replace(getattr(config, group), **fields)
+  return dataclasses.replace(config, **top)
+
+
+# Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
+CPU = MBRLConfig(
+    env=EnvConfig(episode_length=1000),
+    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=30, batch_size=256),
+    planner=PlannerConfig(horizon=10, num_candidates=500),
+    data=DataConfig(random_episodes=6, mpc_episodes=1),
+    iterations=5,
+)
+
+# The reference report's settings: lr 1e-3, 1000-step episodes, 15 iterations, H = 15, K = 1000.
+PAPER = MBRLConfig(
+    env=EnvConfig(episode_length=1000),
+    dynamics=DynamicsConfig(hidden_sizes=(500, 500), epochs=60, batch_size=512, learning_rate=1e-3),
+    planner=PlannerConfig(horizon=15, num_candidates=1000),
+    data=DataConfig(random_episodes=10, mpc_episodes=10),
+    iterations=15,
+)
+
+PRESETS = {"cpu": CPU, "paper": PAPER}
+
+
+def get_preset(name: str) -> MBRLConfig:
+  if name not in PRESETS:
+    raise ValueError(f"preset: must be one of {sorted(PRESETS)} (got {name!r})")
+  return PRESETS[name]

@@ -1,0 +1,97 @@
+"""Neural-network dynamics: an ensemble of Flax MLPs, s' = s + f(s, a) (paper Sec. IV-A).
+
+Members are stacked on a leading axis (`jax.vmap(mlp.init)`), so an ensemble of E networks is one
+set of batched matmuls. Inputs are normalized (s, a); the target is the normalized delta s' - s, or
+the normalized next state s' when `predict_delta=False` (the report's Fig 4.1 ablation).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mbrl_jax import normalization
+from mbrl_jax.configs import DynamicsConfig
+from mbrl_jax.normalization import Normalizer
+
+
+class MLP(nn.Module):
+  hidden_sizes: Sequence[int]
+  out_dim: int
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    for width in self.hidden_sizes:
+      x = nn.relu(nn.Dense(width)(x))
+    return nn.Dense(self.out_dim)(x)
+
+
+class DynamicsNormalizer(NamedTuple):
+  obs: Normalizer  # [O]
+  action: Normalizer  # [A]
+  target: Normalizer  # [O]: of s' - s (delta) or of s'
+
+
+@struct.dataclass
+class DynamicsParams:
+  """What a prediction needs: stacked network weights (leading axis E) and the normalizer."""
+  net: Any
+  normalizer: DynamicsNormalizer
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsModel:
+  """Hashable description of the ensemble; its methods are pure functions of `DynamicsParams`."""
+  config: DynamicsConfig
+  obs_dim: int
+  action_dim: int
+
+  @property
+  def net(self) -> MLP:
+    return MLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim)
+
+  def init(self, key: jax.Array) -> DynamicsParams:
+    """Independent initializations for the E members; identity normalizer until fitted."""
+    keys = jax.random.split(key, self.config.ensemble_size)
+    dummy = jnp.zeros((self.obs_dim + self.action_dim,), jnp.float32)
+    net = jax.vmap(self.net.init, in_axes=(0, None))(keys, dummy)
+    norm = DynamicsNormalizer(
+        obs=normalization.identity(self.obs_dim),
+        action=normalization.identity(self.action_dim),
+        target=normalization.identity(self.obs_dim))
+    return DynamicsParams(net=net, normalizer=norm)
+
+  def target(self, obs: jax.Array, next_obs: jax.Array) -> jax.Array:
+    """The unnormalized regression target: [..., O]."""
+    return next_obs - obs if self.config.predict_delta else next_obs
+
+  def inputs(self, norm: DynamicsNormalizer, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """[..., O], [..., A] -> normalized network input [..., O + A]."""
+    return jnp.concatenate(
+        [normalization.normalize(norm.obs, obs), normalization.normalize(norm.action, action)], axis=-1)
+
+  def apply_members(self, params: DynamicsParams, x: jax.Array) -> jax.Array:
+    """Normalized network outputs of every member: x [..., O + A] -> [E, ..., O]."""
+    return jax.vmap(self.net.apply, in_axes=(0, None))(params.net, x)
+
+  def predict_members(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Next observation per member: [..., O], [..., A] -> [E, ..., O]."""
+    norm = params.normalizer
+    out = normalization.denormalize(norm.target, self.apply_members(params, self.inputs(norm, obs, action)))
+    return obs + out if self.config.predict_delta else out
+
+  def predict(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Ensemble-mean next observation: [..., O], [..., A] -> [..., O].
+
+    With E = 1 this is the paper's single model; the signature is what `plan()` expects of any
+    dynamics function.
+    """
+    return jnp.mean(self.predict_members(params, obs, action), axis=0)
+
+
+def make_dynamics(config: DynamicsConfig, obs_dim: int, action_dim: int) -> DynamicsModel:
+  return DynamicsModel(config=config, obs_dim=obs_dim, action_dim=action_dim)

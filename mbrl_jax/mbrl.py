@@ -1,0 +1,285 @@
+"""Algorithm 1 of the paper: D_RAND -> train model -> MPC rollouts -> aggregate D_RL -> retrain.
+
+`make_mbrl(config)` returns the stages as pure functions of (state, key). `MBRL.iteration` composes
+them into one function of (state, key), which `jit(vmap(...))` can run over seeds or shard over
+devices; `run()` calls the same stages one by one, each jitted once, so that it can time them,
+print progress and checkpoint between iterations.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mbrl_jax import data as data_lib
+from mbrl_jax import envs, planning, rollout
+from mbrl_jax.configs import MBRLConfig
+from mbrl_jax.data import Dataset, Transitions
+from mbrl_jax.dynamics import DynamicsModel, DynamicsParams, make_dynamics
+from mbrl_jax.training import ModelState, TrainMetrics, make_trainer
+
+
+@struct.dataclass
+class MBRLState:
+  """Everything Algorithm 1 carries between iterations (and what a checkpoint holds)."""
+  model: ModelState
+  d_rand: Dataset
+  d_rl: Dataset
+  iteration: jax.Array  # scalar int32: completed iterations
+
+
+class MPCResult(NamedTuple):
+  transitions: Transitions  # [T, N]
+  plan_info: planning.PlanInfo  # [T, N]
+
+
+class IterationMetrics(NamedTuple):
+  returns: jax.Array  # [N] simulator return of each MPC episode
+  pred_return: jax.Array  # scalar: mean over steps and envs of the planner's best predicted H-step return
+  train: TrainMetrics
+  pred_error: jax.Array  # [len(eval_horizons)] open-loop normalized MSE on this iteration's MPC episodes
+  d_rl_size: jax.Array  # scalar
+
+
+class MBRL(NamedTuple):
+  """Pure stage functions; jit them at the call site."""
+  model: DynamicsModel
+  init: Callable  # (key) -> (MBRLState, Transitions of D_RAND [T, N])
+  train: Callable  # (MBRLState, key) -> (MBRLState, TrainMetrics)
+  collect: Callable  # (MBRLState, key) -> MPCResult
+  evaluate: Callable  # (MBRLState, Transitions [T, N]) -> pred_error [len(eval_horizons)]
+  aggregate: Callable  # (MBRLState, Transitions [T, N], key) -> MBRLState
+  iteration: Callable  # (MBRLState, key) -> (MBRLState, IterationMetrics)
+
+
+def iteration_keys(key: jax.Array):
+  """The per-stage keys of one iteration; `run()` and `MBRL.iteration` share this split."""
+  train_key, collect_key, aggregate_key = jax.random.split(key, 3)
+  return train_key, collect_key, aggregate_key
+
+
+def d_rl_capacity(config: MBRLConfig) -> int:
+  per_iteration = config.data.mpc_episodes * config.env.episode_length
+  return per_iteration * (config.iterations if config.data.aggregate else 1)
+
+
+def open_loop_error(model: DynamicsModel, params: DynamicsParams, t: Transitions, horizons: tuple,
+                    stride: int) -> jax.Array:
+  """Multi-step prediction error of the model fed the episodes' real actions.
+
+  From start states every `stride` steps, the model is rolled open loop; the error at step h is the
+  mean squared difference to the real observation, per dimension, in units of the data's std.
+
+  Args:
+    t: Transitions [T, N].
+    horizons: static tuple of steps h >= 1 to report.
+  Returns:
+    [len(horizons)] errors.
+  """
+  h_max = max(horizons)
+  num_steps = t.obs.shape[0]
+  starts = np.arange(0, num_steps - h_max + 1, stride)
+  window = starts[:, None] + np.arange(h_max)[None, :]  # [S, h_max]
+  actions = jnp.swapaxes(t.action[window], 0, 1)  # [h_max, S, N, A]
+  truth = jnp.swapaxes(t.next_obs[window], 0, 1)  # [h_max, S, N, O]
+  std = params.normalizer.obs.std
+
+  def step(obs, xs):
+    action, true_next = xs
+    pred = model.predict(params, obs, action)
+    return pred, jnp.mean(jnp.square((pred - true_next) / std))
+
+  _, err = jax.lax.scan(step, t.obs[starts], (actions, truth))  # [h_max]
+  return err[np.asarray(horizons) - 1]
+
+
+@functools.lru_cache(maxsize=16)
+def make_mbrl(config: MBRLConfig) -> MBRL:
+  """Builds Algorithm 1's stages for `config` (cached: one set of functions, hence one compile, per config)."""
+  env = envs.make_env(config.env)
+  reward_fn = envs.get_reward_fn(config.env)
+  obs_dim, action_dim = env.observation_size, env.action_size
+  model = make_dynamics(config.dynamics, obs_dim, action_dim)
+  trainer = make_trainer(model)
+  episode_length = config.env.episode_length
+  val_fraction = config.dynamics.val_fraction
+
+  plan_fn = planning.make_planner(config.planner, model.predict, reward_fn)
+  random_rollout = rollout.make_rollout(
+      env, rollout.random_policy(action_dim, config.planner.action_low, config.planner.action_high),
+      episode_length)
+  mpc_rollout = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), episode_length)
+
+  def init(key):
+    model_key, reset_key, rollout_key, split_key = jax.random.split(key, 4)
+    n = config.data.random_episodes
+    env_state = envs.reset_batch(env, reset_key, n)
+    _, transitions, _ = random_rollout(None, env_state, (), rollout_key)
+    d_rand = data_lib.add(data_lib.empty(n * episode_length, obs_dim, action_dim),
+                          data_lib.flatten(transitions), split_key, val_fraction)
+    state = MBRLState(
+        model=trainer.init(model_key), d_rand=d_rand,
+        d_rl=data_lib.empty(d_rl_capacity(config), obs_dim, action_dim),
+        iteration=jnp.zeros((), jnp.int32))
+    return state, transitions
+
+  def train(state: MBRLState, key):
+    view = data_lib.training_view(state.d_rand, state.d_rl, config.data.rl_fraction)
+    model_state, metrics = trainer.train(state.model, view, key)
+    return state.replace(model=model_state), metrics
+
+  def collect(state: MBRLState, key) -> MPCResult:
+    reset_key, rollout_key = jax.random.split(key)
+    n = config.data.mpc_episodes
+    env_state = envs.reset_batch(env, reset_key, n)
+    planner_state = jax.tree.map(
+        lambda x: jnp.broadcast_to(x, (n,) + x.shape),
+        planning.init_planner_state(config.planner, action_dim))
+    _, transitions, infos = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
+    return MPCResult(transitions=transitions, plan_info=infos)
+
+  def evaluate(state: MBRLState, transitions: Transitions):
+    return open_loop_error(model, state.model.params, transitions, config.eval_horizons,
+                           config.eval_stride)
+
+  def aggregate(state: MBRLState, transitions: Transitions, key):
+    d_rl = state.d_rl if config.data.aggregate else data_lib.clear(state.d_rl)
+    d_rl = data_lib.add(d_rl, data_lib.flatten(transitions), key, val_fraction)
+    return state.replace(d_rl=d_rl, iteration=state.iteration + 1)
+
+  def iteration(state: MBRLState, key):
+    train_key, collect_key, aggregate_key = iteration_keys(key)
+    state, train_metrics = train(state, train_key)
+    mpc = collect(state, collect_key)
+    pred_error = evaluate(state, mpc.transitions)
+    state = aggregate(state, mpc.transitions, aggregate_key)
+    metrics = IterationMetrics(
+        returns=rollout.episode_returns(mpc.transitions),
+        pred_return=jnp.mean(mpc.plan_info.best_return),
+        train=train_metrics, pred_error=pred_error, d_rl_size=state.d_rl.size)
+    return state, metrics
+
+  return MBRL(model=model, init=init, train=train, collect=collect, evaluate=evaluate,
+              aggregate=aggregate, iteration=iteration)
+
+
+def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
+  """One metrics.csv row; model columns are NaN where they do not apply (iteration 0 = D_RAND)."""
+  row = {
+      "iteration": iteration,
+      "return_mean": float(np.mean(returns)),
+      "return_min": float(np.min(returns)),
+      "return_max": float(np.max(returns)),
+      "pred_return": float("nan"),
+      "train_loss": float("nan"),
+      "val_loss": float("nan"),
+  }
+  for h in config.eval_horizons:
+    row[f"pred_err_h{h}"] = float("nan")
+  row.update({"train_steps": 0, "d_rand_size": 0, "d_rl_size": 0,
+              "time_train_s": 0.0, "time_mpc_s": 0.0, "time_aggregate_s": 0.0, "time_iteration_s": 0.0})
+  row.update(extra)
+  return row
+
+
+TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s",
+                "wall_s")
+
+
+def _timed(fn, *args):
+  start = time.perf_counter()
+  out = jax.block_until_ready(fn(*args))
+  return out, time.perf_counter() - start
+
+
+class Progress(NamedTuple):
+  iteration: int
+  total: int
+  row: dict
+  eta_s: float
+  history: list  # every row so far, this one included
+
+
+def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
+        progress_fn: Optional[Callable[[Progress], None]] = None,
+        log: Callable[[str], None] = print) -> list:
+  """Runs Algorithm 1 with a checkpoint after D_RAND and after every iteration.
+
+  Args:
+    config: the run's config.
+    out_dir: run directory; checkpoints go to out_dir/checkpoints.
+    resume: continue from the last complete checkpoint in out_dir (its metrics history included).
+    progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
+    log: where stage messages go.
+  Returns:
+    The metrics history, one dict per iteration (iteration 0 = the random-data episodes).
+  """
+  from mbrl_jax.checkpoint import Checkpointer  # orbax is heavy; import where needed
+
+  out_dir = Path(out_dir)
+  mbrl = make_mbrl(config)
+  init_fn, train_fn = jax.jit(mbrl.init), jax.jit(mbrl.train)
+  collect_fn, evaluate_fn, aggregate_fn = jax.jit(mbrl.collect), jax.jit(mbrl.evaluate), jax.jit(mbrl.aggregate)
+  ckpt = Checkpointer(out_dir / "checkpoints")
+  progress_fn = progress_fn or (lambda p: None)
+  run_start = time.perf_counter()
+
+  try:
+    latest = ckpt.latest_step() if resume else None
+    if latest is not None:
+      abstract = jax.eval_shape(lambda k: (mbrl.init(k)[0], k), jax.random.PRNGKey(0))
+      (state, key), history = ckpt.restore(latest, abstract)
+      log(f"resumed from {ckpt.directory} at iteration {latest}")
+      wall_offset = history[-1]["wall_s"] if history else 0.0
+    else:
+      key = jax.random.PRNGKey(config.seed)
+      key, init_key = jax.random.split(key)
+      log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
+          "(includes compilation)")
+      (state, random_t), t_random = _timed(init_fn, init_key)
+      wall_offset = 0.0
+      history = [metrics_row(config, 0, np.asarray(rollout.episode_returns(random_t)),
+                             d_rand_size=int(state.d_rand.size), time_random_s=t_random,
+                             wall_s=time.perf_counter() - run_start)]
+      ckpt.save(0, (state, key), config, history)
+      progress_fn(Progress(0, config.iterations, history[-1], float("nan"), history))
+
+    start_iteration = int(state.iteration)
+    for it in range(start_iteration, config.iterations):
+      key, it_key = jax.random.split(key)
+      train_key, collect_key, aggregate_key = iteration_keys(it_key)
+      it_start = time.perf_counter()
+      (state, train_m), t_train = _timed(train_fn, state, train_key)
+      mpc, t_mpc = _timed(collect_fn, state, collect_key)
+      agg_start = time.perf_counter()
+      pred_error = evaluate_fn(state, mpc.transitions)
+      state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
+      t_agg = time.perf_counter() - agg_start
+      t_iter = time.perf_counter() - it_start
+
+      returns = np.asarray(rollout.episode_returns(mpc.transitions))
+      pred_return = float(jnp.mean(mpc.plan_info.best_return))
+      if not np.all(np.isfinite(returns)) or not np.isfinite(pred_return):
+        raise FloatingPointError(f"iteration {it + 1}: non-finite return (sim {returns}, predicted {pred_return})")
+      row = metrics_row(
+          config, it + 1, returns, pred_return=pred_return,
+          train_loss=float(train_m.train_loss), val_loss=float(train_m.val_loss),
+          train_steps=int(train_m.steps), d_rand_size=int(state.d_rand.size), d_rl_size=int(state.d_rl.size),
+          time_train_s=t_train, time_mpc_s=t_mpc, time_aggregate_s=t_agg, time_iteration_s=t_iter,
+          wall_s=wall_offset + time.perf_counter() - run_start,
+          **{f"pred_err_h{h}": float(e) for h, e in zip(config.eval_horizons, np.asarray(pred_error))})
+      history.append(row)
+      ckpt.save(it + 1, (state, key), config, history)
+      done_times = [r["time_iteration_s"] for r in history[1:]]
+      # The first iteration pays for compilation; later ones predict the rest better.
+      per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
+      progress_fn(Progress(it + 1, config.iterations, row, per_it * (config.iterations - it - 1), history))
+  finally:
+    ckpt.close()
+  return history

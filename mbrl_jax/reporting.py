@@ -1,0 +1,106 @@
+"""What a run leaves for people: metrics.csv, reward.png, progress lines and the closing summary."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Sequence
+
+from mbrl_jax.mbrl import Progress
+
+
+def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
+  """One row per iteration (iteration 0 = the random-action episodes of D_RAND)."""
+  columns: list = []
+  for row in history:
+    columns += [k for k in row if k not in columns]
+  tmp = Path(path).with_suffix(".csv.tmp")
+  with open(tmp, "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=columns, restval="")
+    writer.writeheader()
+    for row in history:
+      writer.writerow({k: _fmt(v) for k, v in row.items()})
+  tmp.replace(path)  # a reader never sees a half-written file
+
+
+def read_metrics_csv(path: Path) -> list:
+  with open(path, newline="") as f:
+    return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _fmt(v):
+  return f"{v:.6g}" if isinstance(v, float) else v
+
+
+def _parse(v: str):
+  if v == "":
+    return float("nan")
+  try:
+    return int(v)
+  except ValueError:
+    return float(v)
+
+
+def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:
+  """Per-iteration mean MPC return with a min-max band over the episode batch (the report's figures);
+  iteration 0, the random-action data, is drawn as a dashed baseline."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  rows = [r for r in history if r["iteration"] > 0]
+  fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+  if rows:
+    its = [r["iteration"] for r in rows]
+    ax.plot(its, [r["return_mean"] for r in rows], "o-", color="tab:blue", label="MPC return (mean)")
+    ax.fill_between(its, [r["return_min"] for r in rows], [r["return_max"] for r in rows],
+                    color="tab:blue", alpha=0.25, label="min-max over episodes")
+  if history and history[0]["iteration"] == 0:
+    ax.axhline(history[0]["return_mean"], color="gray", ls="--", label="random actions (D_RAND)")
+  ax.set_xlabel("iteration")
+  ax.set_ylabel("episode return")
+  ax.set_title(title)
+  ax.grid(alpha=0.3)
+  ax.legend(loc="best", fontsize=8)
+  fig.tight_layout()
+  fig.savefig(path)
+  plt.close(fig)
+
+
+def _duration(seconds: float) -> str:
+  if not math.isfinite(seconds):
+    return "?"
+  seconds = int(round(seconds))
+  return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
+
+
+def progress_line(p: Progress) -> str:
+  r = p.row
+  if p.iteration == 0:
+    return (f"[iter 0/{p.total}] D_RAND: {r['d_rand_size']} transitions, random return {r['return_mean']:.1f} "
+            f"({_duration(r.get('time_random_s', 0.0))}, includes compilation)")
+  width = 20
+  filled = int(width * p.iteration / p.total)
+  bar = "#" * filled + "." * (width - filled)
+  return (f"[{bar}] iter {p.iteration}/{p.total}  return {r['return_mean']:8.1f} "
+          f"[{r['return_min']:.1f}, {r['return_max']:.1f}]  loss train {r['train_loss']:.4f} val {r['val_loss']:.4f}  "
+          f"train {_duration(r['time_train_s'])} mpc {_duration(r['time_mpc_s'])}  ETA {_duration(p.eta_s)}")
+
+
+def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:
+  """A fixed-width table of every iteration: returns, model losses, prediction error, stage times."""
+  err_cols = [f"pred_err_h{h}" for h in horizons]
+  header = (["iter", "ret_mean", "ret_min", "ret_max", "train_loss", "val_loss"]
+            + [f"err@{h}" for h in horizons] + ["t_train", "t_mpc", "t_iter"])
+  lines = ["  ".join(f"{h:>10}" for h in header)]
+  for r in history:
+    it = r["iteration"]
+    cells = [f"{'rand' if it == 0 else it:>10}"]
+    cells += [f"{r[k]:>10.1f}" for k in ("return_mean", "return_min", "return_max")]
+    cells += [f"{r[k]:>10.4f}" if it > 0 else f"{'-':>10}" for k in ["train_loss", "val_loss"] + err_cols]
+    if it == 0:
+      cells += [f"{'-':>10}", f"{'-':>10}", f"{r.get('time_random_s', 0.0):>9.1f}s"]
+    else:
+      cells += [f"{r[k]:>9.1f}s" for k in ("time_train_s", "time_mpc_s", "time_iteration_s")]
+    lines.append("  ".join(cells))
+  return "\n".join(lines)

@@ -1,0 +1,65 @@
+"""Collecting real transitions: one `lax.scan` over time, the envs batched with `vmap`.
+
+A policy is any pure function (params, obs [N, O], key, policy_state) -> (action [N, A],
+policy_state, info); random actions and the MPC planner both fit, so D_RAND and D_RL come from the
+same jitted episode loop with no Python per control step.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mbrl_jax import envs
+from mbrl_jax.data import Transitions
+
+PolicyFn = Callable[[Any, jax.Array, jax.Array, Any], tuple]
+
+
+class _RolloutCarry(NamedTuple):
+  env_state: Any
+  policy_state: Any
+  key: jax.Array
+
+
+def make_rollout(env, policy_fn: PolicyFn, num_steps: int):
+  """Returns rollout(params, env_state, policy_state, key) -> (env_state, Transitions [T, N], infos [T, ...]).
+
+  `env_state` is a batched brax State ([N] leading axis, from `envs.reset_batch`).
+  """
+  def rollout(params, env_state, policy_state, key):
+    def step(c: _RolloutCarry, _):
+      key, policy_key = jax.random.split(c.key)
+      action, policy_state, info = policy_fn(params, c.env_state.obs, policy_key, c.policy_state)
+      next_state = envs.step_batch(env, c.env_state, action)
+      t = Transitions(obs=c.env_state.obs, action=action, next_obs=next_state.obs, reward=next_state.reward)
+      return _RolloutCarry(next_state, policy_state, key), (t, info)
+
+    final, (transitions, infos) = jax.lax.scan(
+        step, _RolloutCarry(env_state, policy_state, key), None, length=num_steps)
+    return final.env_state, transitions, infos
+
+  return rollout
+
+
+def random_policy(action_dim: int, low: float = -1.0, high: float = 1.0) -> PolicyFn:
+  """Uniform actions in [low, high]; ignores params and state."""
+  def policy(params, obs, key, state):
+    del params
+    action = jax.random.uniform(key, obs.shape[:-1] + (action_dim,), minval=low, maxval=high)
+    return action, state, ()
+  return policy
+
+
+def batched_planner_policy(plan_fn) -> PolicyFn:
+  """Lifts a single-observation planner (params, obs [O], key, state) to a batch of N envs."""
+  def policy(params, obs, key, state):
+    keys = jax.random.split(key, obs.shape[0])
+    return jax.vmap(plan_fn, in_axes=(None, 0, 0, 0))(params, obs, keys, state)
+  return policy
+
+
+def episode_returns(t: Transitions) -> jax.Array:
+  """[T, N] rewards -> [N] undiscounted returns."""
+  return jnp.sum(t.reward, axis=0)

@@ -1,0 +1,130 @@
+"""Fitting the dynamics ensemble: Eqn. 1 of the paper, Adam, epochs of minibatches on device.
+
+Each member draws its own minibatches (with replacement, by the view's sampling weights), which
+decorrelates ensemble members the way bootstrapping does. The number of minibatches per epoch follows
+the current amount of data, so the inner loop is a `fori_loop` with a traced trip count: one
+compilation serves every iteration of Algorithm 1 while the dataset grows.
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mbrl_jax import normalization
+from mbrl_jax.data import TrainingView
+from mbrl_jax.dynamics import DynamicsModel, DynamicsNormalizer, DynamicsParams
+
+
+@struct.dataclass
+class ModelState:
+  params: DynamicsParams
+  opt_state: Any
+
+
+class TrainMetrics(NamedTuple):
+  train_loss: jax.Array  # scalar: Eqn.-1 loss on the training slots (normalized targets), member mean
+  val_loss: jax.Array  # scalar: same on the held-out slots (NaN if there are none)
+  epoch_loss: jax.Array  # [epochs]: mean minibatch loss of each epoch
+  steps: jax.Array  # scalar int: gradient steps taken
+
+
+class Trainer(NamedTuple):
+  init: Any  # (key) -> ModelState
+  train: Any  # (ModelState, TrainingView, key) -> (ModelState, TrainMetrics)
+
+
+class _StepCarry(NamedTuple):
+  net: Any
+  opt_state: Any
+  key: jax.Array
+  loss_sum: jax.Array
+
+
+class _EpochCarry(NamedTuple):
+  net: Any
+  opt_state: Any
+  key: jax.Array
+
+
+def fit_normalizer(model: DynamicsModel, view: TrainingView, eps: float) -> DynamicsNormalizer:
+  """Mean / std of inputs and targets over the training slots."""
+  w = (view.train_weight > 0).astype(jnp.float32)
+  return DynamicsNormalizer(
+      obs=normalization.fit(view.obs, w, eps),
+      action=normalization.fit(view.action, w, eps),
+      target=normalization.fit(model.target(view.obs, view.next_obs), w, eps))
+
+
+def _member_sq_err(model: DynamicsModel, net: Any, x: jax.Array, y: jax.Array) -> jax.Array:
+  """Per-sample Eqn.-1 error 0.5 ||y - f(x)||^2 of each member on its own rows.
+
+  x: [E, B, O + A], y: [E, B, O] -> [E, B].
+  """
+  pred = jax.vmap(model.net.apply)(net, x)
+  return 0.5 * jnp.sum(jnp.square(pred - y), axis=-1)
+
+
+def make_trainer(model: DynamicsModel) -> Trainer:
+  """Returns pure `init` and `train` functions for `model`'s config (jit them at the call site)."""
+  cfg = model.config
+  optimizer = optax.adam(cfg.learning_rate)
+  num_members = cfg.ensemble_size
+
+  def init(key: jax.Array) -> ModelState:
+    params = model.init(key)
+    return ModelState(params=params, opt_state=optimizer.init(params.net))
+
+  def train(state: ModelState, view: TrainingView, key: jax.Array):
+    """Refits the normalizer on the view, then runs `cfg.epochs` epochs of Adam.
+
+    Args:
+      state: current weights and optimizer state (training continues from them).
+      view: [C]-slot training view of D_RAND and D_RL.
+      key: PRNG key for minibatch sampling.
+    """
+    norm = fit_normalizer(model, view, cfg.norm_eps)
+    x = model.inputs(norm, view.obs, view.action)  # [C, O + A]
+    y = normalization.normalize(norm.target, model.target(view.obs, view.next_obs))  # [C, O]
+    cdf = jnp.cumsum(view.train_weight)
+    total = cdf[-1]
+    n_train = jnp.sum(view.train_weight > 0)
+    steps_per_epoch = (n_train + cfg.batch_size - 1) // cfg.batch_size
+
+    def loss_fn(net, xb, yb):
+      return jnp.sum(jnp.mean(_member_sq_err(model, net, xb, yb), axis=-1))
+
+    def step(_, c: _StepCarry) -> _StepCarry:
+      key, sample_key = jax.random.split(c.key)
+      u = jax.random.uniform(sample_key, (num_members, cfg.batch_size)) * total
+      idx = jnp.clip(jnp.searchsorted(cdf, u, side="right"), 0, cdf.shape[0] - 1)  # [E, B]
+      loss, grads = jax.value_and_grad(loss_fn)(c.net, x[idx], y[idx])
+      updates, opt_state = optimizer.update(grads, c.opt_state, c.net)
+      net = optax.apply_updates(c.net, updates)
+      return _StepCarry(net=net, opt_state=opt_state, key=key, loss_sum=c.loss_sum + loss / num_members)
+
+    def epoch(c: _EpochCarry, _):
+      out = jax.lax.fori_loop(0, steps_per_epoch, step,
+                              _StepCarry(c.net, c.opt_state, c.key, jnp.zeros((), jnp.float32)))
+      mean_loss = out.loss_sum / jnp.maximum(steps_per_epoch, 1)
+      return _EpochCarry(out.net, out.opt_state, out.key), mean_loss
+
+    final, epoch_loss = jax.lax.scan(
+        epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs)
+
+    new_params = DynamicsParams(net=final.net, normalizer=norm)
+    pred = model.apply_members(new_params, x)  # [E, C, O]
+    err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
+    train_mask = view.train_weight > 0
+    metrics = TrainMetrics(
+        train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
+        val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
+        epoch_loss=epoch_loss,
+        steps=steps_per_epoch * cfg.epochs)
+    new_state = ModelState(params=new_params, opt_state=final.opt_state)
+    return new_state, metrics
+
+  return Trainer(init=init, train=train)

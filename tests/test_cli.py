@@ -1,0 +1,74 @@
+"""Bad command lines: a one-line error naming the option, exit code 2, nothing written."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mbrl_jax import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["run", "halfcheetah", "--candidates", "0"], "--candidates"),
+    (["run", "halfcheetah", "--candidates", "-3"], "--candidates"),
+    (["run", "halfcheetah", "--horizon", "0"], "--horizon"),
+    (["run", "halfcheetah", "--horizon", "ten"], "--horizon"),
+    (["run", "halfcheetah", "--iterations", "1.5"], "--iterations"),
+    (["run", "halfcheetah", "--episode-length", "x"], "--episode-length"),
+    (["run", "halfcheetah", "--lr", "nan"], "--lr"),
+    (["run", "halfcheetah", "--rl-fraction", "2"], "--rl-fraction"),
+    (["run", "halfcheetah", "--hidden", "500,,5"], "--hidden"),
+    (["run", "halfcheetah", "--predict", "velocity"], "--predict"),
+    (["run", "halfcheetah", "--preset", "laptop"], "--preset"),
+    (["run", "ant"], "env"),
+    (["run", "halfcheetah", "--resume"], "--resume"),
+])
+def test_bad_values_fail_with_one_line_and_exit_2(argv, option, tmp_path, capsys, monkeypatch):
+  monkeypatch.chdir(tmp_path)
+  code = cli.main(argv + ["--out", str(tmp_path / "run")] if "--resume" not in argv else argv)
+  err = capsys.readouterr().err.strip()
+  assert code == 2
+  assert len(err.splitlines()) == 1, err
+  assert option in err and err.startswith("mbrl_jax: error:")
+  assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_out_path_that_is_a_file_is_refused(tmp_path, capsys):
+  f = tmp_path / "file.txt"
+  f.write_text("keep me")
+  assert cli.main(["run", "halfcheetah", "--out", str(f)]) == 2
+  err = capsys.readouterr().err
+  assert "--out" in err and "file" in err
+  assert f.read_text() == "keep me"
+
+
+def test_existing_run_is_not_overwritten_and_resume_rejects_new_flags(tmp_path, capsys):
+  run = tmp_path / "run"
+  run.mkdir()
+  (run / "config.json").write_text(cli.configs.CPU.to_json())
+  assert cli.main(["run", "halfcheetah", "--out", str(run)]) == 2
+  assert "already holds a run" in capsys.readouterr().err
+  assert cli.main(["run", "halfcheetah", "--out", str(run), "--resume", "--horizon", "3"]) == 2
+  assert "--horizon" in capsys.readouterr().err
+  assert sorted(p.name for p in run.iterdir()) == ["config.json"]
+
+
+def test_overrides_reach_the_config():
+  args = cli.build_parser().parse_args(
+      ["run", "halfcheetah", "--preset", "paper", "--horizon", "5", "--candidates", "64", "--hidden", "32,16",
+       "--predict", "next", "--no-aggregation", "--seed", "3"])
+  cfg = cli.resolve_config(args)
+  assert cfg.planner.horizon == 5 and cfg.planner.num_candidates == 64
+  assert cfg.dynamics.hidden_sizes == (32, 16) and cfg.dynamics.predict_delta is False
+  assert cfg.data.aggregate is False and cfg.seed == 3
+  assert cfg.iterations == cli.configs.PAPER.iterations  # untouched fields come from the preset
+
+
+def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
+  proc = subprocess.run([sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--candidates", "0",
+                         "--out", str(tmp_path / "r")], capture_output=True, text=True, cwd=ROOT)
+  assert proc.returncode == 2
+  assert proc.stderr.strip().count("\n") == 0 and "--candidates" in proc.stderr
+  assert not (tmp_path / "r").exists()

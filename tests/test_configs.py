@@ -1,0 +1,53 @@
+import pytest
+
+from mbrl_jax import configs
+
+
+def test_presets_are_valid_and_distinct():
+  cpu, paper = configs.get_preset("cpu"), configs.get_preset("paper")
+  assert paper.planner.horizon == 15 and paper.planner.num_candidates == 1000
+  assert paper.env.episode_length == 1000 and paper.iterations == 15
+  assert paper.dynamics.learning_rate == 1e-3
+  assert cpu != paper
+
+
+def test_unknown_preset_names_the_field():
+  with pytest.raises(ValueError, match="preset"):
+    configs.get_preset("laptop")
+
+
+@pytest.mark.parametrize("overrides, field", [
+    ({"planner.horizon": 0}, "horizon"),
+    ({"planner.num_candidates": -5}, "num_candidates"),
+    ({"env.episode_length": 0}, "episode_length"),
+    ({"env.name": "ant"}, "env.name"),
+    ({"dynamics.hidden_sizes": ()}, "hidden_sizes"),
+    ({"dynamics.learning_rate": 0.0}, "learning_rate"),
+    ({"dynamics.val_fraction": 0.9}, "val_fraction"),
+    ({"data.rl_fraction": 1.5}, "rl_fraction"),
+    ({"iterations": 0}, "iterations"),
+    ({"seed": -1}, "seed"),
+    ({"planner.num_candidates": 2.5}, "num_candidates"),
+])
+def test_invalid_values_raise_naming_the_field(overrides, field):
+  with pytest.raises(ValueError, match=field):
+    configs.replace(configs.CPU, **overrides)
+
+
+def test_eval_horizon_must_fit_in_episode():
+  with pytest.raises(ValueError, match="eval_horizons"):
+    configs.replace(configs.CPU, **{"env.episode_length": 10})
+
+
+def test_json_round_trip_restores_equal_config():
+  cfg = configs.replace(configs.PAPER, **{"planner.horizon": 7, "data.aggregate": False,
+                                         "dynamics.hidden_sizes": (32, 16), "data.rl_fraction": 0.9})
+  back = configs.MBRLConfig.from_json(cfg.to_json())
+  assert back == cfg
+  assert isinstance(back.dynamics.hidden_sizes, tuple)
+  assert hash(back) == hash(cfg)  # usable as a static jit argument / cache key
+
+
+def test_configs_are_frozen():
+  with pytest.raises(Exception):
+    configs.CPU.iterations = 3

@@ -1,0 +1,46 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax import configs, dynamics, normalization
+
+
+def _model(**kw):
+  cfg = configs.DynamicsConfig(hidden_sizes=(16, 16), **kw)
+  return dynamics.make_dynamics(cfg, obs_dim=5, action_dim=2)
+
+
+def test_ensemble_members_are_stacked_and_differ():
+  model = _model(ensemble_size=3)
+  params = model.init(jax.random.PRNGKey(0))
+  kernel = params.net["params"]["Dense_0"]["kernel"]
+  assert kernel.shape == (3, 7, 16)
+  assert not np.allclose(kernel[0], kernel[1])
+  obs, act = jnp.ones((11, 5)), jnp.ones((11, 2))
+  assert model.predict_members(params, obs, act).shape == (3, 11, 5)
+  np.testing.assert_allclose(model.predict(params, obs, act),
+                             model.predict_members(params, obs, act).mean(0), rtol=1e-6)
+
+
+def test_delta_model_adds_prediction_to_state_and_next_state_model_does_not():
+  obs, act = jnp.full((4, 5), 3.0), jnp.zeros((4, 2))
+  for delta in (True, False):
+    model = _model(predict_delta=delta)
+    params = model.init(jax.random.PRNGKey(1))
+    # A zeroed last layer outputs exactly the target mean: 0 with the identity normalizer.
+    net = jax.tree_util.tree_map_with_path(
+        lambda p, x: jnp.zeros_like(x) if "Dense_2" in jax.tree_util.keystr(p) else x, params.net)
+    pred = model.predict(params.replace(net=net), obs, act)
+    np.testing.assert_allclose(pred, obs if delta else jnp.zeros_like(obs))
+    np.testing.assert_allclose(model.target(obs, obs + 1.0), jnp.ones_like(obs) if delta else obs + 1.0)
+
+
+def test_normalizer_is_applied_to_inputs_and_outputs():
+  model = _model()
+  params = model.init(jax.random.PRNGKey(2))
+  norm = params.normalizer._replace(target=normalization.Normalizer(mean=jnp.full((5,), 2.0),
+                                                                    std=jnp.full((5,), 10.0)))
+  p2 = params.replace(normalizer=norm)
+  obs, act = jnp.zeros((1, 5)), jnp.zeros((1, 2))
+  raw = model.apply_members(params, model.inputs(params.normalizer, obs, act))[0]
+  np.testing.assert_allclose(model.predict(p2, obs, act), obs + raw * 10.0 + 2.0, rtol=1e-5)

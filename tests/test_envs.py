@@ -1,0 +1,58 @@
+"""The MJX HalfCheetah env, batched random rollouts, and the planner reward's gap to brax's reward."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax import configs, envs, rollout
+
+N, T = 4, 150
+
+
+@pytest.fixture(scope="module")
+def random_rollout():
+  env = envs.make_env(configs.EnvConfig(episode_length=T))
+  run = rollout.make_rollout(env, rollout.random_policy(env.action_size), T)
+  @jax.jit
+  def collect(key):
+    reset_key, key = jax.random.split(key)
+    return run(None, envs.reset_batch(env, reset_key, N), (), key)
+  _, t, _ = collect(jax.random.PRNGKey(0))
+  return env, t
+
+
+def test_env_spaces_and_backend(random_rollout):
+  env, t = random_rollout
+  assert env.observation_size == 17 and env.action_size == 6
+  assert abs(float(env.dt) - 0.05) < 1e-6
+  assert env.backend == "mjx"
+  assert t.obs.shape == (T, N, 17) and t.action.shape == (T, N, 6) and t.reward.shape == (T, N)
+  assert float(jnp.min(t.action)) >= -1.0 and float(jnp.max(t.action)) <= 1.0
+  assert bool(jnp.all(jnp.isfinite(t.obs)))
+
+
+def test_transitions_chain_with_no_reset_swapped_in(random_rollout):
+  _, t = random_rollout
+  # each next_obs is the following step's obs: no reset observation replaces a real s'
+  np.testing.assert_array_equal(t.next_obs[:-1], t.obs[1:])
+  assert not np.allclose(t.obs[:, 0], t.obs[:, 1])  # envs differ (independent resets and actions)
+
+
+def test_planner_reward_is_close_to_simulator_reward(random_rollout):
+  _, t = random_rollout
+  mine = envs.halfcheetah_reward(t.obs, t.action, t.next_obs)
+  gap = np.abs(np.asarray(mine - t.reward))
+  # measured on this rollout: mean ~0.07, max ~0.6 (end-velocity alone: mean ~0.35)
+  assert gap.mean() < 0.12
+  assert np.percentile(gap, 99) < 0.6
+  # over an episode the per-step gaps cancel: returns agree to within a few units
+  ret_gap = np.abs(np.asarray(mine.sum(0) - t.reward.sum(0)))
+  assert ret_gap.max() < 5.0
+  # and the reward ranks transitions like brax's does
+  assert np.corrcoef(np.asarray(mine).ravel(), np.asarray(t.reward).ravel())[0, 1] > 0.95
+
+
+def test_random_policy_scores_badly(random_rollout):
+  _, t = random_rollout
+  per_step = float(jnp.mean(t.reward))
+  assert -0.8 < per_step < 0.2  # about -0.3 per step: the reference for "learning" in test_mbrl.py

@@ -1,0 +1,101 @@
+"""plan() on toy problems whose optimum is known, with a perfect model."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax import PlannerConfig, init_planner_state, make_planner, plan
+
+GOAL = jnp.array([0.6, -0.3])
+
+
+def integrator(params, obs, action):
+  """Perfect model of s' = s + scale * a."""
+  return obs + params["scale"] * action
+
+
+def goal_reward(obs, action, next_obs):
+  return -jnp.sum(jnp.square(next_obs - GOAL), axis=-1)
+
+
+PARAMS = {"scale": jnp.float32(1.0)}
+CFG = PlannerConfig(horizon=1, num_candidates=4000)
+
+
+def test_one_step_optimum_is_found():
+  obs = jnp.zeros((2,))
+  action, state, info = jax.jit(make_planner(CFG, integrator, goal_reward))(
+      PARAMS, obs, jax.random.PRNGKey(0), init_planner_state(CFG, 2))
+  np.testing.assert_allclose(action, GOAL, atol=0.05)
+  assert float(info.best_return) > -0.005
+  assert float(info.best_return) >= float(info.mean_return)
+  assert state.plan.shape == (1, 2)
+
+
+def test_clipped_optimum_lies_on_the_action_bound():
+  # Goal beyond reach: the best action is the corner of the action box.
+  far = lambda o, a, n: -jnp.sum(jnp.square(n - jnp.array([5.0, -5.0])), axis=-1)
+  action, _, _ = plan(CFG, integrator, far, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(1),
+                      init_planner_state(CFG, 2))
+  np.testing.assert_allclose(action, [1.0, -1.0], atol=0.05)
+
+
+def test_multi_step_horizon_prefers_delayed_reward():
+  # Reward only for the final position after H steps: any first action that can still reach the
+  # goal works, but reaching x = 2.4 in 3 steps of |a| <= 1 requires a first action near +1.
+  cfg = PlannerConfig(horizon=3, num_candidates=4000)
+  def final_only(obs, action, next_obs):
+    return -jnp.square(next_obs[..., 0] - 2.4) * (obs[..., 1] > 1.5)
+  def counting(params, obs, action):  # obs[1] counts steps
+    return jnp.stack([obs[..., 0] + action[..., 0], obs[..., 1] + 1.0], axis=-1)
+  action, _, info = plan(cfg, counting, final_only, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(2),
+                         init_planner_state(cfg, 2))
+  assert float(action[0]) > 0.4
+  assert float(info.best_return) > -0.02
+
+
+def test_jit_vmap_and_determinism():
+  fn = make_planner(CFG, integrator, goal_reward)
+  obs = jnp.array([[0.0, 0.0], [0.5, 0.5], [-0.2, 0.2]])  # goal within one step
+  keys = jax.random.split(jax.random.PRNGKey(3), 3)
+  states = jax.vmap(lambda _: init_planner_state(CFG, 2))(jnp.arange(3))
+  batched = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0)))
+  a1, s1, i1 = batched(PARAMS, obs, keys, states)
+  a2, s2, i2 = batched(PARAMS, obs, keys, states)
+  np.testing.assert_array_equal(a1, a2)
+  np.testing.assert_array_equal(i1.best_return, i2.best_return)
+  np.testing.assert_allclose(obs + a1, jnp.broadcast_to(GOAL, (3, 2)), atol=0.06)
+  # vmapped and single-observation results agree
+  single = jax.jit(fn)(PARAMS, obs[1], keys[1], init_planner_state(CFG, 2))
+  np.testing.assert_allclose(single[0], a1[1], rtol=1e-6)
+
+
+def test_different_keys_give_different_candidates():
+  fn = jax.jit(make_planner(PlannerConfig(horizon=2, num_candidates=8), integrator, goal_reward))
+  s = init_planner_state(PlannerConfig(horizon=2, num_candidates=8), 2)
+  a1, _, _ = fn(PARAMS, jnp.zeros(2), jax.random.PRNGKey(0), s)
+  a2, _, _ = fn(PARAMS, jnp.zeros(2), jax.random.PRNGKey(1), s)
+  assert not np.allclose(a1, a2)
+
+
+def test_nan_returns_are_not_hidden():
+  nan_model = lambda p, o, a: o * jnp.nan
+  _, _, info = plan(CFG, nan_model, goal_reward, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(0),
+                    init_planner_state(CFG, 2))
+  assert np.isnan(float(info.best_return))
+
+
+def test_works_inside_scan_as_mpc():
+  """Closed loop with the perfect model: the state reaches the goal and stays."""
+  fn = make_planner(PlannerConfig(horizon=2, num_candidates=500), integrator, goal_reward)
+  def step(carry, key):
+    obs, ps = carry
+    a, ps, _ = fn(PARAMS, obs, key, ps)
+    return (obs + 0.5 * a, ps), obs
+  (final, _), _ = jax.jit(lambda k: jax.lax.scan(step, (jnp.array([-1.0, 1.0]),
+                                                        init_planner_state(PlannerConfig(horizon=2), 2)),
+                                                 jax.random.split(k, 10)))(jax.random.PRNGKey(0))
+  # the planner's model says scale 1 while the plant moves 0.5: MPC still converges by feedback
+  np.testing.assert_allclose(final, GOAL, atol=0.1)
