@@ -205,10 +205,10 @@ def replace(config: MBRLConfig, **overrides: Any) -> MBRLConfig:
 # Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
 CPU = MBRLConfig(
     env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=30, batch_size=256),
+    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256),
     planner=PlannerConfig(horizon=10, num_candidates=500),
-    data=DataConfig(random_episodes=6, mpc_episodes=1),
-    iterations=5,
+    data=DataConfig(random_episodes=20, mpc_episodes=2),
+    iterations=8,
 )
 
 # The reference report's settings: lr 1e-3, 1000-step episodes, 15 iterations, H = 15, K = 1000.
@@ -216,7 +216,7 @@ PAPER = MBRLConfig(
     env=EnvConfig(episode_length=1000),
     dynamics=DynamicsConfig(hidden_sizes=(500, 500), epochs=60, batch_size=512, learning_rate=1e-3),
     planner=PlannerConfig(horizon=15, num_candidates=1000),
-    data=DataConfig(random_episodes=10, mpc_episodes=10),
+    data=DataConfig(random_episodes=20, mpc_episodes=10),
     iterations=15,
 )
 

@@ -7,10 +7,11 @@ print progress and checkpoint between iterations.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -201,59 +202,98 @@ def _timed(fn, *args):
 class Progress(NamedTuple):
   iteration: int
   total: int
-  row: dict
+  rows: list  # this iteration's metrics row, one per seed
   eta_s: float
-  history: list  # every row so far, this one included
+  histories: list  # every row so far, one list per seed
+
+  @property
+  def row(self) -> dict:
+    return self.rows[0]
+
+  @property
+  def history(self) -> list:
+    return self.histories[0]
+
+
+def _seed_rows(config: MBRLConfig, iteration: int, returns: np.ndarray, per_seed: dict, shared: dict) -> list:
+  """Splits batched [S, ...] metrics into one row per seed."""
+  rows = []
+  for i in range(returns.shape[0]):
+    extra = {k: (float(v[i]) if np.issubdtype(np.asarray(v).dtype, np.floating) else int(v[i]))
+             for k, v in per_seed.items()}
+    rows.append(metrics_row(config, iteration, returns[i], **extra, **shared))
+  return rows
 
 
 def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
         progress_fn: Optional[Callable[[Progress], None]] = None,
         log: Callable[[str], None] = print) -> list:
-  """Runs Algorithm 1 with a checkpoint after D_RAND and after every iteration.
+  """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_seeds`)."""
+  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log)[0]
+
+
+def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: bool = False,
+              progress_fn: Optional[Callable[[Progress], None]] = None,
+              log: Callable[[str], None] = print) -> list:
+  """Runs Algorithm 1 for several seeds at once, with a checkpoint after D_RAND and every iteration.
+
+  Every stage is `jit(vmap(stage))` over a leading seed axis S, so S seeds cost one compilation
+  and, on an accelerator, about one seed's latency. `config.seed` is ignored in favour of `seeds`.
 
   Args:
     config: the run's config.
-    out_dir: run directory; checkpoints go to out_dir/checkpoints.
+    seeds: S root seeds.
+    out_dir: run directory; checkpoints (all seeds in one) go to out_dir/checkpoints.
     resume: continue from the last complete checkpoint in out_dir (its metrics history included).
     progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
     log: where stage messages go.
   Returns:
-    The metrics history, one dict per iteration (iteration 0 = the random-data episodes).
+    One metrics history per seed, one dict per iteration (iteration 0 = the random-data episodes).
   """
   from mbrl_jax.checkpoint import Checkpointer  # orbax is heavy; import where needed
 
   out_dir = Path(out_dir)
-  mbrl = make_mbrl(config)
-  init_fn, train_fn = jax.jit(mbrl.init), jax.jit(mbrl.train)
-  collect_fn, evaluate_fn, aggregate_fn = jax.jit(mbrl.collect), jax.jit(mbrl.evaluate), jax.jit(mbrl.aggregate)
+  seeds = tuple(int(s) for s in seeds)
+  # The stages never read the seed (it only makes the root key): one compilation serves all seeds.
+  mbrl = make_mbrl(dataclasses.replace(config, seed=0))
+  batched = lambda f: jax.jit(jax.vmap(f))
+  init_fn, train_fn, collect_fn = batched(mbrl.init), batched(mbrl.train), batched(mbrl.collect)
+  evaluate_fn, aggregate_fn = batched(mbrl.evaluate), batched(mbrl.aggregate)
   ckpt = Checkpointer(out_dir / "checkpoints")
   progress_fn = progress_fn or (lambda p: None)
   run_start = time.perf_counter()
+  record = lambda step, state, key, histories: ckpt.save(
+      step, (state, key), config, {"seeds": list(seeds), "histories": histories})
 
   try:
     latest = ckpt.latest_step() if resume else None
     if latest is not None:
-      abstract = jax.eval_shape(lambda k: (mbrl.init(k)[0], k), jax.random.PRNGKey(0))
-      (state, key), history = ckpt.restore(latest, abstract)
+      keys0 = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+      abstract = jax.eval_shape(lambda k: (jax.vmap(mbrl.init)(k)[0], k), keys0)
+      (state, key), saved = ckpt.restore(latest, abstract)
+      if saved["seeds"] != list(seeds):
+        raise ValueError(f"checkpoint in {ckpt.directory} holds seeds {saved['seeds']}, not {list(seeds)}")
+      histories = saved["histories"]
       log(f"resumed from {ckpt.directory} at iteration {latest}")
-      wall_offset = history[-1]["wall_s"] if history else 0.0
+      wall_offset = histories[0][-1]["wall_s"]
     else:
-      key = jax.random.PRNGKey(config.seed)
-      key, init_key = jax.random.split(key)
+      key = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+      key, init_key = _split_batch(key)
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
-          "(includes compilation)")
+          f"x {len(seeds)} seed(s) (includes compilation)")
       (state, random_t), t_random = _timed(init_fn, init_key)
       wall_offset = 0.0
-      history = [metrics_row(config, 0, np.asarray(rollout.episode_returns(random_t)),
-                             d_rand_size=int(state.d_rand.size), time_random_s=t_random,
-                             wall_s=time.perf_counter() - run_start)]
-      ckpt.save(0, (state, key), config, history)
-      progress_fn(Progress(0, config.iterations, history[-1], float("nan"), history))
+      rows = _seed_rows(config, 0, np.asarray(jnp.sum(random_t.reward, axis=1)),
+                        {"d_rand_size": np.asarray(state.d_rand.size)},
+                        {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start})
+      histories = [[r] for r in rows]
+      record(0, state, key, histories)
+      progress_fn(Progress(0, config.iterations, rows, float("nan"), histories))
 
-    start_iteration = int(state.iteration)
+    start_iteration = int(state.iteration[0])
     for it in range(start_iteration, config.iterations):
-      key, it_key = jax.random.split(key)
-      train_key, collect_key, aggregate_key = iteration_keys(it_key)
+      key, it_key = _split_batch(key)
+      train_key, collect_key, aggregate_key = jax.vmap(iteration_keys)(it_key)
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
@@ -263,23 +303,30 @@ def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
       t_agg = time.perf_counter() - agg_start
       t_iter = time.perf_counter() - it_start
 
-      returns = np.asarray(rollout.episode_returns(mpc.transitions))
-      pred_return = float(jnp.mean(mpc.plan_info.best_return))
-      if not np.all(np.isfinite(returns)) or not np.isfinite(pred_return):
+      returns = np.asarray(jnp.sum(mpc.transitions.reward, axis=1))  # [S, N]
+      pred_return = np.asarray(jnp.mean(mpc.plan_info.best_return, axis=(1, 2)))  # [S]
+      if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
         raise FloatingPointError(f"iteration {it + 1}: non-finite return (sim {returns}, predicted {pred_return})")
-      row = metrics_row(
-          config, it + 1, returns, pred_return=pred_return,
-          train_loss=float(train_m.train_loss), val_loss=float(train_m.val_loss),
-          train_steps=int(train_m.steps), d_rand_size=int(state.d_rand.size), d_rl_size=int(state.d_rl.size),
-          time_train_s=t_train, time_mpc_s=t_mpc, time_aggregate_s=t_agg, time_iteration_s=t_iter,
-          wall_s=wall_offset + time.perf_counter() - run_start,
-          **{f"pred_err_h{h}": float(e) for h, e in zip(config.eval_horizons, np.asarray(pred_error))})
-      history.append(row)
-      ckpt.save(it + 1, (state, key), config, history)
-      done_times = [r["time_iteration_s"] for r in history[1:]]
+      per_seed = {"pred_return": pred_return, "train_loss": np.asarray(train_m.train_loss),
+                  "val_loss": np.asarray(train_m.val_loss), "train_steps": np.asarray(train_m.steps),
+                  "d_rand_size": np.asarray(state.d_rand.size), "d_rl_size": np.asarray(state.d_rl.size)}
+      per_seed.update({f"pred_err_h{h}": np.asarray(pred_error[:, j]) for j, h in enumerate(config.eval_horizons)})
+      rows = _seed_rows(config, it + 1, returns, per_seed, {
+          "time_train_s": t_train, "time_mpc_s": t_mpc, "time_aggregate_s": t_agg, "time_iteration_s": t_iter,
+          "wall_s": wall_offset + time.perf_counter() - run_start})
+      for h, r in zip(histories, rows):
+        h.append(r)
+      record(it + 1, state, key, histories)
+      done_times = [r["time_iteration_s"] for r in histories[0][1:]]
       # The first iteration pays for compilation; later ones predict the rest better.
       per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
-      progress_fn(Progress(it + 1, config.iterations, row, per_it * (config.iterations - it - 1), history))
+      progress_fn(Progress(it + 1, config.iterations, rows, per_it * (config.iterations - it - 1), histories))
   finally:
     ckpt.close()
-  return history
+  return histories
+
+
+def _split_batch(keys: jax.Array):
+  """[S, 2] keys -> two [S, 2] batches of fresh keys."""
+  both = jax.vmap(jax.random.split)(keys)  # [S, 2, 2]
+  return both[:, 0], both[:, 1]

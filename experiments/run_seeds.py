@@ -1,0 +1,95 @@
+"""Runs one preset for several seeds batched in one program (`run_seeds`: jit(vmap) over seeds) and
+writes a results table.
+
+    python experiments/run_seeds.py --preset paper --seeds 0 1 2 --out runs/paper-seeds
+
+Writes OUT/checkpoints/ (all seeds), OUT/metrics_seed<S>.csv and OUT/summary.md: per-iteration return
+(mean, min, max over seeds of each seed's mean episode return), wall time per stage, the card and
+the command. This is what docs/RESULTS.md quotes.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mbrl_jax import configs, mbrl, reporting  # noqa: E402
+from mbrl_jax.cli import _setup_jax  # noqa: E402
+
+
+def summarize(histories: dict, config: configs.MBRLConfig, device: str, command: str, total_s: dict) -> str:
+  seeds = sorted(histories)
+  n_it = min(len(h) for h in histories.values())
+  lines = [f"# {config.env.name}: {len(seeds)} seeds", "",
+           f"- device: {device}", f"- date: {datetime.date.today().isoformat()}",
+           f"- command: `{command}`",
+           f"- config: K={config.planner.num_candidates}, H={config.planner.horizon}, episode "
+           f"{config.env.episode_length}, {config.iterations} iterations, D_RAND {config.data.random_episodes} "
+           f"episodes, {config.data.mpc_episodes} MPC episodes/iteration, model {config.dynamics.hidden_sizes} "
+           f"x{config.dynamics.ensemble_size}, {config.dynamics.epochs} epochs", "",
+           "| iteration | return mean | min over seeds | max over seeds | train s | MPC s | iteration s |",
+           "| --- | --- | --- | --- | --- | --- | --- |"]
+  for i in range(n_it):
+    rets = np.array([histories[s][i]["return_mean"] for s in seeds])
+    t = lambda k: np.mean([histories[s][i].get(k, 0.0) for s in seeds])
+    label = "0 (random)" if i == 0 else str(i)
+    t_it = t("time_random_s") if i == 0 else t("time_iteration_s")
+    lines.append(f"| {label} | {rets.mean():.1f} | {rets.min():.1f} | {rets.max():.1f} | {t('time_train_s'):.2f} | "
+                 f"{t('time_mpc_s'):.2f} | {t_it:.2f} |")
+  best = [max(r["return_mean"] for r in histories[s][1:]) for s in seeds]
+  last = [histories[s][-1]["return_mean"] for s in seeds]
+  lines += ["", f"- best-iteration return per seed: {', '.join(f'{b:.1f}' for b in best)}; mean {np.mean(best):.1f}",
+            f"- last-iteration return per seed: {', '.join(f'{b:.1f}' for b in last)}; mean {np.mean(last):.1f}",
+            f"- whole run, all seeds batched in one program (vmap), wall time: {total_s:.1f} s "
+            "(includes compilation and checkpoint writes)"]
+  return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--preset", default="cpu", choices=sorted(configs.PRESETS))
+  p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+  p.add_argument("--out", type=Path, required=True)
+  p.add_argument("--iterations", type=int, default=None)
+  args = p.parse_args()
+  _setup_jax()
+  import jax
+  base = configs.get_preset(args.preset)
+  if args.iterations:
+    base = configs.replace(base, iterations=args.iterations)
+  dev = jax.devices()[0]
+  device = f"{dev.platform} {getattr(dev, 'device_kind', '')} ({platform.node()}), jax {jax.__version__}"
+  print(f"device: {device}", flush=True)
+  args.out.mkdir(parents=True, exist_ok=True)
+  (args.out / "config.json").write_text(base.to_json() + "\n")
+  start = time.perf_counter()
+  command = " ".join(["python"] + sys.argv)
+
+  def write(histories_list):
+    histories = dict(zip(args.seeds, histories_list))
+    for seed, hist in histories.items():
+      reporting.write_metrics_csv(args.out / f"metrics_seed{seed}.csv", hist)
+    text = summarize(histories, base, device, command, time.perf_counter() - start)
+    (args.out / "summary.md").write_text(text)
+    return text
+
+  def progress(pr):
+    print(" | ".join(f"seed {s}: {r['return_mean']:.1f}" for s, r in zip(args.seeds, pr.rows))
+          + "  <- " + reporting.progress_line(pr), flush=True)
+    write(pr.histories)  # a run cut short still leaves its table
+
+  batch = mbrl.run_seeds(base, args.seeds, args.out, log=lambda s: print(s, flush=True), progress_fn=progress)
+  reporting.plot_rewards(args.out / "reward_seed0.png", batch[0], f"seed {args.seeds[0]}")
+  text = write(batch)
+  print(text)
+
+
+if __name__ == "__main__":
+  main()

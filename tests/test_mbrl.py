@@ -1,0 +1,105 @@
+"""End to end: a tiny Algorithm-1 run learns, checkpoints round-trip, and a killed run resumes
+to exactly the metrics of an uninterrupted one."""
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from mbrl_jax import configs, mbrl
+from mbrl_jax.checkpoint import Checkpointer
+
+TINY = configs.replace(
+    configs.CPU,
+    **{"env.episode_length": 200, "data.random_episodes": 4, "iterations": 3,
+       "planner.num_candidates": 256, "planner.horizon": 8,
+       "dynamics.hidden_sizes": (64, 64), "dynamics.epochs": 20, "dynamics.batch_size": 128})
+
+TIME_FREE = lambda row: {k: v for k, v in row.items() if k not in mbrl.TIME_COLUMNS}
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("full")
+  history = mbrl.run(TINY, out, log=lambda s: None)
+  return out, history
+
+
+def test_history_has_a_row_per_iteration(full_run):
+  _, history = full_run
+  assert [r["iteration"] for r in history] == list(range(TINY.iterations + 1))
+  for r in history[1:]:
+    assert r["train_steps"] > 0 and math.isfinite(r["train_loss"]) and math.isfinite(r["val_loss"])
+    assert all(math.isfinite(r[f"pred_err_h{h}"]) for h in TINY.eval_horizons)
+    assert r["pred_err_h1"] < r["pred_err_h15"]  # errors compound open loop
+    assert r["time_mpc_s"] > 0 and r["time_train_s"] > 0
+  sizes = [r["d_rl_size"] for r in history[1:]]
+  assert sizes == [200 * i for i in range(1, TINY.iterations + 1)]  # aggregation
+
+
+def test_mpc_learns_to_run(full_run):
+  _, history = full_run
+  random_return = history[0]["return_mean"]  # ~ -60 for 200 random steps
+  best = max(r["return_mean"] for r in history[1:])
+  assert random_return < 0
+  assert best > random_return + 80, [r["return_mean"] for r in history]
+  assert best > 20
+
+
+def test_checkpoint_per_iteration_with_config(full_run):
+  out, history = full_run
+  ckpt = Checkpointer(out / "checkpoints")
+  assert ckpt.all_steps() == list(range(TINY.iterations + 1))
+  assert ckpt.restore_config(TINY.iterations) == TINY
+  ckpt.close()
+
+
+def test_checkpoint_round_trip_preserves_every_array_and_type(tmp_path):
+  m = mbrl.make_mbrl(TINY)
+  state, _ = jax.jit(m.init)(jax.random.PRNGKey(7))
+  key = jax.random.PRNGKey(11)
+  ckpt = Checkpointer(tmp_path / "ck")
+  ckpt.save(0, (state, key), TINY, [{"iteration": 0}])
+  ckpt.wait()
+  (restored, rkey), metrics = ckpt.restore(0, jax.eval_shape(lambda: (state, key)))
+  ckpt.close()
+  assert type(restored) is type(state) and type(restored.model.params.normalizer) is type(state.model.params.normalizer)
+  assert jax.tree.structure(restored) == jax.tree.structure(state)
+  for a, b in zip(jax.tree.leaves((state, key)), jax.tree.leaves((restored, rkey))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert metrics == [{"iteration": 0}]
+
+
+class _Killed(Exception):
+  pass
+
+
+def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path):
+  _, reference = full_run
+
+  def kill_after_first_iteration(p):
+    if p.iteration == 1:
+      raise _Killed()
+
+  with pytest.raises(_Killed):
+    mbrl.run(TINY, tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
+  assert Checkpointer(tmp_path / "checkpoints").latest_step() == 1
+  resumed = mbrl.run(TINY, tmp_path, resume=True, log=lambda s: None)
+  assert [TIME_FREE(r) for r in resumed] == [TIME_FREE(r) for r in reference]
+
+
+def test_iteration_is_one_pure_function_vmappable_over_seeds():
+  """The composed iteration runs under jit(vmap) over a batch of seeds (the sweep path)."""
+  small = configs.replace(TINY, **{"env.episode_length": 32, "data.random_episodes": 1, "iterations": 1,
+                                   "planner.num_candidates": 16, "planner.horizon": 4, "dynamics.epochs": 1,
+                                   "eval_horizons": (1, 5)})
+  m = mbrl.make_mbrl(small)
+  seeds = jax.random.split(jax.random.PRNGKey(0), 2)
+  def one_seed(key):
+    init_key, it_key = jax.random.split(key)
+    state, _ = m.init(init_key)
+    return m.iteration(state, it_key)
+  states, metrics = jax.jit(jax.vmap(one_seed))(seeds)
+  assert metrics.returns.shape == (2, 1)
+  assert states.iteration.tolist() == [1, 1]
+  assert not np.allclose(metrics.returns[0], metrics.returns[1])
