@@ -43,6 +43,8 @@ def summarize(histories: dict, config: configs.MBRLConfig, device: str, command:
     t_it = t("time_random_s") if i == 0 else t("time_iteration_s")
     lines.append(f"| {label} | {rets.mean():.1f} | {rets.min():.1f} | {rets.max():.1f} | {t('time_train_s'):.2f} | "
                  f"{t('time_mpc_s'):.2f} | {t_it:.2f} |")
+  if n_it < 2:
+    return "\n".join(lines) + "\n"
   best = [max(r["return_mean"] for r in histories[s][1:]) for s in seeds]
   last = [histories[s][-1]["return_mean"] for s in seeds]
   lines += ["", f"- best-iteration return per seed: {', '.join(f'{b:.1f}' for b in best)}; mean {np.mean(best):.1f}",

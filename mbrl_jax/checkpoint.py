@@ -25,7 +25,7 @@ class Checkpointer:
         options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
         item_names=("state", "config", "metrics"))
 
-  def save(self, step: int, state: Any, config: MBRLConfig, metrics: list) -> None:
+  def save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
     self._manager.save(step, args=ocp.args.Composite(
         state=ocp.args.StandardSave(state),
         config=ocp.args.JsonSave(config.to_dict()),
@@ -38,14 +38,14 @@ class Checkpointer:
     return list(self._manager.all_steps())
 
   def restore(self, step: int, like: Any):
-    """Restores (state, metrics) of `step`; `like` is a pytree (or its `jax.eval_shape`) of the
+    """Restores (state, metrics JSON) of `step`; `like` is a pytree (or its `jax.eval_shape`) of the
     state's structure, without which NamedTuples and dataclasses would come back as dicts."""
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
     out = self._manager.restore(step, args=ocp.args.Composite(
         state=ocp.args.StandardRestore(abstract),
         config=ocp.args.JsonRestore(),
         metrics=ocp.args.JsonRestore()))
-    return out.state, list(out.metrics)
+    return out.state, out.metrics
 
   def restore_config(self, step: int) -> MBRLConfig:
     out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))

@@ -55,6 +55,11 @@ def make_env(config: EnvConfig) -> brax_envs.Env:
   return brax_envs.get_environment(config.name, backend=config.backend)
 
 
+def observation_size(env: brax_envs.Env) -> int:
+  """brax's `env.observation_size` runs an eager (op-by-op, ~20 s on MJX) reset; tracing is enough."""
+  return jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
+
 def get_reward_fn(config: EnvConfig) -> RewardFn:
   return REWARD_FNS[config.name]
 

@@ -105,7 +105,7 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
   """Builds Algorithm 1's stages for `config` (cached: one set of functions, hence one compile, per config)."""
   env = envs.make_env(config.env)
   reward_fn = envs.get_reward_fn(config.env)
-  obs_dim, action_dim = env.observation_size, env.action_size
+  obs_dim, action_dim = envs.observation_size(env), env.action_size
   model = make_dynamics(config.dynamics, obs_dim, action_dim)
   trainer = make_trainer(model)
   episode_length = config.env.episode_length

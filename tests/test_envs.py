@@ -23,7 +23,7 @@ def random_rollout():
 
 def test_env_spaces_and_backend(random_rollout):
   env, t = random_rollout
-  assert env.observation_size == 17 and env.action_size == 6
+  assert envs.observation_size(env) == 17 and env.action_size == 6
   assert abs(float(env.dt) - 0.05) < 1e-6
   assert env.backend == "mjx"
   assert t.obs.shape == (T, N, 17) and t.action.shape == (T, N, 6) and t.reward.shape == (T, N)

@@ -9,13 +9,17 @@ import pytest
 from mbrl_jax import configs, mbrl
 from mbrl_jax.checkpoint import Checkpointer
 
+# 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
 TINY = configs.replace(
     configs.CPU,
-    **{"env.episode_length": 200, "data.random_episodes": 4, "iterations": 3,
+    **{"env.episode_length": 1000, "data.random_episodes": 20, "data.mpc_episodes": 1, "iterations": 3,
        "planner.num_candidates": 256, "planner.horizon": 8,
-       "dynamics.hidden_sizes": (64, 64), "dynamics.epochs": 20, "dynamics.batch_size": 128})
+       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256})
 
-TIME_FREE = lambda row: {k: v for k, v in row.items() if k not in mbrl.TIME_COLUMNS}
+def time_free(rows):
+  """Rows without wall times, NaN made comparable (NaN != NaN)."""
+  return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
+           for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
 
 
 @pytest.fixture(scope="module")
@@ -34,16 +38,17 @@ def test_history_has_a_row_per_iteration(full_run):
     assert r["pred_err_h1"] < r["pred_err_h15"]  # errors compound open loop
     assert r["time_mpc_s"] > 0 and r["time_train_s"] > 0
   sizes = [r["d_rl_size"] for r in history[1:]]
-  assert sizes == [200 * i for i in range(1, TINY.iterations + 1)]  # aggregation
+  assert sizes == [1000 * i for i in range(1, TINY.iterations + 1)]  # aggregation
 
 
 def test_mpc_learns_to_run(full_run):
   _, history = full_run
-  random_return = history[0]["return_mean"]  # ~ -60 for 200 random steps
+  random_return = history[0]["return_mean"]  # about -260 for 1000 random steps
   best = max(r["return_mean"] for r in history[1:])
-  assert random_return < 0
-  assert best > random_return + 80, [r["return_mean"] for r in history]
-  assert best > 20
+  assert random_return < -100
+  # measured: seeds 0/1/2 gain 300/430/380 over random by iteration 3
+  assert best > random_return + 150, [r["return_mean"] for r in history]
+  assert best > 0
 
 
 def test_checkpoint_per_iteration_with_config(full_run):
@@ -85,7 +90,7 @@ def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path)
     mbrl.run(TINY, tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
   assert Checkpointer(tmp_path / "checkpoints").latest_step() == 1
   resumed = mbrl.run(TINY, tmp_path, resume=True, log=lambda s: None)
-  assert [TIME_FREE(r) for r in resumed] == [TIME_FREE(r) for r in reference]
+  assert time_free(resumed) == time_free(reference)
 
 
 def test_iteration_is_one_pure_function_vmappable_over_seeds():
