@@ -69,8 +69,6 @@ def main() -> None:
   dev = jax.devices()[0]
   device = f"{dev.platform} {getattr(dev, 'device_kind', '')} ({platform.node()}), jax {jax.__version__}"
   print(f"device: {device}", flush=True)
-  args.out.mkdir(parents=True, exist_ok=True)
-  (args.out / "config.json").write_text(base.to_json() + "\n")
   start = time.perf_counter()
   command = " ".join(["python"] + sys.argv)
 

@@ -1,4 +1,8 @@
 """mbrl-jax: Nagabandi et al. 2017 (model-based RL with model-free fine-tuning) on MJX, in JAX."""
+from mbrl_jax._gl import choose_gl_backend
+
+choose_gl_backend()  # before brax imports mujoco
+
 from mbrl_jax.configs import (DataConfig, DynamicsConfig, EnvConfig, MBRLConfig, PlannerConfig, PRESETS,
                               get_preset)
 from mbrl_jax.dynamics import DynamicsModel, DynamicsParams, make_dynamics

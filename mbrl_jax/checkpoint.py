@@ -51,6 +51,10 @@ class Checkpointer:
     out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
     return MBRLConfig.from_dict(out.config)
 
+  def restore_metrics(self, step: int) -> Any:
+    out = self._manager.restore(step, args=ocp.args.Composite(metrics=ocp.args.JsonRestore()))
+    return out.metrics
+
   def wait(self) -> None:
     self._manager.wait_until_finished()
 

@@ -105,6 +105,15 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
   run.add_argument("--no-aggregation", action="store_true",
                    help="train on D_RAND and only the latest iteration's D_RL")
+  run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
+  render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode")
+  render.add_argument("run_dir", type=Path, help="a run directory (with config.json and checkpoints/)")
+  render.add_argument("--iteration", type=_int_at_least(1), help="which iteration's episode (default: the last)")
+  render.add_argument("--policy", default="mpc", choices=("mpc",),
+                      help="mpc (the distilled and PPO policies will be added with those stages)")
+  render.add_argument("--steps", type=_int_at_least(1), help="render only the first STEPS control steps")
+  render.add_argument("--width", type=_int_at_least(16), default=320)
+  render.add_argument("--height", type=_int_at_least(16), default=240)
   return parser
 
 
@@ -180,9 +189,6 @@ def cmd_run(args: argparse.Namespace) -> int:
   import jax
   from mbrl_jax import mbrl, reporting
 
-  out.mkdir(parents=True, exist_ok=True)
-  if not args.resume:
-    (out / "config.json").write_text(config.to_json() + "\n")
   print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
         f"{config.iterations} iterations, K={config.planner.num_candidates} H={config.planner.horizon}, "
         f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}")
@@ -199,12 +205,44 @@ def cmd_run(args: argparse.Namespace) -> int:
   history = mbrl.run(config, out, resume=args.resume, progress_fn=on_progress)
   reporting.write_metrics_csv(out / "metrics.csv", history)
   reporting.plot_rewards(out / "reward.png", history, title)
+  outputs = [out / name for name in ("config.json", "metrics.csv", "reward.png", "checkpoints")]
+  if not args.no_render:
+    outputs += _render_or_notice(out)
   print()
   print(reporting.summary_table(history, config.eval_horizons))
   print()
   print("outputs:")
-  for name in ("config.json", "metrics.csv", "reward.png", "checkpoints"):
-    print(f"  {out / name}")
+  for path in outputs:
+    print(f"  {path}")
+  return 0
+
+
+def _render_or_notice(run_dir: Path) -> list:
+  """Renders the last iteration's episode; without a GL backend, a one-line notice instead."""
+  from mbrl_jax import render
+  problem = render.check_gl()
+  if problem:
+    print(f"note: no video: {problem}")
+    return []
+  print("rendering the last iteration's MPC episode ...", flush=True)
+  return list(render.render_run(run_dir))
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+  if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
+    raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
+  from mbrl_jax import render
+  problem = render.check_gl()
+  if problem:
+    print(f"mbrl_jax: error: {problem}", file=sys.stderr)
+    return 1
+  _setup_jax()
+  try:
+    paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)
+  except ValueError as e:
+    raise UsageError(str(e))
+  for p in paths:
+    print(p)
   return 0
 
 
@@ -214,6 +252,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run":
       return cmd_run(args)
+    if args.command == "render":
+      return cmd_render(args)
   except UsageError as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE

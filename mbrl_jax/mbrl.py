@@ -38,6 +38,7 @@ class MBRLState:
 class MPCResult(NamedTuple):
   transitions: Transitions  # [T, N]
   plan_info: planning.PlanInfo  # [T, N]
+  qpos: jax.Array  # [T + 1, N, nq], what `render` replays
 
 
 class IterationMetrics(NamedTuple):
@@ -121,7 +122,7 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     model_key, reset_key, rollout_key, split_key = jax.random.split(key, 4)
     n = config.data.random_episodes
     env_state = envs.reset_batch(env, reset_key, n)
-    _, transitions, _ = random_rollout(None, env_state, (), rollout_key)
+    transitions = random_rollout(None, env_state, (), rollout_key).transitions
     d_rand = data_lib.add(data_lib.empty(n * episode_length, obs_dim, action_dim),
                           data_lib.flatten(transitions), split_key, val_fraction)
     state = MBRLState(
@@ -142,8 +143,8 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     planner_state = jax.tree.map(
         lambda x: jnp.broadcast_to(x, (n,) + x.shape),
         planning.init_planner_state(config.planner, action_dim))
-    _, transitions, infos = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
-    return MPCResult(transitions=transitions, plan_info=infos)
+    out = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
+    return MPCResult(transitions=out.transitions, plan_info=out.infos, qpos=out.qpos)
 
   def evaluate(state: MBRLState, transitions: Transitions):
     return open_loop_error(model, state.model.params, transitions, config.eval_horizons,
@@ -277,6 +278,8 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
       log(f"resumed from {ckpt.directory} at iteration {latest}")
       wall_offset = histories[0][-1]["wall_s"]
     else:
+      out_dir.mkdir(parents=True, exist_ok=True)
+      (out_dir / "config.json").write_text(config.to_json() + "\n")
       key = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
       key, init_key = _split_batch(key)
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "

@@ -23,22 +23,30 @@ class _RolloutCarry(NamedTuple):
   key: jax.Array
 
 
+class Rollout(NamedTuple):
+  env_state: Any  # final batched brax State
+  transitions: Transitions  # [T, N]
+  infos: Any  # [T, ...] what the policy reported
+  qpos: jax.Array  # [T + 1, N, nq] simulator positions, for replaying into MuJoCo to render
+
+
 def make_rollout(env, policy_fn: PolicyFn, num_steps: int):
-  """Returns rollout(params, env_state, policy_state, key) -> (env_state, Transitions [T, N], infos [T, ...]).
+  """Returns rollout(params, env_state, policy_state, key) -> Rollout.
 
   `env_state` is a batched brax State ([N] leading axis, from `envs.reset_batch`).
   """
-  def rollout(params, env_state, policy_state, key):
+  def rollout(params, env_state, policy_state, key) -> Rollout:
     def step(c: _RolloutCarry, _):
       key, policy_key = jax.random.split(c.key)
       action, policy_state, info = policy_fn(params, c.env_state.obs, policy_key, c.policy_state)
       next_state = envs.step_batch(env, c.env_state, action)
       t = Transitions(obs=c.env_state.obs, action=action, next_obs=next_state.obs, reward=next_state.reward)
-      return _RolloutCarry(next_state, policy_state, key), (t, info)
+      return _RolloutCarry(next_state, policy_state, key), (t, info, c.env_state.pipeline_state.q)
 
-    final, (transitions, infos) = jax.lax.scan(
+    final, (transitions, infos, qpos) = jax.lax.scan(
         step, _RolloutCarry(env_state, policy_state, key), None, length=num_steps)
-    return final.env_state, transitions, infos
+    qpos = jnp.concatenate([qpos, final.env_state.pipeline_state.q[None]], axis=0)
+    return Rollout(env_state=final.env_state, transitions=transitions, infos=infos, qpos=qpos)
 
   return rollout
 

@@ -17,8 +17,8 @@ def random_rollout():
   def collect(key):
     reset_key, key = jax.random.split(key)
     return run(None, envs.reset_batch(env, reset_key, N), (), key)
-  _, t, _ = collect(jax.random.PRNGKey(0))
-  return env, t
+  out = collect(jax.random.PRNGKey(0))
+  return env, out.transitions
 
 
 def test_env_spaces_and_backend(random_rollout):

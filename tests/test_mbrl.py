@@ -1,6 +1,7 @@
 """End to end: a tiny Algorithm-1 run learns, checkpoints round-trip, and a killed run resumes
 to exactly the metrics of an uninterrupted one."""
 import math
+import os
 
 import jax
 import numpy as np
@@ -108,3 +109,53 @@ def test_iteration_is_one_pure_function_vmappable_over_seeds():
   assert metrics.returns.shape == (2, 1)
   assert states.iteration.tolist() == [1, 1]
   assert not np.allclose(metrics.returns[0], metrics.returns[1])
+
+
+def _gl_or_skip():
+  from mbrl_jax import render
+  problem = render.check_gl()
+  if problem:
+    if os.environ.get("CI"):
+      pytest.fail(problem)  # CI installs libosmesa6 (.ci/run): rendering must work there
+    pytest.skip(problem)
+
+
+def test_render_replays_the_recorded_episode_to_video(full_run):
+  from mbrl_jax import render
+  _gl_or_skip()
+  out, history = full_run
+  episode = render.replay_mpc_episode(out)
+  assert episode.iteration == TINY.iterations
+  # the re-simulated episode is the one the run recorded (one MPC episode per iteration here)
+  np.testing.assert_allclose(episode.replayed_return, history[-1]["return_mean"], rtol=1e-5, atol=1e-3)
+  assert episode.qpos.shape == (TINY.env.episode_length + 1, 9)
+  assert episode.qpos[-1, 0] - episode.qpos[0, 0] > 1.0  # the torso moved forward
+  mp4, gif = render.render_run(out, steps=12, width=96, height=64, log=lambda s: None)
+  import imageio.v2 as imageio
+  frames = [f for f in imageio.get_reader(mp4)]
+  assert len(frames) == 13 and frames[0].shape == (64, 96, 3)
+  assert frames[0].std() > 5  # a picture, not a blank buffer
+  assert gif.stat().st_size > 1000
+
+
+def test_summary_table_lists_every_iteration(full_run):
+  from mbrl_jax import reporting
+  _, history = full_run
+  table = reporting.summary_table(history, TINY.eval_horizons).splitlines()
+  assert len(table) == 1 + len(history)
+  assert table[0].split()[:4] == ["iter", "ret_mean", "ret_min", "ret_max"]
+  assert table[1].split()[0] == "rand"
+  last = table[-1].split()
+  assert last[0] == str(TINY.iterations) and float(last[1]) == pytest.approx(history[-1]["return_mean"], abs=0.06)
+  assert last[-1].endswith("s")
+
+
+def test_metrics_csv_round_trip(full_run, tmp_path):
+  from mbrl_jax import reporting
+  _, history = full_run
+  reporting.write_metrics_csv(tmp_path / "m.csv", history)
+  back = reporting.read_metrics_csv(tmp_path / "m.csv")
+  assert [r["iteration"] for r in back] == [r["iteration"] for r in history]
+  assert back[-1]["return_mean"] == pytest.approx(history[-1]["return_mean"], rel=1e-5)
+  reporting.plot_rewards(tmp_path / "r.png", history, "t")
+  assert (tmp_path / "r.png").stat().st_size > 1000

@@ -1,0 +1,142 @@
+"""Videos of a run's gait: the MJX episode's positions replayed into CPU MuJoCo and rendered offscreen.
+
+An iteration's MPC episode is re-simulated bit for bit: the model of checkpoint N and the PRNG key
+of checkpoint N-1 go through the same jitted `collect` that produced iteration N, and its qpos per
+step is replayed into `sys.mj_model` with `mujoco.Renderer` (camera tracking the torso). The
+replayed return is printed next to the recorded one so a mismatch would show.
+
+Rendering needs an OpenGL backend: `MUJOCO_GL=egl` on a GPU machine, `MUJOCO_GL=osmesa` with
+Debian's `libosmesa6` on a CPU (`mbrl_jax._gl` picks one when the package is imported, before MuJoCo).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from mbrl_jax._gl import choose_gl_backend  # noqa: F401  (re-exported)
+
+GL_HINT = "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on a GPU"
+
+
+def check_gl() -> Optional[str]:
+  """None if an offscreen context can be made, else a one-line reason with the fix."""
+  try:
+    import mujoco
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    with mujoco.Renderer(model, 8, 8) as r:
+      r.render()
+  except Exception as e:  # any GL failure: missing library, no display, bad MUJOCO_GL
+    return f"rendering unavailable with MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({type(e).__name__}: {e}); {GL_HINT}"
+  return None
+
+
+class Episode(NamedTuple):
+  qpos: np.ndarray  # [T + 1, nq]
+  replayed_return: float
+  recorded_return: Optional[tuple]  # (mean, min, max) over the iteration's episodes, from the checkpoint
+  iteration: int
+  seed: int
+
+
+def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index: int = 0) -> Episode:
+  """Re-simulates iteration N's MPC episode of the run's first seed (N = last iteration by default)."""
+  import jax
+  import jax.numpy as jnp
+
+  from mbrl_jax import mbrl
+  from mbrl_jax.checkpoint import Checkpointer
+  from mbrl_jax.configs import MBRLConfig
+
+  run_dir = Path(run_dir)
+  config = MBRLConfig.from_json((run_dir / "config.json").read_text())
+  ckpt = Checkpointer(run_dir / "checkpoints")
+  try:
+    steps = ckpt.all_steps()
+    done = [s for s in steps if s >= 1 and s - 1 in steps]
+    if not done:
+      raise ValueError(f"{run_dir} has no completed MPC iteration to render (checkpoints: {steps})")
+    iteration = max(done) if iteration is None else iteration
+    if iteration not in done:
+      raise ValueError(f"--iteration must be one of {done} (iteration 0 is random data)")
+    m = mbrl.make_mbrl(dataclasses.replace(config, seed=0))
+    meta = ckpt.restore_metrics(iteration)
+    seeds = meta["seeds"]
+    keys0 = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    abstract = jax.eval_shape(lambda k: (jax.vmap(m.init)(k)[0], k), keys0)
+    (state, _), _ = ckpt.restore(iteration, abstract)
+    (_, key_before), _ = ckpt.restore(iteration - 1, abstract)
+  finally:
+    ckpt.close()
+  _, it_key = mbrl._split_batch(key_before)
+  _, collect_key, _ = jax.vmap(mbrl.iteration_keys)(it_key)
+  result = jax.jit(jax.vmap(m.collect))(state, collect_key)  # the very program run_seeds used
+  if not 0 <= env_index < result.qpos.shape[2]:
+    raise ValueError(f"--env must be in [0, {result.qpos.shape[2]})")
+  replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))
+  recorded = None
+  rows = meta["histories"][0]
+  if iteration < len(rows):
+    recorded = (rows[iteration]["return_mean"], rows[iteration]["return_min"], rows[iteration]["return_max"])
+  return Episode(qpos=np.asarray(result.qpos[0, :, env_index]), replayed_return=replayed,
+                 recorded_return=recorded, iteration=iteration, seed=seeds[0])
+
+
+def render_frames(mj_model, qpos: np.ndarray, width: int = 320, height: int = 240,
+                  camera: str = "track") -> list:
+  """qpos [T, nq] -> T frames [height, width, 3] uint8, each after mj_forward of that position."""
+  import mujoco
+  data = mujoco.MjData(mj_model)
+  frames = []
+  with mujoco.Renderer(mj_model, height, width) as renderer:
+    for q in qpos:
+      data.qpos[:] = q
+      mujoco.mj_forward(mj_model, data)
+      renderer.update_scene(data, camera=camera)
+      frames.append(renderer.render().copy())
+  return frames
+
+
+def write_videos(frames: list, mp4_path: Path, gif_path: Optional[Path], fps: float,
+                 gif_seconds: float = 6.0, gif_width: int = 200) -> None:
+  """MP4 of every frame at `fps`; a small GIF (every 2nd frame, first `gif_seconds`) for READMEs."""
+  import imageio.v2 as imageio
+  from PIL import Image
+
+  imageio.mimwrite(mp4_path, frames, fps=fps, codec="libx264", macro_block_size=8,
+                   ffmpeg_log_level="error")
+  if gif_path is not None:
+    n = min(len(frames), int(gif_seconds * fps))
+    h, w = frames[0].shape[:2]
+    size = (gif_width, int(round(h * gif_width / w)))
+    images = [Image.fromarray(f).resize(size, Image.BILINEAR) for f in frames[:n:2]]
+    images[0].save(gif_path, save_all=True, append_images=images[1:], duration=int(2000 / fps), loop=0,
+                   optimize=True)
+
+
+def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[int] = None,
+               width: int = 320, height: int = 240, log=print) -> tuple:
+  """Writes RUN_DIR/videos/mpc_iterN.mp4 and .gif; returns their paths."""
+  from mbrl_jax import envs
+  from mbrl_jax.configs import MBRLConfig
+
+  run_dir = Path(run_dir)
+  config = MBRLConfig.from_json((run_dir / "config.json").read_text())
+  if steps is not None and not 1 <= steps <= config.env.episode_length:
+    raise ValueError(f"--steps must be in [1, {config.env.episode_length}] (the run's episode length)")
+  episode = replay_mpc_episode(run_dir, iteration)
+  recorded = "" if episode.recorded_return is None else (
+      " (recorded for that iteration: mean {:.1f}, min {:.1f}, max {:.1f})".format(*episode.recorded_return))
+  log(f"replayed iteration {episode.iteration} MPC episode of seed {episode.seed}: return "
+      f"{episode.replayed_return:.1f}{recorded}")
+  qpos = episode.qpos[: (steps + 1) if steps else None]
+  env = envs.make_env(config.env)
+  frames = render_frames(env.sys.mj_model, qpos, width, height)
+  out = run_dir / "videos"
+  out.mkdir(exist_ok=True)
+  mp4, gif = out / f"mpc_iter{episode.iteration}.mp4", out / f"mpc_iter{episode.iteration}.gif"
+  write_videos(frames, mp4, gif, fps=1.0 / float(env.dt))
+  return mp4, gif
