@@ -33,5 +33,8 @@ run-halfcheetah: $(STAMP)
 run-halfcheetah-paper: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset paper $(ARGS)
 
+bench: $(STAMP)
+	$(BIN)/python experiments/bench.py --write $(ARGS)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .jax_cache
