@@ -1,0 +1,59 @@
+"""Pieces of Algorithm 1 that need no simulator: aggregation on/off and the open-loop model error."""
+import types
+
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax import configs, data, mbrl, normalization
+from mbrl_jax.data import Transitions
+
+T, N = 40, 2
+
+
+def _episode(offset):
+  obs = jnp.full((T, N, 17), float(offset))
+  return Transitions(obs=obs, action=jnp.zeros((T, N, 6)), next_obs=obs + 1.0, reward=jnp.zeros((T, N)))
+
+
+def _aggregate_twice(aggregate: bool):
+  cfg = configs.replace(configs.CPU, **{"env.episode_length": T, "data.mpc_episodes": N, "iterations": 3,
+                                        "data.aggregate": aggregate})
+  m = mbrl.make_mbrl(cfg)
+  state = mbrl.MBRLState(model=None, d_rand=None, d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),
+                         iteration=jnp.zeros((), jnp.int32))
+  for offset in (1, 2):
+    state = m.aggregate(state, _episode(offset), jnp.array([0, offset], jnp.uint32))
+  return state
+
+
+def test_aggregation_keeps_every_iteration():
+  state = _aggregate_twice(True)
+  assert state.d_rl.capacity == 3 * T * N
+  assert int(state.d_rl.size) == 2 * T * N and int(state.iteration) == 2
+  held = np.asarray(state.d_rl.obs[: 2 * T * N, 0])
+  assert set(held.tolist()) == {1.0, 2.0}
+
+
+def test_without_aggregation_only_the_latest_iteration_remains():
+  state = _aggregate_twice(False)
+  assert state.d_rl.capacity == T * N
+  assert int(state.d_rl.size) == T * N
+  assert set(np.asarray(state.d_rl.obs[:, 0]).tolist()) == {2.0}
+
+
+def _params(std=1.0):
+  norm = normalization.Normalizer(mean=jnp.zeros(17), std=jnp.full((17,), std))
+  return types.SimpleNamespace(normalizer=types.SimpleNamespace(obs=norm))
+
+
+def test_open_loop_error_is_zero_for_a_perfect_model_and_grows_for_a_biased_one():
+  steps = jnp.arange(T, dtype=jnp.float32)[:, None, None] * jnp.ones((T, N, 17))
+  t = Transitions(obs=steps, action=jnp.zeros((T, N, 6)), next_obs=steps + 1.0, reward=jnp.zeros((T, N)))
+  perfect = types.SimpleNamespace(predict=lambda p, o, a: o + 1.0)
+  biased = types.SimpleNamespace(predict=lambda p, o, a: o + 1.1)
+  horizons = (1, 5, 10, 15)
+  err = np.asarray(mbrl.open_loop_error(perfect, _params(), t, horizons, stride=5))
+  np.testing.assert_allclose(err, 0.0, atol=1e-10)
+  err_b = np.asarray(mbrl.open_loop_error(biased, _params(2.0), t, horizons, stride=5))
+  # drift 0.1 per step, measured in units of std 2: ((0.1 h) / 2)^2
+  np.testing.assert_allclose(err_b, [(0.1 * h / 2.0) ** 2 for h in horizons], rtol=1e-3)
