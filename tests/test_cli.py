@@ -72,3 +72,13 @@ def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
   assert proc.returncode == 2
   assert proc.stderr.strip().count("\n") == 0 and "--candidates" in proc.stderr
   assert not (tmp_path / "r").exists()
+
+
+def test_missing_gl_backend_gives_a_notice_not_a_crash(tmp_path):
+  """Where no offscreen GL works, check_gl explains how to enable it (the run then skips the video)."""
+  env = dict(__import__("os").environ, MUJOCO_GL="glfw", DISPLAY="")
+  proc = subprocess.run([sys.executable, "-c", "from mbrl_jax import render; print(render.check_gl())"],
+                        capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-1000:]
+  line = proc.stdout.strip().splitlines()[-1]
+  assert line.startswith("rendering unavailable") and "libosmesa6" in line
