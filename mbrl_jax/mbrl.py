@@ -2,8 +2,10 @@
 
 `make_mbrl(config)` returns the stages as pure functions of (state, key). `MBRL.iteration` composes
 them into one function of (state, key), which `jit(vmap(...))` can run over seeds or shard over
-devices; `run()` calls the same stages one by one, each jitted once, so that it can time them,
-print progress and checkpoint between iterations.
+devices. `run_seeds()` (and `run()`, its one-seed case) calls the same stages one by one, each
+`jit(vmap(stage))` over a seed axis and compiled once, so that it can time them, print progress
+and checkpoint between iterations; `time_aggregate_s` covers the open-loop evaluation and the
+aggregation.
 """
 from __future__ import annotations
 

@@ -17,7 +17,6 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from mbrl_jax._gl import choose_gl_backend  # noqa: F401  (re-exported)
 
 GL_HINT = "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on a GPU"
 

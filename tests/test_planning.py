@@ -1,10 +1,8 @@
 """plan() on toy problems whose optimum is known, with a perfect model."""
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mbrl_jax import PlannerConfig, init_planner_state, make_planner, plan
 
