@@ -1,5 +1,6 @@
 """End to end: a tiny Algorithm-1 run learns, checkpoints round-trip, and a killed run resumes
 to exactly the metrics of an uninterrupted one."""
+import logging
 import math
 import os
 
@@ -23,11 +24,44 @@ def time_free(rows):
            for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
 
 
+class _CompileCounter(logging.Handler):
+  """Counts the compilations jax reports with jax_log_compiles on."""
+
+  def __init__(self):
+    super().__init__(logging.DEBUG)
+    self.count = 0
+
+  def emit(self, record):
+    if "Compiling" in record.getMessage():
+      self.count += 1
+
+
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
+def full_run_with_compiles(tmp_path_factory):
   out = tmp_path_factory.mktemp("full")
-  history = mbrl.run(TINY, out, log=lambda s: None)
+  counter = _CompileCounter()
+  logger = logging.getLogger("jax")
+  logger.addHandler(counter)
+  jax.config.update("jax_log_compiles", True)
+  marks = []
+  try:
+    history = mbrl.run(TINY, out, log=lambda s: None, progress_fn=lambda p: marks.append(counter.count))
+  finally:
+    jax.config.update("jax_log_compiles", False)
+    logger.removeHandler(counter)
+  return out, history, marks
+
+
+@pytest.fixture(scope="module")
+def full_run(full_run_with_compiles):
+  out, history, _ = full_run_with_compiles
   return out, history
+
+
+def test_stages_compile_once_per_run(full_run_with_compiles):
+  _, _, marks = full_run_with_compiles  # compilations seen at D_RAND and after each iteration
+  assert marks[1] > marks[0] > 0  # D_RAND, then the first iteration's stages compile
+  assert marks[2:] == [marks[1]] * (len(marks) - 2), marks  # later iterations reuse them
 
 
 def test_history_has_a_row_per_iteration(full_run):
