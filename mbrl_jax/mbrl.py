@@ -271,9 +271,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   try:
     latest = ckpt.latest_step() if resume else None
     if latest is not None:
-      keys0 = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-      abstract = jax.eval_shape(lambda k: (jax.vmap(mbrl.init)(k)[0], k), keys0)
-      (state, key), saved = ckpt.restore(latest, abstract)
+      (state, key), saved = ckpt.restore(latest, checkpoint_like(mbrl, seeds))
       if saved["seeds"] != list(seeds):
         raise ValueError(f"checkpoint in {ckpt.directory} holds seeds {saved['seeds']}, not {list(seeds)}")
       histories = saved["histories"]
@@ -282,8 +280,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
     else:
       out_dir.mkdir(parents=True, exist_ok=True)
       (out_dir / "config.json").write_text(config.to_json() + "\n")
-      key = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-      key, init_key = _split_batch(key)
+      key, init_key = _split_batch(_root_keys(seeds))
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
           f"x {len(seeds)} seed(s) (includes compilation)")
       (state, random_t), t_random = _timed(init_fn, init_key)
@@ -297,8 +294,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
 
     start_iteration = int(state.iteration[0])
     for it in range(start_iteration, config.iterations):
-      key, it_key = _split_batch(key)
-      train_key, collect_key, aggregate_key = jax.vmap(iteration_keys)(it_key)
+      key, (train_key, collect_key, aggregate_key) = next_iteration_keys(key)
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
@@ -329,6 +325,23 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   finally:
     ckpt.close()
   return histories
+
+
+def _root_keys(seeds: Sequence[int]) -> jax.Array:
+  return jnp.stack([jax.random.PRNGKey(s) for s in seeds])  # [S, 2]
+
+
+def checkpoint_like(mbrl: MBRL, seeds: Sequence[int]):
+  """The abstract (state, key) pytree that `run_seeds` checkpoints for these seeds."""
+  return jax.eval_shape(lambda k: (jax.vmap(mbrl.init)(k)[0], k), _root_keys(seeds))
+
+
+def next_iteration_keys(key: jax.Array):
+  """[S, 2] run keys -> (next run keys, (train, collect, aggregate) keys of this iteration).
+
+  The key chain of `run_seeds`; `render` follows it to re-simulate an iteration's episode."""
+  key, it_key = _split_batch(key)
+  return key, jax.vmap(iteration_keys)(it_key)
 
 
 def _split_batch(keys: jax.Array):

@@ -64,17 +64,15 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     m = mbrl.make_mbrl(dataclasses.replace(config, seed=0))
     meta = ckpt.restore_metrics(iteration)
     seeds = meta["seeds"]
-    keys0 = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    abstract = jax.eval_shape(lambda k: (jax.vmap(m.init)(k)[0], k), keys0)
+    abstract = mbrl.checkpoint_like(m, seeds)
     (state, _), _ = ckpt.restore(iteration, abstract)
     (_, key_before), _ = ckpt.restore(iteration - 1, abstract)
   finally:
     ckpt.close()
-  _, it_key = mbrl._split_batch(key_before)
-  _, collect_key, _ = jax.vmap(mbrl.iteration_keys)(it_key)
+  _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
   result = jax.jit(jax.vmap(m.collect))(state, collect_key)  # the very program run_seeds used
   if not 0 <= env_index < result.qpos.shape[2]:
-    raise ValueError(f"--env must be in [0, {result.qpos.shape[2]})")
+    raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))
   recorded = None
   rows = meta["histories"][0]
