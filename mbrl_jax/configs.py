@@ -44,16 +44,26 @@ class EnvConfig:
     name: environment name (only 'halfcheetah').
     episode_length: control steps per episode; episodes never reset mid-way.
     backend: brax physics backend; 'mjx' is the design's choice.
+    solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
+    ls_iterations: cap on MJX line-search iterations per solver iteration; None keeps the model's
+      own (50). Each one is a sequential step on the accelerator even after the search has
+      converged (MJX runs it as a fixed-length scan), so the cap sets the simulator's latency;
+      docs/BENCHMARKS.md measures what a lower cap changes.
   """
   name: str = "halfcheetah"
   episode_length: int = 1000
   backend: str = "mjx"
+  solver_iterations: Optional[int] = None
+  ls_iterations: Optional[int] = None
 
   def __post_init__(self):
     _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
     _check_int(self, "episode_length", 1)
     _check(self.backend in ("mjx", "generalized", "positional", "spring"), "env.backend",
            "must be a brax backend name", self.backend)
+    for field in ("solver_iterations", "ls_iterations"):
+      if getattr(self, field) is not None:
+        _check_int(self, field, 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,15 +110,19 @@ class PlannerConfig:
     horizon: H, actions per candidate sequence.
     num_candidates: K, candidate sequences per control step.
     action_low, action_high: bounds of the uniform proposal (the env's action box).
+    unroll: horizon steps per iteration of the imagined-rollout loop (`lax.scan(unroll=...)`);
+      unrolling trades compile time for fewer loop round trips on an accelerator.
   """
   horizon: int = 15
   num_candidates: int = 1000
   action_low: float = -1.0
   action_high: float = 1.0
+  unroll: int = 1
 
   def __post_init__(self):
     _check_int(self, "horizon", 1)
     _check_int(self, "num_candidates", 1)
+    _check_int(self, "unroll", 1)
     _check(self.action_low < self.action_high, "action_low", "must be below action_high",
            (self.action_low, self.action_high))
 

@@ -52,7 +52,14 @@ def make_env(config: EnvConfig) -> brax_envs.Env:
   No AutoResetWrapper: episodes are fixed-length (HalfCheetah never terminates), so every collected
   (s, a, s') pair is a real simulator transition.
   """
-  return brax_envs.get_environment(config.name, backend=config.backend)
+  env = brax_envs.get_environment(config.name, backend=config.backend)
+  opt = {k: v for k, v in (("iterations", config.solver_iterations), ("ls_iterations", config.ls_iterations))
+         if v is not None}
+  if opt:
+    if config.backend != "mjx":
+      raise ValueError(f"env.backend: solver_iterations / ls_iterations need 'mjx' (got {config.backend!r})")
+    env.sys = env.sys.replace(opt=env.sys.opt.replace(**opt))
+  return env
 
 
 def observation_size(env: brax_envs.Env) -> int:

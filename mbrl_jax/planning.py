@@ -49,12 +49,13 @@ def sample_candidates(config: PlannerConfig, key: jax.Array, action_dim: int) ->
 
 
 def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any, obs: jax.Array,
-                       actions: jax.Array) -> jax.Array:
+                       actions: jax.Array, unroll: int = 1) -> jax.Array:
   """Predicted return of each sequence from `obs`.
 
   Args:
     obs: [O] start observation.
     actions: [K, H, A] action sequences.
+    unroll: horizon steps per loop iteration (`lax.scan`'s unroll); the result does not depend on it.
   Returns:
     [K] sum of rewards along each imagined trajectory.
   """
@@ -64,7 +65,7 @@ def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any
 
   k = actions.shape[0]
   start = _HorizonCarry(obs=jnp.broadcast_to(obs, (k,) + obs.shape), ret=jnp.zeros((k,), obs.dtype))
-  final, _ = jax.lax.scan(step, start, jnp.swapaxes(actions, 0, 1))
+  final, _ = jax.lax.scan(step, start, jnp.swapaxes(actions, 0, 1), unroll=unroll)
   return final.ret
 
 
@@ -86,7 +87,7 @@ def plan(config: PlannerConfig, dynamics_fn: DynamicsFn, reward_fn: RewardFn, pa
   """
   action_dim = planner_state.plan.shape[-1]
   actions = sample_candidates(config, key, action_dim)
-  returns = evaluate_sequences(dynamics_fn, reward_fn, params, obs, actions)
+  returns = evaluate_sequences(dynamics_fn, reward_fn, params, obs, actions, config.unroll)
   best = jnp.argmax(returns)
   best_seq = actions[best]  # [H, A]
   tail = jnp.concatenate([best_seq[1:], jnp.zeros_like(best_seq[:1])], axis=0)

@@ -28,6 +28,9 @@ def test_unknown_preset_names_the_field():
     ({"iterations": 0}, "iterations"),
     ({"seed": -1}, "seed"),
     ({"planner.num_candidates": 2.5}, "num_candidates"),
+    ({"planner.unroll": 0}, "unroll"),
+    ({"env.ls_iterations": 0}, "ls_iterations"),
+    ({"env.solver_iterations": 1.5}, "solver_iterations"),
 ])
 def test_invalid_values_raise_naming_the_field(overrides, field):
   with pytest.raises(ValueError, match=field):

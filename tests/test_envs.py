@@ -56,3 +56,12 @@ def test_random_policy_scores_badly(random_rollout):
   _, t = random_rollout
   per_step = float(jnp.mean(t.reward))
   assert -0.8 < per_step < 0.2  # about -0.3 per step: the reference for "learning" in test_mbrl.py
+
+
+def test_solver_caps_reach_the_mjx_model():
+  env = envs.make_env(configs.EnvConfig(ls_iterations=8, solver_iterations=2))
+  assert (env.sys.opt.ls_iterations, env.sys.opt.iterations) == (8, 2)
+  default = envs.make_env(configs.EnvConfig())
+  assert (default.sys.opt.ls_iterations, default.sys.opt.iterations) == (50, 4)  # brax's model
+  with pytest.raises(ValueError, match="backend"):
+    envs.make_env(configs.EnvConfig(backend="generalized", ls_iterations=8))

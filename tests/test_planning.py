@@ -97,3 +97,12 @@ def test_works_inside_scan_as_mpc():
                                                  jax.random.split(k, 10)))(jax.random.PRNGKey(0))
   # the planner's model says scale 1 while the plant moves 0.5: MPC still converges by feedback
   np.testing.assert_allclose(final, GOAL, atol=0.1)
+
+
+def test_unrolled_horizon_loop_plans_the_same():
+  cfg = PlannerConfig(horizon=6, num_candidates=64)
+  args = (PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(3), init_planner_state(cfg, 2))
+  rolled = jax.jit(make_planner(cfg, integrator, goal_reward))(*args)
+  unrolled = jax.jit(make_planner(PlannerConfig(horizon=6, num_candidates=64, unroll=6), integrator,
+                                  goal_reward))(*args)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), rolled, unrolled)

@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# The GPU profile behind docs/BENCHMARKS.md's "where the MPC step's time goes" (run on the device).
+# Each line: component, batch, ms per control step; see experiments/profile_mpc.py.
+set -u
+P="python experiments/profile_mpc.py --steps 100"
+t() { timeout "$1" "${@:2}" 2>&1 | grep -E "^(env|plan|mpc) |Error|error:" ; }
+t 150 $P --batches 1 10
+t 150 $P --batches 1 10 --ls-iterations 8 --unroll 15
+t 60 $P --batches 1 --ls-iterations 8 --unroll 15 --solver-iterations 1 --only env
+XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL t 90 $P --batches 1 --ls-iterations 8 --unroll 15 --only env mpc
