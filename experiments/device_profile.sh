@@ -4,7 +4,7 @@
 set -u
 P="python experiments/profile_mpc.py --steps 100"
 t() { timeout "$1" "${@:2}" 2>&1 | grep -E "^(env|plan|mpc) |Error|error:" ; }
-t 150 $P --batches 1 10
-t 150 $P --batches 1 10 --ls-iterations 8 --unroll 15
-t 60 $P --batches 1 --ls-iterations 8 --unroll 15 --solver-iterations 1 --only env
-XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL t 90 $P --batches 1 --ls-iterations 8 --unroll 15 --only env mpc
+t 100 $P --batches 1 --only env mpc
+t 100 $P --batches 1 30 --ls-iterations 8 --unroll 15 --only env mpc
+t 60 $P --batches 30 --only mpc
+XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL t 60 $P --batches 1 --ls-iterations 8 --only env

@@ -2,6 +2,7 @@
 writes a results table.
 
     python experiments/run_seeds.py --preset paper --seeds 0 1 2 --out runs/paper-seeds
+    python experiments/run_seeds.py --preset paper --set env.ls_iterations=8 planner.unroll=15 --out ...
 
 Writes OUT/checkpoints/ (all seeds), OUT/metrics_seed<S>.csv and OUT/summary.md: per-iteration return
 (mean, min, max over seeds of each seed's mean episode return), wall time per stage, the card and
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import platform
 import sys
 import time
@@ -33,7 +35,8 @@ def summarize(histories: dict, config: configs.MBRLConfig, device: str, command:
            f"- config: K={config.planner.num_candidates}, H={config.planner.horizon}, episode "
            f"{config.env.episode_length}, {config.iterations} iterations, D_RAND {config.data.random_episodes} "
            f"episodes, {config.data.mpc_episodes} MPC episodes/iteration, model {config.dynamics.hidden_sizes} "
-           f"x{config.dynamics.ensemble_size}, {config.dynamics.epochs} epochs", "",
+           f"x{config.dynamics.ensemble_size}, {config.dynamics.epochs} epochs; MJX solver caps: iterations "
+           f"{config.env.solver_iterations or 'model'}, line search {config.env.ls_iterations or 'model'}", "",
            "| iteration | return mean | min over seeds | max over seeds | train s | MPC s | iteration s |",
            "| --- | --- | --- | --- | --- | --- | --- |"]
   for i in range(n_it):
@@ -60,12 +63,19 @@ def main() -> None:
   p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--iterations", type=int, default=None)
+  p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                 help="dotted config overrides, values as JSON, e.g. env.ls_iterations=8 planner.unroll=15")
   args = p.parse_args()
   _setup_jax()
   import jax
   base = configs.get_preset(args.preset)
   if args.iterations:
     base = configs.replace(base, iterations=args.iterations)
+  try:
+    sets = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
+    base = configs.replace(base, **sets)
+  except (ValueError, TypeError) as e:
+    p.error(f"--set: {e}")
   dev = jax.devices()[0]
   device = f"{dev.platform} {getattr(dev, 'device_kind', '')} ({platform.node()}), jax {jax.__version__}"
   print(f"device: {device}", flush=True)
