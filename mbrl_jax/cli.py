@@ -32,6 +32,9 @@ OVERRIDES = {
     "lr": "dynamics.learning_rate",
     "hidden": "dynamics.hidden_sizes",
     "ensemble_size": "dynamics.ensemble_size",
+    "unroll": "planner.unroll",
+    "ls_iterations": "env.ls_iterations",
+    "solver_iterations": "env.solver_iterations",
 }
 FIELD_TO_OPTION = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in OVERRIDES.items()}
 FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation"})
@@ -102,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--lr", type=_float_in(0.0, 1.0, low_open=True), help="model learning rate")
   run.add_argument("--hidden", type=_widths, help="hidden layer widths, e.g. 500,500")
   run.add_argument("--ensemble-size", type=_int_at_least(1), help="ensemble members E")
+  run.add_argument("--unroll", type=_int_at_least(1), help="planner horizon steps per loop iteration")
+  run.add_argument("--ls-iterations", type=_int_at_least(1),
+                   help="cap on MJX line-search iterations (default: the model's 50)")
+  run.add_argument("--solver-iterations", type=_int_at_least(1),
+                   help="cap on MJX constraint-solver iterations (default: the model's 4)")
   run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
   run.add_argument("--no-aggregation", action="store_true",
                    help="train on D_RAND and only the latest iteration's D_RL")
