@@ -23,7 +23,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from bench import model_params, timed  # noqa: E402
-from mbrl_jax import configs, envs, planning, rollout  # noqa: E402
+from bench import bench_train  # noqa: E402
+from mbrl_jax import configs, envs, planning, rollout, training  # noqa: E402
 
 
 def env_only(env, b, steps):
@@ -63,7 +64,7 @@ def main():
   p.add_argument("--ls-iterations", type=int, default=None, help="MJX line-search cap (default: the model's)")
   p.add_argument("--solver-iterations", type=int, default=None)
   p.add_argument("--unroll", type=int, default=1, help="planner horizon-loop unroll")
-  p.add_argument("--only", choices=("env", "plan", "mpc"), nargs="+", default=["env", "plan", "mpc"])
+  p.add_argument("--only", choices=("env", "plan", "mpc", "train"), nargs="+", default=["env", "plan", "mpc"])
   p.add_argument("--repeats", type=int, default=3)
   args = p.parse_args()
   env = envs.make_env(configs.EnvConfig(episode_length=args.steps, ls_iterations=args.ls_iterations,
@@ -74,11 +75,16 @@ def main():
   tag = (f"ls={env.sys.opt.ls_iterations} it={env.sys.opt.iterations} unroll={args.unroll} "
          f"K={args.candidates} H={args.horizon} flags={os.environ.get('XLA_FLAGS', '')!r}")
   key = jax.random.PRNGKey(0)
+  if "train" in args.only:  # minibatch sampling: searchsorted as a loop vs unrolled
+    for method in ("scan", "scan_unrolled"):
+      training._searchsorted_method = lambda: method
+      for row in bench_train(100_000, tuple(args.hidden), 512, args.repeats):
+        print(f"train searchsorted={method}: {row[1]} ({row[2]})", flush=True)
   for b in args.batches:
     jobs = {"env": lambda: (env_only(env, b, args.steps), (key,)),
             "plan": lambda: (plan_only(plan_fn, params, cfg, b, args.steps), (params, key)),
             "mpc": lambda: (mpc(env, plan_fn, cfg, b, args.steps), (params, key))}
-    for name in args.only:
+    for name in [n for n in args.only if n != "train"]:
       fn, fn_args = jobs[name]()
       first, med = timed(fn, *fn_args, repeats=args.repeats)
       print(f"{name:4s} B={b:<5d} {med / args.steps * 1e3:8.3f} ms/step  compile {first:5.1f}s  {tag}",

@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--ensemble-size", type=_int_at_least(1), help="ensemble members E")
   run.add_argument("--unroll", type=_int_at_least(1), help="planner horizon steps per loop iteration")
   run.add_argument("--ls-iterations", type=_int_at_least(1),
-                   help="cap on MJX line-search iterations (default: the model's 50)")
+                   help="cap on MJX line-search iterations (default 8; the model's own is 50)")
   run.add_argument("--solver-iterations", type=_int_at_least(1),
                    help="cap on MJX constraint-solver iterations (default: the model's 4)")
   run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")

@@ -44,17 +44,18 @@ class EnvConfig:
     name: environment name (only 'halfcheetah').
     episode_length: control steps per episode; episodes never reset mid-way.
     backend: brax physics backend; 'mjx' is the design's choice.
-    solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
+    solver_iterations: cap on MJX constraint-solver iterations (MJX only, as is ls_iterations); None keeps the model's own (4).
     ls_iterations: cap on MJX line-search iterations per solver iteration; None keeps the model's
-      own (50). Each one is a sequential step on the accelerator even after the search has
-      converged (MJX runs it as a fixed-length scan), so the cap sets the simulator's latency;
-      docs/BENCHMARKS.md measures what a lower cap changes.
+      own (50). Batched MJX runs every one of them as a sequential step even after the search has
+      converged, so the cap sets the simulator's latency: 8 makes an MPC step ~3x faster on an
+      H100 and leaves 12 of 16 random 1000-step episodes bit-identical to 50 (the others first
+      differ after 193-759 steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
   """
   name: str = "halfcheetah"
   episode_length: int = 1000
   backend: str = "mjx"
   solver_iterations: Optional[int] = None
-  ls_iterations: Optional[int] = None
+  ls_iterations: Optional[int] = 8
 
   def __post_init__(self):
     _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
@@ -190,6 +191,8 @@ class MBRLConfig:
   @classmethod
   def from_dict(cls, d: dict) -> "MBRLConfig":
     d = dict(d)
+    if "env" in d and "ls_iterations" not in d["env"]:  # written before the cap existed: brax's own 50
+      d["env"] = dict(d["env"], ls_iterations=None)
     sub = {"env": EnvConfig, "dynamics": DynamicsConfig, "planner": PlannerConfig, "data": DataConfig}
     for name, klass in sub.items():
       if name in d:

@@ -55,9 +55,7 @@ def make_env(config: EnvConfig) -> brax_envs.Env:
   env = brax_envs.get_environment(config.name, backend=config.backend)
   opt = {k: v for k, v in (("iterations", config.solver_iterations), ("ls_iterations", config.ls_iterations))
          if v is not None}
-  if opt:
-    if config.backend != "mjx":
-      raise ValueError(f"env.backend: solver_iterations / ls_iterations need 'mjx' (got {config.backend!r})")
+  if opt and config.backend == "mjx":  # the other brax pipelines have their own solvers
     env.sys = env.sys.replace(opt=env.sys.opt.replace(**opt))
   return env
 

@@ -37,6 +37,12 @@ class Trainer(NamedTuple):
   train: Any  # (ModelState, TrainingView, key) -> (ModelState, TrainMetrics)
 
 
+def _searchsorted_method() -> str:
+  """jnp.searchsorted's 'scan' is a log2(C)-step loop: cheapest on CPU, but on an accelerator each
+  step is a kernel launch per minibatch, where the unrolled form fuses into one."""
+  return "scan" if jax.default_backend() == "cpu" else "scan_unrolled"
+
+
 class _StepCarry(NamedTuple):
   net: Any
   opt_state: Any
@@ -94,13 +100,15 @@ def make_trainer(model: DynamicsModel) -> Trainer:
     n_train = jnp.sum(view.train_weight > 0)
     steps_per_epoch = (n_train + cfg.batch_size - 1) // cfg.batch_size
 
+    search = _searchsorted_method()
+
     def loss_fn(net, xb, yb):
       return jnp.sum(jnp.mean(_member_sq_err(model, net, xb, yb), axis=-1))
 
     def step(_, c: _StepCarry) -> _StepCarry:
       key, sample_key = jax.random.split(c.key)
       u = jax.random.uniform(sample_key, (num_members, cfg.batch_size)) * total
-      idx = jnp.clip(jnp.searchsorted(cdf, u, side="right"), 0, cdf.shape[0] - 1)  # [E, B]
+      idx = jnp.clip(jnp.searchsorted(cdf, u, side="right", method=search), 0, cdf.shape[0] - 1)  # [E, B]
       loss, grads = jax.value_and_grad(loss_fn)(c.net, x[idx], y[idx])
       updates, opt_state = optimizer.update(grads, c.opt_state, c.net)
       net = optax.apply_updates(c.net, updates)

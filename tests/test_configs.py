@@ -54,3 +54,9 @@ def test_json_round_trip_restores_equal_config():
 def test_configs_are_frozen():
   with pytest.raises(Exception):
     configs.CPU.iterations = 3
+
+
+def test_config_json_from_before_the_solver_cap_keeps_brax_solver():
+  d = configs.CPU.to_dict()
+  del d["env"]["ls_iterations"], d["env"]["solver_iterations"]
+  assert configs.MBRLConfig.from_dict(d).env.ls_iterations is None

@@ -61,7 +61,6 @@ def test_random_policy_scores_badly(random_rollout):
 def test_solver_caps_reach_the_mjx_model():
   env = envs.make_env(configs.EnvConfig(ls_iterations=8, solver_iterations=2))
   assert (env.sys.opt.ls_iterations, env.sys.opt.iterations) == (8, 2)
-  default = envs.make_env(configs.EnvConfig())
-  assert (default.sys.opt.ls_iterations, default.sys.opt.iterations) == (50, 4)  # brax's model
-  with pytest.raises(ValueError, match="backend"):
-    envs.make_env(configs.EnvConfig(backend="generalized", ls_iterations=8))
+  assert envs.make_env(configs.EnvConfig()).sys.opt.ls_iterations == 8
+  model = envs.make_env(configs.EnvConfig(ls_iterations=None))
+  assert (model.sys.opt.ls_iterations, model.sys.opt.iterations) == (50, 4)  # brax's own values
