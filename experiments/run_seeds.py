@@ -66,6 +66,8 @@ def main() -> None:
   p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                  help="dotted config overrides, values as JSON, e.g. env.ls_iterations=8 planner.unroll=15")
   args = p.parse_args()
+  if args.out.exists() and (not args.out.is_dir() or any(args.out.iterdir())):
+    p.error(f"--out: {args.out} exists and is not an empty directory; pick another (nothing is overwritten)")
   _setup_jax()
   import jax
   base = configs.get_preset(args.preset)
