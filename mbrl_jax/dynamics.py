@@ -78,10 +78,31 @@ class DynamicsModel:
     """Normalized network outputs of every member: x [..., O + A] -> [E, ..., O]."""
     return jax.vmap(self.net.apply, in_axes=(0, None))(params.net, x)
 
+  def folded_net(self, params: DynamicsParams) -> Any:
+    """The stacked weights with the normalizer folded in: the input normalization into the first
+    layer (W / std_in, b - (mean_in / std_in) W) and the target denormalization into the last
+    (W std_t, b std_t + mean_t). The folded net maps raw [obs, action] to the raw target, saving
+    the planner's per-horizon-step normalize / denormalize passes over all K candidates."""
+    norm = params.normalizer
+    mean_in = jnp.concatenate([norm.obs.mean, norm.action.mean])
+    std_in = jnp.concatenate([norm.obs.std, norm.action.std])
+
+    def fold(net):
+      layers = dict(net["params"])
+      order = sorted(layers, key=lambda name: int(name.rsplit("_", 1)[-1]))  # Dense_0 ... Dense_L
+      first, last = order[0], order[-1]
+      w = layers[first]["kernel"]
+      layers[first] = {"kernel": w / std_in[:, None], "bias": layers[first]["bias"] - (mean_in / std_in) @ w}
+      w, b = layers[last]["kernel"], layers[last]["bias"]  # after the first fold when L = 0
+      layers[last] = {"kernel": w * norm.target.std, "bias": b * norm.target.std + norm.target.mean}
+      return {**net, "params": layers}
+
+    return jax.vmap(fold)(params.net)
+
   def predict_members(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Next observation per member: [..., O], [..., A] -> [E, ..., O]."""
-    norm = params.normalizer
-    out = normalization.denormalize(norm.target, self.apply_members(params, self.inputs(norm, obs, action)))
+    x = jnp.concatenate([obs, action], axis=-1)
+    out = jax.vmap(self.net.apply, in_axes=(0, None))(self.folded_net(params), x)
     return obs + out if self.config.predict_delta else out
 
   def predict(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:

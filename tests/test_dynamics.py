@@ -44,3 +44,19 @@ def test_normalizer_is_applied_to_inputs_and_outputs():
   obs, act = jnp.zeros((1, 5)), jnp.zeros((1, 2))
   raw = model.apply_members(params, model.inputs(params.normalizer, obs, act))[0]
   np.testing.assert_allclose(model.predict(p2, obs, act), obs + raw * 10.0 + 2.0, rtol=1e-5)
+
+
+def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
+  for hidden, delta in (((16, 16), True), ((8,), False)):
+    model = dynamics.make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
+                                                          predict_delta=delta), obs_dim=5, action_dim=2)
+    params = model.init(jax.random.PRNGKey(3))
+    keys = iter(jax.random.split(jax.random.PRNGKey(4), 6))
+    rnd = lambda d: normalization.Normalizer(mean=jax.random.normal(next(keys), (d,)),
+                                             std=jnp.exp(jax.random.normal(next(keys), (d,))))
+    params = params.replace(normalizer=dynamics.DynamicsNormalizer(obs=rnd(5), action=rnd(2), target=rnd(5)))
+    obs, act = jax.random.normal(jax.random.PRNGKey(5), (9, 5)), jax.random.uniform(jax.random.PRNGKey(6), (9, 2))
+    norm = params.normalizer
+    out = normalization.denormalize(norm.target, model.apply_members(params, model.inputs(norm, obs, act)))
+    expected = obs + out if delta else out
+    np.testing.assert_allclose(model.predict_members(params, obs, act), expected, rtol=1e-4, atol=1e-4)
