@@ -11,6 +11,7 @@ rows to docs/BENCHMARKS.md with the card, date, versions and this command.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import platform
@@ -49,8 +50,8 @@ def mlp_macs(hidden, obs_dim=17, act_dim=6) -> int:
   return sum(a * b for a, b in zip(widths[:-1], widths[1:]))
 
 
-def model_params(hidden):
-  model = make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden), 17, 6)
+def model_params(hidden, predict_dtype="float32"):
+  model = make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, predict_dtype=predict_dtype), 17, 6)
   return model, model.init(jax.random.PRNGKey(0))
 
 
@@ -112,6 +113,47 @@ def bench_train(n, hidden, batch, repeats):
            f"compile {first:.1f}s")]
 
 
+def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
+  """bfloat16 vs float32 planning with a model fitted to random MJX data: speed, and the quality of
+  the chosen actions, scored by the float32 model on the same K candidates."""
+  env = envs.make_env(configs.EnvConfig(episode_length=steps))
+  run = rollout.make_rollout(env, rollout.random_policy(6), steps)
+  key = jax.random.PRNGKey(0)
+  t = jax.jit(lambda key: run(None, envs.reset_batch(env, key, episodes), (), key).transitions)(key)
+  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), t)
+  n = flat.obs.shape[0]
+  cfg32 = configs.DynamicsConfig(hidden_sizes=hidden, epochs=epochs, batch_size=256)
+  model32 = make_dynamics(cfg32, 17, 6)
+  model16 = make_dynamics(dataclasses.replace(cfg32, predict_dtype="bfloat16"), 17, 6)
+  trainer = training.make_trainer(model32)
+  view = data.training_view(data.add(data.empty(n, 17, 6), flat, key, 0.1), data.empty(1, 17, 6), None)
+  params = jax.jit(trainer.train)(trainer.init(key), view, key)[0].params
+  cfg = configs.PlannerConfig(horizon=h, num_candidates=k)
+  obs = flat.obs[jax.random.choice(key, n, (n_states,), replace=False)]
+  keys = jax.random.split(jax.random.PRNGKey(1), n_states)
+
+  def returns(model):  # [S, K] predicted returns of the same candidates
+    def one(o, key):
+      acts = planning.sample_candidates(cfg, key, 6)
+      return planning.evaluate_sequences(model.predict, envs.halfcheetah_reward, params, o, acts)
+    return jax.jit(jax.vmap(one))
+  r32, r16 = returns(model32)(obs, keys), returns(model16)(obs, keys)
+  best32, best16 = jnp.argmax(r32, -1), jnp.argmax(r16, -1)
+  score = lambda idx: jnp.take_along_axis(r32, idx[:, None], -1)[:, 0]  # float32 model's verdict
+  regret = (score(best32) - score(best16)) / jnp.maximum(score(best32) - r32.mean(-1), 1e-6)
+  rows = []
+  for name, model in (("float32", model32), ("bfloat16", model16)):
+    fn = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
+    first, med = timed(fn, params, obs[0], keys[0], planning.init_planner_state(cfg, 6), repeats=repeats)
+    rows.append((f"plan() K={k} H={h} {hidden}, {name} predictions", f"{med * 1e3:.2f} ms/action",
+                 f"compile {first:.1f}s"))
+  rows.append((f"bfloat16 vs float32 plans, {n_states} states of random MJX data, model fitted {epochs} epochs",
+               f"{float(jnp.mean(best16 == best32)) * 100:.0f}% same sequence chosen",
+               f"regret of the bf16 choice (float32 model's return, 0 = same as float32, 1 = a random "
+               f"candidate): mean {float(jnp.mean(regret)):.4f}, max {float(jnp.max(regret)):.4f}"))
+  return rows
+
+
 FIRST_ACTION = textwrap.dedent("""
     import time, sys
     t0 = float(sys.argv[1])
@@ -168,6 +210,10 @@ def main():
   rows += bench_mpc(mpc_b, 16 if args.tiny else 1000, 3 if args.tiny else 15, hid, steps, reps if args.tiny else 2)
   rows += bench_env(env_b, steps, reps if args.tiny else 2)
   rows += bench_train(train_n, hid, 64 if args.tiny else 512, 2)
+  if args.tiny:
+    rows += bench_precision(hid, 16, 3, 4, 2, 8, 1, reps)
+  else:
+    rows += bench_precision(paper_mlp, 1000, 15, 64, 8, 200, 20, reps)
   if not (args.tiny or args.skip_start):
     rows += bench_start(ROOT / ".jax_cache" / "bench")
   dev = jax.devices()[0]

@@ -1,7 +1,7 @@
 """Where the time of one MPC control step goes: the MJX step, the planner, and both together.
 
-    python experiments/profile_mpc.py                          # brax's solver settings, B = 1
-    python experiments/profile_mpc.py --ls-iterations 8 --unroll 15 --batches 1 10
+    python experiments/profile_mpc.py --ls-iterations 50       # brax's solver settings, B = 1
+    python experiments/profile_mpc.py --unroll 15 --batches 1 10 --predict-dtype bfloat16
 
 Each component runs inside one jitted `lax.scan` over `--steps` control steps (as in an MPC
 episode), timed as the median of repeated calls after a compiling call. Prints one line per
@@ -61,19 +61,20 @@ def main():
   p.add_argument("--candidates", type=int, default=1000)
   p.add_argument("--horizon", type=int, default=15)
   p.add_argument("--hidden", type=int, nargs="+", default=[500, 500])
-  p.add_argument("--ls-iterations", type=int, default=None, help="MJX line-search cap (default: the model's)")
+  p.add_argument("--ls-iterations", type=int, default=8, help="MJX line-search cap (brax's model: 50)")
   p.add_argument("--solver-iterations", type=int, default=None)
   p.add_argument("--unroll", type=int, default=1, help="planner horizon-loop unroll")
+  p.add_argument("--predict-dtype", default="float32", choices=configs.PREDICT_DTYPES)
   p.add_argument("--only", choices=("env", "plan", "mpc", "train"), nargs="+", default=["env", "plan", "mpc"])
   p.add_argument("--repeats", type=int, default=3)
   args = p.parse_args()
   env = envs.make_env(configs.EnvConfig(episode_length=args.steps, ls_iterations=args.ls_iterations,
                                         solver_iterations=args.solver_iterations))
   cfg = configs.PlannerConfig(horizon=args.horizon, num_candidates=args.candidates, unroll=args.unroll)
-  model, params = model_params(tuple(args.hidden))
+  model, params = model_params(tuple(args.hidden), args.predict_dtype)
   plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
   tag = (f"ls={env.sys.opt.ls_iterations} it={env.sys.opt.iterations} unroll={args.unroll} "
-         f"K={args.candidates} H={args.horizon} flags={os.environ.get('XLA_FLAGS', '')!r}")
+         f"K={args.candidates} H={args.horizon} {args.predict_dtype} flags={os.environ.get('XLA_FLAGS', '')!r}")
   key = jax.random.PRNGKey(0)
   if "train" in args.only:  # minibatch sampling: searchsorted as a loop vs unrolled
     for method in ("scan", "scan_unrolled"):

@@ -33,6 +33,7 @@ OVERRIDES = {
     "hidden": "dynamics.hidden_sizes",
     "ensemble_size": "dynamics.ensemble_size",
     "unroll": "planner.unroll",
+    "predict_dtype": "dynamics.predict_dtype",
     "ls_iterations": "env.ls_iterations",
     "solver_iterations": "env.solver_iterations",
 }
@@ -105,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--lr", type=_float_in(0.0, 1.0, low_open=True), help="model learning rate")
   run.add_argument("--hidden", type=_widths, help="hidden layer widths, e.g. 500,500")
   run.add_argument("--ensemble-size", type=_int_at_least(1), help="ensemble members E")
+  run.add_argument("--predict-dtype", choices=configs.PREDICT_DTYPES,
+                   help="matmul dtype of the planner's model predictions (training stays float32)")
   run.add_argument("--unroll", type=_int_at_least(1), help="planner horizon steps per loop iteration")
   run.add_argument("--ls-iterations", type=_int_at_least(1),
                    help="cap on MJX line-search iterations (default 8; the model's own is 50)")

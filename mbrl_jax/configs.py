@@ -12,6 +12,7 @@ import math
 from typing import Any, Optional
 
 ENV_NAMES = ("halfcheetah",)
+PREDICT_DTYPES = ("float32", "bfloat16")
 
 
 def _check(cond: bool, field: str, msg: str, value: Any) -> None:
@@ -80,6 +81,9 @@ class DynamicsConfig:
     epochs: passes over the training set per Algorithm-1 iteration.
     val_fraction: share of each collected batch held out for validation.
     norm_eps: standard deviations below this are replaced by 1 when normalizing.
+    predict_dtype: 'float32' or 'bfloat16': the matmul dtype of predictions (the planner's
+      imagined rollouts); training is always float32. docs/BENCHMARKS.md measures what bfloat16
+      changes in the chosen actions.
   """
   hidden_sizes: tuple = (500, 500)
   ensemble_size: int = 1
@@ -89,6 +93,7 @@ class DynamicsConfig:
   epochs: int = 60
   val_fraction: float = 0.1
   norm_eps: float = 1e-4
+  predict_dtype: str = "float32"
 
   def __post_init__(self):
     object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
@@ -101,6 +106,8 @@ class DynamicsConfig:
     _check_int(self, "epochs", 1)
     _check_float(self, "val_fraction", 0.0, 0.5)
     _check_float(self, "norm_eps", 0.0, 1.0, low_open=True)
+    _check(self.predict_dtype in PREDICT_DTYPES, "predict_dtype", f"must be one of {PREDICT_DTYPES}",
+           self.predict_dtype)
 
 
 @dataclasses.dataclass(frozen=True)

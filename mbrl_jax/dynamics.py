@@ -102,7 +102,11 @@ class DynamicsModel:
   def predict_members(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Next observation per member: [..., O], [..., A] -> [E, ..., O]."""
     x = jnp.concatenate([obs, action], axis=-1)
-    out = jax.vmap(self.net.apply, in_axes=(0, None))(self.folded_net(params), x)
+    net = self.folded_net(params)
+    dtype = jnp.dtype(self.config.predict_dtype)
+    if dtype != x.dtype:  # matmuls in `dtype`; the state update stays in the observation's dtype
+      net, x = jax.tree.map(lambda w: w.astype(dtype), net), x.astype(dtype)
+    out = jax.vmap(self.net.apply, in_axes=(0, None))(net, x).astype(obs.dtype)
     return obs + out if self.config.predict_delta else out
 
   def predict(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:

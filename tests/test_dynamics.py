@@ -60,3 +60,14 @@ def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
     out = normalization.denormalize(norm.target, model.apply_members(params, model.inputs(norm, obs, act)))
     expected = obs + out if delta else out
     np.testing.assert_allclose(model.predict_members(params, obs, act), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_bfloat16_predictions_stay_close_to_float32():
+  model32 = _model()
+  model16 = dynamics.make_dynamics(configs.DynamicsConfig(hidden_sizes=(16, 16), predict_dtype="bfloat16"), 5, 2)
+  params = model32.init(jax.random.PRNGKey(7))
+  obs, act = jax.random.normal(jax.random.PRNGKey(8), (64, 5)), jax.random.uniform(jax.random.PRNGKey(9), (64, 2))
+  p32, p16 = model32.predict(params, obs, act), model16.predict(params, obs, act)
+  assert p16.dtype == jnp.float32
+  np.testing.assert_allclose(p16, p32, atol=0.05)
+  assert not np.array_equal(p16, p32)  # the bf16 path really ran
