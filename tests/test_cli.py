@@ -83,3 +83,17 @@ def test_missing_gl_backend_gives_a_notice_not_a_crash(tmp_path):
   assert proc.returncode == 0, proc.stderr[-1000:]
   line = proc.stdout.strip().splitlines()[-1]
   assert line.startswith("rendering unavailable") and "libosmesa6" in line
+
+
+@pytest.mark.parametrize("libs, nvidia, expected", [
+    ({"EGL", "OSMesa"}, True, "egl"), ({"EGL", "OSMesa"}, False, "osmesa"), ({"OSMesa"}, True, "osmesa"),
+    ({"EGL"}, False, "egl"), (set(), True, "disable")])
+def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, expected):
+  from mbrl_jax import _gl
+  monkeypatch.delenv("MUJOCO_GL", raising=False)
+  monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+  monkeypatch.setattr(_gl.ctypes.util, "find_library", lambda name: f"lib{name}.so" if name in libs else None)
+  monkeypatch.setattr(_gl.os.path, "exists", lambda p: nvidia and "nvidia" in p)
+  assert _gl.choose_gl_backend() == expected
+  monkeypatch.setenv("MUJOCO_GL", "glfw")  # the user's choice wins
+  assert _gl.choose_gl_backend() == "glfw"
