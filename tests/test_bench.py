@@ -10,6 +10,16 @@ def test_bench_runs_at_tiny_size():
   proc = subprocess.run([sys.executable, "experiments/bench.py", "--tiny"], cwd=ROOT, capture_output=True,
                         text=True, timeout=600)
   assert proc.returncode == 0, proc.stderr[-2000:]
-  for what in ("plan() K=16 H=3", "MPC episode B=1", "MJX random steps", "model training"):
+  for what in ("plan() K=16 H=3", "MPC episode B=1", "MJX random steps", "model training",
+               "bfloat16 predictions", "same sequence chosen"):
     assert what in proc.stdout
   assert "| what | result | notes |" in proc.stdout
+
+
+def test_mpc_profile_runs_at_tiny_size():
+  proc = subprocess.run([sys.executable, "experiments/profile_mpc.py", "--only", "plan", "--candidates", "8",
+                         "--horizon", "2", "--steps", "3", "--hidden", "8", "--repeats", "1", "--batches", "1", "2",
+                         "--predict-dtype", "bfloat16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  lines = [l for l in proc.stdout.splitlines() if l.startswith("plan ")]
+  assert len(lines) == 2 and "ms/step" in lines[0] and "ls=8" in lines[0] and "bfloat16" in lines[0]
