@@ -8,7 +8,7 @@ PYTHON ?= $(shell for p in python3.12 $$(pyenv root 2>/dev/null)/versions/3.12*/
   "$$p" -c 'import sys; assert sys.version_info >= (3, 11)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
 ARGS ?=
 
-.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper bench clean
+.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper bench ablations clean
 
 venv: $(STAMP)
 
@@ -35,6 +35,9 @@ run-halfcheetah-paper: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py --write $(ARGS)
+
+ablations: $(STAMP)
+	$(BIN)/python experiments/ablations.py --out runs/ablations $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .jax_cache
