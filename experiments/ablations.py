@@ -4,8 +4,8 @@
     python experiments/ablations.py --preset paper --studies all --seeds 0 1 2 --out runs/ablations-paper
 
 Studies: target (delta s'-s vs next state s', Fig 4.1), aggregation (with vs without, Fig 4.2),
-episode_length (Fig 4.3), horizon (H, Fig 4.4), candidates (K). The variant equal to the preset is
-run once and shared between studies. Writes OUT/runs/<variant>/ (checkpoints, config, per-seed
+episode_length (Fig 4.3), horizon (H, Fig 4.4), candidates (K). Each study includes the preset's
+own value; that run is made once and shared between studies. Writes OUT/runs/<variant>/ (checkpoints, config, per-seed
 metrics CSVs), and per study OUT/<study>.md (mean return per iteration of each variant, [min, max]
 over all its episodes and seeds) and OUT/<study>.png (the report's figure: mean with a min–max band
 per variant). A variant whose directory already holds a run is resumed, or reused when complete,
@@ -42,6 +42,18 @@ def variant_dir(config: configs.MBRLConfig, base: configs.MBRLConfig) -> str:
   top = {k: v for k, v in config.to_dict().items() if not isinstance(v, dict) and base.to_dict()[k] != v}
   diff.update(top)
   return "_".join(f"{k.split('.')[-1]}-{v}" for k, v in sorted(diff.items())) or "baseline"
+
+
+def with_preset(base: configs.MBRLConfig, variants: dict, overrides: dict) -> dict:
+  """The study's variants, with the preset itself added (sorted in by value) when none equals it."""
+  if any(c == base for c in variants.values()):
+    return variants
+  field = next(iter(next(iter(overrides.values()))))  # the study's one dotted field
+  group, name = field.split(".")
+  value = getattr(getattr(base, group), name)
+  label = next(iter(variants)).split("=")[0] + f"={value} (preset)"
+  items = list(variants.items()) + [(label, base)]
+  return dict(sorted(items, key=lambda kv: getattr(getattr(kv[1], group), name)))
 
 
 def run_variant(config: configs.MBRLConfig, seeds, out: Path) -> list:
@@ -123,7 +135,8 @@ def main() -> None:
       overrides["iterations"] = args.iterations
     base = configs.replace(base, **overrides)
     studies = list(STUDIES) if "all" in args.studies else args.studies
-    plan = {s: {label: configs.replace(base, **o) for label, o in STUDIES[s].items()} for s in studies}
+    plan = {s: with_preset(base, {label: configs.replace(base, **o) for label, o in STUDIES[s].items()},
+                           STUDIES[s]) for s in studies}
   except (ValueError, TypeError) as e:
     p.error(f"--set / --iterations: {e}")
   _setup_jax()
