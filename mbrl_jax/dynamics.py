@@ -93,7 +93,7 @@ class DynamicsModel:
       first, last = order[0], order[-1]
       w = layers[first]["kernel"]
       layers[first] = {"kernel": w / std_in[:, None], "bias": layers[first]["bias"] - (mean_in / std_in) @ w}
-      w, b = layers[last]["kernel"], layers[last]["bias"]  # after the first fold when L = 0
+      w, b = layers[last]["kernel"], layers[last]["bias"]
       layers[last] = {"kernel": w * norm.target.std, "bias": b * norm.target.std + norm.target.mean}
       return {**net, "params": layers}
 
