@@ -48,9 +48,10 @@ class EnvConfig:
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
     ls_iterations: cap on MJX line-search iterations per solver iteration, default 8; None keeps
       the model's own (50). Both caps apply to the 'mjx' backend only. Batched MJX runs every
-      line-search step as a sequential step even after the search has converged, so the cap sets
-      the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of 16 random 1000-step episodes bit-identical to 50 (the others first
-      differ after 193-759 steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
+      line-search step as a sequential step even after the search has converged, so the cap
+      sets the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of
+      16 random 1000-step episodes bit-identical to 50 (the others first differ after 193-759
+      steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
   """
   name: str = "halfcheetah"
   episode_length: int = 1000
