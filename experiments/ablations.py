@@ -14,7 +14,6 @@ so an interrupted sweep continues where it stopped.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -130,7 +129,7 @@ def main() -> None:
     p.error(f"--out: {args.out} is a file")
   base = configs.get_preset(args.preset)
   try:
-    overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
+    overrides = configs.parse_overrides(args.set)
     if args.iterations is not None:
       overrides["iterations"] = args.iterations
     base = configs.replace(base, **overrides)

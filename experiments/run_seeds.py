@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import platform
 import sys
 import time
@@ -74,7 +73,7 @@ def main() -> None:
   if args.iterations:
     base = configs.replace(base, iterations=args.iterations)
   try:
-    sets = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
+    sets = configs.parse_overrides(args.set)
     base = configs.replace(base, **sets)
   except (ValueError, TypeError) as e:
     p.error(f"--set: {e}")

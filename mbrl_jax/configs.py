@@ -212,6 +212,19 @@ class MBRLConfig:
     return cls.from_dict(json.loads(text))
 
 
+def parse_overrides(items) -> dict:
+  """["planner.horizon=5", "dynamics.hidden_sizes=[64,64]"] -> {"planner.horizon": 5, ...}; values are JSON."""
+  out = {}
+  for item in items:
+    field, sep, value = item.partition("=")
+    _check(bool(sep and field), "override", "must be FIELD=VALUE, e.g. planner.horizon=5", item)
+    try:
+      out[field] = json.loads(value)
+    except json.JSONDecodeError:
+      raise ValueError(f"{field}: value must be JSON, e.g. 5, 0.1, true, [64,64] or \"text\" (got {value!r})")
+  return out
+
+
 def replace(config: MBRLConfig, **overrides: Any) -> MBRLConfig:
   """Returns a copy with dotted overrides, e.g. replace(c, **{"planner.horizon": 5, "seed": 1})."""
   groups: dict = {}

@@ -60,3 +60,12 @@ def test_config_json_from_before_the_solver_cap_keeps_brax_solver():
   d = configs.CPU.to_dict()
   del d["env"]["ls_iterations"], d["env"]["solver_iterations"]
   assert configs.MBRLConfig.from_dict(d).env.ls_iterations is None
+
+
+def test_parse_overrides_reads_json_values_and_names_bad_items():
+  assert configs.parse_overrides(["planner.horizon=5", "dynamics.hidden_sizes=[8,8]"]) == {
+      "planner.horizon": 5, "dynamics.hidden_sizes": [8, 8]}
+  with pytest.raises(ValueError, match="FIELD=VALUE"):
+    configs.parse_overrides(["horizon"])
+  with pytest.raises(ValueError, match="planner.horizon"):
+    configs.parse_overrides(["planner.horizon=x"])
