@@ -46,6 +46,8 @@ class EnvConfig:
     episode_length: control steps per episode; episodes never reset mid-way.
     backend: brax physics backend; 'mjx' is the design's choice.
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
+      Fewer are faster on a GPU but change the dynamics (experiments/solver_fidelity.py), and 1
+      gave NaN states in MPC episodes on an H100 (docs/BENCHMARKS.md).
     ls_iterations: cap on MJX line-search iterations per solver iteration, default 8; None keeps
       the model's own (50). Both caps apply to the 'mjx' backend only. Batched MJX runs every
       line-search step as a sequential step even after the search has converged, so the cap
@@ -213,7 +215,11 @@ class MBRLConfig:
 
 
 def parse_overrides(items) -> dict:
-  """["planner.horizon=5", "dynamics.hidden_sizes=[64,64]"] -> {"planner.horizon": 5, ...}; values are JSON."""
+  """["planner.horizon=5", "dynamics.predict_dtype=bfloat16"] -> {"planner.horizon": 5, ...}.
+
+  Values are JSON (5, 0.1, true, [64,64], null); a bare word that is not JSON is a string, so
+  `dynamics.predict_dtype=bfloat16` needs no quotes. Types are checked when the config is built.
+  """
   out = {}
   for item in items:
     field, sep, value = item.partition("=")
@@ -221,7 +227,8 @@ def parse_overrides(items) -> dict:
     try:
       out[field] = json.loads(value)
     except json.JSONDecodeError:
-      raise ValueError(f"{field}: value must be JSON, e.g. 5, 0.1, true, [64,64] or \"text\" (got {value!r})")
+      _check(value.isidentifier(), field, "must be JSON (5, 0.1, true, [64,64]) or a bare word", value)
+      out[field] = value
   return out
 
 

@@ -23,3 +23,14 @@ def test_mpc_profile_runs_at_tiny_size():
   assert proc.returncode == 0, proc.stderr[-2000:]
   lines = [l for l in proc.stdout.splitlines() if l.startswith("plan ")]
   assert len(lines) == 2 and "ms/step" in lines[0] and "ls=8" in lines[0] and "bfloat16" in lines[0]
+
+
+def test_solver_fidelity_runs_at_tiny_size():
+  proc = subprocess.run([sys.executable, "experiments/solver_fidelity.py", "--episodes", "2", "--steps", "12",
+                         "--snapshots", "2", "--horizon", "3", "--variants", "ls=8 it=4 (default)"],
+                        cwd=ROOT, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  rows = [l for l in proc.stdout.splitlines() if l.startswith("| ls=8 it=4")]
+  # 4 start states; the default's line-search cap of 8 leaves these short rollouts unchanged
+  assert "4 start states" in proc.stdout and len(rows) == 1
+  assert rows[0].split("|")[2].strip() == "0.0000"

@@ -67,5 +67,8 @@ def test_parse_overrides_reads_json_values_and_names_bad_items():
       "planner.horizon": 5, "dynamics.hidden_sizes": [8, 8]}
   with pytest.raises(ValueError, match="FIELD=VALUE"):
     configs.parse_overrides(["horizon"])
+  assert configs.parse_overrides(["dynamics.predict_dtype=bfloat16"]) == {"dynamics.predict_dtype": "bfloat16"}
   with pytest.raises(ValueError, match="planner.horizon"):
-    configs.parse_overrides(["planner.horizon=x"])
+    configs.parse_overrides(["planner.horizon=[5"])
+  with pytest.raises(ValueError, match="horizon"):  # a word where a number belongs: the config says so
+    configs.replace(configs.CPU, **configs.parse_overrides(["planner.horizon=x"]))
