@@ -122,6 +122,18 @@ def build_parser() -> argparse.ArgumentParser:
   render.add_argument("--iteration", type=_int_at_least(1), help="which iteration's episode (default: the last)")
   render.add_argument("--policy", default="mpc", choices=("mpc",),
                       help="mpc (the distilled and PPO policies will be added with those stages)")
+  mbmf = sub.add_parser("mbmf", help="distil a finished run's MPC expert into a policy, fine-tune it with "
+                                      "PPO (MB-MF) and train PPO from scratch (MF)")
+  mbmf.add_argument("run_dir", type=Path, help="a run directory of `run` (config.json and checkpoints/)")
+  mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")
+  mbmf.add_argument("--stages", nargs="+", default=list(mbmf_stages()), metavar="STAGE",
+                    help=f"which of {', '.join(mbmf_stages())} (default all); a finished stage is reused")
+  mbmf.add_argument("--out", type=Path, default=None, help="output directory (default RUN_DIR/mbmf)")
+  mbmf.add_argument("--timesteps", type=_int_at_least(1), help="PPO env steps per PPO stage")
+  mbmf.add_argument("--num-envs", type=_int_at_least(1), help="PPO parallel envs")
+  mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
+  mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
+  mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
   render.add_argument("--steps", type=_int_at_least(1), help="render only the first STEPS control steps")
   render.add_argument("--width", type=_int_at_least(16), default=320)
   render.add_argument("--height", type=_int_at_least(16), default=240)
@@ -184,6 +196,61 @@ def prepare_run(args: argparse.Namespace):
   if (out / "config.json").exists():
     raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
   return config, out
+
+
+def mbmf_stages() -> tuple:
+  return ("distill", "ppo", "mf")  # mbrl_jax.mbmf.STAGES, without importing brax for --help
+
+
+MBMF_OVERRIDES = {"timesteps": "ppo.num_timesteps", "num_envs": "ppo.num_envs",
+                  "dagger_rounds": "distill.dagger_rounds", "epochs": "distill.epochs", "seed": "seed"}
+
+
+def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
+  if args.preset not in configs.MBMF_PRESETS:
+    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.MBMF_PRESETS)})")
+  bad = [s for s in args.stages if s not in mbmf_stages()]
+  if bad:
+    raise UsageError(f"argument --stages: unknown stage {bad[0]!r} (choose from {', '.join(mbmf_stages())})")
+  if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
+    raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
+  if args.out is not None and args.out.exists() and not args.out.is_dir():
+    raise UsageError(f"argument --out: {args.out} is a file, not a directory")
+  overrides = {field: getattr(args, opt) for opt, field in MBMF_OVERRIDES.items() if getattr(args, opt) is not None}
+  try:
+    return configs.replace(configs.MBMF_PRESETS[args.preset], **overrides)
+  except ValueError as e:
+    field = str(e).split(":", 1)[0].split(".")[-1]
+    option = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in MBMF_OVERRIDES.items()}.get(field, field)
+    raise UsageError(f"argument {option}: {str(e).split(': ', 1)[-1]}")
+
+
+def cmd_mbmf(args: argparse.Namespace) -> int:
+  config = resolve_mbmf_config(args)
+  _setup_jax()
+  import jax
+  from mbrl_jax import mbmf
+
+  out = args.out or args.run_dir / "mbmf"
+  print(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}, "
+        f"PPO {config.ppo.num_timesteps} steps x {config.ppo.num_envs} envs, on {jax.devices()[0].platform}")
+  print(f"output directory: {out}")
+  try:
+    rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
+                         log=lambda s: print(s, flush=True))
+  except ValueError as e:
+    raise UsageError(str(e))
+  print()
+  for stage in ("mb", "distill", "ppo", "mf"):
+    part = [r for r in rows if r["stage"] == stage]
+    if part:
+      best = max(part, key=lambda r: r["return_mean"])
+      print(f"  {stage:8s} last return {part[-1]['return_mean']:8.1f} at {part[-1]['env_steps']:>10d} env steps; "
+            f"best {best['return_mean']:8.1f}")
+  print("outputs:")
+  for name in ("config.json", "metrics.csv", "mbmf.png", *[s for s in ("distill", "ppo", "mf") if (out / s).exists()]):
+    print(f"  {out / name}")
+  return 0
 
 
 def _setup_jax() -> None:
@@ -265,6 +332,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
       return cmd_run(args)
     if args.command == "render":
       return cmd_render(args)
+    if args.command == "mbmf":
+      return cmd_mbmf(args)
   except UsageError as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE

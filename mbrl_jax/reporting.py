@@ -104,3 +104,29 @@ def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:
       cells += [f"{r[k]:>9.1f}s" for k in ("time_train_s", "time_mpc_s", "time_iteration_s")]
     lines.append("  ".join(cells))
   return "\n".join(lines)
+
+
+def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
+  """Return against real env steps: the MB iterations, the distilled policy, PPO from it (MB-MF,
+  shifted by the MB stage's steps as in the paper's figures) and PPO from scratch (MF)."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  fig, ax = plt.subplots(figsize=(6.5, 4), dpi=100)
+  styles = {"mb": ("o-", "tab:blue", "MB (MPC, per iteration)"), "distill": ("s", "tab:purple", "distilled policy"),
+            "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
+            "mf": (".-", "tab:gray", "MF (PPO from scratch)")}
+  for stage, (fmt, color, label) in styles.items():
+    part = [r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
+    if part:
+      ax.plot([r["env_steps"] for r in part], [r["return_mean"] for r in part], fmt, color=color, label=label)
+  ax.set_xscale("symlog", linthresh=1e4)
+  ax.set_xlabel("real env steps")
+  ax.set_ylabel("episode return")
+  ax.set_title(title)
+  ax.grid(alpha=0.3)
+  ax.legend(loc="best", fontsize=8)
+  fig.tight_layout()
+  fig.savefig(path)
+  plt.close(fig)

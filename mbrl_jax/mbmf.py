@@ -1,0 +1,219 @@
+"""Model-based -> model-free (the paper's MB-MF), from a finished Algorithm-1 run directory.
+
+    RUN/checkpoints (model, D_RL)  --distill-->  RUN/mbmf/distill (policy, normalizer, value init)
+                                   --PPO----->   RUN/mbmf/ppo     (fine-tuned policy)
+    (baseline)                     --PPO----->   RUN/mbmf/mf      (the same PPO from scratch)
+
+Each arrow reads the previous stage's Orbax checkpoint and writes its own (params, config JSON,
+metrics JSON), so a stage can be rerun or resumed without the ones before it. RUN/mbmf/metrics.csv
+holds every evaluation (return against env steps, the MB steps counted for MB-MF as in the
+paper's figures) and RUN/mbmf/mbmf.png draws them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax import distill as distill_lib
+from mbrl_jax import envs, mbrl, planning, rollout
+from mbrl_jax.configs import MBMFConfig, MBRLConfig
+
+STAGES = ("distill", "ppo", "mf")
+
+
+class Expert:
+  """A finished MB run: its config, stages, and first seed's final state."""
+
+  def __init__(self, run_dir: Path):
+    from mbrl_jax.checkpoint import Checkpointer
+
+    self.run_dir = Path(run_dir)
+    if not (self.run_dir / "config.json").is_file():
+      raise ValueError(f"{self.run_dir} is not a run directory (no config.json)")
+    self.config = MBRLConfig.from_json((self.run_dir / "config.json").read_text())
+    ckpt = Checkpointer(self.run_dir / "checkpoints")
+    try:
+      step = ckpt.latest_step()
+      if step is None or step < 1:
+        raise ValueError(f"{self.run_dir} has no completed MPC iteration to distil (checkpoint {step})")
+      self.iteration = step
+      self.mbrl = mbrl.make_mbrl(dataclasses.replace(self.config, seed=0))
+      meta = ckpt.restore_metrics(step)
+      (state, _), _ = ckpt.restore(step, mbrl.checkpoint_like(self.mbrl, meta["seeds"]))
+    finally:
+      ckpt.close()
+    self.seed = meta["seeds"][0]
+    self.history = meta["histories"][0]
+    self.state = jax.tree.map(lambda x: x[0], state)
+
+  @property
+  def env_steps(self) -> int:
+    """Real transitions the MB stage used (D_RAND and every MPC episode)."""
+    return _mb_steps(self.config, self.iteration)
+
+  def latest_mpc_data(self, iterations: int):
+    """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes."""
+    d = self.state.d_rl
+    per_iteration = self.config.data.mpc_episodes * self.config.env.episode_length
+    n = min(int(d.size), iterations * per_iteration)
+    idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
+    return d.obs[idx], d.action[idx], d.is_val[idx]
+
+  def make_labeler(self, batch: int = 64):
+    """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model."""
+    c = self.config
+    plan_fn = planning.make_planner(c.planner, self.mbrl.model.predict, envs.get_reward_fn(c.env))
+    pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]))
+    params = self.state.model.params
+
+    def labels(obs, key):
+      keys = jax.random.split(key, obs.shape[0])
+      return jax.lax.map(lambda x: plan_fn(params, x[0], x[1], pstate)[0], (obs, keys), batch_size=batch)
+    return labels
+
+
+def _evaluate(env, networks, episode_length: int, episodes: int):
+  run = rollout.make_rollout(env, distill_lib.mode_policy(networks), episode_length)
+
+  def evaluate(params, key):
+    reset_key, key = jax.random.split(key)
+    out = run(params, envs.reset_batch(env, reset_key, episodes), (), key)
+    return rollout.episode_returns(out.transitions), out.transitions.obs
+  return evaluate
+
+
+def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print):
+  """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps)."""
+  dc = config.distill
+  env = envs.make_env(expert.config.env)
+  obs_dim, action_dim = envs.observation_size(env), env.action_size
+  networks = distill_lib.make_networks(dc, obs_dim, action_dim)
+  key = jax.random.PRNGKey(config.seed)
+  init_key, key = jax.random.split(key)
+  params = distill_lib.init_params(networks, obs_dim, init_key)
+  fit = jax.jit(distill_lib.make_fit(dc, networks))
+  T = expert.config.env.episode_length
+  evaluate = jax.jit(_evaluate(env, networks, T, dc.eval_episodes))
+  rollout_fn = jax.jit(_evaluate(env, networks, T, dc.dagger_episodes))
+  obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
+  labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
+  rows, dagger_steps = [], 0
+  for round_ in range(dc.dagger_rounds + 1):
+    start = time.perf_counter()
+    fit_key, eval_key, roll_key, label_key, split_key, key = jax.random.split(key, 6)
+    params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
+    returns = np.asarray(evaluate(params, eval_key)[0])
+    row = {"stage": "distill", "round": round_, "samples": int(obs.shape[0]),
+           "loss_first": float(m.loss[0]), "loss_last": float(m.loss[-1]), "val_mse": float(m.val_mse),
+           "return_mean": float(returns.mean()), "return_min": float(returns.min()),
+           "return_max": float(returns.max()), "env_steps": expert.env_steps + dagger_steps,
+           "time_s": time.perf_counter() - start}
+    rows.append(row)
+    log(f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
+        f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
+        f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
+        f"{row['time_s']:.0f}s)")
+    if round_ == dc.dagger_rounds:
+      break
+    # DAgger: the expert labels the states the policy visits.
+    _, visited = rollout_fn(params, roll_key)
+    visited = visited.reshape(-1, obs_dim)
+    new_actions = labeler(visited, label_key)
+    dagger_steps += int(visited.shape[0])
+    new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
+    obs, actions = jnp.concatenate([obs, visited]), jnp.concatenate([actions, new_actions])
+    is_val = jnp.concatenate([is_val, new_val])
+  return params, rows, dagger_steps
+
+
+def _abstract_params(expert: Expert, config: MBMFConfig):
+  env = envs.make_env(expert.config.env)
+  obs_dim = envs.observation_size(env)
+  networks = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
+  return jax.eval_shape(lambda k: distill_lib.init_params(networks, obs_dim, k), jax.random.PRNGKey(0))
+
+
+def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
+             log: Callable[[str], None] = print) -> list:
+  """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
+  metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
+
+  Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
+  """
+  from mbrl_jax import finetune, reporting
+  from mbrl_jax.checkpoint import Checkpointer
+
+  unknown = [s for s in stages if s not in STAGES]
+  if unknown:
+    raise ValueError(f"stages: must be among {STAGES} (got {unknown})")
+  expert = Expert(run_dir)
+  out = Path(out_dir) if out_dir is not None else expert.run_dir / "mbmf"
+  saved_config = out / "config.json"
+  if saved_config.is_file():
+    if MBMFConfig.from_dict(json.loads(saved_config.read_text())) != config:
+      raise ValueError(f"{out} holds another MB-MF config ({saved_config}); use another --out")
+  else:
+    out.mkdir(parents=True, exist_ok=True)
+    saved_config.write_text(config.to_json() + "\n")
+  env = envs.make_env(expert.config.env)
+  T = expert.config.env.episode_length
+  like = _abstract_params(expert, config)
+  results: dict = {}
+
+  def stage(name, fn):
+    ckpt = Checkpointer(out / name)
+    try:
+      step = ckpt.latest_step()
+      if step is not None:
+        params, metrics = ckpt.restore(step, like)
+        log(f"[{name}] reusing {ckpt.directory} (step {step})")
+      else:
+        params, metrics = fn()
+        ckpt.save(0 if name == "distill" else config.ppo.num_timesteps, params, config, metrics)
+    finally:
+      ckpt.close()
+    results[name] = (params, metrics)
+
+  def run_distill():
+    params, rows, dagger_steps = distill(expert, config, log)
+    return params, {"rows": rows, "dagger_steps": dagger_steps}
+
+  wanted = list(stages)
+  if "ppo" in wanted and "distill" not in wanted and not (out / "distill").exists():
+    raise ValueError("stage ppo fine-tunes the distilled policy: run stage distill first")
+  if "distill" in wanted or "ppo" in wanted:
+    stage("distill", run_distill)
+  if "ppo" in wanted:
+    init, meta = results["distill"]
+    offset = expert.env_steps + int(meta["dagger_steps"])
+    stage("ppo", lambda: _ppo(finetune, env, config, T, init, offset, "ppo", log))
+  if "mf" in wanted:
+    stage("mf", lambda: _ppo(finetune, env, config, T, None, 0, "mf", log))
+
+  rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": _mb_steps(expert.config, h["iteration"]),
+           "return_mean": h["return_mean"], "return_min": h["return_min"], "return_max": h["return_max"]}
+          for h in expert.history]
+  for name in ("distill", "ppo", "mf"):
+    if name in results:
+      rows += results[name][1]["rows"]
+  reporting.write_metrics_csv(out / "metrics.csv", rows)
+  reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
+  return rows
+
+
+def _ppo(finetune, env, config: MBMFConfig, episode_length, init, offset, name, log):
+  params, rows = finetune.train_ppo(env, config.ppo, config.distill, episode_length, config.seed, init=init,
+                                    env_steps_offset=offset, stage=name, log=log)
+  return params, {"rows": rows}
+
+
+def _mb_steps(config: MBRLConfig, iteration: int) -> int:
+  """Real env steps the MB stage had used by the end of `iteration` (0 = D_RAND)."""
+  return config.env.episode_length * (config.data.random_episodes + iteration * config.data.mpc_episodes)

@@ -1,0 +1,113 @@
+"""MB-MF: behaviour cloning fits an expert, the MB-MF stages hand parameters over exactly, and the
+stage pipeline runs end to end from a finished Algorithm-1 run (tiny sizes)."""
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax import cli, configs, distill, envs, finetune, mbmf, mbrl
+from mbrl_jax.checkpoint import Checkpointer
+
+TINY_MB = configs.replace(
+    configs.CPU, **{"env.episode_length": 40, "data.random_episodes": 2, "data.mpc_episodes": 2, "iterations": 2,
+                    "planner.num_candidates": 16, "planner.horizon": 3, "dynamics.hidden_sizes": (16,),
+                    "dynamics.epochs": 2, "eval_horizons": (1, 5)})
+TINY = configs.MBMFConfig(
+    distill=configs.DistillConfig(hidden_sizes=(16,), value_hidden_sizes=(8,), epochs=20, batch_size=32,
+                                  dagger_rounds=1, dagger_episodes=1, eval_episodes=2),
+    ppo=configs.PPOConfig(num_timesteps=400, num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5,
+                          num_updates_per_batch=1, num_evals=2, num_eval_envs=2))
+
+
+def test_cloning_fits_a_state_dependent_expert():
+  cfg = configs.DistillConfig(hidden_sizes=(32, 32), epochs=150, batch_size=64, learning_rate=3e-3)
+  nets = distill.make_networks(cfg, 3, 2)
+  obs = jax.random.normal(jax.random.PRNGKey(0), (512, 3)) * 5.0 + 2.0
+  actions = jnp.tanh(obs[:, :2] - 2.0 + 0.5 * obs[:, 2:3])  # a smooth function of the state
+  is_val = jnp.arange(512) % 8 == 0
+  init = distill.init_params(nets, 3, jax.random.PRNGKey(1))
+  params, m = jax.jit(distill.make_fit(cfg, nets))(init, obs, actions, is_val, jax.random.PRNGKey(2))
+  policy = distill.mode_policy(nets)
+  before = jnp.mean(jnp.square(policy(init, obs, None, ())[0] - actions)[is_val])
+  assert float(m.loss[-1]) < float(m.loss[0])
+  assert float(m.val_mse) < 0.1 * float(before)  # held-out states: the policy learned the mapping
+  # the normalizer saw the training observations only
+  np.testing.assert_allclose(params.normalizer.mean, jnp.mean(obs[~is_val], axis=0), rtol=1e-4, atol=1e-4)
+
+
+def test_ppo_starts_from_the_given_parameters():
+  env = envs.make_env(configs.EnvConfig(episode_length=40))
+  nets = distill.make_networks(TINY.distill, 17, 6)
+  init = distill.init_params(nets, 17, jax.random.PRNGKey(3))
+  zero = configs.replace(TINY, **{"ppo.num_timesteps": 0}).ppo  # brax hands the restored parameters back
+  out, rows = finetune.train_ppo(env, zero, TINY.distill, 40, 0, init=init)
+  for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(init)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert rows == []
+
+
+@pytest.fixture(scope="module")
+def mb_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("mb")
+  mbrl.run(TINY_MB, out, log=lambda s: None)
+  return out
+
+
+@pytest.fixture(scope="module")
+def mbmf_run(mb_run):
+  rows = mbmf.run_mbmf(mb_run, TINY, log=lambda s: None)
+  return mb_run / "mbmf", rows
+
+
+def test_mbmf_writes_every_stage(mbmf_run):
+  out, rows = mbmf_run
+  stages = [r["stage"] for r in rows]
+  assert stages.count("mb") == TINY_MB.iterations + 1
+  assert stages.count("distill") == TINY.distill.dagger_rounds + 1
+  assert stages.count("ppo") == TINY.ppo.num_evals and stages.count("mf") == TINY.ppo.num_evals
+  for name in ("config.json", "metrics.csv", "mbmf.png", "distill", "ppo", "mf"):
+    assert (out / name).exists(), name
+  assert configs.MBMFConfig.from_dict(json.loads((out / "config.json").read_text())) == TINY
+  mb_steps = 40 * (2 + 2 * 2)
+  distill_rows = [r for r in rows if r["stage"] == "distill"]
+  assert distill_rows[0]["env_steps"] == mb_steps
+  assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + 40  # one DAgger episode labelled
+  ppo_rows = [r for r in rows if r["stage"] == "ppo"]
+  assert ppo_rows[0]["env_steps"] == mb_steps + 40 and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
+  assert all(np.isfinite(r["return_mean"]) for r in rows)
+
+
+def test_distilled_checkpoint_is_what_ppo_started_from(mbmf_run, mb_run):
+  out, _ = mbmf_run
+  like = mbmf._abstract_params(mbmf.Expert(mb_run), TINY)
+  ckpt = Checkpointer(out / "distill")
+  try:
+    params, meta = ckpt.restore(ckpt.latest_step(), like)
+  finally:
+    ckpt.close()
+  assert isinstance(params, distill.PolicyParams) and len(meta["rows"]) == 2
+  assert meta["dagger_steps"] == 40
+
+
+def test_finished_stages_are_reused_and_other_configs_refused(mbmf_run, mb_run):
+  out, rows = mbmf_run
+  logs = []
+  again = mbmf.run_mbmf(mb_run, TINY, log=logs.append)
+  assert sum("reusing" in line for line in logs) == 3
+  assert [r["return_mean"] for r in again] == [r["return_mean"] for r in rows]
+  with pytest.raises(ValueError, match="another MB-MF config"):
+    mbmf.run_mbmf(mb_run, configs.replace(TINY, seed=1), log=lambda s: None)
+
+
+def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, mb_run):
+  assert cli.main(["mbmf", str(tmp_path), "--out", str(mb_run / "mbmf-cli")]) == cli.EXIT_USAGE
+  assert "not a run directory" in capsys.readouterr().err
+  assert cli.main(["mbmf", str(mb_run), "--stages", "bogus"]) == cli.EXIT_USAGE
+  assert "--stages" in capsys.readouterr().err
+  assert cli.main(["mbmf", str(mb_run), "--preset", "huge"]) == cli.EXIT_USAGE
+  assert "--preset" in capsys.readouterr().err
+  assert cli.main(["mbmf", str(mb_run), "--num-envs", "3"]) == cli.EXIT_USAGE  # 32*8 not a multiple of 3
+  assert "--num-envs" in capsys.readouterr().err
+  assert not (mb_run / "mbmf-cli").exists()
