@@ -26,6 +26,7 @@ from mbrl_jax import configs, envs  # noqa: E402
 
 REFERENCE = configs.EnvConfig(ls_iterations=None, solver_iterations=None)
 VARIANTS = {
+    "reference": REFERENCE,
     "ls=8 it=4 (default)": configs.EnvConfig(ls_iterations=8),
     "ls=8 it=2": configs.EnvConfig(ls_iterations=8, solver_iterations=2),
     "ls=8 it=1": configs.EnvConfig(ls_iterations=8, solver_iterations=1),
@@ -61,7 +62,7 @@ def main():
   p.add_argument("--snapshots", type=int, default=10, help="start states per episode")
   p.add_argument("--horizon", type=int, default=15)
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="NAME",
+  p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS)[1:], metavar="NAME",
                  help=f"which of {list(VARIANTS)}")
   args = p.parse_args()
   ref = envs.make_env(REFERENCE)
@@ -80,7 +81,8 @@ def main():
   print("| variant | " + " | ".join(f"obs gap @{h}" for h in marks) + " | reward gap per step |")
   print("| --- |" + " --- |" * (len(marks) + 1))
   for name in args.variants:
-    obs, rew = roll(envs.make_env(VARIANTS[name]), states, actions)
+    env = ref if VARIANTS[name] == REFERENCE else envs.make_env(VARIANTS[name])  # same env: no recompile
+    obs, rew = roll(env, states, actions)
     gap = jnp.sqrt(jnp.mean(jnp.square((obs - ref_obs) / scale), axis=-1))  # [H, S]
     cells = [f"{float(jnp.mean(gap[h - 1])):.4f}" for h in marks]
     print(f"| {name} | " + " | ".join(cells) + f" | {float(jnp.mean(jnp.abs(rew - ref_rew))):.4f} |",

@@ -120,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
   render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode")
   render.add_argument("run_dir", type=Path, help="a run directory (with config.json and checkpoints/)")
   render.add_argument("--iteration", type=_int_at_least(1), help="which iteration's episode (default: the last)")
-  render.add_argument("--policy", default="mpc", choices=("mpc",),
-                      help="mpc (the distilled and PPO policies will be added with those stages)")
+  render.add_argument("--policy", default="mpc", choices=("mpc",) + mbmf_stages(),
+                      help="mpc (an iteration's MPC episode) or an MB-MF stage's policy: distill, ppo, mf")
   mbmf = sub.add_parser("mbmf", help="distil a finished run's MPC expert into a policy, fine-tune it with "
                                       "PPO (MB-MF) and train PPO from scratch (MF)")
   mbmf.add_argument("run_dir", type=Path, help="a run directory of `run` (config.json and checkpoints/)")
@@ -316,7 +316,12 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 1
   _setup_jax()
   try:
-    paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)
+    if args.policy == "mpc":
+      paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)
+    else:
+      if args.iteration is not None:
+        raise UsageError("argument --iteration: only for --policy mpc")
+      paths = render.render_policy(args.run_dir, args.policy, args.steps, args.width, args.height)
   except ValueError as e:
     raise UsageError(str(e))
   for p in paths:

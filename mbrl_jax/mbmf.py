@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, mbrl, planning, rollout
+from mbrl_jax import envs, finetune, mbrl, planning, rollout
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
 
 STAGES = ("distill", "ppo", "mf")
@@ -133,11 +133,48 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
   return params, rows, dagger_steps
 
 
-def _abstract_params(expert: Expert, config: MBMFConfig):
-  env = envs.make_env(expert.config.env)
+def abstract_params(env_config, config: MBMFConfig):
+  """The PolicyParams structure (shapes only) a stage's checkpoint holds."""
+  env = envs.make_env(env_config)
   obs_dim = envs.observation_size(env)
   networks = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
   return jax.eval_shape(lambda k: distill_lib.init_params(networks, obs_dim, k), jax.random.PRNGKey(0))
+
+
+def load_policy(mbmf_dir: Path, stage: str):
+  """(MBMFConfig, PolicyParams) of a finished stage in an MB-MF directory (RUN/mbmf)."""
+  from mbrl_jax.checkpoint import Checkpointer
+
+  mbmf_dir = Path(mbmf_dir)
+  if stage not in STAGES:
+    raise ValueError(f"policy: must be one of {STAGES} (got {stage!r})")
+  if not (mbmf_dir / "config.json").is_file() or not (mbmf_dir / stage).is_dir():
+    raise ValueError(f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)")
+  config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
+  env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
+  ckpt = Checkpointer(mbmf_dir / stage)
+  try:
+    step = ckpt.latest_step()
+    if step is None:
+      raise ValueError(f"{mbmf_dir / stage} holds no checkpoint")
+    params, _ = ckpt.restore(step, abstract_params(env_config, config))
+  finally:
+    ckpt.close()
+  return config, params
+
+
+def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
+  """One episode of the policy's mode actions: (return, qpos [T + 1, nq])."""
+  env = envs.make_env(env_config)
+  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  run = rollout.make_rollout(env, distill_lib.mode_policy(networks), env_config.episode_length)
+
+  @jax.jit
+  def episode(params, key):
+    reset_key, key = jax.random.split(key)
+    out = run(params, envs.reset_batch(env, reset_key, 1), (), key)
+    return rollout.episode_returns(out.transitions)[0], out.qpos[:, 0]
+  return episode(params, key)
 
 
 def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
@@ -147,7 +184,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
 
   Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
   """
-  from mbrl_jax import finetune, reporting
+  from mbrl_jax import reporting
   from mbrl_jax.checkpoint import Checkpointer
 
   unknown = [s for s in stages if s not in STAGES]
@@ -164,7 +201,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
     saved_config.write_text(config.to_json() + "\n")
   env = envs.make_env(expert.config.env)
   T = expert.config.env.episode_length
-  like = _abstract_params(expert, config)
+  like = abstract_params(expert.config.env, config)
   results: dict = {}
 
   def stage(name, fn):
@@ -193,9 +230,9 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: _ppo(finetune, env, config, T, init, offset, "ppo", log))
+    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log))
   if "mf" in wanted:
-    stage("mf", lambda: _ppo(finetune, env, config, T, None, 0, "mf", log))
+    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log))
 
   rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": _mb_steps(expert.config, h["iteration"]),
            "return_mean": h["return_mean"], "return_min": h["return_min"], "return_max": h["return_max"]}
@@ -208,7 +245,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   return rows
 
 
-def _ppo(finetune, env, config: MBMFConfig, episode_length, init, offset, name, log):
+def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log):
   params, rows = finetune.train_ppo(env, config.ppo, config.distill, episode_length, config.seed, init=init,
                                     env_steps_offset=offset, stage=name, log=log)
   return params, {"rows": rows}

@@ -137,3 +137,29 @@ def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[i
   mp4, gif = out / f"mpc_iter{episode.iteration}.mp4", out / f"mpc_iter{episode.iteration}.gif"
   write_videos(frames, mp4, gif, fps=1.0 / float(env.dt))
   return mp4, gif
+
+
+def render_policy(run_dir: Path, stage: str, steps: Optional[int] = None, width: int = 320,
+                  height: int = 240, seed: int = 0, log=print) -> tuple:
+  """Writes RUN_DIR/mbmf/videos/<stage>.mp4 and .gif: one episode of an MB-MF stage's policy
+  (mode actions); returns their paths."""
+  import jax
+
+  from mbrl_jax import envs, mbmf
+  from mbrl_jax.configs import MBRLConfig
+
+  run_dir = Path(run_dir)
+  env_config = MBRLConfig.from_json((run_dir / "config.json").read_text()).env
+  if steps is not None and not 1 <= steps <= env_config.episode_length:
+    raise ValueError(f"--steps must be in [1, {env_config.episode_length}] (the run's episode length)")
+  config, params = mbmf.load_policy(run_dir / "mbmf", stage)
+  ret, qpos = mbmf.policy_episode(env_config, config, params, jax.random.PRNGKey(seed))
+  log(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
+  qpos = np.asarray(qpos)[: (steps + 1) if steps else None]
+  env = envs.make_env(env_config)
+  frames = render_frames(env.sys.mj_model, qpos, width, height)
+  out = run_dir / "mbmf" / "videos"
+  out.mkdir(parents=True, exist_ok=True)
+  mp4, gif = out / f"{stage}.mp4", out / f"{stage}.gif"
+  write_videos(frames, mp4, gif, fps=1.0 / float(env.dt))
+  return mp4, gif

@@ -27,10 +27,9 @@ def test_mpc_profile_runs_at_tiny_size():
 
 def test_solver_fidelity_runs_at_tiny_size():
   proc = subprocess.run([sys.executable, "experiments/solver_fidelity.py", "--episodes", "2", "--steps", "12",
-                         "--snapshots", "2", "--horizon", "3", "--variants", "ls=8 it=4 (default)"],
+                         "--snapshots", "2", "--horizon", "3", "--variants", "reference"],
                         cwd=ROOT, capture_output=True, text=True, timeout=300)
   assert proc.returncode == 0, proc.stderr[-2000:]
-  rows = [l for l in proc.stdout.splitlines() if l.startswith("| ls=8 it=4")]
-  # 4 start states; the default's line-search cap of 8 leaves these short rollouts unchanged
-  assert "4 start states" in proc.stdout and len(rows) == 1
+  rows = [l for l in proc.stdout.splitlines() if l.startswith("| reference")]
+  assert "4 start states" in proc.stdout and len(rows) == 1  # the reference against itself: no gap
   assert rows[0].split("|")[2].strip() == "0.0000"

@@ -81,7 +81,7 @@ def test_mbmf_writes_every_stage(mbmf_run):
 
 def test_distilled_checkpoint_is_what_ppo_started_from(mbmf_run, mb_run):
   out, _ = mbmf_run
-  like = mbmf._abstract_params(mbmf.Expert(mb_run), TINY)
+  like = mbmf.abstract_params(TINY_MB.env, TINY)
   ckpt = Checkpointer(out / "distill")
   try:
     params, meta = ckpt.restore(ckpt.latest_step(), like)
@@ -111,3 +111,23 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, mb_run):
   assert cli.main(["mbmf", str(mb_run), "--num-envs", "3"]) == cli.EXIT_USAGE  # 32*8 not a multiple of 3
   assert "--num-envs" in capsys.readouterr().err
   assert not (mb_run / "mbmf-cli").exists()
+
+
+def test_render_a_stage_policy_through_the_cli(mbmf_run, mb_run, capsys):
+  import os
+
+  from mbrl_jax import render
+  problem = render.check_gl()
+  if problem:
+    if os.environ.get("CI"):
+      pytest.fail(problem)  # CI installs libosmesa6 (.ci/run): rendering must work there
+    pytest.skip(problem)
+  assert cli.main(["render", str(mb_run), "--policy", "ppo", "--steps", "6", "--width", "64",
+                   "--height", "48"]) == 0
+  out = capsys.readouterr().out
+  assert "ppo policy episode" in out
+  import imageio.v2 as imageio
+  frames = [f for f in imageio.get_reader(mb_run / "mbmf" / "videos" / "ppo.mp4")]
+  assert len(frames) == 7 and frames[0].shape == (48, 64, 3)
+  assert cli.main(["render", str(mb_run), "--policy", "mf", "--iteration", "1"]) == cli.EXIT_USAGE
+  assert "--iteration" in capsys.readouterr().err
