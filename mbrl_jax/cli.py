@@ -131,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--out", type=Path, default=None, help="output directory (default RUN_DIR/mbmf)")
   mbmf.add_argument("--timesteps", type=_int_at_least(1), help="PPO env steps per PPO stage")
   mbmf.add_argument("--num-envs", type=_int_at_least(1), help="PPO parallel envs")
+  mbmf.add_argument("--num-evals", type=_int_at_least(1), help="PPO evaluations (the first before training)")
   mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
   mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
   mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
@@ -202,7 +203,7 @@ def mbmf_stages() -> tuple:
   return ("distill", "ppo", "mf")  # mbrl_jax.mbmf.STAGES, without importing brax for --help
 
 
-MBMF_OVERRIDES = {"timesteps": "ppo.num_timesteps", "num_envs": "ppo.num_envs",
+MBMF_OVERRIDES = {"timesteps": "ppo.num_timesteps", "num_envs": "ppo.num_envs", "num_evals": "ppo.num_evals",
                   "dagger_rounds": "distill.dagger_rounds", "epochs": "distill.epochs", "seed": "seed"}
 
 
