@@ -5,7 +5,7 @@
     (baseline)                     --PPO----->   RUN/mbmf/mf      (the same PPO from scratch)
 
 Each arrow reads the previous stage's Orbax checkpoint and writes its own (params, config JSON,
-metrics JSON), so a stage can be rerun or resumed without the ones before it. RUN/mbmf/metrics.csv
+metrics JSON); running the command again reuses every finished stage and runs the missing ones. RUN/mbmf/metrics.csv
 holds every evaluation (return against env steps, the MB steps counted for MB-MF as in the
 paper's figures) and RUN/mbmf/mbmf.png draws them.
 """

@@ -9,3 +9,46 @@ import jax  # noqa: E402
 _CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+import logging  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+class _CompileCounter(logging.Handler):
+  """Counts the compilations jax reports with jax_log_compiles on."""
+
+  def __init__(self):
+    super().__init__(logging.DEBUG)
+    self.count = 0
+
+  def emit(self, record):
+    if "Compiling" in record.getMessage():
+      self.count += 1
+
+
+@pytest.fixture(scope="session")
+def full_run_with_compiles(tmp_path_factory):
+  """tiny_runs.TINY run once per session (test_mbrl checks it; test_mbmf distils its expert):
+  (run dir, metrics history, compilations counted at each progress call)."""
+  from mbrl_jax import mbrl
+  from tiny_runs import TINY
+
+  out = tmp_path_factory.mktemp("full")
+  counter = _CompileCounter()
+  logger = logging.getLogger("jax")
+  logger.addHandler(counter)
+  jax.config.update("jax_log_compiles", True)
+  marks = []
+  try:
+    history = mbrl.run(TINY, out, log=lambda s: None, progress_fn=lambda p: marks.append(counter.count))
+  finally:
+    jax.config.update("jax_log_compiles", False)
+    logger.removeHandler(counter)
+  return out, history, marks
+
+
+@pytest.fixture(scope="session")
+def full_run(full_run_with_compiles):
+  out, history, _ = full_run_with_compiles
+  return out, history

@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,6 +27,7 @@ def test_mpc_profile_runs_at_tiny_size():
   assert len(lines) == 2 and "ms/step" in lines[0] and "ls=8" in lines[0] and "bfloat16" in lines[0]
 
 
+@pytest.mark.slow  # ~30 s of compiling two MJX programs for a smoke test; make test-slow runs it
 def test_solver_fidelity_runs_at_tiny_size():
   proc = subprocess.run([sys.executable, "experiments/solver_fidelity.py", "--episodes", "2", "--steps", "12",
                          "--snapshots", "2", "--horizon", "3", "--variants", "reference"],

@@ -9,11 +9,8 @@ import pytest
 
 from mbrl_jax import cli, configs, distill, envs, finetune, mbmf, mbrl
 from mbrl_jax.checkpoint import Checkpointer
+from tiny_runs import TINY as TINY_MB
 
-TINY_MB = configs.replace(
-    configs.CPU, **{"env.episode_length": 40, "data.random_episodes": 2, "data.mpc_episodes": 2, "iterations": 2,
-                    "planner.num_candidates": 16, "planner.horizon": 3, "dynamics.hidden_sizes": (16,),
-                    "dynamics.epochs": 2, "eval_horizons": (1, 5)})
 TINY = configs.MBMFConfig(
     distill=configs.DistillConfig(hidden_sizes=(16,), value_hidden_sizes=(8,), epochs=20, batch_size=32,
                                   dagger_rounds=1, dagger_episodes=1, eval_episodes=2),
@@ -49,10 +46,8 @@ def test_ppo_starts_from_the_given_parameters():
 
 
 @pytest.fixture(scope="module")
-def mb_run(tmp_path_factory):
-  out = tmp_path_factory.mktemp("mb")
-  mbrl.run(TINY_MB, out, log=lambda s: None)
-  return out
+def mb_run(full_run):
+  return full_run[0]  # the session's tiny Algorithm-1 run (conftest.py): the expert to distil
 
 
 @pytest.fixture(scope="module")
@@ -70,12 +65,15 @@ def test_mbmf_writes_every_stage(mbmf_run):
   for name in ("config.json", "metrics.csv", "mbmf.png", "distill", "ppo", "mf"):
     assert (out / name).exists(), name
   assert configs.MBMFConfig.from_dict(json.loads((out / "config.json").read_text())) == TINY
-  mb_steps = 40 * (2 + 2 * 2)
+  T = TINY_MB.env.episode_length
+  mb_steps = T * (TINY_MB.data.random_episodes + TINY_MB.iterations * TINY_MB.data.mpc_episodes)
   distill_rows = [r for r in rows if r["stage"] == "distill"]
   assert distill_rows[0]["env_steps"] == mb_steps
-  assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + 40  # one DAgger episode labelled
+  # the last 3 iterations' MPC episodes, then one DAgger episode labelled by the MPC expert
+  assert distill_rows[0]["samples"] == 3 * TINY_MB.data.mpc_episodes * T
+  assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + T
   ppo_rows = [r for r in rows if r["stage"] == "ppo"]
-  assert ppo_rows[0]["env_steps"] == mb_steps + 40 and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
+  assert ppo_rows[0]["env_steps"] == mb_steps + T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
   assert all(np.isfinite(r["return_mean"]) for r in rows)
 
 
@@ -88,7 +86,7 @@ def test_distilled_checkpoint_is_what_ppo_started_from(mbmf_run, mb_run):
   finally:
     ckpt.close()
   assert isinstance(params, distill.PolicyParams) and len(meta["rows"]) == 2
-  assert meta["dagger_steps"] == 40
+  assert meta["dagger_steps"] == TINY_MB.env.episode_length
 
 
 def test_finished_stages_are_reused_and_other_configs_refused(mbmf_run, mb_run):

@@ -1,6 +1,5 @@
 """End to end: a tiny Algorithm-1 run learns, checkpoints round-trip, and a killed run resumes
 to exactly the metrics of an uninterrupted one."""
-import logging
 import math
 import os
 
@@ -10,53 +9,7 @@ import pytest
 
 from mbrl_jax import configs, mbrl
 from mbrl_jax.checkpoint import Checkpointer
-
-# 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
-TINY = configs.replace(
-    configs.CPU,
-    **{"env.episode_length": 1000, "data.random_episodes": 20, "data.mpc_episodes": 1, "iterations": 3,
-       "planner.num_candidates": 256, "planner.horizon": 8,
-       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256})
-
-def time_free(rows):
-  """Rows without wall times, NaN made comparable (NaN != NaN)."""
-  return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
-           for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
-
-
-class _CompileCounter(logging.Handler):
-  """Counts the compilations jax reports with jax_log_compiles on."""
-
-  def __init__(self):
-    super().__init__(logging.DEBUG)
-    self.count = 0
-
-  def emit(self, record):
-    if "Compiling" in record.getMessage():
-      self.count += 1
-
-
-@pytest.fixture(scope="module")
-def full_run_with_compiles(tmp_path_factory):
-  out = tmp_path_factory.mktemp("full")
-  counter = _CompileCounter()
-  logger = logging.getLogger("jax")
-  logger.addHandler(counter)
-  jax.config.update("jax_log_compiles", True)
-  marks = []
-  try:
-    history = mbrl.run(TINY, out, log=lambda s: None, progress_fn=lambda p: marks.append(counter.count))
-  finally:
-    jax.config.update("jax_log_compiles", False)
-    logger.removeHandler(counter)
-  return out, history, marks
-
-
-@pytest.fixture(scope="module")
-def full_run(full_run_with_compiles):
-  out, history, _ = full_run_with_compiles
-  return out, history
-
+from tiny_runs import TINY, time_free
 
 def test_stages_compile_once_per_run(full_run_with_compiles):
   _, _, marks = full_run_with_compiles  # compilations seen at D_RAND and after each iteration

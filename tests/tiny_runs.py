@@ -1,0 +1,17 @@
+"""The tiny Algorithm-1 run several test modules share (one run per test session, see conftest.py)."""
+import math
+
+from mbrl_jax import configs, mbrl
+
+# 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
+TINY = configs.replace(
+    configs.CPU,
+    **{"env.episode_length": 1000, "data.random_episodes": 20, "data.mpc_episodes": 1, "iterations": 3,
+       "planner.num_candidates": 256, "planner.horizon": 8,
+       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256})
+
+
+def time_free(rows):
+  """Rows without wall times, NaN made comparable (NaN != NaN)."""
+  return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
+           for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
