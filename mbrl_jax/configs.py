@@ -162,8 +162,23 @@ class DataConfig:
       _check_float(self, "rl_fraction", 0.0, 1.0)
 
 
+class _Json:
+  """to_dict / to_json for the top-level configs (their from_dict rebuilds the sub-configs)."""
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  def to_json(self) -> str:
+    return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _check_seed(obj: Any) -> None:
+  _check(isinstance(obj.seed, int) and not isinstance(obj.seed, bool) and 0 <= obj.seed < 2**31,
+         "seed", "must be an integer in [0, 2**31)", obj.seed)
+
+
 @dataclasses.dataclass(frozen=True)
-class MBRLConfig:
+class MBRLConfig(_Json):
   """Algorithm 1 end to end.
 
   Attributes:
@@ -184,19 +199,12 @@ class MBRLConfig:
   def __post_init__(self):
     object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))
     _check_int(self, "iterations", 1)
-    _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < 2**31,
-           "seed", "must be an integer in [0, 2**31)", self.seed)
+    _check_seed(self)
     _check(len(self.eval_horizons) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.eval_horizons),
            "eval_horizons", "must be positive integers", self.eval_horizons)
     _check_int(self, "eval_stride", 1)
     _check(max(self.eval_horizons) < self.env.episode_length, "eval_horizons",
            f"must be shorter than env.episode_length={self.env.episode_length}", self.eval_horizons)
-
-  def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
-
-  def to_json(self) -> str:
-    return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBRLConfig":
@@ -357,7 +365,7 @@ class PPOConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class MBMFConfig:
+class MBMFConfig(_Json):
   """Model-based -> model-free: distil the MPC expert of a finished run, fine-tune it with PPO, and
   train the same PPO from scratch (the MF baseline)."""
   distill: DistillConfig = DistillConfig()
@@ -365,14 +373,7 @@ class MBMFConfig:
   seed: int = 0
 
   def __post_init__(self):
-    _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < 2**31,
-           "seed", "must be an integer in [0, 2**31)", self.seed)
-
-  def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
-
-  def to_json(self) -> str:
-    return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+    _check_seed(self)
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBMFConfig":

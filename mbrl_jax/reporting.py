@@ -57,7 +57,12 @@ def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:
                     color="tab:blue", alpha=0.25, label="min-max over episodes")
   if history and history[0]["iteration"] == 0:
     ax.axhline(history[0]["return_mean"], color="gray", ls="--", label="random actions (D_RAND)")
-  ax.set_xlabel("iteration")
+  _finish(fig, ax, path, "iteration", title)
+
+
+def _finish(fig, ax, path: Path, xlabel: str, title: str) -> None:
+  import matplotlib.pyplot as plt
+  ax.set_xlabel(xlabel)
   ax.set_ylabel("episode return")
   ax.set_title(title)
   ax.grid(alpha=0.3)
@@ -122,11 +127,4 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
     if part:
       ax.plot([r["env_steps"] for r in part], [r["return_mean"] for r in part], fmt, color=color, label=label)
   ax.set_xscale("symlog", linthresh=1e4)
-  ax.set_xlabel("real env steps")
-  ax.set_ylabel("episode return")
-  ax.set_title(title)
-  ax.grid(alpha=0.3)
-  ax.legend(loc="best", fontsize=8)
-  fig.tight_layout()
-  fig.savefig(path)
-  plt.close(fig)
+  _finish(fig, ax, path, "real env steps", title)
