@@ -117,11 +117,14 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--no-aggregation", action="store_true",
                    help="train on D_RAND and only the latest iteration's D_RL")
   run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
-  render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode")
+  render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode or an MB-MF policy")
   render.add_argument("run_dir", type=Path, help="a run directory (with config.json and checkpoints/)")
   render.add_argument("--iteration", type=_int_at_least(1), help="which iteration's episode (default: the last)")
   render.add_argument("--policy", default="mpc", choices=("mpc",) + mbmf_stages(),
                       help="mpc (an iteration's MPC episode) or an MB-MF stage's policy: distill, ppo, mf")
+  render.add_argument("--steps", type=_int_at_least(1), help="render only the first STEPS control steps")
+  render.add_argument("--width", type=_int_at_least(16), default=320)
+  render.add_argument("--height", type=_int_at_least(16), default=240)
   mbmf = sub.add_parser("mbmf", help="distil a finished run's MPC expert into a policy, fine-tune it with "
                                       "PPO (MB-MF) and train PPO from scratch (MF)")
   mbmf.add_argument("run_dir", type=Path, help="a run directory of `run` (config.json and checkpoints/)")
@@ -135,9 +138,6 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
   mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
   mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
-  render.add_argument("--steps", type=_int_at_least(1), help="render only the first STEPS control steps")
-  render.add_argument("--width", type=_int_at_least(16), default=320)
-  render.add_argument("--height", type=_int_at_least(16), default=240)
   return parser
 
 
