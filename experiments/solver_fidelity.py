@@ -1,7 +1,7 @@
 """How far MJX solver settings move HalfCheetah's dynamics from brax's own (iterations 4, line search 50).
 
     python experiments/solver_fidelity.py                       # the variants in VARIANTS
-    python experiments/solver_fidelity.py --episodes 2 --steps 40 --snapshots 2 --variants "ls=8 it=2"
+    python experiments/solver_fidelity.py --episodes 2 --steps 40 --snapshots 2 --variants ls=8,it=2
 
 From states visited by random-action episodes of the reference simulator, every variant and the
 reference step the same random actions for `--horizon` control steps. Reported per variant: the
@@ -25,13 +25,30 @@ import jax.numpy as jnp  # noqa: E402
 from mbrl_jax import configs, envs  # noqa: E402
 
 REFERENCE = configs.EnvConfig(ls_iterations=None, solver_iterations=None)
-VARIANTS = {
-    "reference": REFERENCE,
-    "ls=8 it=4 (default)": configs.EnvConfig(ls_iterations=8),
-    "ls=8 it=2": configs.EnvConfig(ls_iterations=8, solver_iterations=2),
-    "ls=8 it=1": configs.EnvConfig(ls_iterations=8, solver_iterations=1),
-    "ls=4 it=1": configs.EnvConfig(ls_iterations=4, solver_iterations=1),
-}
+VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,small-linalg", "ls=8,tol=1e-5",
+            "ls=4"]
+
+
+def make_variant(spec: str) -> configs.EnvConfig:
+  """'ls=N,it=N,tol=X,small-linalg' (any subset, any order; words in parentheses ignored) -> EnvConfig.
+
+  Unnamed settings keep the project's defaults; 'reference' is brax's own (line search 50).
+  """
+  if spec == "reference":
+    return REFERENCE
+  fields = {}
+  for part in spec.split("(")[0].replace(" ", "").split(","):
+    if part in ("default", ""):
+      continue
+    if part == "small-linalg":
+      fields["small_linalg"] = True
+      continue
+    name, _, value = part.partition("=")
+    if name not in ("ls", "it", "tol") or not value:
+      raise SystemExit(f"unknown variant part {part!r} in {spec!r}")
+    field = {"ls": "ls_iterations", "it": "solver_iterations", "tol": "solver_tolerance"}[name]
+    fields[field] = float(value) if name == "tol" else int(value)
+  return configs.EnvConfig(**fields)
 
 
 def snapshots(env, key, episodes, steps, every):
@@ -62,8 +79,8 @@ def main():
   p.add_argument("--snapshots", type=int, default=10, help="start states per episode")
   p.add_argument("--horizon", type=int, default=15)
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS)[1:], metavar="NAME",
-                 help=f"which of {list(VARIANTS)}")
+  p.add_argument("--variants", nargs="+", default=VARIANTS, metavar="SPEC",
+                 help=f"e.g. 'ls=8,it=2' or 'ls=8,tol=1e-5,small-linalg' (default: {VARIANTS})")
   args = p.parse_args()
   ref = envs.make_env(REFERENCE)
   key_data, key_act = jax.random.split(jax.random.PRNGKey(args.seed))
@@ -81,7 +98,8 @@ def main():
   print("| variant | " + " | ".join(f"obs gap @{h}" for h in marks) + " | reward gap per step |")
   print("| --- |" + " --- |" * (len(marks) + 1))
   for name in args.variants:
-    env = ref if VARIANTS[name] == REFERENCE else envs.make_env(VARIANTS[name])  # same env: no recompile
+    cfg = make_variant(name)
+    env = ref if cfg == REFERENCE else envs.make_env(cfg)  # the same env: no recompile
     obs, rew = roll(env, states, actions)
     gap = jnp.sqrt(jnp.mean(jnp.square((obs - ref_obs) / scale), axis=-1))  # [H, S]
     cells = [f"{float(jnp.mean(gap[h - 1])):.4f}" for h in marks]

@@ -54,12 +54,17 @@ class EnvConfig:
       sets the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of
       16 random 1000-step episodes bit-identical to 50 (the others first differ after 193-759
       steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
+    solver_tolerance: MJX solver's early-exit tolerance; None keeps MuJoCo's 1e-8.
+    small_linalg: run MJX's Cholesky factor/solve of the 9x9 mass matrix and Newton Hessian as
+      unrolled element-wise ops (mbrl_jax/small_linalg.py) instead of library calls.
   """
   name: str = "halfcheetah"
   episode_length: int = 1000
   backend: str = "mjx"
   solver_iterations: Optional[int] = None
   ls_iterations: Optional[int] = 8
+  solver_tolerance: Optional[float] = None
+  small_linalg: bool = False
 
   def __post_init__(self):
     _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
@@ -69,6 +74,9 @@ class EnvConfig:
     for field in ("solver_iterations", "ls_iterations"):
       if getattr(self, field) is not None:
         _check_int(self, field, 1)
+    if self.solver_tolerance is not None:
+      _check_float(self, "solver_tolerance", 0.0, 1.0, low_open=True)
+    _check(isinstance(self.small_linalg, bool), "small_linalg", "must be true or false", self.small_linalg)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,6 +12,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from mbrl_jax import small_linalg
 from mbrl_jax.configs import EnvConfig
 
 # mujoco.mjx prints a notice for its optional Warp backend on import; it is noise for this project.
@@ -53,11 +54,25 @@ def make_env(config: EnvConfig) -> brax_envs.Env:
   (s, a, s') pair is a real simulator transition.
   """
   env = brax_envs.get_environment(config.name, backend=config.backend)
-  opt = {k: v for k, v in (("iterations", config.solver_iterations), ("ls_iterations", config.ls_iterations))
-         if v is not None}
+  opt = {k: v for k, v in (("iterations", config.solver_iterations), ("ls_iterations", config.ls_iterations),
+                           ("tolerance", config.solver_tolerance)) if v is not None}
   if opt and config.backend == "mjx":  # the other brax pipelines have their own solvers
     env.sys = env.sys.replace(opt=env.sys.opt.replace(**opt))
+  if config.small_linalg:
+    env = _SmallLinalg(env)
   return env
+
+
+class _SmallLinalg(brax_envs.Wrapper):
+  """Traces the wrapped env's reset and step with mbrl_jax.small_linalg's Cholesky in MJX."""
+
+  def reset(self, rng: jax.Array) -> brax_envs.State:
+    with small_linalg.patched():
+      return self.env.reset(rng)
+
+  def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
+    with small_linalg.patched():
+      return self.env.step(state, action)
 
 
 def observation_size(env: brax_envs.Env) -> int:

@@ -31,6 +31,8 @@ def test_unknown_preset_names_the_field():
     ({"planner.unroll": 0}, "unroll"),
     ({"env.ls_iterations": 0}, "ls_iterations"),
     ({"env.solver_iterations": 1.5}, "solver_iterations"),
+    ({"env.solver_tolerance": 0.0}, "solver_tolerance"),
+    ({"env.small_linalg": "yes"}, "small_linalg"),
 ])
 def test_invalid_values_raise_naming_the_field(overrides, field):
   with pytest.raises(ValueError, match=field):

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import configs, envs, rollout
+from mbrl_jax import configs, envs, rollout, small_linalg
 
 N, T = 4, 150
 
