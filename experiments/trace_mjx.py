@@ -7,6 +7,11 @@ For each variant: times a jitted `lax.scan` of `--steps` random-action control s
 device's kernels: how many per control step, their busy time per step against the wall time, and
 the kernels taking most time. A variant is `default`, `small-linalg` (the unrolled Cholesky of
 mbrl_jax/small_linalg.py in MJX's solver), or settings `ls=N`, `it=N`, `tol=X` joined by `,`.
+
+With --count (any backend; the CPU is fine): how many Newton iterations and line-search steps the
+solver takes per substep, per env and as the batch's maximum, which is what a batched step pays
+(a batched `while_loop` runs until its last env is done; MJX's line search is a `scan` of
+`lax.cond`s, which under `vmap` run every step).
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from bench import timed  # noqa: E402
 from mbrl_jax import envs, rollout  # noqa: E402
@@ -72,6 +78,30 @@ def kernel_summary(trace_dir: str, steps: int, top: int):
     print(f"    {t / steps:8.1f} us/step  {cnt[name] / steps:6.1f}x  {name}")
 
 
+def count_iterations(env, b, steps, key):
+  """Per substep and env: Newton iterations and line-search steps used -> two [calls, B] arrays."""
+  from mujoco.mjx._src import solver  # the counts are read where MJX's loops end
+  newton, ls = [], []
+  record = lambda out, n: jax.debug.callback(lambda v: out.append(np.asarray(v)), n)
+  while_loop, ls_scan = jax.lax.while_loop, solver._while_loop_scan
+  def counted_while(cond, body, init):
+    out = while_loop(cond, body, init)
+    if hasattr(out, "solver_niter"):
+      record(newton, out.solver_niter)
+    return out
+  def counted_scan(cond, body, init, max_iter):
+    out = ls_scan(cond, body, init, max_iter)
+    record(ls, out.ls_iter)
+    return out
+  jax.lax.while_loop, solver._while_loop_scan = counted_while, counted_scan
+  try:
+    jax.block_until_ready(program(env, b, steps)(key))
+  finally:
+    jax.lax.while_loop, solver._while_loop_scan = while_loop, ls_scan
+  # under vmap the callback runs once per env, in order
+  return np.stack(newton).reshape(-1, b), np.stack(ls).reshape(-1, b)
+
+
 def main():
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--batch", type=int, default=30)
@@ -80,11 +110,18 @@ def main():
   p.add_argument("--variants", nargs="+", default=["default", "small-linalg"])
   p.add_argument("--trace", action="store_true")
   p.add_argument("--top", type=int, default=25)
+  p.add_argument("--count", action="store_true", help="count solver iterations instead of timing")
   args = p.parse_args()
   key = jax.random.PRNGKey(0)
   for spec in args.variants:
     cfg = make_variant(spec)
     env = envs.make_env(dataclasses.replace(cfg, episode_length=args.steps))
+    if args.count:
+      newton, ls = count_iterations(env, args.batch, args.steps, key)
+      print(f"{spec:30s} B={args.batch:<4d} Newton iterations per substep: env mean {newton.mean():.2f}, "
+            f"batch max {newton.max(1).mean():.2f}; line-search steps per search: env mean {ls.mean():.2f}, "
+            f"batch max {ls.max(1).mean():.2f}, at the cap {np.mean(ls >= env.sys.opt.ls_iterations):.0%}", flush=True)
+      continue
     fn = program(env, args.batch, args.steps)
     first, med = timed(fn, key, repeats=args.repeats)
     print(f"{spec:30s} B={args.batch:<4d} {med / args.steps * 1e3:8.3f} ms/step  compile {first:5.1f}s",

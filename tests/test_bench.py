@@ -36,3 +36,16 @@ def test_solver_fidelity_runs_at_tiny_size():
   rows = [l for l in proc.stdout.splitlines() if l.startswith("| reference")]
   assert "4 start states" in proc.stdout and len(rows) == 1  # the reference against itself: no gap
   assert rows[0].split("|")[2].strip() == "0.0000"
+
+
+@pytest.mark.slow  # compiles two MJX programs; make test-slow runs it
+def test_solver_trace_counts_and_times_variants():
+  proc = subprocess.run([sys.executable, "experiments/trace_mjx.py", "--batch", "2", "--steps", "3", "--repeats", "1",
+                         "--variants", "ls=4,tol=1e-5,small-linalg"], cwd=ROOT, capture_output=True, text=True,
+                        timeout=300)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  assert "ls=4,tol=1e-5,small-linalg" in proc.stdout and "ms/step" in proc.stdout
+  proc = subprocess.run([sys.executable, "experiments/trace_mjx.py", "--count", "--batch", "2", "--steps", "3",
+                         "--variants", "default"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  assert "Newton iterations per substep" in proc.stdout and "line-search steps" in proc.stdout
