@@ -4,9 +4,8 @@
 # faster of the two candidate settings (line search 4 and tolerance 1e-5, with or without the
 # unrolled Cholesky), via device_paper.sh.
 set -u
-timeout 260 python experiments/trace_mjx.py --batch 30 --steps 100 --trace --top 12 --variants \
-  default small-linalg ls=4 tol=1e-5 ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg ls=2,tol=1e-5 \
-  ls=2,tol=1e-5,small-linalg 2>&1 | grep -vE "Warn|warn|settotalmass|^$" | tee "$OUT/trace.txt"
+timeout 200 python experiments/trace_mjx.py --batch 30 --steps 100 --trace --top 12 --variants \
+  default ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg small-linalg ls=2,tol=1e-5 2>&1 | grep -vE "Warn|warn|settotalmass|^$" | tee "$OUT/trace.txt"
 ms() { awk -v v="$1" '$1 == v {print $3}' "$OUT/trace.txt"; }
 a=$(ms ls=4,tol=1e-5); b=$(ms ls=4,tol=1e-5,small-linalg)
 set -- env.ls_iterations=4 env.solver_tolerance=1e-5

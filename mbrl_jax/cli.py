@@ -36,6 +36,8 @@ OVERRIDES = {
     "predict_dtype": "dynamics.predict_dtype",
     "ls_iterations": "env.ls_iterations",
     "solver_iterations": "env.solver_iterations",
+    "solver_tolerance": "env.solver_tolerance",
+    "small_linalg": "env.small_linalg",
 }
 FIELD_TO_OPTION = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in OVERRIDES.items()}
 FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation"})
@@ -113,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cap on MJX line-search iterations (default 8; the model's own is 50)")
   run.add_argument("--solver-iterations", type=_int_at_least(1),
                    help="cap on MJX constraint-solver iterations (default: the model's 4)")
+  run.add_argument("--solver-tolerance", type=_float_in(0.0, 1.0, low_open=True),
+                   help="MJX solver's early-exit tolerance (default: MuJoCo's 1e-8)")
+  run.add_argument("--small-linalg", action="store_true", default=None,
+                   help="MJX's 9x9 Cholesky as unrolled element-wise ops instead of library calls")
   run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
   run.add_argument("--no-aggregation", action="store_true",
                    help="train on D_RAND and only the latest iteration's D_RL")

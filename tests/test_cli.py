@@ -58,12 +58,15 @@ def test_existing_run_is_not_overwritten_and_resume_rejects_new_flags(tmp_path, 
 def test_overrides_reach_the_config():
   args = cli.build_parser().parse_args(
       ["run", "halfcheetah", "--preset", "paper", "--horizon", "5", "--candidates", "64", "--hidden", "32,16",
-       "--predict", "next", "--no-aggregation", "--seed", "3", "--ls-iterations", "8", "--unroll", "5"])
+       "--predict", "next", "--no-aggregation", "--seed", "3", "--ls-iterations", "8", "--unroll", "5",
+       "--solver-tolerance", "1e-5", "--small-linalg"])
   cfg = cli.resolve_config(args)
   assert cfg.planner.horizon == 5 and cfg.planner.num_candidates == 64
   assert cfg.dynamics.hidden_sizes == (32, 16) and cfg.dynamics.predict_delta is False
   assert cfg.data.aggregate is False and cfg.seed == 3
   assert cfg.env.ls_iterations == 8 and cfg.env.solver_iterations is None and cfg.planner.unroll == 5
+  assert cfg.env.solver_tolerance == 1e-5 and cfg.env.small_linalg is True
+  assert cli.resolve_config(cli.build_parser().parse_args(["run", "halfcheetah"])).env.small_linalg is False
   assert cfg.iterations == cli.configs.PAPER.iterations  # untouched fields come from the preset
 
 
