@@ -64,3 +64,36 @@ def test_solver_caps_reach_the_mjx_model():
   assert envs.make_env(configs.EnvConfig()).sys.opt.ls_iterations == 8
   model = envs.make_env(configs.EnvConfig(ls_iterations=None))
   assert (model.sys.opt.ls_iterations, model.sys.opt.iterations) == (50, 4)  # brax's own values
+  assert envs.make_env(configs.EnvConfig(solver_tolerance=1e-5)).sys.opt.tolerance == pytest.approx(1e-5)
+
+
+def test_small_linalg_matches_jax_cholesky():
+  a = jax.random.normal(jax.random.PRNGKey(1), (3, 9, 9))
+  a = a @ jnp.swapaxes(a, -1, -2) + 0.5 * jnp.eye(9)
+  b = jax.random.normal(jax.random.PRNGKey(2), (9, 2))
+  for lower in (False, True):
+    mine, ref = small_linalg.cho_factor(a, lower=lower)[0], jax.scipy.linalg.cho_factor(a, lower=lower)[0]
+    tri = jnp.tril if lower else jnp.triu
+    np.testing.assert_allclose(mine, tri(ref), rtol=1e-5, atol=1e-5)  # and the other triangle is zero
+    for rhs in (b, b[:, 0]):
+      np.testing.assert_allclose(small_linalg.cho_solve((mine[0], lower), rhs),
+                                 jax.scipy.linalg.cho_solve((ref[0], lower), rhs), rtol=1e-4, atol=1e-4)
+  assert bool(jnp.isnan(small_linalg.cholesky_lower(-jnp.eye(9))[0, 0]))  # not PD: NaN, as jax's
+  with small_linalg.patched():
+    assert jax.scipy.linalg.cho_factor is small_linalg.cho_factor
+  assert jax.scipy.linalg.cho_factor is not small_linalg.cho_factor  # restored outside the block
+
+
+def test_small_linalg_env_steps_like_the_library_one(random_rollout):
+  """The unrolled Cholesky is a float-rounding change: the fixture's actions give its states."""
+  env, t = random_rollout
+  fast = envs.make_env(configs.EnvConfig(episode_length=T, small_linalg=True))
+  assert isinstance(fast, envs.brax_envs.Wrapper) and fast.sys.opt.ls_iterations == env.sys.opt.ls_iterations
+  steps = 15
+  @jax.jit
+  def roll(actions):
+    state = envs.reset_batch(fast, jax.random.split(jax.random.PRNGKey(0))[0], N)  # the fixture's reset
+    return jax.lax.scan(lambda s, a: (envs.step_batch(fast, s, a),) * 2, state, actions)[1].obs
+  mine = roll(t.action[:steps])
+  scale = np.std(np.asarray(t.next_obs - t.obs), axis=(0, 1))
+  assert float(np.max(np.abs(np.asarray(mine - t.next_obs[:steps])) / scale)) < 1e-2
