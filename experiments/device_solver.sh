@@ -5,7 +5,7 @@
 # unrolled Cholesky), via device_paper.sh.
 set -u
 timeout 200 python experiments/trace_mjx.py --batch 30 --steps 100 --trace --top 12 --variants \
-  default ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg small-linalg ls=2,tol=1e-5 2>&1 | grep -vE "Warn|warn|settotalmass|^$" | tee "$OUT/trace.txt"
+  default ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg ${EXTRA_VARIANTS:-} 2>&1 | grep -vE "Warn|warn|settotalmass|^$" | tee "$OUT/trace.txt"
 ms() { awk -v v="$1" '$1 == v {print $3}' "$OUT/trace.txt"; }
 a=$(ms ls=4,tol=1e-5); b=$(ms ls=4,tol=1e-5,small-linalg)
 set -- env.ls_iterations=4 env.solver_tolerance=1e-5
