@@ -9,8 +9,10 @@ aggregation.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
@@ -228,6 +230,44 @@ def _seed_rows(config: MBRLConfig, iteration: int, returns: np.ndarray, per_seed
   return rows
 
 
+def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, key: jax.Array) -> dict:
+  """Compiles the iteration's programs on background threads while D_RAND is collected.
+
+  XLA compiles outside the GIL, so on a multi-core host the training and MPC programs (~30 s of
+  compilation for the paper preset on the GPU) build while the device runs the random episodes. A
+  compiled program lands in jit's own cache, so the later ordinary call finds it; where the
+  arguments' types differ after all (or compiling fails), that call compiles (or fails) as usual.
+  Daemon threads: an interrupted run does not wait for them.
+
+  Args:
+    state: the abstract [S]-batched MBRLState (`jax.eval_shape` of the init stage).
+    key: [S, 2] keys, or their shape.
+  Returns:
+    {'train' | 'collect' | 'evaluate' | 'aggregate': Future}, each done when its program is.
+  """
+  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype)
+  futures = {name: concurrent.futures.Future() for name in ("train", "collect", "evaluate", "aggregate")}
+
+  def build(names, make_args):
+    for name, fn in names:
+      try:
+        fn.lower(*make_args(name)).compile()
+      except Exception:  # the stage's own call reports it
+        pass
+      futures[name].set_result(None)
+
+  def args(name):
+    if name in ("train", "collect"):
+      return state, key_abs
+    transitions = jax.eval_shape(collect_fn, state, key_abs).transitions
+    return (state, transitions) if name == "evaluate" else (state, transitions, key_abs)
+
+  for group in ((("train", train_fn),), (("collect", collect_fn), ("evaluate", evaluate_fn),
+                                         ("aggregate", aggregate_fn))):
+    threading.Thread(target=build, args=(group, args), daemon=True).start()
+  return futures
+
+
 def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
         progress_fn: Optional[Callable[[Progress], None]] = None,
         log: Callable[[str], None] = print) -> list:
@@ -268,6 +308,11 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   record = lambda step, state, key, histories: ckpt.save(
       step, (state, key), config, {"seeds": list(seeds), "histories": histories})
 
+  key, init_key = _split_batch(_root_keys(seeds))
+  # Traced here once; the init call below reuses the trace.
+  state_like = jax.eval_shape(init_fn, init_key)[0]
+  compiled = _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key)
+  ready = lambda *names: [compiled[n].result() for n in names]
   try:
     latest = ckpt.latest_step() if resume else None
     if latest is not None:
@@ -280,9 +325,8 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
     else:
       out_dir.mkdir(parents=True, exist_ok=True)
       (out_dir / "config.json").write_text(config.to_json() + "\n")
-      key, init_key = _split_batch(_root_keys(seeds))
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
-          f"x {len(seeds)} seed(s) (includes compilation)")
+          f"x {len(seeds)} seed(s) (includes compilation; the iteration's programs compile meanwhile)")
       (state, random_t), t_random = _timed(init_fn, init_key)
       wall_offset = 0.0
       rows = _seed_rows(config, 0, np.asarray(jnp.sum(random_t.reward, axis=1)),
@@ -295,6 +339,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
     start_iteration = int(state.iteration[0])
     for it in range(start_iteration, config.iterations):
       key, (train_key, collect_key, aggregate_key) = next_iteration_keys(key)
+      ready("train", "collect", "evaluate", "aggregate")  # a no-op after the first iteration
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
