@@ -1,5 +1,6 @@
 """Pieces of Algorithm 1 that need no simulator: aggregation on/off and the open-loop model error."""
 import types
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -57,3 +58,31 @@ def test_open_loop_error_is_zero_for_a_perfect_model_and_grows_for_a_biased_one(
   err_b = np.asarray(mbrl.open_loop_error(biased, _params(2.0), t, horizons, stride=5))
   # drift 0.1 per step, measured in units of std 2: ((0.1 h) / 2)^2
   np.testing.assert_allclose(err_b, [(0.1 * h / 2.0) ** 2 for h in horizons], rtol=1e-3)
+
+
+class _Collected(NamedTuple):
+  transitions: jnp.ndarray
+
+
+def test_compile_ahead_builds_the_programs_the_later_calls_use():
+  """The iteration's programs compile on background threads; the ordinary calls then compile nothing."""
+  import jax
+  compiles = []
+  jax.monitoring.register_event_duration_secs_listener(
+      lambda event, secs, **kw: compiles.append(event) if event.endswith("backend_compile_duration") else None)
+  train = jax.jit(lambda s, k: (s * 2.0, jnp.sum(s)))
+  collect = jax.jit(lambda s, k: _Collected(s[:, :3] + k[:, :1].astype(jnp.float32)))
+  evaluate = jax.jit(lambda s, t: jnp.mean(t, axis=1) + 0.125)
+  fails = jax.jit(lambda s, t, k: s @ t)  # [2, 5] @ [2, 3]: its own call reports the error, not the thread
+  state, key = jnp.ones((2, 5)), jnp.zeros((2, 2), jnp.uint32)
+  futures = mbrl._compile_ahead(train, collect, evaluate, fails, jax.eval_shape(lambda: state), key)
+  for f in futures.values():
+    f.result(timeout=60)
+  compiles.clear()
+  s, _ = train(state, key)
+  t = collect(s, key).transitions
+  evaluate(s, t)
+  assert compiles == []  # every program came from the background compile
+  unique = float(np.random.default_rng().uniform())  # a program no cache holds
+  jax.jit(lambda x: x * unique)(state)
+  assert compiles  # and one that was not compiled ahead does record a compilation
