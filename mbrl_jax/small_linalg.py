@@ -11,12 +11,15 @@ traced (see `envs.make_env`); nothing outside that trace sees the change.
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 _ORIGINAL = (jsl.cho_factor, jsl.cho_solve)
+_LOCK = threading.Lock()
+_USERS = 0  # blocks open across threads (run_seeds traces stages concurrently): restore after the last
 
 
 def cholesky_lower(a: jax.Array) -> jax.Array:
@@ -71,9 +74,18 @@ def cho_solve(c_and_lower, b, overwrite_b: bool = False, check_finite: bool = Tr
 
 @contextlib.contextmanager
 def patched():
-  """Within the block, `jax.scipy.linalg.cho_factor` / `cho_solve` are the unrolled versions."""
-  jsl.cho_factor, jsl.cho_solve = cho_factor, cho_solve
+  """Within the block, `jax.scipy.linalg.cho_factor` / `cho_solve` are the unrolled versions.
+
+  Re-entrant and thread-safe: the library versions come back when the last open block closes.
+  """
+  global _USERS
+  with _LOCK:
+    _USERS += 1
+    jsl.cho_factor, jsl.cho_solve = cho_factor, cho_solve
   try:
     yield
   finally:
-    jsl.cho_factor, jsl.cho_solve = _ORIGINAL
+    with _LOCK:
+      _USERS -= 1
+      if not _USERS:
+        jsl.cho_factor, jsl.cho_solve = _ORIGINAL

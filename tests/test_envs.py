@@ -80,6 +80,8 @@ def test_small_linalg_matches_jax_cholesky():
                                  jax.scipy.linalg.cho_solve((ref[0], lower), rhs), rtol=1e-4, atol=1e-4)
   assert bool(jnp.isnan(small_linalg.cholesky_lower(-jnp.eye(9))[0, 0]))  # not PD: NaN, as jax's
   with small_linalg.patched():
+    with small_linalg.patched():  # nested (or another thread's): the outer block keeps the swap
+      pass
     assert jax.scipy.linalg.cho_factor is small_linalg.cho_factor
   assert jax.scipy.linalg.cho_factor is not small_linalg.cho_factor  # restored outside the block
 
