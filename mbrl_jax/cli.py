@@ -10,6 +10,7 @@ import datetime
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -351,5 +352,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return EXIT_USAGE
   except KeyboardInterrupt:
     print("\ninterrupted; continue with --resume --out DIR", file=sys.stderr)
+    if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
+      print("(exits once a background compilation finishes)", file=sys.stderr)
     return 130
   return 0

@@ -237,7 +237,9 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   compilation for the paper preset on the GPU) build while the device runs the random episodes. A
   compiled program lands in jit's own cache, so the later ordinary call finds it; where the
   arguments' types differ after all (or compiling fails), that call compiles (or fails) as usual.
-  Daemon threads: an interrupted run does not wait for them.
+  Not daemon threads: a process that ends while XLA is still compiling (an interrupted run, a
+  script that returns early) waits for the compile instead of tearing the interpreter down under
+  it, which crashes (SIGSEGV).
 
   Args:
     state: the abstract [S]-batched MBRLState (`jax.eval_shape` of the init stage).
@@ -264,7 +266,7 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
 
   for group in ((("train", train_fn),), (("collect", collect_fn), ("evaluate", evaluate_fn),
                                          ("aggregate", aggregate_fn))):
-    threading.Thread(target=build, args=(group, args), daemon=True).start()
+    threading.Thread(target=build, args=(group, args), name=f"compile-ahead-{group[0][0]}").start()
   return futures
 
 
@@ -311,8 +313,9 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   key, init_key = _split_batch(_root_keys(seeds))
   # Traced here once; the init call below reuses the trace.
   state_like = jax.eval_shape(init_fn, init_key)[0]
-  compiled = _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key)
-  ready = lambda *names: [compiled[n].result() for n in names]
+  compiled = {}
+  compile_ahead = lambda: compiled.update(
+      _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
   try:
     latest = ckpt.latest_step() if resume else None
     if latest is not None:
@@ -322,9 +325,13 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
       histories = saved["histories"]
       log(f"resumed from {ckpt.directory} at iteration {latest}")
       wall_offset = histories[0][-1]["wall_s"]
+      if int(state.iteration[0]) < config.iterations:  # a finished run compiles nothing
+        compile_ahead()
     else:
       out_dir.mkdir(parents=True, exist_ok=True)
       (out_dir / "config.json").write_text(config.to_json() + "\n")
+      if config.iterations:
+        compile_ahead()
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
           f"x {len(seeds)} seed(s) (includes compilation; the iteration's programs compile meanwhile)")
       (state, random_t), t_random = _timed(init_fn, init_key)
@@ -339,7 +346,8 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
     start_iteration = int(state.iteration[0])
     for it in range(start_iteration, config.iterations):
       key, (train_key, collect_key, aggregate_key) = next_iteration_keys(key)
-      ready("train", "collect", "evaluate", "aggregate")  # a no-op after the first iteration
+      for future in compiled.values():  # a no-op after the first iteration
+        future.result()
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)

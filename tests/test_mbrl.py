@@ -81,6 +81,18 @@ def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path)
   assert time_free(resumed) == time_free(reference)
 
 
+def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monkeypatch):
+  """A complete run resumed returns its history at once: no background compile outlives the call
+  (a process exiting mid-compile crashes)."""
+  import shutil
+  out, reference = full_run
+  shutil.copytree(out, tmp_path / "run")
+  started = []
+  monkeypatch.setattr(mbrl, "_compile_ahead", lambda *a: started.append(a) or {})
+  assert time_free(mbrl.run(TINY, tmp_path / "run", resume=True, log=lambda s: None)) == time_free(reference)
+  assert started == []
+
+
 def test_iteration_is_one_pure_function_vmappable_over_seeds():
   """The composed iteration runs under jit(vmap) over a batch of seeds (the sweep path)."""
   small = configs.replace(TINY, **{"env.episode_length": 32, "data.random_episodes": 1, "iterations": 1,
