@@ -100,3 +100,25 @@ def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, exp
   assert _gl.choose_gl_backend() == expected
   monkeypatch.setenv("MUJOCO_GL", "glfw")  # the user's choice wins
   assert _gl.choose_gl_backend() == "glfw"
+
+
+def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
+  """Ctrl-C while D_RAND runs and the iteration's programs compile on other threads: the usual
+  message and exit code 130, no crash from the interpreter ending under XLA."""
+  import os
+  import signal
+  # SIGINT's handler set explicitly: a child of a shell's background job starts with it ignored.
+  code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+  argv = ["run", "halfcheetah", "--iterations", "2", "--episode-length", "40", "--candidates", "16",
+          "--horizon", "3", "--hidden", "16,16", "--out", str(tmp_path / "r")]
+  env = dict(os.environ, MBRL_JAX_CACHE="")  # cold: the compile is still running when the signal comes
+  proc = subprocess.Popen([sys.executable, "-c", code, *argv], cwd=ROOT, env=env, text=True,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+  for line in proc.stdout:
+    if line.startswith("collecting D_RAND"):
+      proc.send_signal(signal.SIGINT)
+      break
+  out, err = proc.communicate(timeout=300)
+  assert proc.returncode == 130, err[-2000:]
+  assert "interrupted; continue with --resume" in err
