@@ -119,6 +119,6 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
     if line.startswith("collecting D_RAND"):
       proc.send_signal(signal.SIGINT)
       break
-  out, err = proc.communicate(timeout=300)
+  _, err = proc.communicate(timeout=300)
   assert proc.returncode == 130, err[-2000:]
   assert "interrupted; continue with --resume" in err
