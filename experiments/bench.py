@@ -29,7 +29,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from mbrl_jax import configs, data, envs, planning, rollout, training  # noqa: E402
-from mbrl_jax.dynamics import make_dynamics  # noqa: E402
+from mbrl_jax.models import make_dynamics  # noqa: E402
 
 
 def timed(fn, *args, repeats: int = 5):
@@ -162,7 +162,7 @@ FIRST_ACTION = textwrap.dedent("""
       jax.config.update("jax_compilation_cache_dir", sys.argv[2])
       jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     from mbrl_jax import configs, envs, planning
-    from mbrl_jax.dynamics import make_dynamics
+    from mbrl_jax.models import make_dynamics
     env = envs.make_env(configs.EnvConfig())
     model = make_dynamics(configs.CPU.dynamics, envs.observation_size(env), env.action_size)
     params = model.init(jax.random.PRNGKey(0))

@@ -3,16 +3,21 @@ from mbrl_jax._gl import choose_gl_backend
 
 choose_gl_backend()  # before brax imports mujoco
 
-from mbrl_jax.configs import (DataConfig, DistillConfig, DynamicsConfig, EnvConfig, MBMFConfig, MBRLConfig,
-                              PlannerConfig, PPOConfig, PRESETS, get_preset)
-from mbrl_jax.dynamics import DynamicsModel, DynamicsParams, make_dynamics
-from mbrl_jax.envs import halfcheetah_reward, make_env
-from mbrl_jax.planning import PlanInfo, PlannerState, init_planner_state, make_planner, plan
+from mbrl_jax.configs import (CEMConfig, DataConfig, DistillConfig, DynamicsConfig, EnvConfig, ICEMConfig, MBMFConfig,
+                              MBRLConfig, MPPIConfig, PlannerConfig, PPOConfig, PRESETS, RandomShootingConfig,
+                              get_preset)
+from mbrl_jax.envs import action_bounds, halfcheetah_reward, make_env
+from mbrl_jax.models import (DynamicsModel, DynamicsParams, ProbabilisticEnsemble, ProbabilisticParams,
+                             make_dynamics, make_dynamics_fn, make_model)
+from mbrl_jax.planning import (PlanInfo, PlannerState, evaluate_sequences, init_planner_state, make_oracle,
+                               make_planner, plan)
 
 __all__ = [
     "DataConfig", "DynamicsConfig", "EnvConfig", "MBRLConfig", "PlannerConfig", "PRESETS", "get_preset",
+    "RandomShootingConfig", "CEMConfig", "ICEMConfig", "MPPIConfig",
     "DistillConfig", "MBMFConfig", "PPOConfig",
-    "DynamicsModel", "DynamicsParams", "make_dynamics",
-    "halfcheetah_reward", "make_env",
-    "PlanInfo", "PlannerState", "init_planner_state", "make_planner", "plan",
+    "DynamicsModel", "DynamicsParams", "ProbabilisticEnsemble", "ProbabilisticParams", "make_dynamics",
+    "make_dynamics_fn", "make_model",
+    "action_bounds", "halfcheetah_reward", "make_env",
+    "PlanInfo", "PlannerState", "evaluate_sequences", "init_planner_state", "make_oracle", "make_planner", "plan",
 ]

@@ -39,9 +39,14 @@ OVERRIDES = {
     "solver_iterations": "env.solver_iterations",
     "solver_tolerance": "env.solver_tolerance",
     "small_linalg": "env.small_linalg",
+    "planner": "planner",  # a planner name: configs.replace switches the planner type first
+    "model": "dynamics.kind",
+    "particles": "planner.num_particles",
+    "propagation": "dynamics.propagation",
 }
 FIELD_TO_OPTION = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in OVERRIDES.items()}
-FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation"})
+FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation", "kind": "--model",
+                        "num_particles": "--particles"})
 
 
 class UsageError(Exception):
@@ -120,6 +125,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MJX solver's early-exit tolerance (default: MuJoCo's 1e-8)")
   run.add_argument("--small-linalg", action="store_true", default=None,
                    help="MJX's 9x9 Cholesky as unrolled element-wise ops instead of library calls")
+  run.add_argument("--planner", choices=configs.PLANNER_NAMES,
+                   help="rs (random shooting, the paper), cem (PETS), icem or mppi; its fields via --set planner.F=V")
+  run.add_argument("--model", choices=configs.MODEL_KINDS,
+                   help="det (the paper's ensemble), pe (probabilistic ensemble, PETS) or oracle (the true simulator)")
+  run.add_argument("--particles", type=_int_at_least(1), help="P, trajectory-sampling particles per candidate")
+  run.add_argument("--propagation", choices=configs.PROPAGATIONS,
+                   help="how particles use the members: expectation (mean), ts_inf or ts1 (PETS' TS)")
+  run.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="any config field, e.g. planner.iterations=3 dynamics.num_elites=5 (after the options)")
   run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
   run.add_argument("--no-aggregation", action="store_true",
                    help="train on D_RAND and only the latest iteration's D_RL")
@@ -165,9 +179,15 @@ def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
   if args.no_aggregation:
     overrides["data.aggregate"] = False
   try:
-    return configs.replace(configs.get_preset(args.preset), **overrides)
+    config = configs.replace(configs.get_preset(args.preset), **overrides)
   except ValueError as e:
     raise UsageError(f"argument {_option_for(str(e))}: {str(e).split(': ', 1)[-1]}")
+  if not args.set:
+    return config
+  try:
+    return configs.replace(config, **configs.parse_overrides(args.set))
+  except ValueError as e:
+    raise UsageError(f"argument --set: {e}")
 
 
 def _explicit_overrides(args: argparse.Namespace) -> list:
@@ -176,6 +196,8 @@ def _explicit_overrides(args: argparse.Namespace) -> list:
     given.append("--predict")
   if args.no_aggregation:
     given.append("--no-aggregation")
+  if args.set:
+    given.append("--set")
   return given
 
 
@@ -276,11 +298,13 @@ def cmd_run(args: argparse.Namespace) -> int:
   from mbrl_jax import mbrl, reporting
 
   print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
-        f"{config.iterations} iterations, K={config.planner.num_candidates} H={config.planner.horizon}, "
+        f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
+        f"K={config.planner.num_candidates} H={config.planner.horizon} P={config.planner.num_particles}, "
+        f"model {config.dynamics.kind} ({config.dynamics.propagation}, {config.dynamics.predict_dtype}), "
         f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}")
   print(f"run directory: {out}")
-  title = (f"{args.env}: K={config.planner.num_candidates}, H={config.planner.horizon}, "
-           f"seed {config.seed}")
+  title = (f"{args.env}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
+           f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
 
   def on_progress(p: "mbrl.Progress"):
     # Rewritten after every iteration, so a killed run keeps its metrics and plot.

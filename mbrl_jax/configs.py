@@ -9,10 +9,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any, Optional
+from typing import Any, ClassVar, Optional
 
 ENV_NAMES = ("halfcheetah",)
 PREDICT_DTYPES = ("float32", "bfloat16")
+MODEL_KINDS = ("det", "pe", "oracle")
+ACTIVATIONS = ("relu", "silu")
+PROPAGATIONS = ("expectation", "ts_inf", "ts1")
 
 
 def _check(cond: bool, field: str, msg: str, value: Any) -> None:
@@ -84,10 +87,21 @@ class DynamicsConfig:
   """Ensemble of MLPs predicting normalized state deltas (or next states).
 
   Attributes:
-    hidden_sizes: widths of the hidden layers (ReLU).
+    kind: 'det' (the paper's regression ensemble, Eqn. 1), 'pe' (PETS' probabilistic ensemble:
+      Gaussian heads, NLL loss, elites) or 'oracle' (no learned model: the planner scores its
+      candidates on copies of the true simulator; the upper bound).
+    hidden_sizes: widths of the hidden layers.
+    activation: 'relu' (the paper) or 'silu' (PETS / mbrl-lib's swish).
     ensemble_size: members E; E = 1 is the paper's single network.
+    num_elites: members the planner uses, the best on validation NLL ('pe' only; None: all E).
+    propagation: how imagined particles use the members (trajectory sampling, PETS):
+      'expectation' (the members' mean prediction, the paper's ensemble), 'ts_inf' (a particle
+      keeps one member for the whole horizon), 'ts1' (a fresh member every step). With 'pe' the
+      TS modes also sample the predicted Gaussian.
     predict_delta: True predicts s' - s (the paper); False predicts s' (the report's Fig 4.1 ablation).
     learning_rate: Adam step size.
+    weight_decay: L2 decay added to the gradients (torch Adam's weight_decay, as mbrl-lib).
+    logvar_penalty: weight of the soft log-variance bounds' term, sum(max) - sum(min) ('pe').
     batch_size: minibatch size per member.
     epochs: passes over the training set per Algorithm-1 iteration.
     val_fraction: share of each collected batch held out for validation.
@@ -96,10 +110,16 @@ class DynamicsConfig:
       imagined rollouts); training is always float32. docs/BENCHMARKS.md measures what bfloat16
       changes in the chosen actions.
   """
+  kind: str = "det"
   hidden_sizes: tuple = (500, 500)
+  activation: str = "relu"
   ensemble_size: int = 1
+  num_elites: Optional[int] = None
+  propagation: str = "expectation"
   predict_delta: bool = True
   learning_rate: float = 1e-3
+  weight_decay: float = 0.0
+  logvar_penalty: float = 0.01
   batch_size: int = 512
   epochs: int = 60
   val_fraction: float = 0.1
@@ -108,11 +128,22 @@ class DynamicsConfig:
 
   def __post_init__(self):
     object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
-    _check(len(self.hidden_sizes) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
+    _check(self.kind in MODEL_KINDS, "kind", f"must be one of {MODEL_KINDS}", self.kind)
+    _check(len(self.hidden_sizes) >= 1 and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1
+                                               for h in self.hidden_sizes),
            "hidden_sizes", "must be one or more positive integers", self.hidden_sizes)
+    _check(self.activation in ACTIVATIONS, "activation", f"must be one of {ACTIVATIONS}", self.activation)
     _check_int(self, "ensemble_size", 1)
+    if self.num_elites is not None:
+      _check_int(self, "num_elites", 1, self.ensemble_size)
+      _check(self.kind == "pe" or self.num_elites == self.ensemble_size, "num_elites",
+             "is for the probabilistic ensemble (kind 'pe'); the deterministic one uses all members",
+             self.num_elites)
+    _check(self.propagation in PROPAGATIONS, "propagation", f"must be one of {PROPAGATIONS}", self.propagation)
     _check(isinstance(self.predict_delta, bool), "predict_delta", "must be a bool", self.predict_delta)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
+    _check_float(self, "weight_decay", 0.0, 1.0)
+    _check_float(self, "logvar_penalty", 0.0, 1e3)
     _check_int(self, "batch_size", 1)
     _check_int(self, "epochs", 1)
     _check_float(self, "val_fraction", 0.0, 0.5)
@@ -120,30 +151,155 @@ class DynamicsConfig:
     _check(self.predict_dtype in PREDICT_DTYPES, "predict_dtype", f"must be one of {PREDICT_DTYPES}",
            self.predict_dtype)
 
+  @property
+  def planning_members(self) -> int:
+    """Members a prediction for the planner uses (the elites of a 'pe' model, else all)."""
+    return self.num_elites or self.ensemble_size
+
 
 @dataclasses.dataclass(frozen=True)
-class PlannerConfig:
-  """Random-shooting MPC.
+class RandomShootingConfig:
+  """Random shooting, the paper's MPC (Sec. IV-B): K uniform candidates, the best one's first action.
+
+  The fields up to `unroll` are shared by every planner config (`--horizon`, `--candidates`,
+  `--particles`, `--unroll`); the action box is the env's, carried in `PlannerState`.
 
   Attributes:
     horizon: H, actions per candidate sequence.
-    num_candidates: K, candidate sequences per control step.
-    action_low, action_high: bounds of the uniform proposal (the env's action box).
+    num_candidates: K, candidate sequences per control step (per iteration for CEM / iCEM / MPPI).
+    num_particles: P, imagined rollouts per candidate (trajectory sampling, PETS); a candidate's
+      score is the mean over its particles. 1 for a deterministic model's expectation.
     unroll: horizon steps per iteration of the imagined-rollout loop (`lax.scan(unroll=...)`);
       unrolling trades compile time for fewer loop round trips on an accelerator.
   """
+  NAME: ClassVar[str] = "rs"
   horizon: int = 15
   num_candidates: int = 1000
-  action_low: float = -1.0
-  action_high: float = 1.0
+  num_particles: int = 1
   unroll: int = 1
 
   def __post_init__(self):
     _check_int(self, "horizon", 1)
     _check_int(self, "num_candidates", 1)
+    _check_int(self, "num_particles", 1)
     _check_int(self, "unroll", 1)
-    _check(self.action_low < self.action_high, "action_low", "must be below action_high",
-           (self.action_low, self.action_high))
+
+
+PlannerConfig = RandomShootingConfig  # the name the paper's planner has always had here
+
+
+@dataclasses.dataclass(frozen=True)
+class CEMConfig(RandomShootingConfig):
+  """The cross-entropy method as PETS runs it (Chua et al. 2018; mbrl-lib's CEMOptimizer).
+
+  Each of `iterations` rounds samples K sequences from a per-step Gaussian (truncated at 2 std and
+  clipped to the action box), keeps the best `elite_fraction` of them and moves the mean and std
+  towards the elites' with momentum `alpha` (new = alpha * old + (1 - alpha) * elites'). The std is
+  bounded by half the distance of the mean to the nearer bound, so samples stay mostly inside the
+  box. Warm start: the next control step starts from this step's mean shifted by one step; the
+  std restarts at `init_std`.
+
+  Attributes:
+    iterations: refinement rounds per control step.
+    elite_fraction: share of the population that forms the elites (at least 2 of them).
+    alpha: momentum of the mean / std update (0: jump to the elites' statistics).
+    init_std: initial std, as a fraction of the action box's half-width.
+    return_best: execute the best sequence sampled instead of the final mean (PETS: the mean).
+  """
+  NAME: ClassVar[str] = "cem"
+  num_candidates: int = 400
+  iterations: int = 5
+  elite_fraction: float = 0.16
+  alpha: float = 0.1
+  init_std: float = 0.5
+  return_best: bool = False
+
+  def __post_init__(self):
+    super().__post_init__()
+    _check_int(self, "iterations", 1)
+    _check_float(self, "elite_fraction", 0.0, 1.0, low_open=True)
+    _check_float(self, "alpha", 0.0, 1.0)
+    _check(self.alpha < 1.0, "alpha", "must be below 1 (1 never moves the distribution)", self.alpha)
+    _check_float(self, "init_std", 0.0, 10.0, low_open=True)
+    _check(isinstance(self.return_best, bool), "return_best", "must be true or false", self.return_best)
+    _check(self.num_candidates >= 2, "num_candidates", "must be >= 2 for CEM's elites", self.num_candidates)
+
+
+@dataclasses.dataclass(frozen=True)
+class ICEMConfig(CEMConfig):
+  """iCEM (Pinneri et al. 2020): CEM with colored noise, a shrinking population and kept elites.
+
+  Samples are Gaussian noise with power spectrum 1/f^noise_beta along the horizon (0 = white,
+  as CEM; 2-2.5 suits HalfCheetah in the paper), clipped to the box. Iteration i samples
+  max(K / population_decay^i, 2 * elites) sequences, adds `keep_elites_fraction` of the previous
+  iteration's elites (at i = 0: of the previous control step's, shifted by one step), and the last
+  iteration also evaluates the mean itself. The best sequence seen is executed.
+
+  Attributes:
+    noise_beta: colored-noise exponent.
+    population_decay: gamma, the population's shrink factor per iteration (>= 1).
+    keep_elites_fraction: xi, share of the elites carried to the next iteration and control step.
+  """
+  NAME: ClassVar[str] = "icem"
+  iterations: int = 3
+  elite_fraction: float = 0.05
+  noise_beta: float = 2.5
+  population_decay: float = 1.25
+  keep_elites_fraction: float = 0.3
+  return_best: bool = True
+
+  def __post_init__(self):
+    super().__post_init__()
+    _check_float(self, "noise_beta", 0.0, 10.0)
+    _check_float(self, "population_decay", 1.0, 100.0)
+    _check_float(self, "keep_elites_fraction", 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MPPIConfig(RandomShootingConfig):
+  """Model-predictive path integral control (Williams et al. 2017; mbrl-lib's MPPIOptimizer).
+
+  Each of `iterations` rounds perturbs the mean sequence with Gaussian noise of std `sigma`,
+  smooths it along the horizon (a_t = beta (mean_t + noise_t) + (1 - beta) a_{t-1}, from the last
+  executed action), clips to the box and moves the mean to the returns' softmax-weighted average,
+  weights exp((R - max R) / temperature). The mean carries over, shifted, to the next step.
+
+  Attributes:
+    iterations: refinement rounds per control step.
+    temperature: lambda of the exponential weights (smaller: greedier).
+    sigma: noise std, in action units.
+    beta: smoothing coefficient in (0, 1]; 1 is no smoothing.
+  """
+  NAME: ClassVar[str] = "mppi"
+  num_candidates: int = 400
+  iterations: int = 5
+  temperature: float = 0.1
+  sigma: float = 0.5
+  beta: float = 0.6
+
+  def __post_init__(self):
+    super().__post_init__()
+    _check_int(self, "iterations", 1)
+    _check_float(self, "temperature", 0.0, 1e6, low_open=True)
+    _check_float(self, "sigma", 0.0, 10.0, low_open=True)
+    _check_float(self, "beta", 0.0, 1.0, low_open=True)
+
+
+PLANNER_CONFIGS = {c.NAME: c for c in (RandomShootingConfig, CEMConfig, ICEMConfig, MPPIConfig)}
+PLANNER_NAMES = tuple(PLANNER_CONFIGS)
+
+
+def planner_name(config: Any) -> str:
+  return type(config).NAME
+
+
+def with_planner(config: "MBRLConfig", name: str) -> "MBRLConfig":
+  """The same run with another planner type; horizon, K, particles and unroll carry over."""
+  _check(name in PLANNER_CONFIGS, "planner", f"must be one of {PLANNER_NAMES}", name)
+  if planner_name(config.planner) == name:
+    return config
+  shared = {f.name: getattr(config.planner, f.name) for f in dataclasses.fields(RandomShootingConfig)}
+  return dataclasses.replace(config, planner=PLANNER_CONFIGS[name](**shared))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,7 +353,7 @@ class MBRLConfig(_Json):
   """
   env: EnvConfig = EnvConfig()
   dynamics: DynamicsConfig = DynamicsConfig()
-  planner: PlannerConfig = PlannerConfig()
+  planner: RandomShootingConfig = RandomShootingConfig()  # or CEMConfig, ICEMConfig, MPPIConfig
   data: DataConfig = DataConfig()
   iterations: int = 15
   seed: int = 0
@@ -213,16 +369,39 @@ class MBRLConfig(_Json):
     _check_int(self, "eval_stride", 1)
     _check(max(self.eval_horizons) < self.env.episode_length, "eval_horizons",
            f"must be shorter than env.episode_length={self.env.episode_length}", self.eval_horizons)
+    _check(type(self.planner) in PLANNER_CONFIGS.values(), "planner",
+           f"must be a planner config ({', '.join(c.__name__ for c in PLANNER_CONFIGS.values())})", self.planner)
+    members, particles = self.dynamics.planning_members, self.planner.num_particles
+    # Trajectory sampling gives each member an equal block of particles (models/propagation.py).
+    _check(self.dynamics.propagation == "expectation" or self.dynamics.kind == "oracle" or particles % members == 0,
+           "num_particles", f"must be a multiple of the {members} planning member(s) for propagation "
+           f"{self.dynamics.propagation!r}", particles)
+
+  def to_dict(self) -> dict:
+    d = dataclasses.asdict(self)
+    d["planner"] = {"type": planner_name(self.planner), **d["planner"]}
+    return d
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBRLConfig":
+    _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)
     d = dict(d)
+    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+    _check(not unknown, unknown[0] if unknown else "", "is not a config field", d.get(unknown[0]) if unknown else None)
     if "env" in d and "ls_iterations" not in d["env"]:  # written before the cap existed: brax's own 50
       d["env"] = dict(d["env"], ls_iterations=None)
-    sub = {"env": EnvConfig, "dynamics": DynamicsConfig, "planner": PlannerConfig, "data": DataConfig}
+    if "planner" in d:
+      planner = dict(d["planner"])
+      kind = planner.pop("type", "rs")  # written before there were several planners: random shooting
+      _check(kind in PLANNER_CONFIGS, "planner.type", f"must be one of {PLANNER_NAMES}", kind)
+      # Written before the action box came from the env: these were always brax's [-1, 1].
+      for bound, value in (("action_low", -1.0), ("action_high", 1.0)):
+        _check(planner.pop(bound, value) == value, f"planner.{bound}", "is the env's action box now", value)
+      d["planner"] = _build(PLANNER_CONFIGS[kind], planner, "planner")
+    sub = {"env": EnvConfig, "dynamics": DynamicsConfig, "data": DataConfig}
     for name, klass in sub.items():
       if name in d:
-        d[name] = klass(**d[name])
+        d[name] = _build(klass, d[name], name)
     return cls(**d)
 
   @classmethod
@@ -248,19 +427,47 @@ def parse_overrides(items) -> dict:
   return out
 
 
-def replace(config: MBRLConfig, **overrides: Any) -> MBRLConfig:
-  """Returns a copy with dotted overrides, e.g. replace(c, **{"planner.horizon": 5, "seed": 1})."""
+def _build(klass, fields: Any, group: str):
+  """klass(**fields) with unknown or mistyped fields as ValueErrors naming them."""
+  _check(isinstance(fields, dict), group, "must be a JSON object of fields", fields)
+  names = {f.name for f in dataclasses.fields(klass)}
+  for name in fields:
+    _check(name in names, f"{group}.{name}", f"is not a field of {group} ({', '.join(sorted(names))})", fields[name])
+  try:
+    return klass(**fields)
+  except TypeError as e:
+    raise ValueError(f"{group}: {e}")
+
+
+def replace(config, **overrides: Any):
+  """Returns a copy with dotted overrides, e.g. replace(c, **{"planner.horizon": 5, "seed": 1}).
+
+  `planner="cem"` (a planner name) switches the planner type first (`with_planner`); unknown groups
+  or fields are ValueErrors naming them.
+  """
   groups: dict = {}
   top: dict = {}
+  if isinstance(overrides.get("planner"), str):
+    config = with_planner(config, overrides.pop("planner"))
+  names = {f.name: f for f in dataclasses.fields(config)}
   for key, value in overrides.items():
-    if "." in key:
-      group, field = key.split(".", 1)
+    group, dot, field = key.partition(".")
+    _check(group in names, key, f"is not a config field (fields: {', '.join(sorted(names))})", value)
+    if dot:
+      _check(dataclasses.is_dataclass(getattr(config, group)), key, f"{group} has no sub-fields", value)
       groups.setdefault(group, {})[field] = value
     else:
+      _check(not dataclasses.is_dataclass(getattr(config, group)), key,
+             f"is a group of fields; set {group}.FIELD=VALUE", value)
       top[key] = value
   for group, fields in groups.items():
-    top[group] = dataclasses.replace(getattr(config, group), **fields)
-  return dataclasses.replace(config, **top)
+    sub = getattr(config, group)
+    top[group] = _build(type(sub), {**{f.name: getattr(sub, f.name) for f in dataclasses.fields(sub)}, **fields},
+                        group)
+  try:
+    return dataclasses.replace(config, **top)
+  except TypeError as e:
+    raise ValueError(f"config: {e}")
 
 
 # Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
@@ -281,7 +488,34 @@ PAPER = MBRLConfig(
     iterations=15,
 )
 
-PRESETS = {"cpu": CPU, "paper": PAPER}
+# PETS (Chua et al. 2018) from mbrl-lib's HalfCheetah settings: a 7-member probabilistic ensemble
+# (4 x 200 SiLU, 5 elites), CEM 400 x 5 iterations over H = 30 with 20 TS-inf particles, one 1000-step
+# episode per iteration after one random episode, the model retrained every episode: 50 k real steps
+# in 49 iterations. Sized for a GPU.
+PETS = MBRLConfig(
+    env=EnvConfig(episode_length=1000),
+    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200, 200), activation="silu", ensemble_size=7,
+                            num_elites=5, propagation="ts_inf", learning_rate=3e-4, weight_decay=5e-5,
+                            batch_size=256, epochs=20, val_fraction=0.1),
+    planner=CEMConfig(horizon=30, num_candidates=400, num_particles=20, iterations=5, elite_fraction=0.16,
+                      alpha=0.1),
+    data=DataConfig(random_episodes=1, mpc_episodes=1),
+    iterations=49,
+)
+
+# PETS' ingredients sized for the 2-core CPU's <= 15 minutes (docs/RESULTS.md says what was tried).
+PETS_CPU = MBRLConfig(
+    env=EnvConfig(episode_length=1000),
+    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=5,
+                            num_elites=5, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
+                            batch_size=256, epochs=20, val_fraction=0.1),
+    planner=CEMConfig(horizon=12, num_candidates=200, num_particles=1, iterations=3, elite_fraction=0.1,
+                      alpha=0.1),
+    data=DataConfig(random_episodes=4, mpc_episodes=1),
+    iterations=12,
+)
+
+PRESETS = {"cpu": CPU, "paper": PAPER, "pets": PETS, "pets-cpu": PETS_CPU}
 
 
 def get_preset(name: str) -> MBRLConfig:

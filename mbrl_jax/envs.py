@@ -80,6 +80,19 @@ def observation_size(env: brax_envs.Env) -> int:
   return jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
 
 
+def action_bounds(env: brax_envs.Env) -> tuple:
+  """(low [A], high [A]) of the env's actuators' control range (HalfCheetah: [-1, 1])."""
+  import numpy as np
+  sys = env.unwrapped.sys if hasattr(env, "unwrapped") else env.sys
+  ctrl = np.asarray(sys.actuator_ctrlrange, np.float32)
+  limited = np.asarray(getattr(sys, "actuator_ctrllimited", np.ones(ctrl.shape[0], bool)), bool)
+  low = np.where(limited, ctrl[:, 0], -np.inf).astype(np.float32)
+  high = np.where(limited, ctrl[:, 1], np.inf).astype(np.float32)
+  if not np.all(np.isfinite(low)) or not np.all(np.isfinite(high)):
+    raise ValueError(f"env: actuators without a control range cannot be planned over (low {low}, high {high})")
+  return low, high
+
+
 def get_reward_fn(config: EnvConfig) -> RewardFn:
   return REWARD_FNS[config.name]
 

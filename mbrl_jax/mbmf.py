@@ -69,8 +69,12 @@ class Expert:
   def make_labeler(self, batch: int = 64):
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model."""
     c = self.config
-    plan_fn = planning.make_planner(c.planner, self.mbrl.model.predict, envs.get_reward_fn(c.env))
-    pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]))
+    if c.dynamics.kind == "oracle":
+      raise ValueError(f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
+                       "observations do not give; use --dagger-rounds 0")
+    plan_fn = mbrl.make_model_planner(c, self.mbrl.model)
+    low, high = envs.action_bounds(envs.make_env(c.env))
+    pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]), low, high)
     params = self.state.model.params
 
     def labels(obs, key):

@@ -23,10 +23,10 @@ import numpy as np
 from flax import struct
 
 from mbrl_jax import data as data_lib
-from mbrl_jax import envs, planning, rollout
+from mbrl_jax import envs, models, planning, rollout
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.data import Dataset, Transitions
-from mbrl_jax.dynamics import DynamicsModel, DynamicsParams, make_dynamics
+from mbrl_jax.models import DynamicsModel
 from mbrl_jax.training import ModelState, TrainMetrics, make_trainer
 
 
@@ -75,7 +75,7 @@ def d_rl_capacity(config: MBRLConfig) -> int:
   return per_iteration * (config.iterations if config.data.aggregate else 1)
 
 
-def open_loop_error(model: DynamicsModel, params: DynamicsParams, t: Transitions, horizons: tuple,
+def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons: tuple,
                     stride: int) -> jax.Array:
   """Multi-step prediction error of the model fed the episodes' real actions.
 
@@ -105,22 +105,40 @@ def open_loop_error(model: DynamicsModel, params: DynamicsParams, t: Transitions
   return err[np.asarray(horizons) - 1]
 
 
+def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
+  """The run's planner, (params, obs, key, planner_state) -> (action, state, info).
+
+  The config's planner over the model's keyed dynamics (its propagation), or, for the oracle
+  (`dynamics.kind == 'oracle'`), over copies of `env`: then `obs` is the env's state.
+  """
+  if config.dynamics.kind == "oracle":
+    if env is None:
+      raise ValueError("dynamics.kind: the oracle plans on the simulator; pass the env")
+    dynamics_fn, reward_fn = planning.make_oracle(env)
+  else:
+    dynamics_fn, reward_fn = models.make_dynamics_fn(model), envs.get_reward_fn(config.env)
+  return planning.make_planner(config.planner, dynamics_fn, reward_fn)
+
+
 @functools.lru_cache(maxsize=16)
 def make_mbrl(config: MBRLConfig) -> MBRL:
   """Builds Algorithm 1's stages for `config` (cached: one set of functions, hence one compile, per config)."""
   env = envs.make_env(config.env)
   reward_fn = envs.get_reward_fn(config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
-  model = make_dynamics(config.dynamics, obs_dim, action_dim)
+  model = models.make_model(config.dynamics, obs_dim, action_dim)
   trainer = make_trainer(model)
   episode_length = config.env.episode_length
   val_fraction = config.dynamics.val_fraction
+  low, high = envs.action_bounds(env)
+  oracle = config.dynamics.kind == "oracle"
 
-  plan_fn = planning.make_planner(config.planner, model.predict, reward_fn)
+  plan_fn = make_model_planner(config, model, env)
   random_rollout = rollout.make_rollout(
-      env, rollout.random_policy(action_dim, config.planner.action_low, config.planner.action_high),
-      episode_length)
-  mpc_rollout = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), episode_length)
+      env, rollout.random_policy(action_dim, low, high), episode_length)
+  # The oracle plans from the simulator state itself, a learned model from the observation.
+  mpc_rollout = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), episode_length,
+                                     observe=(lambda s: s) if oracle else None)
 
   def init(key):
     model_key, reset_key, rollout_key, split_key = jax.random.split(key, 4)
@@ -137,6 +155,11 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
 
   def train(state: MBRLState, key):
     view = data_lib.training_view(state.d_rand, state.d_rl, config.data.rl_fraction)
+    if oracle:  # nothing to learn; the metrics' shapes stay those of a trained model
+      nan = jnp.full((), jnp.nan, jnp.float32)
+      return state, TrainMetrics(train_loss=nan, val_loss=nan, epoch_loss=jnp.full((config.dynamics.epochs,), jnp.nan),
+                                 steps=jnp.zeros((), jnp.int32),
+                                 member_score=jnp.zeros((config.dynamics.ensemble_size,), jnp.float32))
     model_state, metrics = trainer.train(state.model, view, key)
     return state.replace(model=model_state), metrics
 
@@ -146,11 +169,13 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     env_state = envs.reset_batch(env, reset_key, n)
     planner_state = jax.tree.map(
         lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-        planning.init_planner_state(config.planner, action_dim))
+        planning.init_planner_state(config.planner, action_dim, low, high))
     out = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
     return MPCResult(transitions=out.transitions, plan_info=out.infos, qpos=out.qpos)
 
   def evaluate(state: MBRLState, transitions: Transitions):
+    if oracle:
+      return jnp.full((len(config.eval_horizons),), jnp.nan, jnp.float32)
     return open_loop_error(model, state.model.params, transitions, config.eval_horizons,
                            config.eval_stride)
 

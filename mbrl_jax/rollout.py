@@ -30,15 +30,18 @@ class Rollout(NamedTuple):
   qpos: jax.Array  # [T + 1, N, nq] simulator positions, for replaying into MuJoCo to render
 
 
-def make_rollout(env, policy_fn: PolicyFn, num_steps: int):
+def make_rollout(env, policy_fn: PolicyFn, num_steps: int, observe: Callable | None = None):
   """Returns rollout(params, env_state, policy_state, key) -> Rollout.
 
-  `env_state` is a batched brax State ([N] leading axis, from `envs.reset_batch`).
+  `env_state` is a batched brax State ([N] leading axis, from `envs.reset_batch`). `observe` maps it
+  to what the policy sees (default its observations; the oracle planner sees the state itself).
   """
+  observe = observe or (lambda s: s.obs)
+
   def rollout(params, env_state, policy_state, key) -> Rollout:
     def step(c: _RolloutCarry, _):
       key, policy_key = jax.random.split(c.key)
-      action, policy_state, info = policy_fn(params, c.env_state.obs, policy_key, c.policy_state)
+      action, policy_state, info = policy_fn(params, observe(c.env_state), policy_key, c.policy_state)
       next_state = envs.step_batch(env, c.env_state, action)
       t = Transitions(obs=c.env_state.obs, action=action, next_obs=next_state.obs, reward=next_state.reward)
       return _RolloutCarry(next_state, policy_state, key), (t, info, c.env_state.pipeline_state.q)
@@ -51,8 +54,8 @@ def make_rollout(env, policy_fn: PolicyFn, num_steps: int):
   return rollout
 
 
-def random_policy(action_dim: int, low: float = -1.0, high: float = 1.0) -> PolicyFn:
-  """Uniform actions in [low, high]; ignores params and state."""
+def random_policy(action_dim: int, low: Any = -1.0, high: Any = 1.0) -> PolicyFn:
+  """Uniform actions in [low, high] (scalars or [A]); ignores params and state."""
   def policy(params, obs, key, state):
     del params
     action = jax.random.uniform(key, obs.shape[:-1] + (action_dim,), minval=low, maxval=high)
@@ -63,7 +66,7 @@ def random_policy(action_dim: int, low: float = -1.0, high: float = 1.0) -> Poli
 def batched_planner_policy(plan_fn) -> PolicyFn:
   """Lifts a single-observation planner (params, obs [O], key, state) to a batch of N envs."""
   def policy(params, obs, key, state):
-    keys = jax.random.split(key, obs.shape[0])
+    keys = jax.random.split(key, jax.tree.leaves(obs)[0].shape[0])
     return jax.vmap(plan_fn, in_axes=(None, 0, 0, 0))(params, obs, keys, state)
   return policy
 

@@ -1,4 +1,7 @@
-"""Fitting the dynamics ensemble: Eqn. 1 of the paper, Adam, epochs of minibatches on device.
+"""Fitting a dynamics ensemble: Eqn. 1 of the paper (or PETS' NLL), Adam, epochs of minibatches on device.
+
+The loss per sample, any regularizer and what happens after the epochs (a probabilistic
+ensemble picks its elites) come from the model (`sample_loss`, `penalty`, `finish_training`).
 
 Each member draws its own minibatches (with replacement, by the view's sampling weights), which
 decorrelates ensemble members the way bootstrapping does. The number of minibatches per epoch follows
@@ -16,12 +19,12 @@ from flax import struct
 
 from mbrl_jax import normalization
 from mbrl_jax.data import TrainingView
-from mbrl_jax.dynamics import DynamicsModel, DynamicsNormalizer, DynamicsParams
+from mbrl_jax.models import DynamicsModel, DynamicsNormalizer
 
 
 @struct.dataclass
 class ModelState:
-  params: DynamicsParams
+  params: Any  # DynamicsParams or ProbabilisticParams
   opt_state: Any
 
 
@@ -30,6 +33,7 @@ class TrainMetrics(NamedTuple):
   val_loss: jax.Array  # scalar: same on the held-out slots (NaN if there are none)
   epoch_loss: jax.Array  # [epochs]: mean minibatch loss of each epoch
   steps: jax.Array  # scalar int: gradient steps taken
+  member_score: jax.Array  # [E]: validation NLL per member for a probabilistic ensemble (elites), else 0
 
 
 class Trainer(NamedTuple):
@@ -65,19 +69,17 @@ def fit_normalizer(model: DynamicsModel, view: TrainingView, eps: float) -> Dyna
       target=normalization.fit(model.target(view.obs, view.next_obs), w, eps))
 
 
-def _member_sq_err(model: DynamicsModel, net: Any, x: jax.Array, y: jax.Array) -> jax.Array:
-  """Per-sample Eqn.-1 error 0.5 ||y - f(x)||^2 of each member on its own rows.
-
-  x: [E, B, O + A], y: [E, B, O] -> [E, B].
-  """
-  pred = jax.vmap(model.net.apply)(net, x)
-  return 0.5 * jnp.sum(jnp.square(pred - y), axis=-1)
+def make_optimizer(cfg) -> optax.GradientTransformation:
+  """Adam; with weight decay, L2 added to the gradients first (torch Adam's weight_decay, mbrl-lib)."""
+  if cfg.weight_decay == 0:
+    return optax.adam(cfg.learning_rate)
+  return optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.learning_rate))
 
 
 def make_trainer(model: DynamicsModel) -> Trainer:
   """Returns pure `init` and `train` functions for `model`'s config (jit them at the call site)."""
   cfg = model.config
-  optimizer = optax.adam(cfg.learning_rate)
+  optimizer = make_optimizer(cfg)
   num_members = cfg.ensemble_size
 
   def init(key: jax.Array) -> ModelState:
@@ -103,7 +105,10 @@ def make_trainer(model: DynamicsModel) -> Trainer:
     search = _searchsorted_method()
 
     def loss_fn(net, xb, yb):
-      return jnp.sum(jnp.mean(_member_sq_err(model, net, xb, yb), axis=-1))
+      per_member = jnp.mean(model.sample_loss(net, xb, yb), axis=-1)  # [E]
+      if model.penalty is not None:
+        per_member = per_member + model.penalty(net)
+      return jnp.sum(per_member)
 
     def step(_, c: _StepCarry) -> _StepCarry:
       key, sample_key = jax.random.split(c.key)
@@ -123,7 +128,8 @@ def make_trainer(model: DynamicsModel) -> Trainer:
     final, epoch_loss = jax.lax.scan(
         epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs)
 
-    new_params = DynamicsParams(net=final.net, normalizer=norm)
+    new_params, member_score = model.finish_training(
+        state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask)
     pred = model.apply_members(new_params, x)  # [E, C, O]
     err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
     train_mask = view.train_weight > 0
@@ -131,7 +137,7 @@ def make_trainer(model: DynamicsModel) -> Trainer:
         train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
         val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
         epoch_loss=epoch_loss,
-        steps=steps_per_epoch * cfg.epochs)
+        steps=steps_per_epoch * cfg.epochs, member_score=member_score)
     new_state = ModelState(params=new_params, opt_state=final.opt_state)
     return new_state, metrics
 

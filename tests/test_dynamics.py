@@ -2,12 +2,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, dynamics, normalization
+from mbrl_jax import configs, normalization
+from mbrl_jax import models
 
 
 def _model(**kw):
   cfg = configs.DynamicsConfig(hidden_sizes=(16, 16), **kw)
-  return dynamics.make_dynamics(cfg, obs_dim=5, action_dim=2)
+  return models.make_dynamics(cfg, obs_dim=5, action_dim=2)
 
 
 def test_ensemble_members_are_stacked_and_differ():
@@ -48,13 +49,13 @@ def test_normalizer_is_applied_to_inputs_and_outputs():
 
 def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
   for hidden, delta in (((16, 16), True), ((8,), False)):
-    model = dynamics.make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
+    model = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
                                                           predict_delta=delta), obs_dim=5, action_dim=2)
     params = model.init(jax.random.PRNGKey(3))
     keys = iter(jax.random.split(jax.random.PRNGKey(4), 6))
     rnd = lambda d: normalization.Normalizer(mean=jax.random.normal(next(keys), (d,)),
                                              std=jnp.exp(jax.random.normal(next(keys), (d,))))
-    params = params.replace(normalizer=dynamics.DynamicsNormalizer(obs=rnd(5), action=rnd(2), target=rnd(5)))
+    params = params.replace(normalizer=models.DynamicsNormalizer(obs=rnd(5), action=rnd(2), target=rnd(5)))
     obs, act = jax.random.normal(jax.random.PRNGKey(5), (9, 5)), jax.random.uniform(jax.random.PRNGKey(6), (9, 2))
     norm = params.normalizer
     out = normalization.denormalize(norm.target, model.apply_members(params, model.inputs(norm, obs, act)))
@@ -64,7 +65,7 @@ def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
 
 def test_bfloat16_predictions_stay_close_to_float32():
   model32 = _model()
-  model16 = dynamics.make_dynamics(configs.DynamicsConfig(hidden_sizes=(16, 16), predict_dtype="bfloat16"), 5, 2)
+  model16 = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=(16, 16), predict_dtype="bfloat16"), 5, 2)
   params = model32.init(jax.random.PRNGKey(7))
   obs, act = jax.random.normal(jax.random.PRNGKey(8), (64, 5)), jax.random.uniform(jax.random.PRNGKey(9), (64, 2))
   p32, p16 = model32.predict(params, obs, act), model16.predict(params, obs, act)

@@ -1,10 +1,11 @@
-"""plan() on toy problems whose optimum is known, with a perfect model."""
+"""Random shooting: plan() on toy problems whose optimum is known, with a perfect model."""
+import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import PlannerConfig, init_planner_state, make_planner, plan
+from mbrl_jax import PlannerConfig, configs, envs, init_planner_state, make_planner, models, plan
 
 GOAL = jnp.array([0.6, -0.3])
 
@@ -29,7 +30,7 @@ def test_one_step_optimum_is_found():
   np.testing.assert_allclose(action, GOAL, atol=0.05)
   assert float(info.best_return) > -0.005
   assert float(info.best_return) >= float(info.mean_return)
-  assert state.plan.shape == (1, 2)
+  assert state.mean.shape == (1, 2)
 
 
 def test_clipped_optimum_lies_on_the_action_bound():
@@ -106,3 +107,22 @@ def test_unrolled_horizon_loop_plans_the_same():
   unrolled = jax.jit(make_planner(PlannerConfig(horizon=6, num_candidates=64, unroll=6), integrator,
                                   goal_reward))(*args)
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), rolled, unrolled)
+
+
+def test_random_shooting_is_bit_identical_to_before_the_planning_package():
+  """tests/data/rs_regression.npz was written by the planner of main before planning/ existed
+  (a 2-member 2x32 ensemble, K=64, H=5, HalfCheetah's reward, fixed keys)."""
+  ref = np.load(pathlib.Path(__file__).parent / "data" / "rs_regression.npz")
+  model = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=(32, 32), ensemble_size=2), 17, 6)
+  params = model.init(jax.random.PRNGKey(0))
+  cfg = PlannerConfig(horizon=5, num_candidates=64)
+  fn = jax.jit(make_planner(cfg, model.predict, envs.halfcheetah_reward))  # the key-less form, as then
+  obs = jax.random.normal(jax.random.PRNGKey(1), (17,))
+  action, state, info = fn(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))
+  np.testing.assert_array_equal(action, ref["action"])
+  np.testing.assert_array_equal(state.mean, ref["tail"])
+  np.testing.assert_array_equal(info.best_return, ref["best_return"])
+  np.testing.assert_array_equal(info.mean_return, ref["mean_return"])
+  # The keyed form of the same model, through make_dynamics_fn, plans the same.
+  keyed = jax.jit(make_planner(cfg, models.make_dynamics_fn(model), envs.halfcheetah_reward))
+  np.testing.assert_array_equal(keyed(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))[0], action)

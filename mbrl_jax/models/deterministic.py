@@ -1,4 +1,4 @@
-"""Neural-network dynamics: an ensemble of Flax MLPs, s' = s + f(s, a) (paper Sec. IV-A).
+"""The paper's deterministic dynamics: an ensemble of Flax MLPs, s' = s + f(s, a) (Sec. IV-A).
 
 Members are stacked on a leading axis (`jax.vmap(mlp.init)`), so an ensemble of E networks is one
 set of batched matmuls. Inputs are normalized (s, a); the target is the normalized delta s' - s, or
@@ -19,14 +19,19 @@ from mbrl_jax.configs import DynamicsConfig
 from mbrl_jax.normalization import Normalizer
 
 
+ACTIVATIONS = {"relu": nn.relu, "silu": nn.silu}
+
+
 class MLP(nn.Module):
   hidden_sizes: Sequence[int]
   out_dim: int
+  activation: str = "relu"
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
+    act = ACTIVATIONS[self.activation]
     for width in self.hidden_sizes:
-      x = nn.relu(nn.Dense(width)(x))
+      x = act(nn.Dense(width)(x))
     return nn.Dense(self.out_dim)(x)
 
 
@@ -52,7 +57,7 @@ class DynamicsModel:
 
   @property
   def net(self) -> MLP:
-    return MLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim)
+    return MLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim, activation=self.config.activation)
 
   def init(self, key: jax.Array) -> DynamicsParams:
     """Independent initializations for the E members; identity normalizer until fitted."""
@@ -116,6 +121,44 @@ class DynamicsModel:
     dynamics function.
     """
     return jnp.mean(self.predict_members(params, obs, action), axis=0)
+
+
+  # The training interface shared with the probabilistic ensemble (training.py).
+
+  def sample_loss(self, net: Any, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Per-sample Eqn.-1 error 0.5 ||y - f(x)||^2 of each member on its own rows.
+
+    x: [E, B, O + A], y: [E, B, O] normalized -> [E, B].
+    """
+    pred = jax.vmap(self.net.apply)(net, x)
+    return 0.5 * jnp.sum(jnp.square(pred - y), axis=-1)
+
+  penalty = None  # no regularizer beyond the optimizer's weight decay
+
+  def finish_training(self, params: DynamicsParams, x: jax.Array, y: jax.Array, val_mask: jax.Array):
+    """Nothing to choose: every member predicts. Returns (params, per-member val score [E])."""
+    del x, y, val_mask
+    return params, jnp.zeros((self.config.ensemble_size,), jnp.float32)
+
+  def member_predictions(self, params: DynamicsParams, obs: jax.Array, action: jax.Array,
+                         members: int) -> tuple:
+    """Block-wise predictions for trajectory sampling: member e predicts rows [e * N/E', ...).
+
+    obs: [N, O], action: [N, A] with N a multiple of `members` (= E here) ->
+    (next obs mean [N, O], None: no predicted std).
+    """
+    net = self.folded_net(params)
+    return _blockwise(self, net, obs, action, members), None
+
+
+def _blockwise(model: DynamicsModel, net: Any, obs: jax.Array, action: jax.Array, members: int) -> jax.Array:
+  n = obs.shape[0]
+  x = jnp.concatenate([obs, action], axis=-1).reshape(members, n // members, -1)
+  dtype = jnp.dtype(model.config.predict_dtype)
+  if dtype != x.dtype:
+    net, x = jax.tree.map(lambda w: w.astype(dtype), net), x.astype(dtype)
+  out = jax.vmap(model.net.apply)(net, x).astype(obs.dtype).reshape(n, -1)
+  return obs + out if model.config.predict_delta else out
 
 
 def make_dynamics(config: DynamicsConfig, obs_dim: int, action_dim: int) -> DynamicsModel:
