@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mbrl_jax import configs, mbrl, reporting  # noqa: E402
-from mbrl_jax.cli import _setup_jax  # noqa: E402
+from mbrl_jax import configs, mbrl, reporting
+from mbrl_jax.cli import setup_jax
 
 # study -> {variant label: dotted overrides}; values from the reference report where it gives them.
 STUDIES = {
@@ -138,7 +137,7 @@ def main() -> None:
                            STUDIES[s]) for s in studies}
   except (ValueError, TypeError) as e:
     p.error(f"--set / --iterations: {e}")
-  _setup_jax()
+  setup_jax()
   command = " ".join(["python"] + sys.argv)
   done: dict = {}  # variant directory -> histories, so the preset's own variant runs once
   for study, variants in plan.items():

@@ -22,14 +22,13 @@ import textwrap
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+
+from mbrl_jax import configs, data, envs, models, planning, rollout, training
+from mbrl_jax.models import make_dynamics
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-from mbrl_jax import configs, data, envs, planning, rollout, training  # noqa: E402
-from mbrl_jax.models import make_dynamics  # noqa: E402
 
 
 def timed(fn, *args, repeats: int = 5):
@@ -164,7 +163,8 @@ FIRST_ACTION = textwrap.dedent("""
     from mbrl_jax import configs, envs, planning
     from mbrl_jax.models import make_dynamics
     env = envs.make_env(configs.EnvConfig())
-    model = make_dynamics(configs.CPU.dynamics, envs.observation_size(env), env.action_size)
+    model = make_dynamics(configs.replace(configs.CPU, **{"dynamics.predict_dtype": "float32"}).dynamics,
+                          envs.observation_size(env), env.action_size)
     params = model.init(jax.random.PRNGKey(0))
     cfg = configs.CPU.planner
     plan = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
@@ -189,12 +189,39 @@ def bench_start(cache_dir: Path):
   return rows
 
 
+def bench_cem(cases, repeats):
+  """One CEM action of a probabilistic ensemble with TS-inf particles, float32 and bfloat16.
+
+  cases: [(label, K, P, H, iterations, E, elites, hidden)].
+  """
+  rows = []
+  obs = jax.random.normal(jax.random.PRNGKey(0), (17,))
+  for label, k, p, h, iters, e, elites, hidden in cases:
+    for dtype in ("float32", "bfloat16"):
+      cfg = configs.DynamicsConfig(kind="pe", hidden_sizes=hidden, activation="silu", ensemble_size=e,
+                                   num_elites=elites, propagation="ts_inf", predict_dtype=dtype)
+      model = models.make_model(cfg, 17, 6)
+      params = model.init(jax.random.PRNGKey(1))
+      pc = configs.CEMConfig(horizon=h, num_candidates=k, num_particles=p, iterations=iters)
+      fn = jax.jit(planning.make_planner(pc, models.make_dynamics_fn(model), envs.halfcheetah_reward))
+      first, med = timed(fn, params, obs, jax.random.PRNGKey(2), planning.init_planner_state(pc, 6),
+                         repeats=repeats)
+      widths = [17 + 6, *hidden, 2 * 17]  # a particle-step is one member's pass: mean and log-variance heads
+      macs = k * p * h * iters * sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+      rows.append((f"CEM action ({label}): K={k} x P={p} x H={h} x {iters} iterations, {e}x({'x'.join(map(str, hidden))}) "
+                   f"PE, {elites} elites, TS-inf, {dtype}",
+                   f"{med * 1e3:.1f} ms", f"{2 * macs / med / 1e9:.0f} GFLOP/s; compile {first:.1f} s"))
+  return rows
+
+
 def main():
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--sizes", choices=("cpu", "gpu"), default="gpu" if jax.default_backend() == "gpu" else "cpu")
   p.add_argument("--tiny", action="store_true", help="minimal sizes (a smoke test of this script)")
   p.add_argument("--write", action="store_true", help="append the table to docs/BENCHMARKS.md")
   p.add_argument("--skip-start", action="store_true", help="skip the cold/warm start measurement")
+  p.add_argument("--only", choices=("all", "cem"), default="all",
+                 help="cem: only the PETS-class CEM rows (mbrl-lib comparison and the pets preset's size)")
   args = p.parse_args()
   paper_mlp = (500, 500)
   if args.tiny:
@@ -205,7 +232,14 @@ def main():
   else:
     plan_grid, mpc_b, env_b, steps, reps, train_n, hid = (
         [(100, 5), (1000, 15), (4096, 30)], [1, 4], [1, 16], 50, 5, 20_000, paper_mlp)
+  pets_hidden = (200, 200, 200, 200)
+  cem_cases = ([("tiny", 16, 2, 3, 2, 2, 2, (16, 16))] if args.tiny else
+               [("mbrl-lib's measured case", 1000, 20, 15, 5, 5, 5, pets_hidden),
+                ("the pets preset", 400, 20, 30, 5, 7, 5, pets_hidden)])
   rows = []
+  if args.only == "cem":
+    rows += bench_cem(cem_cases, reps)
+    return _write(rows, args)
   rows += bench_plan(plan_grid, hid, reps)
   rows += bench_mpc(mpc_b, 16 if args.tiny else 1000, 3 if args.tiny else 15, hid, steps, reps if args.tiny else 2)
   rows += bench_env(env_b, steps, reps if args.tiny else 2)
@@ -214,8 +248,13 @@ def main():
     rows += bench_precision(hid, 16, 3, 4, 2, 8, 1, reps)
   else:
     rows += bench_precision(paper_mlp, 1000, 15, 64, 8, 200, 20, reps)
+  rows += bench_cem(cem_cases, reps if args.tiny else 3)
   if not (args.tiny or args.skip_start):
     rows += bench_start(ROOT / ".jax_cache" / "bench")
+  _write(rows, args)
+
+
+def _write(rows, args):
   dev = jax.devices()[0]
   card = f"{dev.platform} {getattr(dev, 'device_kind', '')}".strip()
   if dev.platform == "cpu":

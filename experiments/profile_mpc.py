@@ -16,15 +16,13 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-from bench import model_params, timed  # noqa: E402
-from bench import bench_train  # noqa: E402
-from mbrl_jax import configs, envs, planning, rollout, training  # noqa: E402
+from bench import model_params, timed
+from bench import bench_train
+from mbrl_jax import configs, envs, planning, rollout, training
 
 
 def env_only(env, b, steps):

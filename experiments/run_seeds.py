@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mbrl_jax import configs, mbrl, reporting  # noqa: E402
-from mbrl_jax.cli import _setup_jax  # noqa: E402
+from mbrl_jax import configs, mbrl, reporting
+from mbrl_jax.cli import setup_jax
 
 
 def summarize(histories: dict, config: configs.MBRLConfig, device: str, command: str, total_s: dict) -> str:
@@ -64,19 +63,36 @@ def main() -> None:
   p.add_argument("--iterations", type=int, default=None)
   p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                  help="dotted config overrides, values as JSON, e.g. env.ls_iterations=8 planner.unroll=15")
+  p.add_argument("--resume", action="store_true",
+                 help="continue the run in --out from its last checkpoint (the same preset, seeds and --set)")
+  p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                 help="stop after the first iteration that ends past this wall time (its checkpoint "
+                      "written); run again with --resume to continue")
   args = p.parse_args()
-  if args.out.exists() and (not args.out.is_dir() or any(args.out.iterdir())):
+  if args.resume:
+    if not (args.out / "checkpoints").is_dir():
+      p.error(f"--resume: {args.out} holds no checkpoints/")
+  elif args.out.exists() and (not args.out.is_dir() or any(args.out.iterdir())):
     p.error(f"--out: {args.out} exists and is not an empty directory; pick another (nothing is overwritten)")
-  _setup_jax()
+  if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
+    p.error(f"--seeds: must be distinct integers >= 0 (got {args.seeds})")
+  if args.iterations is not None and args.iterations < 1:
+    p.error(f"--iterations: must be >= 1 (got {args.iterations})")
+  setup_jax()
   import jax
   base = configs.get_preset(args.preset)
-  if args.iterations:
-    base = configs.replace(base, iterations=args.iterations)
   try:
     sets = configs.parse_overrides(args.set)
     base = configs.replace(base, **sets)
+    if args.iterations is not None:
+      base = configs.replace(base, iterations=args.iterations)
   except (ValueError, TypeError) as e:
     p.error(f"--set: {e}")
+  if args.resume:  # the saved config, with its resolved 'auto' fields, is the run's
+    saved = configs.MBRLConfig.from_json((args.out / "config.json").read_text())
+    if configs.replace(base, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved:
+      p.error(f"--resume: {args.out}/config.json differs from this preset and --set; resume with the same ones")
+    base = saved
   dev = jax.devices()[0]
   device = f"{dev.platform} {getattr(dev, 'device_kind', '')} ({platform.node()}), jax {jax.__version__}"
   print(f"device: {device}", flush=True)
@@ -96,9 +112,25 @@ def main() -> None:
           + "  <- " + reporting.progress_line(pr), flush=True)
     write(pr.histories)  # a run cut short still leaves its table
 
-  batch = mbrl.run_seeds(base, args.seeds, args.out, log=lambda s: print(s, flush=True), progress_fn=progress)
+  class TimeUp(Exception):
+    pass
+
+  def progress_or_stop(pr):
+    progress(pr)
+    if args.time_limit is not None and time.perf_counter() - start > args.time_limit and pr.iteration < pr.total:
+      raise TimeUp(pr.histories)
+
+  try:
+    batch = mbrl.run_seeds(base, args.seeds, args.out, resume=args.resume, log=lambda s: print(s, flush=True),
+                           progress_fn=progress_or_stop)
+  except TimeUp as stop:
+    write(stop.args[0])
+    print(f"time limit: stopped after a committed checkpoint; continue with the same command and --resume "
+          f"--out {args.out}", flush=True)
+    return
   reporting.plot_rewards(args.out / "reward_seed0.png", batch[0], f"seed {args.seeds[0]}")
   text = write(batch)
+  (args.out / "finished").write_text(f"{base.iterations} iterations\n")  # what device scripts look for
   print(text)
 
 

@@ -17,12 +17,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-from mbrl_jax import configs, envs  # noqa: E402
+from mbrl_jax import configs, envs
 
 REFERENCE = configs.EnvConfig(ls_iterations=None, solver_iterations=None)
 VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,small-linalg", "ls=8,tol=1e-5",

@@ -27,15 +27,13 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
+import jax
+import numpy as np
 
-from bench import timed  # noqa: E402
-from mbrl_jax import envs, rollout  # noqa: E402
-from solver_fidelity import make_variant  # noqa: E402
+from bench import timed
+from mbrl_jax import envs, rollout
+from solver_fidelity import make_variant
 
 
 def program(env, b, steps):

@@ -179,15 +179,17 @@ def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
   if args.no_aggregation:
     overrides["data.aggregate"] = False
   try:
-    config = configs.replace(configs.get_preset(args.preset), **overrides)
-  except ValueError as e:
-    raise UsageError(f"argument {_option_for(str(e))}: {str(e).split(': ', 1)[-1]}")
-  if not args.set:
-    return config
-  try:
-    return configs.replace(config, **configs.parse_overrides(args.set))
+    sets = configs.parse_overrides(args.set)
   except ValueError as e:
     raise UsageError(f"argument --set: {e}")
+  try:  # one replace, so that options and --set fields are validated together
+    return configs.replace(configs.get_preset(args.preset), **{**overrides, **sets})
+  except ValueError as e:
+    option = _option_for(str(e))
+    key = str(e).split(":", 1)[0]
+    if key in sets or key.split(".")[0] in sets or option not in FIELD_TO_OPTION.values():
+      option = "--set"
+    raise UsageError(f"argument {option}: {str(e) if option == '--set' else str(e).split(': ', 1)[-1]}")
 
 
 def _explicit_overrides(args: argparse.Namespace) -> list:
@@ -257,7 +259,7 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
 
 def cmd_mbmf(args: argparse.Namespace) -> int:
   config = resolve_mbmf_config(args)
-  _setup_jax()
+  setup_jax()
   import jax
   from mbrl_jax import mbmf
 
@@ -283,7 +285,7 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
   return 0
 
 
-def _setup_jax() -> None:
+def setup_jax() -> None:
   import jax
   cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
   if cache:  # MBRL_JAX_CACHE= (empty) turns the persistent compilation cache off
@@ -293,9 +295,12 @@ def _setup_jax() -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
   config, out = prepare_run(args)
-  _setup_jax()
+  setup_jax()
   import jax
-  from mbrl_jax import mbrl, reporting
+  from mbrl_jax import mbrl, precision, reporting
+
+  if config.dynamics.predict_dtype == "auto":
+    config = precision.resolve(config)
 
   print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
         f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
@@ -346,7 +351,7 @@ def cmd_render(args: argparse.Namespace) -> int:
   if problem:
     print(f"mbrl_jax: error: {problem}", file=sys.stderr)
     return 1
-  _setup_jax()
+  setup_jax()
   try:
     if args.policy == "mpc":
       paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)

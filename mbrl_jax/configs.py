@@ -12,7 +12,7 @@ import math
 from typing import Any, ClassVar, Optional
 
 ENV_NAMES = ("halfcheetah",)
-PREDICT_DTYPES = ("float32", "bfloat16")
+PREDICT_DTYPES = ("float32", "bfloat16", "auto")
 MODEL_KINDS = ("det", "pe", "oracle")
 ACTIVATIONS = ("relu", "silu")
 PROPAGATIONS = ("expectation", "ts_inf", "ts1")
@@ -106,9 +106,10 @@ class DynamicsConfig:
     epochs: passes over the training set per Algorithm-1 iteration.
     val_fraction: share of each collected batch held out for validation.
     norm_eps: standard deviations below this are replaced by 1 when normalizing.
-    predict_dtype: 'float32' or 'bfloat16': the matmul dtype of predictions (the planner's
-      imagined rollouts); training is always float32. docs/BENCHMARKS.md measures what bfloat16
-      changes in the chosen actions.
+    predict_dtype: 'float32', 'bfloat16' or 'auto': the matmul dtype of predictions (the planner's
+      imagined rollouts); training is always float32. 'auto' is decided when a run starts
+      (precision.py: bfloat16 where it is faster here and plans alike) and config.json records the
+      choice. docs/BENCHMARKS.md measures what bfloat16 changes in the chosen actions.
   """
   kind: str = "det"
   hidden_sizes: tuple = (500, 500)
@@ -473,7 +474,7 @@ def replace(config, **overrides: Any):
 # Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
 CPU = MBRLConfig(
     env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256),
+    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="auto"),
     planner=PlannerConfig(horizon=10, num_candidates=500),
     data=DataConfig(random_episodes=20, mpc_episodes=2),
     iterations=8,
@@ -508,7 +509,7 @@ PETS_CPU = MBRLConfig(
     env=EnvConfig(episode_length=1000),
     dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=5,
                             num_elites=5, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
-                            batch_size=256, epochs=20, val_fraction=0.1),
+                            batch_size=256, epochs=20, val_fraction=0.1, predict_dtype="auto"),
     planner=CEMConfig(horizon=12, num_candidates=200, num_particles=1, iterations=3, elite_fraction=0.1,
                       alpha=0.1),
     data=DataConfig(random_episodes=4, mpc_episodes=1),

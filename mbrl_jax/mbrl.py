@@ -123,6 +123,8 @@ def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
 @functools.lru_cache(maxsize=16)
 def make_mbrl(config: MBRLConfig) -> MBRL:
   """Builds Algorithm 1's stages for `config` (cached: one set of functions, hence one compile, per config)."""
+  if config.dynamics.predict_dtype == "auto":
+    raise ValueError("dynamics.predict_dtype: 'auto' is decided when a run starts (precision.resolve)")
   env = envs.make_env(config.env)
   reward_fn = envs.get_reward_fn(config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
@@ -322,8 +324,12 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   """
   from mbrl_jax.checkpoint import Checkpointer  # orbax is heavy; import where needed
 
+  from mbrl_jax import precision
+
   out_dir = Path(out_dir)
   seeds = tuple(int(s) for s in seeds)
+  if config.dynamics.predict_dtype == "auto":
+    config = precision.resolve(config, log)
   # The stages never read the seed (it only makes the root key): one compilation serves all seeds.
   mbrl = make_mbrl(dataclasses.replace(config, seed=0))
   batched = lambda f: jax.jit(jax.vmap(f))

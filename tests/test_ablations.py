@@ -5,7 +5,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--iterations", "1", "--set", "env.episode_length=40", "planner.num_candidates=16", "planner.horizon=3",
-        "dynamics.hidden_sizes=[16,16]", "dynamics.epochs=2", "data.random_episodes=2", "eval_horizons=[1,5]"]
+        "dynamics.hidden_sizes=[16,16]", "dynamics.epochs=2", "data.random_episodes=2", "eval_horizons=[1,5]",
+        "dynamics.predict_dtype=float32"]
 
 
 def _sweep(out):

@@ -17,7 +17,7 @@ def _episode(offset):
 
 
 def _aggregate_twice(aggregate: bool):
-  cfg = configs.replace(configs.CPU, **{"env.episode_length": T, "data.mpc_episodes": N, "iterations": 3,
+  cfg = configs.replace(configs.CPU, **{"dynamics.predict_dtype": "float32", "env.episode_length": T, "data.mpc_episodes": N, "iterations": 3,
                                         "data.aggregate": aggregate})
   m = mbrl.make_mbrl(cfg)
   state = mbrl.MBRLState(model=None, d_rand=None, d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),

@@ -111,6 +111,7 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
   code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
           "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:]))")
   argv = ["run", "halfcheetah", "--iterations", "2", "--episode-length", "40", "--candidates", "16",
+          "--predict-dtype", "float32",
           "--horizon", "3", "--hidden", "16,16", "--out", str(tmp_path / "r")]
   env = dict(os.environ, MBRL_JAX_CACHE="")  # cold: the compile is still running when the signal comes
   proc = subprocess.Popen([sys.executable, "-c", code, *argv], cwd=ROOT, env=env, text=True,

@@ -8,7 +8,8 @@ TINY = configs.replace(
     configs.CPU,
     **{"env.episode_length": 1000, "data.random_episodes": 20, "data.mpc_episodes": 1, "iterations": 3,
        "planner.num_candidates": 256, "planner.horizon": 8,
-       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256})
+       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256,
+       "dynamics.predict_dtype": "float32"})  # the preset's 'auto' is measured at run time
 
 
 def time_free(rows):

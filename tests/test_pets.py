@@ -1,0 +1,70 @@
+"""PETS-class control end to end: the CLI's planner / model / particle options and the oracle."""
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax import PlannerConfig, cli, configs, envs, init_planner_state, make_oracle, make_planner
+
+TINY = ["--iterations", "1", "--episode-length", "30", "--random-episodes", "2", "--mpc-episodes", "1",
+        "--epochs", "2", "--batch-size", "64", "--hidden", "16,16", "--horizon", "3", "--candidates", "16",
+        "--no-render"]
+
+
+def test_oracle_scores_are_the_simulators_returns():
+  env = envs.make_env(configs.EnvConfig(episode_length=10))
+  state = env.reset(jax.random.PRNGKey(0))
+  cfg = PlannerConfig(horizon=3, num_candidates=8)
+  dynamics_fn, reward_fn = make_oracle(env)
+  action, ps, info = jax.jit(make_planner(cfg, dynamics_fn, reward_fn))(
+      None, state, jax.random.PRNGKey(1), init_planner_state(cfg, env.action_size, *envs.action_bounds(env)))
+  best_seq = jnp.concatenate([action[None], ps.mean[:-1]])  # random shooting carries the best tail
+  total, s = 0.0, state
+  step = jax.jit(env.step)
+  for a in best_seq:
+    s = step(s, a)
+    total += float(s.reward)
+  np.testing.assert_allclose(float(info.best_return), total, rtol=1e-4, atol=1e-4)
+
+
+def _metrics(out):
+  with open(out / "metrics.csv") as f:
+    return list(csv.DictReader(f))
+
+
+def test_pets_options_run_end_to_end(tmp_path, capsys):
+  out = tmp_path / "pets"
+  code = cli.main(["run", "halfcheetah", "--out", str(out), *TINY, "--planner", "cem", "--model", "pe",
+                   "--particles", "2", "--propagation", "ts_inf", "--ensemble-size", "3",
+                   "--set", "dynamics.num_elites=2", "planner.iterations=2", "dynamics.activation=silu"])
+  assert code == 0
+  printed = capsys.readouterr().out.splitlines()
+  assert printed[0].startswith("predict dtype ") and "(auto: plan()" in printed[0]  # the preset's 'auto'
+  assert "planner cem" in printed[1] and "model pe (ts_inf" in printed[1]
+  saved = json.loads((out / "config.json").read_text())
+  assert saved["dynamics"]["predict_dtype"] in ("float32", "bfloat16")
+  assert saved["planner"]["type"] == "cem" and saved["dynamics"]["num_elites"] == 2
+  config = configs.MBRLConfig.from_json((out / "config.json").read_text())
+  assert isinstance(config.planner, configs.CEMConfig) and config.planner.iterations == 2
+  rows = _metrics(out)
+  assert len(rows) == 2 and np.isfinite(float(rows[1]["return_mean"])) and np.isfinite(float(rows[1]["val_loss"]))
+
+
+def test_oracle_mppi_runs_and_learns_nothing(tmp_path):
+  out = tmp_path / "oracle"
+  args = [a if a != "16" else "8" for a in TINY]  # K = 8 copies of the simulator
+  assert cli.main(["run", "halfcheetah", "--out", str(out), *args, "--planner", "mppi", "--model", "oracle",
+                   "--set", "planner.iterations=1"]) == 0
+  row = _metrics(out)[1]
+  assert np.isfinite(float(row["return_mean"])) and row["train_loss"] == "nan"
+
+
+def test_bad_planner_options_are_one_line_errors(capsys):
+  assert cli.main(["run", "halfcheetah", "--planner", "cem", "--set", "planner.elite_fraction=2"]) == 2
+  assert "--set" in capsys.readouterr().err
+  assert cli.main(["run", "halfcheetah", "--preset", "pets", "--particles", "3"]) == 2
+  assert "--particles" in capsys.readouterr().err
+  assert cli.main(["run", "halfcheetah", "--set", "planner.iterations=2"]) == 2  # random shooting has none
+  assert "iterations" in capsys.readouterr().err
