@@ -13,7 +13,6 @@ so an interrupted sweep continues where it stopped.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import numpy as np
 
 
 from mbrl_jax import configs, mbrl, reporting
-from mbrl_jax.cli import setup_jax
+from mbrl_jax.cli import ScriptParser, setup_jax
 
 # study -> {variant label: dotted overrides}; values from the reference report where it gives them.
 STUDIES = {
@@ -115,7 +114,7 @@ def plot_study(path: Path, study: str, results: dict) -> None:
 
 
 def main() -> None:
-  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p = ScriptParser(description=__doc__.split("\n")[0])
   p.add_argument("--preset", default="cpu", choices=sorted(configs.PRESETS))
   p.add_argument("--studies", nargs="+", default=["all"], choices=["all", *STUDIES])
   p.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -126,6 +125,10 @@ def main() -> None:
   args = p.parse_args()
   if args.out.exists() and not args.out.is_dir():
     p.error(f"--out: {args.out} is a file")
+  if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
+    p.error(f"--seeds: must be distinct integers >= 0 (got {args.seeds})")
+  if args.iterations is not None and args.iterations < 1:
+    p.error(f"--iterations: must be >= 1 (got {args.iterations})")
   base = configs.get_preset(args.preset)
   try:
     overrides = configs.parse_overrides(args.set)

@@ -10,7 +10,6 @@ the command. This is what docs/RESULTS.md quotes.
 """
 from __future__ import annotations
 
-import argparse
 import datetime
 import platform
 import sys
@@ -21,7 +20,7 @@ import numpy as np
 
 
 from mbrl_jax import configs, mbrl, reporting
-from mbrl_jax.cli import setup_jax
+from mbrl_jax.cli import ScriptParser, setup_jax
 
 
 def summarize(histories: dict, config: configs.MBRLConfig, device: str, command: str, total_s: dict) -> str:
@@ -30,7 +29,9 @@ def summarize(histories: dict, config: configs.MBRLConfig, device: str, command:
   lines = [f"# {config.env.name}: {len(seeds)} seeds", "",
            f"- device: {device}", f"- date: {datetime.date.today().isoformat()}",
            f"- command: `{command}`",
-           f"- config: K={config.planner.num_candidates}, H={config.planner.horizon}, episode "
+           f"- config: planner {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
+           f"H={config.planner.horizon}, P={config.planner.num_particles}, model {config.dynamics.kind} "
+           f"({config.dynamics.propagation}, {config.dynamics.activation}, {config.dynamics.predict_dtype}), episode "
            f"{config.env.episode_length}, {config.iterations} iterations, D_RAND {config.data.random_episodes} "
            f"episodes, {config.data.mpc_episodes} MPC episodes/iteration, model {config.dynamics.hidden_sizes} "
            f"x{config.dynamics.ensemble_size}, {config.dynamics.epochs} epochs; MJX solver caps: iterations "
@@ -56,7 +57,7 @@ def summarize(histories: dict, config: configs.MBRLConfig, device: str, command:
 
 
 def main() -> None:
-  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p = ScriptParser(description=__doc__.split("\n")[0])
   p.add_argument("--preset", default="cpu", choices=sorted(configs.PRESETS))
   p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
   p.add_argument("--out", type=Path, required=True)

@@ -23,7 +23,8 @@ class Checkpointer:
     self._manager = ocp.CheckpointManager(
         self.directory,
         options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
-        item_names=("state", "config", "metrics"))
+        item_handlers={"state": ocp.StandardCheckpointHandler(), "config": ocp.JsonCheckpointHandler(),
+                       "metrics": ocp.JsonCheckpointHandler()})
 
   def save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
     self._manager.save(step, args=ocp.args.Composite(
@@ -39,13 +40,23 @@ class Checkpointer:
 
   def restore(self, step: int, like: Any):
     """Restores (state, metrics JSON) of `step`; `like` is a pytree (or its `jax.eval_shape`) of the
-    state's structure, without which NamedTuples and dataclasses would come back as dicts."""
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    state's structure, without which NamedTuples and dataclasses would come back as dicts.
+
+    Every array lands on this process's first device whatever the checkpoint's saved sharding
+    names: a run directory made on a CPU resumes, renders and distils on a GPU and back (Orbax
+    would otherwise refuse the other platform's topology)."""
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), like)
     out = self._manager.restore(step, args=ocp.args.Composite(
         state=ocp.args.StandardRestore(abstract),
         config=ocp.args.JsonRestore(),
         metrics=ocp.args.JsonRestore()))
     return out.state, out.metrics
+
+  def array_shapes(self, step: int) -> list:
+    """Sorted (shape, dtype) of every array saved in `step`'s state (from its metadata alone)."""
+    tree = self._manager.item_metadata(step)["state"]
+    return sorted((tuple(m.shape), str(m.dtype)) for m in jax.tree.leaves(tree))
 
   def restore_config(self, step: int) -> MBRLConfig:
     out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
@@ -54,6 +65,10 @@ class Checkpointer:
   def restore_metrics(self, step: int) -> Any:
     out = self._manager.restore(step, args=ocp.args.Composite(metrics=ocp.args.JsonRestore()))
     return out.metrics
+
+  def reload(self) -> None:
+    """Re-reads the directory (after a step was moved away)."""
+    self._manager.reload()
 
   def wait(self) -> None:
     self._manager.wait_until_finished()

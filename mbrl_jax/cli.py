@@ -9,12 +9,13 @@ import argparse
 import datetime
 import math
 import os
+import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
-from mbrl_jax import configs
+from mbrl_jax import configs, rundir
 
 EXIT_USAGE = 2
 
@@ -56,6 +57,14 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
   def error(self, message):  # one line, not argparse's usage block
     raise UsageError(message)
+
+
+class ScriptParser(argparse.ArgumentParser):
+  """argparse for experiments/ scripts: an error is one line ('prog: error: ...') and exit 2."""
+
+  def error(self, message):
+    print(f"{self.prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(EXIT_USAGE)
 
 
 def _int_at_least(low: int):
@@ -185,9 +194,11 @@ def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
   try:  # one replace, so that options and --set fields are validated together
     return configs.replace(configs.get_preset(args.preset), **{**overrides, **sets})
   except ValueError as e:
-    option = _option_for(str(e))
-    key = str(e).split(":", 1)[0]
-    if key in sets or key.split(".")[0] in sets or option not in FIELD_TO_OPTION.values():
+    field = str(e).split(":", 1)[0]
+    from_set = any(k == field or k.endswith("." + field.split(".")[-1]) or field.startswith(k + ".")
+                   for k in sets)
+    option = "--set" if from_set else _option_for(str(e))
+    if option not in FIELD_TO_OPTION.values() and not option.startswith("--"):
       option = "--set"
     raise UsageError(f"argument {option}: {str(e) if option == '--set' else str(e).split(': ', 1)[-1]}")
 
@@ -203,6 +214,19 @@ def _explicit_overrides(args: argparse.Namespace) -> list:
   return given
 
 
+def _check_out(out: Path, option: str = "--out") -> None:
+  """A directory to write into: not '', not a file, not under a file."""
+  if str(out) in ("", "."):
+    raise UsageError(f"argument {option}: must name a directory (got {str(out)!r})")
+  for parent in [out, *out.parents]:
+    if parent.exists() and not parent.is_dir():
+      raise UsageError(f"argument {option}: {parent} is a file, not a directory")
+    if parent.exists():
+      if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"argument {option}: {parent} is not writable")
+      break
+
+
 def prepare_run(args: argparse.Namespace):
   """Validates everything and decides the run directory; writes nothing."""
   if args.resume:
@@ -213,21 +237,47 @@ def prepare_run(args: argparse.Namespace):
     given = _explicit_overrides(args)
     if given:
       raise UsageError(f"argument --resume: continues {args.out} with its saved config; drop {', '.join(given)}")
-    try:
-      config = configs.MBRLConfig.from_json((args.out / "config.json").read_text())
-    except (ValueError, TypeError) as e:
-      raise UsageError(f"argument --resume: {args.out}/config.json is not a valid config ({e})")
-    return config, args.out
+    _check_out(args.out, "--resume")
+    return read_run_config(args.out, "--resume"), args.out
   config = resolve_config(args)
   out = args.out
   if out is None:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path("runs") / f"{args.env}-{args.preset}-s{config.seed}-{stamp}"
-  if out.exists() and not out.is_dir():
-    raise UsageError(f"argument --out: {out} is a file, not a directory")
-  if (out / "config.json").exists():
-    raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
+  _check_out(out)
+  _check_fresh(out)
+  _check_memory(config)
   return config, out
+
+
+def _check_fresh(out: Path) -> None:
+  """Refuses a directory that holds (part of) a run, naming what is there."""
+  present = rundir.run_files(out)
+  if not present:
+    return
+  if "config.json" in present:
+    raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
+  raise UsageError(f"argument --out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it "
+                   "cannot be resumed; remove it or pick another --out")
+
+
+def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
+  try:
+    return configs.MBRLConfig.from_json((run_dir / "config.json").read_text())
+  except (ValueError, TypeError, OSError) as e:
+    raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config ({e})")
+
+
+def _check_memory(config: configs.MBRLConfig) -> None:
+  """Refuses datasets that cannot fit in this machine's memory, before anything is allocated."""
+  need = configs.dataset_bytes(config)
+  try:
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+  except (ValueError, OSError, AttributeError):
+    return
+  if need > have:
+    raise UsageError(f"argument --iterations: D_RAND + D_RL need {need / 2**30:.1f} GiB, more than this machine's "
+                     f"{have / 2**30:.1f} GiB (fewer iterations, episodes or a shorter episode)")
 
 
 def mbmf_stages() -> tuple:
@@ -246,8 +296,7 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
     raise UsageError(f"argument --stages: unknown stage {bad[0]!r} (choose from {', '.join(mbmf_stages())})")
   if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
     raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
-  if args.out is not None and args.out.exists() and not args.out.is_dir():
-    raise UsageError(f"argument --out: {args.out} is a file, not a directory")
+  _check_out(args.out if args.out is not None else args.run_dir / "mbmf")
   overrides = {field: getattr(args, opt) for opt, field in MBMF_OVERRIDES.items() if getattr(args, opt) is not None}
   try:
     return configs.replace(configs.MBMF_PRESETS[args.preset], **overrides)
@@ -286,6 +335,11 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
 
 
 def setup_jax() -> None:
+  """The process-wide settings of a command: JAX's persistent compilation cache, and Orbax's absl
+  log lines kept off the terminal (their errors reach the user as this CLI's one-line messages)."""
+  import logging
+  for name in ("absl", "asyncio"):  # asyncio: Orbax's failed writes, reported again at exit
+    logging.getLogger(name).setLevel(logging.CRITICAL)
   import jax
   cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
   if cache:  # MBRL_JAX_CACHE= (empty) turns the persistent compilation cache off
@@ -295,13 +349,19 @@ def setup_jax() -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
   config, out = prepare_run(args)
+  with rundir.lock(out):
+    if not args.resume:
+      _check_fresh(out)  # again, under the lock: another process may have started here meanwhile
+    return _run_locked(args, config, out)
+
+
+def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path) -> int:
   setup_jax()
   import jax
   from mbrl_jax import mbrl, precision, reporting
 
   if config.dynamics.predict_dtype == "auto":
     config = precision.resolve(config)
-
   print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
         f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
         f"K={config.planner.num_candidates} H={config.planner.horizon} P={config.planner.num_particles}, "
@@ -310,14 +370,19 @@ def cmd_run(args: argparse.Namespace) -> int:
   print(f"run directory: {out}")
   title = (f"{args.env}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
            f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
+  _RUN_DIR[0] = out
 
   def on_progress(p: "mbrl.Progress"):
-    # Rewritten after every iteration, so a killed run keeps its metrics and plot.
+    # Called once the iteration's checkpoint has committed; rewritten atomically every time, so a
+    # killed run keeps the metrics and plot of exactly its committed iterations.
     print(reporting.progress_line(p), flush=True)
     reporting.write_metrics_csv(out / "metrics.csv", p.history)
     reporting.plot_rewards(out / "reward.png", p.history, title)
 
-  history = mbrl.run(config, out, resume=args.resume, progress_fn=on_progress)
+  try:
+    history = mbrl.run(config, out, resume=args.resume, progress_fn=on_progress)
+  except mbrl.ConfigMismatch as e:
+    raise UsageError(f"argument --resume: {e}")
   reporting.write_metrics_csv(out / "metrics.csv", history)
   reporting.plot_rewards(out / "reward.png", history, title)
   outputs = [out / name for name in ("config.json", "metrics.csv", "reward.png", "checkpoints")]
@@ -330,6 +395,9 @@ def cmd_run(args: argparse.Namespace) -> int:
   for path in outputs:
     print(f"  {path}")
   return 0
+
+
+_RUN_DIR: list = [None]  # the run directory of this process's run, for the interrupt message
 
 
 def _render_or_notice(run_dir: Path) -> list:
@@ -366,8 +434,38 @@ def cmd_render(args: argparse.Namespace) -> int:
   return 0
 
 
+def _resume_hint() -> str:
+  out = _RUN_DIR[0]
+  if out is not None and (out / "checkpoints").is_dir() and any(p.name.isdigit() for p in (out / "checkpoints").iterdir()):
+    return f"continue with --resume --out {out}"
+  return "nothing was committed yet; run the command again to start over"
+
+
+def _quiet_interrupts() -> None:
+  """After the first interrupt, further Ctrl-C / SIGTERM are ignored while the process winds down:
+  ending it under a running XLA compile (or an Orbax write) crashes it or leaves half a file."""
+  for sig in (signal.SIGINT, signal.SIGTERM):
+    try:
+      signal.signal(sig, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+      pass
+
+
+def _save_traceback() -> Path:
+  import tempfile
+  import traceback
+  fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
+  with os.fdopen(fd, "w") as f:
+    traceback.print_exc(file=f)
+  return Path(path)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
   parser = build_parser()
+  _RUN_DIR[0] = None
+  previous = None
+  if threading.current_thread() is threading.main_thread():  # SIGTERM stops a run like Ctrl-C
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
   try:
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -379,9 +477,31 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   except UsageError as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE
+  except rundir.Busy as e:
+    print(f"mbrl_jax: error: {e}", file=sys.stderr)
+    return EXIT_USAGE
   except KeyboardInterrupt:
-    print("\ninterrupted; continue with --resume --out DIR", file=sys.stderr)
+    _quiet_interrupts()
+    print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
     if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
       print("(exits once a background compilation finishes)", file=sys.stderr)
     return 130
+  except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
+    print(f"mbrl_jax: error: {e}; {_resume_hint()} (the run's last good checkpoint is kept)", file=sys.stderr)
+    return 1
+  except OSError as e:  # disk full, permissions, a vanished directory
+    where = f" {e.filename}" if getattr(e, "filename", None) else ""
+    print(f"mbrl_jax: error: cannot write or read{where}: {e.strerror or e}; {_resume_hint()}", file=sys.stderr)
+    return 1
+  except Exception as e:  # an internal error: one line, the traceback in a file
+    path = _save_traceback()
+    first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
+    print(f"mbrl_jax: internal error: {type(e).__name__}: {first} (traceback: {path})", file=sys.stderr)
+    return 1
+  finally:
+    if previous is not None:
+      try:
+        signal.signal(signal.SIGTERM, previous)
+      except (ValueError, TypeError):
+        pass
   return 0

@@ -12,6 +12,8 @@ import math
 from typing import Any, ClassVar, Optional
 
 ENV_NAMES = ("halfcheetah",)
+# (observation, action) sizes per env, for estimates made before an env is built (tests check them).
+ENV_DIMS = {"halfcheetah": (17, 6)}
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
 MODEL_KINDS = ("det", "pe", "oracle")
 ACTIVATIONS = ("relu", "silu")
@@ -410,6 +412,15 @@ class MBRLConfig(_Json):
     return cls.from_dict(json.loads(text))
 
 
+def dataset_bytes(config: "MBRLConfig", seeds: int = 1) -> int:
+  """Bytes of D_RAND + D_RL (obs, action, next obs as float32, a flag per slot) for `seeds` seeds."""
+  obs_dim, action_dim = ENV_DIMS[config.env.name]
+  per_iteration = config.data.mpc_episodes * config.env.episode_length
+  slots = (config.data.random_episodes * config.env.episode_length
+           + per_iteration * (config.iterations if config.data.aggregate else 1))
+  return seeds * slots * (4 * (2 * obs_dim + action_dim) + 1)
+
+
 def parse_overrides(items) -> dict:
   """["planner.horizon=5", "dynamics.predict_dtype=bfloat16"] -> {"planner.horizon": 5, ...}.
 
@@ -504,15 +515,18 @@ PETS = MBRLConfig(
     iterations=49,
 )
 
-# PETS' ingredients sized for the 2-core CPU's <= 15 minutes (docs/RESULTS.md says what was tried).
+# PETS' ingredients sized for the 2-core CPU's <= 15 minutes (docs/RESULTS.md says what was tried):
+# a 3-member probabilistic ensemble (3 x 200 SiLU) planned by its elites' mean prediction, CEM
+# 150 x 3 iterations over H = 15, 20 random episodes first (cheap here, and the model needs them)
+# and 60 epochs per iteration (20 left the model underfit: val loss 0.75 vs 0.25).
 PETS_CPU = MBRLConfig(
     env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=5,
-                            num_elites=5, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
-                            batch_size=256, epochs=20, val_fraction=0.1, predict_dtype="auto"),
-    planner=CEMConfig(horizon=12, num_candidates=200, num_particles=1, iterations=3, elite_fraction=0.1,
+    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=3,
+                            num_elites=3, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
+                            batch_size=256, epochs=60, val_fraction=0.1, predict_dtype="auto"),
+    planner=CEMConfig(horizon=15, num_candidates=150, num_particles=1, iterations=3, elite_fraction=0.1,
                       alpha=0.1),
-    data=DataConfig(random_episodes=4, mpc_episodes=1),
+    data=DataConfig(random_episodes=20, mpc_episodes=1),
     iterations=12,
 )
 

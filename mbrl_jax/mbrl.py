@@ -10,6 +10,7 @@ aggregation.
 from __future__ import annotations
 
 import concurrent.futures
+import errno
 import dataclasses
 import functools
 import threading
@@ -23,7 +24,7 @@ import numpy as np
 from flax import struct
 
 from mbrl_jax import data as data_lib
-from mbrl_jax import envs, models, planning, rollout
+from mbrl_jax import envs, models, planning, rollout, rundir
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.data import Dataset, Transitions
 from mbrl_jax.models import DynamicsModel
@@ -202,6 +203,17 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
               aggregate=aggregate, iteration=iteration)
 
 
+@functools.lru_cache(maxsize=16)
+def batched_stages(mbrl: MBRL) -> tuple:
+  """`jit(vmap(stage))` over a leading seed axis for init, train, collect, evaluate, aggregate.
+
+  Cached per set of stages, so a run resumed (or repeated) in the same process reuses the compiled
+  programs instead of tracing and compiling them again."""
+  batched = lambda f: jax.jit(jax.vmap(f))
+  return (batched(mbrl.init), batched(mbrl.train), batched(mbrl.collect), batched(mbrl.evaluate),
+          batched(mbrl.aggregate))
+
+
 def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
   """One metrics.csv row; model columns are NaN where they do not apply (iteration 0 = D_RAND)."""
   row = {
@@ -332,14 +344,23 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
     config = precision.resolve(config, log)
   # The stages never read the seed (it only makes the root key): one compilation serves all seeds.
   mbrl = make_mbrl(dataclasses.replace(config, seed=0))
-  batched = lambda f: jax.jit(jax.vmap(f))
-  init_fn, train_fn, collect_fn = batched(mbrl.init), batched(mbrl.train), batched(mbrl.collect)
-  evaluate_fn, aggregate_fn = batched(mbrl.evaluate), batched(mbrl.aggregate)
+  init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = batched_stages(mbrl)
+  if resume:  # Orbax reads every step's metrics JSON when it opens the directory
+    for step in damaged_metrics(out_dir / "checkpoints"):
+      _set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
   ckpt = Checkpointer(out_dir / "checkpoints")
   progress_fn = progress_fn or (lambda p: None)
   run_start = time.perf_counter()
-  record = lambda step, state, key, histories: ckpt.save(
-      step, (state, key), config, {"seeds": list(seeds), "histories": histories})
+  def record(step, state, key, histories):
+    # Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then.
+    try:
+      ckpt.save(step, (state, key), config, {"seeds": list(seeds), "histories": histories})
+      ckpt.wait()
+    except Exception as e:  # Orbax wraps the OS error (disk full, permissions) in its own types
+      text = str(e)
+      cause = next((c for c in ("No space left on device", "Permission denied", "Read-only file system",
+                                "Disk quota exceeded") if c in text), text.strip().splitlines()[0][:200] if text else "")
+      raise OSError(errno.EIO, f"checkpoint {step} did not commit ({cause})", str(ckpt.directory / str(step))) from e
 
   key, init_key = _split_batch(_root_keys(seeds))
   # Traced here once; the init call below reuses the trace.
@@ -348,9 +369,11 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   compile_ahead = lambda: compiled.update(
       _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
   try:
-    latest = ckpt.latest_step() if resume else None
-    if latest is not None:
-      (state, key), saved = ckpt.restore(latest, checkpoint_like(mbrl, seeds))
+    restored = _restore_newest_intact(ckpt, checkpoint_like(mbrl, seeds), out_dir, log) if resume else None
+    if resume and restored is None:
+      log(f"no committed checkpoint in {ckpt.directory}: starting the run from the beginning")
+    if restored is not None:
+      latest, (state, key), saved = restored
       if saved["seeds"] != list(seeds):
         raise ValueError(f"checkpoint in {ckpt.directory} holds seeds {saved['seeds']}, not {list(seeds)}")
       histories = saved["histories"]
@@ -360,7 +383,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
         compile_ahead()
     else:
       out_dir.mkdir(parents=True, exist_ok=True)
-      (out_dir / "config.json").write_text(config.to_json() + "\n")
+      rundir.write_text(out_dir / "config.json", config.to_json() + "\n")
       if config.iterations:
         compile_ahead()
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
@@ -381,6 +404,7 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
         future.result()
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
+      _check_training(it + 1, train_m, histories, log)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
       agg_start = time.perf_counter()
       pred_error = evaluate_fn(state, mpc.transitions)
@@ -391,7 +415,8 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
       returns = np.asarray(jnp.sum(mpc.transitions.reward, axis=1))  # [S, N]
       pred_return = np.asarray(jnp.mean(mpc.plan_info.best_return, axis=(1, 2)))  # [S]
       if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
-        raise FloatingPointError(f"iteration {it + 1}: non-finite return (sim {returns}, predicted {pred_return})")
+        raise FloatingPointError(f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
+                                 f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})")
       per_seed = {"pred_return": pred_return, "train_loss": np.asarray(train_m.train_loss),
                   "val_loss": np.asarray(train_m.val_loss), "train_steps": np.asarray(train_m.steps),
                   "d_rand_size": np.asarray(state.d_rand.size), "d_rl_size": np.asarray(state.d_rl.size)}
@@ -409,6 +434,73 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
   finally:
     ckpt.close()
   return histories
+
+
+class ConfigMismatch(ValueError):
+  """The run directory's checkpoints were written with another config."""
+
+
+def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log: Callable[[str], None]) -> None:
+  """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
+  train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
+  if not np.all(np.isfinite(train_loss)):
+    raise FloatingPointError(f"iteration {iteration}, stage train: non-finite model loss {train_loss.tolist()} "
+                             "(try a smaller dynamics.learning_rate)")
+  previous = [h[-1].get("val_loss", float("nan")) for h in histories]
+  for seed, (v, p) in enumerate(zip(np.atleast_1d(val_loss), previous)):
+    if np.isfinite(v) and (v > 1e3 or (np.isfinite(p) and p > 0 and v > 10 * p)):
+      log(f"warning: iteration {iteration}: validation loss {v:.4g} of seed #{seed} is diverging "
+          f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)")
+
+
+def _restore_newest_intact(ckpt, like, out_dir: Path, log: Callable[[str], None]):
+  """(step, state, metrics) of the newest checkpoint that restores, or None if there is none.
+
+  A step that fails to restore (truncated or missing files) is reported with its step and moved to
+  out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it.
+  """
+  want = sorted((tuple(x.shape), str(x.dtype)) for x in jax.tree.leaves(like))
+  for step in sorted(ckpt.all_steps(), reverse=True):
+    try:
+      try:
+        saved_shapes = ckpt.array_shapes(step)
+      except Exception:  # unreadable metadata: the restore below reports the damage
+        saved_shapes = want
+      if saved_shapes != want:
+        raise ConfigMismatch(f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
+                             f"({sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))} "
+                             "differ): config.json was changed after the run started")
+      state, saved = ckpt.restore(step, like)
+      return step, state, saved
+    except ConfigMismatch:
+      raise
+    except Exception as e:  # Orbax raises many types for damaged files
+      reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
+      _set_aside(out_dir, ckpt.directory / str(step), step, f"{type(e).__name__}: {reason}", log)
+      ckpt.reload()
+  return None
+
+
+def damaged_metrics(directory: Path) -> list:
+  """Steps under `directory` whose committed metrics JSON is unreadable (truncated, edited)."""
+  import json
+  bad = []
+  for step_dir in sorted(Path(directory).glob("[0-9]*")):
+    f = step_dir / "metrics" / "metrics"
+    if f.is_file():
+      try:
+        json.loads(f.read_text())
+      except (ValueError, UnicodeDecodeError):
+        bad.append(int(step_dir.name))
+  return bad
+
+
+def _set_aside(out_dir: Path, step_dir: Path, step: int, reason: str, log: Callable[[str], None]) -> None:
+  """Moves a damaged checkpoint step to out_dir/corrupt/ (nothing is deleted) and says so."""
+  aside = out_dir / "corrupt" / f"{step}-{int(time.time())}"
+  aside.parent.mkdir(parents=True, exist_ok=True)
+  step_dir.rename(aside)
+  log(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")
 
 
 def _root_keys(seeds: Sequence[int]) -> jax.Array:

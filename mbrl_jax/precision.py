@@ -11,6 +11,7 @@ which docs/BENCHMARKS.md measures separately.
 from __future__ import annotations
 
 import dataclasses
+import math
 import statistics
 import time
 from typing import NamedTuple
@@ -28,11 +29,12 @@ class Choice(NamedTuple):
   dtype: str
   float32_ms: float
   bfloat16_ms: float
-  regret: float
+  regret: float  # NaN where bfloat16 was not faster (not checked)
 
   def describe(self) -> str:
+    quality = "not faster here" if math.isnan(self.regret) else f"regret {self.regret:.3f}"
     return (f"predict dtype {self.dtype} (auto: plan() {self.float32_ms:.0f} ms float32 vs "
-            f"{self.bfloat16_ms:.0f} ms bfloat16, regret {self.regret:.3f})")
+            f"{self.bfloat16_ms:.0f} ms bfloat16, {quality})")
 
 
 def _timed(fn, *args, repeats: int) -> float:
@@ -61,6 +63,9 @@ def choose(config: configs.MBRLConfig, repeats: int = 3, states: int = 8) -> Cho
   for d in dyn:
     fn = jax.jit(planning.make_planner(config.planner, models.make_dynamics_fn(model[d]), reward_fn))
     ms[d] = _timed(fn, params, obs[0], keys[0], pstate, repeats=repeats)
+  fast = ms["bfloat16"] * MIN_SPEEDUP < ms["float32"]
+  if not fast:  # no quality check needed (it costs two more compilations)
+    return Choice(dtype="float32", float32_ms=ms["float32"], bfloat16_ms=ms["bfloat16"], regret=float("nan"))
   rs = configs.RandomShootingConfig(horizon=config.planner.horizon, num_candidates=config.planner.num_candidates)
 
   def scores(d):  # [S, K] returns of the same candidates, expectation over the members
@@ -74,8 +79,7 @@ def choose(config: configs.MBRLConfig, repeats: int = 3, states: int = 8) -> Cho
   chosen = jnp.take_along_axis(r32, jnp.argmax(r16, -1)[:, None], -1)[:, 0]
   best = jnp.max(r32, -1)
   regret = float(jnp.mean((best - chosen) / jnp.maximum(best - jnp.mean(r32, -1), 1e-6)))
-  fast = ms["bfloat16"] * MIN_SPEEDUP < ms["float32"]
-  dtype = "bfloat16" if fast and regret < MAX_REGRET else "float32"
+  dtype = "bfloat16" if regret < MAX_REGRET else "float32"
   return Choice(dtype=dtype, float32_ms=ms["float32"], bfloat16_ms=ms["bfloat16"], regret=regret)
 
 

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Sequence
 
+from mbrl_jax import rundir
 from mbrl_jax.mbrl import Progress
 
 
@@ -14,13 +15,13 @@ def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
   columns: list = []
   for row in history:
     columns += [k for k in row if k not in columns]
-  tmp = Path(path).with_suffix(".csv.tmp")
-  with open(tmp, "w", newline="") as f:
-    writer = csv.DictWriter(f, fieldnames=columns, restval="")
-    writer.writeheader()
-    for row in history:
-      writer.writerow({k: _fmt(v) for k, v in row.items()})
-  tmp.replace(path)  # a reader never sees a half-written file
+  def write(tmp):
+    with open(tmp, "w", newline="") as f:
+      writer = csv.DictWriter(f, fieldnames=columns, restval="")
+      writer.writeheader()
+      for row in history:
+        writer.writerow({k: _fmt(v) for k, v in row.items()})
+  rundir.replace_with(Path(path), write)  # a reader never sees a half-written file
 
 
 def read_metrics_csv(path: Path) -> list:
@@ -68,8 +69,10 @@ def _finish(fig, ax, path: Path, xlabel: str, title: str) -> None:
   ax.grid(alpha=0.3)
   ax.legend(loc="best", fontsize=8)
   fig.tight_layout()
-  fig.savefig(path)
-  plt.close(fig)
+  try:  # the temporary name hides the format: name it
+    rundir.replace_with(Path(path), lambda tmp: fig.savefig(tmp, format=Path(path).suffix.lstrip(".") or "png"))
+  finally:
+    plt.close(fig)
 
 
 def _duration(seconds: float) -> str:

@@ -38,3 +38,20 @@ def test_a_changed_config_in_the_same_out_is_refused(tmp_path):
       __import__("mbrl_jax").configs.PAPER.to_json())
   proc = _sweep(tmp_path)
   assert proc.returncode != 0 and "another config" in proc.stderr
+
+
+def test_run_seeds_stops_at_its_time_limit_and_resumes_to_the_end(tmp_path):
+  """What the device scripts rely on: a call cut by --time-limit leaves a committed checkpoint,
+  and the same command with --resume finishes the run."""
+  out = tmp_path / "seeds"
+  cmd = [sys.executable, "experiments/run_seeds.py", "--seeds", "0", "1", "--out", str(out), "--iterations", "2",
+         "--set", *TINY[3:]]
+  first = subprocess.run(cmd + ["--time-limit", "0"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+  assert first.returncode == 0, first.stderr[-2000:]
+  assert "time limit: stopped" in first.stdout and not (out / "finished").exists()
+  again = subprocess.run(cmd + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+  assert again.returncode == 0, again.stderr[-2000:]
+  assert "resumed from" in again.stdout and (out / "finished").exists()
+  assert "| 2 |" in (out / "summary.md").read_text()
+  bad = subprocess.run(cmd + ["--resume", "--seeds", "0", "0"], cwd=ROOT, capture_output=True, text=True)
+  assert bad.returncode == 2 and "--seeds" in bad.stderr

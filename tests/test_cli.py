@@ -122,4 +122,4 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
       break
   _, err = proc.communicate(timeout=300)
   assert proc.returncode == 130, err[-2000:]
-  assert "interrupted; continue with --resume" in err
+  assert "interrupted; nothing was committed yet" in err  # D_RAND's checkpoint was not written

@@ -121,5 +121,6 @@ def test_auto_predict_dtype_takes_bfloat16_only_where_faster_and_alike(monkeypat
   choice = precision.choose(cfg, repeats=1, states=2)
   assert 0 <= choice.regret < precision.MAX_REGRET  # a fresh model's plans agree in bfloat16
   assert choice.dtype == "bfloat16" and "bfloat16 (auto: plan() 30 ms float32 vs 10 ms" in choice.describe()
-  times = iter([30.0, 29.0])  # not faster enough
-  assert precision.choose(cfg, repeats=1, states=2).dtype == "float32"
+  times = iter([30.0, 29.0])  # not faster enough: no quality check
+  slow = precision.choose(cfg, repeats=1, states=2)
+  assert slow.dtype == "float32" and "not faster here" in slow.describe()

@@ -1,0 +1,70 @@
+"""A run directory has one owner at a time, and its small files are replaced atomically.
+
+`lock(path)` takes an exclusive `fcntl.flock` on `path/.lock` for as long as the `with` block runs
+(the OS drops it when the process dies, so a killed run never leaves a stale lock). A second
+process gets `Busy`, naming the holder's pid, before it writes anything of its own.
+`write_text` / `replace_with` write to a temporary file beside the target and rename it over, so
+a reader (or a crash) never sees half a file.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import os
+from pathlib import Path
+from typing import Callable, Iterator
+
+LOCK_NAME = ".lock"
+RUN_FILES = ("config.json", "metrics.csv", "reward.png", "checkpoints")
+
+
+class Busy(Exception):
+  """Another process holds the run directory."""
+
+
+@contextlib.contextmanager
+def lock(directory: Path) -> Iterator[Path]:
+  """Holds `directory`'s lock (creating the directory if needed); raises Busy if another process has it."""
+  directory = Path(directory)
+  directory.mkdir(parents=True, exist_ok=True)
+  path = directory / LOCK_NAME
+  fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+  try:
+    try:
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+      if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+        raise
+      holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+      raise Busy(f"{directory} is in use by another mbrl_jax process (pid {holder}); wait for it or pick "
+                 "another directory") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    for stale in directory.glob(".*.tmp"):  # left by a process killed mid-write; the target is intact
+      stale.unlink(missing_ok=True)
+    yield directory
+  finally:
+    os.close(fd)  # releases the lock
+
+
+def run_files(directory: Path) -> list:
+  """The run's own files present in `directory` (what makes it hold part of a run)."""
+  directory = Path(directory)
+  return [name for name in RUN_FILES if (directory / name).exists()]
+
+
+def replace_with(path: Path, write: Callable[[Path], None]) -> None:
+  """Calls write(tmp) for a temporary path beside `path`, then renames it over `path`."""
+  path = Path(path)
+  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+  try:
+    write(tmp)
+    os.replace(tmp, path)
+  finally:
+    if tmp.exists():
+      tmp.unlink()
+
+
+def write_text(path: Path, text: str) -> None:
+  replace_with(path, lambda tmp: tmp.write_text(text))

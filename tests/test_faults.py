@@ -1,0 +1,382 @@
+"""Fault injection: bad inputs, concurrent owners, damaged checkpoints, signals, full and read-only disks.
+
+Every case ends with exact resume or a clean refusal (one line, the documented exit code, nothing
+written); docs/RELIABILITY.md is the table of what is tried here and what happens.
+"""
+import contextlib
+import csv
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax import cli, configs, mbrl, rundir
+from mbrl_jax.checkpoint import Checkpointer
+
+ROOT = Path(__file__).resolve().parents[1]
+T = ["--iterations", "2", "--horizon", "3", "--candidates", "32", "--episode-length", "50", "--random-episodes", "2",
+     "--mpc-episodes", "1", "--epochs", "2", "--hidden", "16,16", "--predict-dtype", "float32", "--no-render"]
+
+
+def _run(out, *extra):
+  return cli.main(["run", "halfcheetah", "--out", str(out), *T, *extra])
+
+
+def _metrics(out):
+  with open(out / "metrics.csv") as f:
+    return [{k: v for k, v in r.items() if not k.startswith("time") and k != "wall_s"} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+  """A finished tiny run (2 iterations): its directory and metrics."""
+  out = tmp_path_factory.mktemp("faults") / "run"
+  assert _run(out) == 0
+  return out, _metrics(out)
+
+
+def _copy(src, dst):
+  shutil.copytree(src, dst)
+  (dst / rundir.LOCK_NAME).unlink(missing_ok=True)
+  return dst
+
+
+# --- bad inputs: exit 2, one line on stderr, nothing written --------------------------------------
+
+def _bad_config_dir(tmp, text):
+  d = tmp / "given"
+  (d / "checkpoints").mkdir(parents=True)
+  (d / "config.json").write_text(text)
+  return d
+
+
+BAD_RUN = [
+    (["--candidates", "0"], "--candidates"), (["--candidates", "-3"], "--candidates"),
+    (["--horizon", "0"], "--horizon"), (["--horizon", "ten"], "--horizon"),
+    (["--iterations", "1.5"], "--iterations"), (["--iterations", "0"], "--iterations"),
+    (["--iterations", "1000000000000"], "--iterations"), (["--episode-length", "x"], "--episode-length"),
+    (["--episode-length", "3"], "--episode-length"), (["--lr", "nan"], "--lr"), (["--lr", "0"], "--lr"),
+    (["--rl-fraction", "2"], "--rl-fraction"), (["--hidden", "500,,5"], "--hidden"), (["--hidden", "0"], "--hidden"),
+    (["--predict", "velocity"], "--predict"), (["--preset", "laptop"], "--preset"), (["--seed", "-1"], "--seed"),
+    (["--seed", str(2**31)], "--seed"), (["--ensemble-size", "0"], "--ensemble-size"),
+    (["--planner", "ga"], "--planner"), (["--model", "gp"], "--model"), (["--particles", "0"], "--particles"),
+    (["--propagation", "ts2"], "--propagation"), (["--predict-dtype", "float16"], "--predict-dtype"),
+    (["--ls-iterations", "0"], "--ls-iterations"), (["--solver-tolerance", "2"], "--solver-tolerance"),
+    (["--set", "foo.bar=1"], "--set"), (["--set", "env=5"], "--set"), (["--set", "planner.horizon=x"], "--set"),
+    (["--set", "planner.iterations=2"], "--set"), (["--set", "novalue"], "--set"),
+    (["--set", "dynamics.hidden_sizes=[0]"], "--set"), (["--set", "planner=cem", "planner.elite_fraction=0"], "--set"),
+    (["--set", "eval_horizons=[1,2000]"], "--set"), (["--preset", "pets", "--particles", "3"], "--particles"),
+    (["--model", "pe", "--set", "dynamics.ensemble_size=2", "dynamics.num_elites=3"], "--set"),
+    (["--bogus"], "unrecognized"),
+]
+
+
+@pytest.mark.parametrize("argv,option", BAD_RUN, ids=[" ".join(a) for a, _ in BAD_RUN])
+def test_bad_run_options_are_one_line_errors_that_write_nothing(tmp_path, capsys, argv, option):
+  out = tmp_path / "r"
+  assert cli.main(["run", "halfcheetah", "--out", str(out), *argv]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and option in err[0], err
+  assert not out.exists()
+
+
+BAD_PLACES = {
+    "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out"),
+    "out is a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f"))], "is a file"),
+    "out under a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f") / "sub")], "is a file"),
+    "out holds a run": lambda tmp: (["run", "halfcheetah", "--out", str(_bad_config_dir(tmp, "{}"))], "already holds"),
+    "out holds part of a run": lambda tmp: (["run", "halfcheetah", "--out", str(_mkdir(tmp / "p" / "checkpoints").parent)],
+                                            "part of a run"),
+    "resume without out": lambda tmp: (["run", "halfcheetah", "--resume"], "--resume"),
+    "resume of nothing": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(tmp / "none")], "no config.json"),
+    "resume with options": lambda tmp: (["run", "halfcheetah", "--resume", "--horizon", "3", "--out",
+                                         str(_bad_config_dir(tmp, "{}"))], "drop --horizon"),
+    "config.json is a list": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "[]"))],
+                                          "not a valid config"),
+    "config.json not JSON": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "{x"))],
+                                         "not a valid config"),
+    "config.json unknown field": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
+                                               str(_bad_config_dir(tmp, '{"foo": 1}'))], "not a config field"),
+    "config.json unknown planner": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
+                                                 str(_bad_config_dir(tmp, '{"planner": {"type": "ga"}}'))], "planner.type"),
+    "config.json bad value": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
+                                           str(_bad_config_dir(tmp, '{"planner": {"horizon": -1}}'))], "horizon"),
+    "render of nothing": lambda tmp: (["render", str(tmp / "none")], "not a run directory"),
+    "render bad iteration": lambda tmp: (["render", str(tmp), "--iteration", "0"], "--iteration"),
+    "render bad size": lambda tmp: (["render", str(tmp), "--width", "2"], "--width"),
+    "mbmf of nothing": lambda tmp: (["mbmf", str(tmp / "none")], "not a run directory"),
+    "mbmf bad stage": lambda tmp: (["mbmf", str(tmp), "--stages", "rl"], "--stages"),
+    "mbmf bad preset": lambda tmp: (["mbmf", str(tmp), "--preset", "huge"], "--preset"),
+    "mbmf bad timesteps": lambda tmp: (["mbmf", str(tmp), "--timesteps", "0"], "--timesteps"),
+    "no command": lambda tmp: ([], "required"),
+}
+
+
+def _touch(p):
+  p.write_text("x")
+  return p
+
+
+def _mkdir(p):
+  p.mkdir(parents=True)
+  return p
+
+
+@pytest.mark.parametrize("case", sorted(BAD_PLACES))
+def test_bad_places_and_configs_are_one_line_errors(tmp_path, capsys, case):
+  argv, expected = BAD_PLACES[case](tmp_path)
+  before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+  assert cli.main(argv) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and expected in err[0], err
+  assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def _script(name):
+  spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+BAD_SCRIPTS = [
+    ("run_seeds", ["--set", "foo.bar=1"], "--set"), ("run_seeds", ["--set", "env=5"], "--set"),
+    ("run_seeds", ["--iterations", "-1"], "--iterations"), ("run_seeds", ["--iterations", "0"], "--iterations"),
+    ("run_seeds", ["--seeds", "-1", "0", "0"], "--seeds"), ("run_seeds", ["--preset", "nope"], "--preset"),
+    ("ablations", ["--set", "foo.bar=1"], "--set"), ("ablations", ["--iterations", "-1"], "--iterations"),
+    ("ablations", ["--seeds", "0", "0"], "--seeds"), ("ablations", ["--studies", "colour"], "--studies"),
+]
+
+
+@pytest.mark.parametrize("name,argv,option", BAD_SCRIPTS, ids=[f"{n} {' '.join(a)}" for n, a, _ in BAD_SCRIPTS])
+def test_experiment_scripts_refuse_bad_arguments_in_one_line(tmp_path, capsys, monkeypatch, name, argv, option):
+  out = tmp_path / "o"
+  monkeypatch.setattr(sys, "argv", [f"{name}.py", "--out", str(out), *argv])
+  with pytest.raises(SystemExit) as e:
+    _script(name).main()
+  assert e.value.code == 2
+  err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("usage")]
+  assert len(err) == 1 and option in err[0], err
+  assert not out.exists()
+
+
+# --- one owner per run directory ------------------------------------------------------------------
+
+def test_a_held_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
+  out = tmp_path / "busy"
+  with rundir.lock(out):
+    assert _run(out) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and f"pid {os.getpid()}" in err[0]
+  assert rundir.run_files(out) == []  # the loser wrote nothing of a run
+  with rundir.lock(out):  # released: taken again at once
+    pass
+
+
+def test_two_processes_on_one_directory_leave_one_run(tmp_path):
+  out = tmp_path / "race"
+  env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"))
+  cmd = lambda seed: [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--out", str(out), *T, "--seed", str(seed)]
+  procs = [subprocess.Popen(cmd(s), cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True) for s in (0, 1)]
+  results = [(p.wait(timeout=600), p.stderr.read()) for p in procs]
+  codes = sorted(r[0] for r in results)
+  assert codes == [0, 2], results
+  loser = next(err for code, err in results if code == 2)
+  assert "in use by another mbrl_jax process" in loser.strip().splitlines()[-1] or "already holds a run" in loser
+  winner_seed = [s for s, (code, _) in zip((0, 1), results) if code == 0][0]
+  assert json.loads((out / "config.json").read_text())["seed"] == winner_seed
+  saved = Checkpointer(out / "checkpoints")
+  try:
+    assert saved.restore_config(saved.latest_step()).seed == winner_seed
+  finally:
+    saved.close()
+
+
+# --- damaged checkpoints and configs --------------------------------------------------------------
+
+def _biggest_file(d):
+  return max((p for p in d.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+
+
+@pytest.mark.parametrize("damage", ["truncated array file", "missing state", "truncated metrics"])
+def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_path, capsys, damage):
+  src, expected = finished
+  out = _copy(src, tmp_path / "run")
+  latest = out / "checkpoints" / "2"
+  if damage == "truncated array file":
+    f = _biggest_file(latest / "state")
+    f.write_bytes(f.read_bytes()[:10])
+  elif damage == "missing state":
+    shutil.rmtree(latest / "state")
+  else:
+    f = latest / "metrics" / "metrics"
+    f.write_text(f.read_text()[:20])
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
+  printed = capsys.readouterr().out
+  assert "checkpoint 2 is damaged" in printed and "resumed from" in printed and "iteration 1" in printed
+  assert any((out / "corrupt").iterdir())  # moved aside, not deleted
+  assert _metrics(out) == expected  # exact resume from iteration 1
+
+
+def test_a_config_json_that_no_longer_matches_the_checkpoints_is_refused(finished, tmp_path, capsys):
+  src, _ = finished
+  out = _copy(src, tmp_path / "run")
+  cfg = json.loads((out / "config.json").read_text())
+  cfg["dynamics"]["hidden_sizes"] = [32, 32]
+  (out / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "config.json was changed" in err[0]
+  assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["0", "1", "2"]  # nothing moved
+
+
+def test_resume_without_checkpoints_says_it_starts_over(finished, tmp_path, capsys):
+  src, expected = finished
+  out = _copy(src, tmp_path / "run")
+  shutil.rmtree(out / "checkpoints")
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
+  assert "no committed checkpoint" in capsys.readouterr().out
+  assert _metrics(out) == expected
+
+
+def test_a_checkpoint_saved_on_another_platform_restores_here(tmp_path):
+  """The CPU -> GPU hand-off: the saved sharding names a device this process does not have."""
+  ckpt = Checkpointer(tmp_path / "ck")
+  state = {"a": jnp.arange(4.0), "b": jnp.ones((2, 3), jnp.int32)}
+  ckpt.save(0, state, configs.CPU, {"m": 1})
+  ckpt.close()
+  sharding = tmp_path / "ck" / "0" / "state" / "_sharding"
+  sharding.write_text(sharding.read_text().replace("cpu:0", "cuda:0"))
+  ckpt = Checkpointer(tmp_path / "ck")
+  try:
+    out, meta = ckpt.restore(0, jax.eval_shape(lambda: state))
+  finally:
+    ckpt.close()
+  np.testing.assert_array_equal(out["a"], state["a"])
+  assert meta == {"m": 1} and out["b"].dtype == jnp.int32
+
+
+# --- numerical faults and internal errors ---------------------------------------------------------
+
+def _train_metrics(train, val):
+  return mbrl.TrainMetrics(train_loss=np.array([train]), val_loss=np.array([val]), epoch_loss=np.zeros((1, 2)),
+                           steps=np.array([1]), member_score=np.zeros((1, 1)))
+
+
+def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():
+  with pytest.raises(FloatingPointError, match="iteration 3, stage train"):
+    mbrl._check_training(3, _train_metrics(np.nan, np.nan), [[{"val_loss": 0.1}]], print)
+  lines = []
+  mbrl._check_training(3, _train_metrics(1.0, 3e6), [[{"val_loss": 0.2}]], lines.append)
+  assert len(lines) == 1 and "diverging" in lines[0]
+  mbrl._check_training(3, _train_metrics(0.1, 0.21), [[{"val_loss": 0.2}]], lines.append)
+  assert len(lines) == 1
+
+
+def test_a_floating_point_error_is_one_line_with_exit_1(tmp_path, capsys, monkeypatch):
+  def diverge(*a, **k):
+    raise FloatingPointError("iteration 1, stage mpc: non-finite return in the MPC episode")
+  monkeypatch.setattr(mbrl, "run", diverge)
+  assert _run(tmp_path / "nan") == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "stage mpc" in err[0] and "last good checkpoint is kept" in err[0]
+
+
+def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, monkeypatch):
+  def broken(*a, **k):
+    raise RuntimeError("something inside broke")
+  monkeypatch.setattr(mbrl, "run", broken)
+  assert _run(tmp_path / "bug") == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "internal error: RuntimeError: something inside broke" in err[0]
+  path = Path(err[0].rsplit("traceback: ", 1)[1].rstrip(")"))
+  assert "Traceback" in path.read_text() and "something inside broke" in path.read_text()
+  path.unlink()
+
+
+# --- signals ----------------------------------------------------------------------------------------
+
+def _start(out, *extra):
+  code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+  env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"), PYTHONUNBUFFERED="1")
+  return subprocess.Popen([sys.executable, "-c", code, "run", "halfcheetah", "--out", str(out), *T, *extra],
+                          cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", "SIGKILL"])
+def test_a_signal_after_an_iteration_then_resume_gives_the_uninterrupted_metrics(finished, tmp_path, sig):
+  _, expected = finished
+  out = tmp_path / "sig"
+  proc = _start(out)
+  for line in proc.stdout:
+    if "iter 1/2" in line:  # iteration 1's checkpoint has committed
+      if sig == "SIGKILL":
+        proc.kill()
+      else:
+        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signal.SIGINT)  # a second signal while it winds down: still a clean exit
+      break
+  _, err = proc.communicate(timeout=300)
+  if sig == "SIGKILL":
+    assert proc.returncode == -signal.SIGKILL
+  else:
+    assert proc.returncode in (0, 130), err[-2000:]  # 0: the run finished before the signal landed
+    if proc.returncode == 130:
+      assert f"continue with --resume --out {out}" in err
+  rows = _metrics(out)  # whole (a temporary file is renamed over it) and only committed iterations
+  assert 1 <= len(rows) <= 3 and rows == expected[:len(rows)]
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
+  assert not list(out.glob(".*.tmp"))  # a temporary file of the killed process is cleared
+  assert _metrics(out) == expected
+
+
+# --- full and read-only filesystems ---------------------------------------------------------------
+
+@contextlib.contextmanager
+def _tmpfs(path, options):
+  path.mkdir(parents=True, exist_ok=True)
+  done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True)
+  if done.returncode != 0:
+    pytest.skip(f"cannot mount a tmpfs here ({done.stderr.strip() or 'not root'})")
+  try:
+    yield path
+  finally:
+    subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+def test_a_full_disk_ends_the_run_in_one_line_and_keeps_what_was_committed(finished, tmp_path, capsys):
+  _, expected = finished
+  with _tmpfs(tmp_path / "small", "size=400k") as disk:
+    out = disk / "run"
+    code = _run(out)
+    err = capsys.readouterr().err.strip().splitlines()
+    if code == 0:
+      pytest.skip("the tiny run fit in 400 KiB")
+    assert code == 1 and len(err) == 1 and ("No space left" in err[0] or "cannot write" in err[0]), err
+    committed = [r for r in _metrics(out)] if (out / "metrics.csv").exists() else []
+    assert committed == expected[:len(committed)]  # every row it kept is a committed iteration's
+    saved = tmp_path / "moved"
+    shutil.copytree(out, saved, ignore=shutil.ignore_patterns(".*.tmp", rundir.LOCK_NAME))
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(saved), "--no-render"]) == 0
+  assert _metrics(saved) == expected
+
+
+def test_a_read_only_filesystem_is_one_line(finished, tmp_path, capsys):
+  src, _ = finished
+  with _tmpfs(tmp_path / "ro", "ro,size=1m") as disk:
+    assert _run(disk / "run") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ("not writable" in err[0] or "Read-only" in err[0]), err
+    assert cli.main(["mbmf", str(src), "--out", str(disk / "mbmf")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not writable" in err[0], err
