@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # The pets preset over 5 seeds batched in one program on the device (issue: PETS-class control).
-# One device call runs until ~$LIMIT s (default 480) and stops after a committed checkpoint; the run
+# One device call runs until ~$LIMIT s (default 400, after ~100 s of CEM benchmark rows in the first) and stops after a committed checkpoint; the run
 # directory stays in /tmp on the device, so the same command in the next call (while the machine is
 # still warm) resumes it. Results land in $OUT: $TAG.tgz (summary.md, per-seed CSVs), ${TAG}_log.txt,
 # refreshed while it runs, and cem_bench.txt (the CEM speed rows, first call only).
 # Extra arguments go to run_seeds.py (e.g. --set planner.unroll=5).
 set -u
-tag=${TAG:-pets}; run=/tmp/mbrl-$tag; limit=${LIMIT:-480}
+tag=${TAG:-pets}; run=/tmp/mbrl-$tag; limit=${LIMIT:-400}
 export PYTHONUNBUFFERED=1
 if [ ! -d "$run/checkpoints" ]; then
-  timeout 120 python experiments/bench.py --only cem 2>&1 | grep -vE "Warning|warn|settotalmass" > "$OUT/cem_bench.txt"
+  timeout 100 python experiments/bench.py --only cem 2>&1 | grep -vE "Warning|warn|settotalmass" > "$OUT/cem_bench.txt"
   resume=()
 else
   resume=(--resume)
