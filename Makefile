@@ -8,7 +8,7 @@ PYTHON ?= $(shell for p in python3.12 $$(pyenv root 2>/dev/null)/versions/3.12*/
   "$$p" -c 'import sys; assert sys.version_info >= (3, 11)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
 ARGS ?=
 
-.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper mbmf bench ablations clean
+.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper run-pets-cpu run-pets mbmf bench ablations clean
 
 venv: $(STAMP)
 
@@ -32,6 +32,12 @@ run-halfcheetah: $(STAMP)
 
 run-halfcheetah-paper: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset paper $(ARGS)
+
+run-pets-cpu: $(STAMP)
+	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets-cpu $(ARGS)
+
+run-pets: $(STAMP)
+	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets $(ARGS)
 
 # MB-MF from a finished run: make mbmf RUN=runs/halfcheetah-cpu-s0-... [ARGS="--preset paper"]
 mbmf: $(STAMP)

@@ -6,6 +6,7 @@ option and exit code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import math
 import os
@@ -316,11 +317,15 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
   print(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}, "
         f"PPO {config.ppo.num_timesteps} steps x {config.ppo.num_envs} envs, on {jax.devices()[0].platform}")
   print(f"output directory: {out}")
-  try:
-    rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
-                         log=lambda s: print(s, flush=True))
-  except ValueError as e:
-    raise UsageError(str(e))
+  with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
+    held.enter_context(rundir.lock(args.run_dir))
+    if not out.resolve().is_relative_to(args.run_dir.resolve()):
+      held.enter_context(rundir.lock(out))
+    try:
+      rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
+                           log=lambda s: print(s, flush=True))
+    except ValueError as e:
+      raise UsageError(str(e))
   print()
   for stage in ("mb", "distill", "ppo", "mf"):
     part = [r for r in rows if r["stage"] == stage]
@@ -420,6 +425,12 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"mbrl_jax: error: {problem}", file=sys.stderr)
     return 1
   setup_jax()
+  with rundir.lock(args.run_dir):
+    return _render_locked(args)
+
+
+def _render_locked(args: argparse.Namespace) -> int:
+  from mbrl_jax import render
   try:
     if args.policy == "mpc":
       paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)

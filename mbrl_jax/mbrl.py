@@ -404,7 +404,8 @@ def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: b
         future.result()
       it_start = time.perf_counter()
       (state, train_m), t_train = _timed(train_fn, state, train_key)
-      _check_training(it + 1, train_m, histories, log)
+      if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
+        _check_training(it + 1, train_m, histories, log)
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
       agg_start = time.perf_counter()
       pred_error = evaluate_fn(state, mpc.transitions)

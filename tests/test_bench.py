@@ -8,6 +8,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # every section compiles its own programs (~50 s); the CEM rows below stay in the default run
 def test_bench_runs_at_tiny_size():
   proc = subprocess.run([sys.executable, "experiments/bench.py", "--tiny"], cwd=ROOT, capture_output=True,
                         text=True, timeout=600)
@@ -16,6 +17,13 @@ def test_bench_runs_at_tiny_size():
                "bfloat16 predictions", "same sequence chosen"):
     assert what in proc.stdout
   assert "| what | result | notes |" in proc.stdout
+
+
+def test_bench_cem_rows_run_at_tiny_size():
+  proc = subprocess.run([sys.executable, "experiments/bench.py", "--tiny", "--only", "cem"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=600)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  assert proc.stdout.count("CEM action (tiny)") == 2 and "float32" in proc.stdout and "bfloat16" in proc.stdout
 
 
 def test_mpc_profile_runs_at_tiny_size():

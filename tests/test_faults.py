@@ -5,7 +5,6 @@ written); docs/RELIABILITY.md is the table of what is tried here and what happen
 """
 import contextlib
 import csv
-import importlib.util
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ import pytest
 
 from mbrl_jax import cli, configs, mbrl, rundir
 from mbrl_jax.checkpoint import Checkpointer
+from tiny_runs import SMALL_SET, load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 T = ["--iterations", "2", "--horizon", "3", "--candidates", "32", "--episode-length", "50", "--random-episodes", "2",
@@ -141,13 +141,6 @@ def test_bad_places_and_configs_are_one_line_errors(tmp_path, capsys, case):
   assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
 
 
-def _script(name):
-  spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
-
-
 BAD_SCRIPTS = [
     ("run_seeds", ["--set", "foo.bar=1"], "--set"), ("run_seeds", ["--set", "env=5"], "--set"),
     ("run_seeds", ["--iterations", "-1"], "--iterations"), ("run_seeds", ["--iterations", "0"], "--iterations"),
@@ -162,11 +155,30 @@ def test_experiment_scripts_refuse_bad_arguments_in_one_line(tmp_path, capsys, m
   out = tmp_path / "o"
   monkeypatch.setattr(sys, "argv", [f"{name}.py", "--out", str(out), *argv])
   with pytest.raises(SystemExit) as e:
-    _script(name).main()
+    load_script(name).main()
   assert e.value.code == 2
   err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("usage")]
   assert len(err) == 1 and option in err[0], err
   assert not out.exists()
+
+
+def test_run_seeds_stops_at_its_time_limit_and_resumes_to_the_end(finished, tmp_path, capsys, monkeypatch):
+  """What the device scripts rely on: a call cut by --time-limit leaves a committed checkpoint, and
+  the same command with --resume finishes the run (T's config: the programs `finished` compiled)."""
+  _, expected = finished
+  out = tmp_path / "seeds"
+  argv = ["run_seeds.py", "--seeds", "0", "--out", str(out), "--iterations", "2", "--set", *SMALL_SET]
+  script = load_script("run_seeds")
+  monkeypatch.setattr(sys, "argv", argv + ["--time-limit", "0"])
+  script.main()
+  assert "time limit: stopped" in capsys.readouterr().out and not (out / "finished").exists()
+  monkeypatch.setattr(sys, "argv", argv + ["--resume"])
+  script.main()
+  assert "resumed from" in capsys.readouterr().out and (out / "finished").exists()
+  assert "| 2 |" in (out / "summary.md").read_text()
+  with open(out / "metrics_seed0.csv") as f:
+    rows = [{k: v for k, v in r.items() if not k.startswith("time") and k != "wall_s"} for r in csv.DictReader(f)]
+  assert rows == expected  # the same run as `run` with these options
 
 
 # --- one owner per run directory ------------------------------------------------------------------

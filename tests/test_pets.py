@@ -5,6 +5,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mbrl_jax import PlannerConfig, cli, configs, envs, init_planner_state, make_oracle, make_planner
 
@@ -52,6 +53,7 @@ def test_pets_options_run_end_to_end(tmp_path, capsys):
   assert len(rows) == 2 and np.isfinite(float(rows[1]["return_mean"])) and np.isfinite(float(rows[1]["val_loss"]))
 
 
+@pytest.mark.slow  # the oracle's scores are checked above; this is the CLI path with MPPI on top
 def test_oracle_mppi_runs_and_learns_nothing(tmp_path):
   out = tmp_path / "oracle"
   args = [a if a != "16" else "8" for a in TINY]  # K = 8 copies of the simulator

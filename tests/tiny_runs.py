@@ -16,3 +16,21 @@ def time_free(rows):
   """Rows without wall times, NaN made comparable (NaN != NaN)."""
   return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
            for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
+
+
+def load_script(name: str):
+  """experiments/NAME.py as a module, so a test can call its main() in this process (and reuse the
+  programs other tests compiled)."""
+  import importlib.util
+  from pathlib import Path
+  path = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
+  spec = importlib.util.spec_from_file_location(f"experiments_{name}", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+# The tiny config of the CLI-level tests (tests/test_faults.py's options), as --set fields, so that
+# tests of the experiments/ scripts run the very programs those tests compiled.
+SMALL_SET = ["planner.horizon=3", "planner.num_candidates=32", "env.episode_length=50", "data.random_episodes=2",
+             "data.mpc_episodes=1", "dynamics.epochs=2", "dynamics.hidden_sizes=[16,16]", "dynamics.predict_dtype=float32"]
