@@ -137,9 +137,3 @@ def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any
   if num_particles == 1:
     return final.ret
   return jnp.mean(final.ret.reshape(num_particles, k), axis=0)
-
-
-def report(returns: jax.Array, any_nan: jax.Array | bool = False) -> PlanInfo:
-  """PlanInfo of a round's [K] returns; `any_nan` marks a NaN seen in an earlier round."""
-  best = jnp.max(returns)  # NaN-propagating
-  return PlanInfo(best_return=jnp.where(any_nan, jnp.nan, best), mean_return=jnp.mean(returns))
