@@ -70,7 +70,7 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   finally:
     ckpt.close()
   _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
-  result = jax.jit(jax.vmap(m.collect))(state, collect_key)  # the very program run_seeds used
+  result = mbrl.batched_stages(m)[2](state, collect_key)  # the very program (and jit) run_seeds used
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))

@@ -325,7 +325,9 @@ def _start(out, *extra):
                           cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", "SIGKILL"])
+# SIGKILL is slow-marked: test_mbrl's in-process interruption already resumes exactly; SIGTERM + SIGINT
+# exercise the signal handling itself.
+@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", pytest.param("SIGKILL", marks=pytest.mark.slow)])
 def test_a_signal_after_an_iteration_then_resume_gives_the_uninterrupted_metrics(finished, tmp_path, sig):
   _, expected = finished
   out = tmp_path / "sig"

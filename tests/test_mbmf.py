@@ -56,6 +56,16 @@ def mbmf_run(mb_run):
   return mb_run / "mbmf", rows
 
 
+@pytest.fixture(scope="module")
+def distill_run(mb_run):
+  """The distillation stage alone (cloning + a DAgger round labelled by the MPC expert): the
+  default suite's MB-MF path; the PPO stages' hand-off is test_ppo_starts_from_the_given_parameters."""
+  out = mb_run / "mbmf-distill"
+  rows = mbmf.run_mbmf(mb_run, TINY, stages=("distill",), out_dir=out, log=lambda s: None)
+  return out, rows
+
+
+@pytest.mark.slow  # two brax PPO compilations (MB-MF and MF): ~100 s on the 2-core CPU
 def test_mbmf_writes_every_stage(mbmf_run):
   out, rows = mbmf_run
   stages = [r["stage"] for r in rows]
@@ -77,8 +87,9 @@ def test_mbmf_writes_every_stage(mbmf_run):
   assert all(np.isfinite(r["return_mean"]) for r in rows)
 
 
-def test_distilled_checkpoint_is_what_ppo_started_from(mbmf_run, mb_run):
-  out, _ = mbmf_run
+def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run, mb_run):
+  out, rows = distill_run
+  assert [r["stage"] for r in rows].count("distill") == TINY.distill.dagger_rounds + 1
   like = mbmf.abstract_params(TINY_MB.env, TINY)
   ckpt = Checkpointer(out / "distill")
   try:
@@ -89,14 +100,14 @@ def test_distilled_checkpoint_is_what_ppo_started_from(mbmf_run, mb_run):
   assert meta["dagger_steps"] == TINY_MB.env.episode_length
 
 
-def test_finished_stages_are_reused_and_other_configs_refused(mbmf_run, mb_run):
-  out, rows = mbmf_run
+def test_finished_stages_are_reused_and_other_configs_refused(distill_run, mb_run):
+  out, rows = distill_run
   logs = []
-  again = mbmf.run_mbmf(mb_run, TINY, log=logs.append)
-  assert sum("reusing" in line for line in logs) == 3
+  again = mbmf.run_mbmf(mb_run, TINY, stages=("distill",), out_dir=out, log=logs.append)
+  assert sum("reusing" in line for line in logs) == 1
   assert [r["return_mean"] for r in again] == [r["return_mean"] for r in rows]
   with pytest.raises(ValueError, match="another MB-MF config"):
-    mbmf.run_mbmf(mb_run, configs.replace(TINY, seed=1), log=lambda s: None)
+    mbmf.run_mbmf(mb_run, configs.replace(TINY, seed=1), stages=("distill",), out_dir=out, log=lambda s: None)
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, mb_run):
@@ -111,6 +122,7 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, mb_run):
   assert not (mb_run / "mbmf-cli").exists()
 
 
+@pytest.mark.slow  # needs the PPO stage of the full pipeline
 def test_render_a_stage_policy_through_the_cli(mbmf_run, mb_run, capsys):
   import os
 
