@@ -20,7 +20,7 @@ import numpy as np
 
 
 from mbrl_jax import configs, mbrl, reporting
-from mbrl_jax.cli import ScriptParser, setup_jax
+from mbrl_jax.cli import ScriptParser, check_memory, setup_jax
 
 # study -> {variant label: dotted overrides}; values from the reference report where it gives them.
 STUDIES = {
@@ -140,6 +140,11 @@ def main() -> None:
                            STUDIES[s]) for s in studies}
   except (ValueError, TypeError) as e:
     p.error(f"--set / --iterations: {e}")
+  for variants in plan.values():
+    for config in variants.values():
+      problem = check_memory(config, len(args.seeds))
+      if problem:
+        p.error(problem.replace("argument --iterations: ", "--iterations: "))
   setup_jax()
   command = " ".join(["python"] + sys.argv)
   done: dict = {}  # variant directory -> histories, so the preset's own variant runs once

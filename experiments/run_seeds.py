@@ -20,7 +20,7 @@ import numpy as np
 
 
 from mbrl_jax import configs, mbrl, reporting
-from mbrl_jax.cli import ScriptParser, setup_jax
+from mbrl_jax.cli import ScriptParser, check_memory, setup_jax
 
 
 def summarize(histories: dict, config: configs.MBRLConfig, device: str, command: str, total_s: dict) -> str:
@@ -79,8 +79,6 @@ def main() -> None:
     p.error(f"--seeds: must be distinct integers >= 0 (got {args.seeds})")
   if args.iterations is not None and args.iterations < 1:
     p.error(f"--iterations: must be >= 1 (got {args.iterations})")
-  setup_jax()
-  import jax
   base = configs.get_preset(args.preset)
   try:
     sets = configs.parse_overrides(args.set)
@@ -94,6 +92,11 @@ def main() -> None:
     if configs.replace(base, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved:
       p.error(f"--resume: {args.out}/config.json differs from this preset and --set; resume with the same ones")
     base = saved
+  problem = check_memory(base, len(args.seeds))
+  if problem:
+    p.error(problem.replace("argument --iterations: ", "--iterations: "))
+  setup_jax()
+  import jax
   dev = jax.devices()[0]
   device = f"{dev.platform} {getattr(dev, 'device_kind', '')} ({platform.node()}), jax {jax.__version__}"
   print(f"device: {device}", flush=True)

@@ -262,6 +262,15 @@ def _check_fresh(out: Path) -> None:
                    "cannot be resumed; remove it or pick another --out")
 
 
+def check_memory(config: configs.MBRLConfig, seeds: int = 1) -> Optional[str]:
+  """For experiments/ scripts: the one-line reason `config` x `seeds` cannot fit here, or None."""
+  try:
+    _check_memory(config, seeds)
+  except UsageError as e:
+    return str(e)
+  return None
+
+
 def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
   try:
     return configs.MBRLConfig.from_json((run_dir / "config.json").read_text())
@@ -269,9 +278,9 @@ def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
     raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config ({e})")
 
 
-def _check_memory(config: configs.MBRLConfig) -> None:
+def _check_memory(config: configs.MBRLConfig, seeds: int = 1) -> None:
   """Refuses datasets that cannot fit in this machine's memory, before anything is allocated."""
-  need = configs.dataset_bytes(config)
+  need = configs.dataset_bytes(config, seeds)
   try:
     have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
   except (ValueError, OSError, AttributeError):

@@ -147,6 +147,8 @@ BAD_SCRIPTS = [
     ("run_seeds", ["--seeds", "-1", "0", "0"], "--seeds"), ("run_seeds", ["--preset", "nope"], "--preset"),
     ("ablations", ["--set", "foo.bar=1"], "--set"), ("ablations", ["--iterations", "-1"], "--iterations"),
     ("ablations", ["--seeds", "0", "0"], "--seeds"), ("ablations", ["--studies", "colour"], "--studies"),
+    ("run_seeds", ["--iterations", "1000000000000"], "--iterations"),
+    ("ablations", ["--iterations", "1000000000000"], "--iterations"),
 ]
 
 
@@ -237,6 +239,22 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_
   assert "checkpoint 2 is damaged" in printed and "resumed from" in printed and "iteration 1" in printed
   assert any((out / "corrupt").iterdir())  # moved aside, not deleted
   assert _metrics(out) == expected  # exact resume from iteration 1
+
+
+def test_a_checkpoint_write_cut_by_sigkill_is_not_counted(finished, tmp_path, capsys):
+  """What a SIGKILL during Orbax's write of step 2 leaves on disk: its temporary directory, never
+  renamed to 2. The resume continues from step 1 and ends with the uninterrupted metrics."""
+  src, expected = finished
+  out = _copy(src, tmp_path / "run")
+  step = out / "checkpoints" / "2"
+  partial = out / "checkpoints" / "2.orbax-checkpoint-tmp"
+  step.rename(partial)
+  for f in partial.rglob("commit_success.txt"):
+    f.unlink()
+  shutil.rmtree(partial / "metrics")
+  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
+  assert "resumed from" in capsys.readouterr().out
+  assert _metrics(out) == expected
 
 
 def test_a_config_json_that_no_longer_matches_the_checkpoints_is_refused(finished, tmp_path, capsys):
