@@ -1,4 +1,5 @@
 import sys
+
 from mbrl_jax.cli import main
 
-sys.exit(main())
+sys.exit(main(exiting=True))

@@ -480,12 +480,17 @@ def _save_traceback() -> Path:
   return Path(path)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
+  """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`), so after an
+  interrupt further signals stay ignored through the interpreter's wind-down; in-process callers
+  get their signal handlers back."""
   parser = build_parser()
   _RUN_DIR[0] = None
-  previous = None
+  previous = {}
   if threading.current_thread() is threading.main_thread():  # SIGTERM stops a run like Ctrl-C
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+  interrupted = False
   try:
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -502,12 +507,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return EXIT_USAGE
   except KeyboardInterrupt:
     _quiet_interrupts()
+    interrupted = True
     print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
     if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
       print("(exits once a background compilation finishes)", file=sys.stderr)
     return 130
   except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
-    print(f"mbrl_jax: error: {e}; {_resume_hint()} (the run's last good checkpoint is kept)", file=sys.stderr)
+    # --resume would replay the same state and keys into the same NaN: say what helps instead.
+    print(f"mbrl_jax: error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new "
+          "run with a smaller --lr or fewer --epochs)", file=sys.stderr)
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
     where = f" {e.filename}" if getattr(e, "filename", None) else ""
@@ -519,9 +527,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"mbrl_jax: internal error: {type(e).__name__}: {first} (traceback: {path})", file=sys.stderr)
     return 1
   finally:
-    if previous is not None:
-      try:
-        signal.signal(signal.SIGTERM, previous)
-      except (ValueError, TypeError):
-        pass
+    if not (exiting and interrupted):
+      for sig, handler in previous.items():
+        try:
+          signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        except (ValueError, TypeError):
+          pass
   return 0

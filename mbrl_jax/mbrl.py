@@ -445,8 +445,7 @@ def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log:
   """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
   train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
   if not np.all(np.isfinite(train_loss)):
-    raise FloatingPointError(f"iteration {iteration}, stage train: non-finite model loss {train_loss.tolist()} "
-                             "(try a smaller dynamics.learning_rate)")
+    raise FloatingPointError(f"iteration {iteration}, stage train: non-finite model loss {train_loss.tolist()}")
   previous = [h[-1].get("val_loss", float("nan")) for h in histories]
   for seed, (v, p) in enumerate(zip(np.atleast_1d(val_loss), previous)):
     if np.isfinite(v) and (v > 1e3 or (np.isfinite(p) and p > 0 and v > 10 * p)):
@@ -461,6 +460,7 @@ def _restore_newest_intact(ckpt, like, out_dir: Path, log: Callable[[str], None]
   out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it.
   """
   want = sorted((tuple(x.shape), str(x.dtype)) for x in jax.tree.leaves(like))
+  set_aside = 0
   for step in sorted(ckpt.all_steps(), reverse=True):
     try:
       try:
@@ -477,7 +477,11 @@ def _restore_newest_intact(ckpt, like, out_dir: Path, log: Callable[[str], None]
       raise
     except Exception as e:  # Orbax raises many types for damaged files
       reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
+      if set_aside:  # two in a row: more likely this machine than the files; move nothing more
+        raise OSError(errno.EIO, f"checkpoints {step} and {step + 1} both fail to restore ({type(e).__name__}: "
+                      f"{reason}); left in place", str(ckpt.directory)) from e
       _set_aside(out_dir, ckpt.directory / str(step), step, f"{type(e).__name__}: {reason}", log)
+      set_aside += 1
       ckpt.reload()
   return None
 
@@ -487,6 +491,8 @@ def damaged_metrics(directory: Path) -> list:
   import json
   bad = []
   for step_dir in sorted(Path(directory).glob("[0-9]*")):
+    if not step_dir.name.isdigit():  # Orbax's temporary directories of an unfinished write
+      continue
     f = step_dir / "metrics" / "metrics"
     if f.is_file():
       try:

@@ -60,7 +60,14 @@ def replace_with(path: Path, write: Callable[[Path], None]) -> None:
   tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
   try:
     write(tmp)
+    with open(tmp, "rb+") as f:  # on disk before the rename, so a crash leaves the old or the new file
+      os.fsync(f.fileno())
     os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+      os.fsync(dir_fd)
+    finally:
+      os.close(dir_fd)
   finally:
     if tmp.exists():
       tmp.unlink()

@@ -129,8 +129,10 @@ def make_trainer(model: DynamicsModel) -> Trainer:
         epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs)
 
     new_params, member_score = model.finish_training(
-        state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask)
+        state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0)
     pred = model.apply_members(new_params, x)  # [E, C, O]
+    if hasattr(new_params, "elites"):  # the losses of the members the planner uses
+      pred = pred[new_params.elites]
     err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
     train_mask = view.train_weight > 0
     metrics = TrainMetrics(

@@ -109,7 +109,7 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
   import signal
   # SIGINT's handler set explicitly: a child of a shell's background job starts with it ignored.
   code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))")
   argv = ["run", "halfcheetah", "--iterations", "2", "--episode-length", "40", "--candidates", "16",
           "--predict-dtype", "float32",
           "--horizon", "3", "--hidden", "16,16", "--out", str(tmp_path / "r")]

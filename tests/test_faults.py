@@ -337,7 +337,7 @@ def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, m
 
 def _start(out, *extra):
   code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))")
   env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"), PYTHONUNBUFFERED="1")
   return subprocess.Popen([sys.executable, "-c", code, "run", "halfcheetah", "--out", str(out), *T, *extra],
                           cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

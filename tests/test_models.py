@@ -124,3 +124,12 @@ def test_auto_predict_dtype_takes_bfloat16_only_where_faster_and_alike(monkeypat
   times = iter([30.0, 29.0])  # not faster enough: no quality check
   slow = precision.choose(cfg, repeats=1, states=2)
   assert slow.dtype == "float32" and "not faster here" in slow.describe()
+
+
+def test_particles_that_do_not_split_over_the_members_are_refused():
+  cfg = configs.DynamicsConfig(hidden_sizes=(8,), ensemble_size=2, propagation="ts_inf")
+  model = models.make_dynamics(cfg, 3, 2)
+  actions = jnp.zeros((4, 2, 2))
+  with pytest.raises(ValueError, match="num_particles"):
+    evaluate_sequences(models.make_dynamics_fn(model), lambda o, a, n: n[..., 0], model.init(jax.random.PRNGKey(0)),
+                       jnp.zeros(3), actions, jax.random.PRNGKey(1), num_particles=3)

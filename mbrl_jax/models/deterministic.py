@@ -135,9 +135,10 @@ class DynamicsModel:
 
   penalty = None  # no regularizer beyond the optimizer's weight decay
 
-  def finish_training(self, params: DynamicsParams, x: jax.Array, y: jax.Array, val_mask: jax.Array):
+  def finish_training(self, params: DynamicsParams, x: jax.Array, y: jax.Array, val_mask: jax.Array,
+                      train_mask: jax.Array):
     """Nothing to choose: every member predicts. Returns (params, per-member val score [E])."""
-    del x, y, val_mask
+    del x, y, val_mask, train_mask
     return params, jnp.zeros((self.config.ensemble_size,), jnp.float32)
 
   def member_predictions(self, params: DynamicsParams, obs: jax.Array, action: jax.Array,

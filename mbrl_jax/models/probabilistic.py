@@ -80,14 +80,16 @@ class ProbabilisticEnsemble(DynamicsModel):
     p = net["params"]
     return self.config.logvar_penalty * (jnp.sum(p["max_logvar"], axis=-1) - jnp.sum(p["min_logvar"], axis=-1))
 
-  def finish_training(self, params: ProbabilisticParams, x: jax.Array, y: jax.Array, val_mask: jax.Array):
+  def finish_training(self, params: ProbabilisticParams, x: jax.Array, y: jax.Array, val_mask: jax.Array,
+                      train_mask: jax.Array):
     """Picks the elites on validation NLL (on the training rows if nothing is held out).
 
-    x: [C, D], y: [C, O] normalized, val_mask: [C] -> (params with elites, per-member score [E]).
+    x: [C, D], y: [C, O] normalized, val_mask / train_mask: [C] (empty slots are in neither) ->
+    (params with elites, per-member score [E]).
     """
     e = self.config.ensemble_size
     nll = self.sample_loss(params.net, jnp.broadcast_to(x, (e,) + x.shape), jnp.broadcast_to(y, (e,) + y.shape))
-    mask = jnp.where(jnp.any(val_mask), val_mask, jnp.ones_like(val_mask))
+    mask = jnp.where(jnp.any(val_mask), val_mask, train_mask)
     score = jnp.sum(jnp.where(mask, nll, 0.0), axis=-1) / jnp.maximum(jnp.sum(mask), 1)
     score = jnp.where(jnp.isnan(score), jnp.inf, score)  # a diverged member is never an elite
     elites = jnp.argsort(score)[: self.num_elites].astype(jnp.int32)

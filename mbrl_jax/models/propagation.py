@@ -51,4 +51,5 @@ def make_dynamics_fn(model):
       nxt = jnp.zeros_like(nxt).at[perm].set(nxt)
     return nxt
 
+  blocks.members = members  # evaluate_sequences checks that P particles split evenly over them
   return blocks

@@ -130,7 +130,7 @@ def plan_icem(config: ICEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any,
   for i, round_key in enumerate(jax.random.split(key, config.iterations)):
     sample_key, model_key = jax.random.split(round_key)
     noise = colored_noise(sample_key, config.noise_beta, (population(config, i),) + c.mean.shape)
-    parts = [jnp.clip(c.mean + jnp.sqrt(c.var) * noise, low, high), kept]
+    parts = [jnp.clip(c.mean + jnp.sqrt(c.var) * noise, low, high), jnp.clip(kept, low, high)]
     if i == config.iterations - 1:
       parts.append(c.mean[None])  # iCEM evaluates the mean itself in the last round
     samples = jnp.concatenate(parts, axis=0)

@@ -81,7 +81,7 @@ def init_planner_state(config: Any, action_dim: int, low: Any = -1.0, high: Any 
   h = config.horizon
   return PlannerState(
       mean=jnp.broadcast_to(0.5 * (low + high), (h, action_dim)),
-      elites=jnp.zeros((num_kept_elites(config), h, action_dim), jnp.float32),
+      elites=jnp.broadcast_to(0.5 * (low + high), (num_kept_elites(config), h, action_dim)),
       last_action=0.5 * (low + high), low=low, high=high)
 
 
@@ -118,6 +118,10 @@ def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any
   Returns:
     [K] mean over particles of the sum of rewards along each imagined trajectory.
   """
+  members = getattr(dynamics_fn, "members", 1)  # trajectory sampling's member blocks
+  if num_particles % members:
+    raise ValueError(f"num_particles: {num_particles} particles do not split evenly over {members} members "
+                     "(each candidate would get an uneven mix); use a multiple of the members")
   dynamics_fn = keyed(dynamics_fn)
   k, h = actions.shape[0], actions.shape[1]
   n = k * num_particles
