@@ -471,6 +471,28 @@ def _quiet_interrupts() -> None:
       pass
 
 
+_SIGNALLED = [False]
+
+
+def _on_signal(signum, frame):
+  _SIGNALLED[0] = True
+  raise KeyboardInterrupt
+
+
+def _caused_by_interrupt(e: BaseException) -> bool:
+  """Whether `e` comes from Ctrl-C / SIGTERM: a KeyboardInterrupt in its chain of causes, or one that
+  a library turned into its own error without a chain (jaxlib's cache does) after our handler ran."""
+  if _SIGNALLED[0]:
+    return True
+  seen = set()
+  while e is not None and id(e) not in seen:
+    if isinstance(e, KeyboardInterrupt):
+      return True
+    seen.add(id(e))
+    e = e.__cause__ or e.__context__
+  return False
+
+
 def _save_traceback() -> Path:
   import tempfile
   import traceback
@@ -486,10 +508,12 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   get their signal handlers back."""
   parser = build_parser()
   _RUN_DIR[0] = None
+  _SIGNALLED[0] = False
   previous = {}
   if threading.current_thread() is threading.main_thread():  # SIGTERM stops a run like Ctrl-C
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    for sig in previous:  # SIGTERM stops a run like Ctrl-C; both are remembered (see _caused_by_interrupt)
+      signal.signal(sig, _on_signal)
   interrupted = False
   try:
     args = parser.parse_args(argv)
@@ -522,6 +546,13 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
     print(f"mbrl_jax: error: cannot write or read{where}: {e.strerror or e}; {_resume_hint()}", file=sys.stderr)
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file
+    if _caused_by_interrupt(e):  # Ctrl-C landed inside a library that re-raised it as its own error
+      _quiet_interrupts()
+      interrupted = True
+      print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
+      if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
+        print("(exits once a background compilation finishes)", file=sys.stderr)
+      return 130
     path = _save_traceback()
     first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
     print(f"mbrl_jax: internal error: {type(e).__name__}: {first} (traceback: {path})", file=sys.stderr)

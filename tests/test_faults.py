@@ -412,3 +412,16 @@ def test_a_read_only_filesystem_is_one_line(finished, tmp_path, capsys):
     assert cli.main(["mbmf", str(src), "--out", str(disk / "mbmf")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not writable" in err[0], err
+
+
+def test_an_interrupt_a_library_rewrapped_is_still_an_interrupt(tmp_path, capsys, monkeypatch):
+  """jaxlib turns a Ctrl-C that lands in its cache's key comparison into a ValueError without a
+  cause; seen in CI. It must still end as an interrupt (exit 130), not an internal error."""
+  def interrupted_inside_jax(*a, **k):
+    try:
+      cli._on_signal(signal.SIGINT, None)
+    except KeyboardInterrupt:
+      raise ValueError("Cache keys should be comparable using __eq__. The error was: ") from None
+  monkeypatch.setattr(mbrl, "run", interrupted_inside_jax)
+  assert _run(tmp_path / "int") == 130
+  assert "interrupted; nothing was committed yet" in capsys.readouterr().err
