@@ -474,6 +474,15 @@ def _quiet_interrupts() -> None:
 _SIGNALLED = [False]
 
 
+def _interrupted() -> int:
+  """What an interrupted command prints and returns (130); later signals are ignored from here."""
+  _quiet_interrupts()
+  print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
+  if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
+    print("(exits once a background compilation finishes)", file=sys.stderr)
+  return 130
+
+
 def _on_signal(signum, frame):
   _SIGNALLED[0] = True
   raise KeyboardInterrupt
@@ -530,12 +539,8 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE
   except KeyboardInterrupt:
-    _quiet_interrupts()
     interrupted = True
-    print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
-    if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
-      print("(exits once a background compilation finishes)", file=sys.stderr)
-    return 130
+    return _interrupted()
   except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
     # --resume would replay the same state and keys into the same NaN: say what helps instead.
     print(f"mbrl_jax: error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new "
@@ -547,12 +552,8 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file
     if _caused_by_interrupt(e):  # Ctrl-C landed inside a library that re-raised it as its own error
-      _quiet_interrupts()
       interrupted = True
-      print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
-      if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
-        print("(exits once a background compilation finishes)", file=sys.stderr)
-      return 130
+      return _interrupted()
     path = _save_traceback()
     first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
     print(f"mbrl_jax: internal error: {type(e).__name__}: {first} (traceback: {path})", file=sys.stderr)
