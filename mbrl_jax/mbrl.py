@@ -460,28 +460,26 @@ def _restore_newest_intact(ckpt, like, out_dir: Path, log: Callable[[str], None]
   out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it.
   """
   want = sorted((tuple(x.shape), str(x.dtype)) for x in jax.tree.leaves(like))
-  set_aside = 0
+  failed = None  # the step set aside before this one
   for step in sorted(ckpt.all_steps(), reverse=True):
     try:
-      try:
-        saved_shapes = ckpt.array_shapes(step)
-      except Exception:  # unreadable metadata: the restore below reports the damage
-        saved_shapes = want
-      if saved_shapes != want:
-        raise ConfigMismatch(f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
-                             f"({sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))} "
-                             "differ): config.json was changed after the run started")
+      saved_shapes = ckpt.array_shapes(step)
+    except Exception:  # unreadable metadata: the restore below reports the damage
+      saved_shapes = want
+    if saved_shapes != want:
+      differ = sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))
+      raise ConfigMismatch(f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
+                           f"({differ} differ): config.json was changed after the run started")
+    try:
       state, saved = ckpt.restore(step, like)
       return step, state, saved
-    except ConfigMismatch:
-      raise
     except Exception as e:  # Orbax raises many types for damaged files
-      reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
-      if set_aside:  # two in a row: more likely this machine than the files; move nothing more
-        raise OSError(errno.EIO, f"checkpoints {step} and {step + 1} both fail to restore ({type(e).__name__}: "
-                      f"{reason}); left in place", str(ckpt.directory)) from e
-      _set_aside(out_dir, ckpt.directory / str(step), step, f"{type(e).__name__}: {reason}", log)
-      set_aside += 1
+      reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
+      if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
+        raise OSError(errno.EIO, f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
+                      str(ckpt.directory)) from e
+      _set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
+      failed = step
       ckpt.reload()
   return None
 
