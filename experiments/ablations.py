@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 
-from mbrl_jax import configs, mbrl, reporting
+from mbrl_jax import configs, reporting, runner
 from mbrl_jax.cli import ScriptParser, check_memory, setup_jax
 
 # study -> {variant label: dotted overrides}; values from the reference report where it gives them.
@@ -58,7 +58,7 @@ def run_variant(config: configs.MBRLConfig, seeds, out: Path) -> list:
   saved = out / "config.json"
   if saved.exists() and configs.MBRLConfig.from_json(saved.read_text()) != config:
     raise SystemExit(f"ablations.py: error: {out} holds a run with another config; pick another --out")
-  histories = mbrl.run_seeds(config, seeds, out, resume=saved.exists(), log=lambda s: print("  " + s, flush=True),
+  histories = runner.run_seeds(config, seeds, out, resume=saved.exists(), log=lambda s: print("  " + s, flush=True),
                              progress_fn=lambda p: print("  " + reporting.progress_line(p), flush=True))
   for seed, hist in zip(seeds, histories):
     reporting.write_metrics_csv(out / f"metrics_seed{seed}.csv", hist)

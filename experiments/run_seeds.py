@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 
-from mbrl_jax import configs, mbrl, reporting
+from mbrl_jax import configs, reporting, runner
 from mbrl_jax.cli import ScriptParser, check_memory, setup_jax
 
 
@@ -125,7 +125,7 @@ def main() -> None:
       raise TimeUp(pr.histories)
 
   try:
-    batch = mbrl.run_seeds(base, args.seeds, args.out, resume=args.resume, log=lambda s: print(s, flush=True),
+    batch = runner.run_seeds(base, args.seeds, args.out, resume=args.resume, log=lambda s: print(s, flush=True),
                            progress_fn=progress_or_stop)
   except TimeUp as stop:
     write(stop.args[0])

@@ -372,7 +372,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path) -> int:
   setup_jax()
   import jax
-  from mbrl_jax import mbrl, precision, reporting
+  from mbrl_jax import precision, reporting, runner
 
   if config.dynamics.predict_dtype == "auto":
     config = precision.resolve(config)
@@ -386,7 +386,7 @@ def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path)
            f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
   _RUN_DIR[0] = out
 
-  def on_progress(p: "mbrl.Progress"):
+  def on_progress(p: "runner.Progress"):
     # Called once the iteration's checkpoint has committed; rewritten atomically every time, so a
     # killed run keeps the metrics and plot of exactly its committed iterations.
     print(reporting.progress_line(p), flush=True)
@@ -394,8 +394,8 @@ def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path)
     reporting.plot_rewards(out / "reward.png", p.history, title)
 
   try:
-    history = mbrl.run(config, out, resume=args.resume, progress_fn=on_progress)
-  except mbrl.ConfigMismatch as e:
+    history = runner.run(config, out, resume=args.resume, progress_fn=on_progress)
+  except runner.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   reporting.write_metrics_csv(out / "metrics.csv", history)
   reporting.plot_rewards(out / "reward.png", history, title)

@@ -417,7 +417,7 @@ def dataset_bytes(config: "MBRLConfig", seeds: int = 1) -> int:
   obs_dim, action_dim = ENV_DIMS[config.env.name]
   per_iteration = config.data.mpc_episodes * config.env.episode_length
   slots = (config.data.random_episodes * config.env.episode_length
-           + per_iteration * (config.iterations if config.data.aggregate else 1))
+           + per_iteration * config.iterations)  # D_RL holds every iteration, aggregated or not (mbrl.d_rl_capacity)
   return seeds * slots * (4 * (2 * obs_dim + action_dim) + 1)
 
 

@@ -5,7 +5,7 @@ the whole Algorithm-1 iteration compiles once.
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -99,21 +99,25 @@ class TrainingView(NamedTuple):
   val_mask: jax.Array  # [C] bool
 
 
-def training_view(d_rand: Dataset, d_rl: Dataset, rl_fraction: Optional[float]) -> TrainingView:
+def training_view(d_rand: Dataset, d_rl: Dataset, rl_fraction: Any) -> TrainingView:
   """Concatenates the two datasets and weights them for minibatch sampling.
 
-  With rl_fraction None every training transition is equally likely; otherwise a minibatch draws
-  rl_fraction of its samples from D_RL in expectation (all from D_RAND while D_RL is empty).
+  With rl_fraction None (or a NaN array) every training transition is equally likely; otherwise a
+  minibatch draws rl_fraction of its samples from D_RL in expectation (all from D_RAND while D_RL
+  is empty). An array rl_fraction lets runs with different shares pack into one program.
   """
   cat = lambda a, b: jnp.concatenate([a, b], axis=0)
   train_rand = (d_rand.valid & ~d_rand.is_val).astype(jnp.float32)
   train_rl = (d_rl.valid & ~d_rl.is_val).astype(jnp.float32)
   if rl_fraction is not None:
+    fraction = jnp.asarray(rl_fraction, jnp.float32)
     n_rand = jnp.maximum(jnp.sum(train_rand), 1.0)
     n_rl = jnp.sum(train_rl)
     has_rl = n_rl > 0
-    train_rand = train_rand * jnp.where(has_rl, (1.0 - rl_fraction) / n_rand, 1.0 / n_rand)
-    train_rl = train_rl * jnp.where(has_rl, rl_fraction / jnp.maximum(n_rl, 1.0), 0.0)
+    uniform = jnp.isnan(fraction)
+    train_rand = jnp.where(uniform, train_rand,
+                           train_rand * jnp.where(has_rl, (1.0 - fraction) / n_rand, 1.0 / n_rand))
+    train_rl = jnp.where(uniform, train_rl, train_rl * jnp.where(has_rl, fraction / jnp.maximum(n_rl, 1.0), 0.0))
   return TrainingView(
       obs=cat(d_rand.obs, d_rl.obs),
       action=cat(d_rand.action, d_rl.action),

@@ -11,7 +11,6 @@ paper's figures) and RUN/mbmf/mbmf.png draws them.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, finetune, mbrl, planning, rollout
+from mbrl_jax import envs, finetune, mbrl, planning, rollout, runner
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
 
 STAGES = ("distill", "ppo", "mf")
@@ -44,9 +43,8 @@ class Expert:
       if step is None or step < 1:
         raise ValueError(f"{self.run_dir} has no completed MPC iteration to distil (checkpoint {step})")
       self.iteration = step
-      self.mbrl = mbrl.make_mbrl(dataclasses.replace(self.config, seed=0))
-      meta = ckpt.restore_metrics(step)
-      (state, _), _ = ckpt.restore(step, mbrl.checkpoint_like(self.mbrl, meta["seeds"]))
+      self.mbrl = mbrl.make_mbrl(mbrl.program_config(self.config))
+      (state, _), meta = runner.restore_runs(ckpt, step, self.mbrl)
     finally:
       ckpt.close()
     self.seed = meta["seeds"][0]

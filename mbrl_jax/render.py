@@ -10,7 +10,6 @@ Debian's `libosmesa6` on a CPU (`mbrl_jax._gl` picks one when the package is imp
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import NamedTuple, Optional
@@ -46,7 +45,7 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   import jax
   import jax.numpy as jnp
 
-  from mbrl_jax import mbrl
+  from mbrl_jax import mbrl, runner
   from mbrl_jax.checkpoint import Checkpointer
   from mbrl_jax.configs import MBRLConfig
 
@@ -61,16 +60,14 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     iteration = max(done) if iteration is None else iteration
     if iteration not in done:
       raise ValueError(f"--iteration must be one of {done} (iteration 0 is random data)")
-    m = mbrl.make_mbrl(dataclasses.replace(config, seed=0))
-    meta = ckpt.restore_metrics(iteration)
+    m = mbrl.make_mbrl(mbrl.program_config(config))
+    (state, _), meta = runner.restore_runs(ckpt, iteration, m)
     seeds = meta["seeds"]
-    abstract = mbrl.checkpoint_like(m, seeds)
-    (state, _), _ = ckpt.restore(iteration, abstract)
-    (_, key_before), _ = ckpt.restore(iteration - 1, abstract)
+    (_, key_before), _ = runner.restore_runs(ckpt, iteration - 1, m)
   finally:
     ckpt.close()
   _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
-  result = mbrl.batched_stages(m)[2](state, collect_key)  # the very program (and jit) run_seeds used
+  result = runner.batched_stages(m)[2](state, collect_key)  # the program the run's MPC stage ran
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))

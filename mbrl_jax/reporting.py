@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from mbrl_jax import rundir
-from mbrl_jax.mbrl import Progress
+from mbrl_jax.runner import Progress
 
 
 def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:

@@ -37,8 +37,8 @@ class TrainMetrics(NamedTuple):
 
 
 class Trainer(NamedTuple):
-  init: Any  # (key) -> ModelState
-  train: Any  # (ModelState, TrainingView, key) -> (ModelState, TrainMetrics)
+  init: Any  # (key, delta=None) -> ModelState
+  train: Any  # (ModelState, TrainingView, key, learning_rate=None) -> (ModelState, TrainMetrics)
 
 
 def _searchsorted_method() -> str:
@@ -60,20 +60,22 @@ class _EpochCarry(NamedTuple):
   key: jax.Array
 
 
-def fit_normalizer(model: DynamicsModel, view: TrainingView, eps: float) -> DynamicsNormalizer:
-  """Mean / std of inputs and targets over the training slots."""
+def fit_normalizer(model: DynamicsModel, view: TrainingView, eps: float, delta=None) -> DynamicsNormalizer:
+  """Mean / std of inputs and targets over the training slots (delta: as in DynamicsParams)."""
   w = (view.train_weight > 0).astype(jnp.float32)
   return DynamicsNormalizer(
       obs=normalization.fit(view.obs, w, eps),
       action=normalization.fit(view.action, w, eps),
-      target=normalization.fit(model.target(view.obs, view.next_obs), w, eps))
+      target=normalization.fit(model.target(view.obs, view.next_obs, delta), w, eps))
 
 
 def make_optimizer(cfg) -> optax.GradientTransformation:
-  """Adam; with weight decay, L2 added to the gradients first (torch Adam's weight_decay, mbrl-lib)."""
+  """Adam's direction, without its step size (`train` scales by -learning_rate, an array so that
+  runs with different rates pack into one program); with weight decay, L2 added to the gradients
+  first (torch Adam's weight_decay, mbrl-lib). Scaled, this is `optax.adam(lr)` exactly."""
   if cfg.weight_decay == 0:
-    return optax.adam(cfg.learning_rate)
-  return optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.learning_rate))
+    return optax.scale_by_adam()
+  return optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.scale_by_adam())
 
 
 def make_trainer(model: DynamicsModel) -> Trainer:
@@ -82,21 +84,24 @@ def make_trainer(model: DynamicsModel) -> Trainer:
   optimizer = make_optimizer(cfg)
   num_members = cfg.ensemble_size
 
-  def init(key: jax.Array) -> ModelState:
-    params = model.init(key)
+  def init(key: jax.Array, delta=None) -> ModelState:
+    params = model.init(key, delta)
     return ModelState(params=params, opt_state=optimizer.init(params.net))
 
-  def train(state: ModelState, view: TrainingView, key: jax.Array):
+  def train(state: ModelState, view: TrainingView, key: jax.Array, learning_rate=None):
     """Refits the normalizer on the view, then runs `cfg.epochs` epochs of Adam.
 
     Args:
       state: current weights and optimizer state (training continues from them).
       view: [C]-slot training view of D_RAND and D_RL.
       key: PRNG key for minibatch sampling.
+      learning_rate: Adam's step size, a scalar (array or float); None takes the config's.
     """
-    norm = fit_normalizer(model, view, cfg.norm_eps)
+    lr = cfg.learning_rate if learning_rate is None else learning_rate
+    delta = state.params.delta
+    norm = fit_normalizer(model, view, cfg.norm_eps, delta)
     x = model.inputs(norm, view.obs, view.action)  # [C, O + A]
-    y = normalization.normalize(norm.target, model.target(view.obs, view.next_obs))  # [C, O]
+    y = normalization.normalize(norm.target, model.target(view.obs, view.next_obs, delta))  # [C, O]
     cdf = jnp.cumsum(view.train_weight)
     total = cdf[-1]
     n_train = jnp.sum(view.train_weight > 0)
@@ -116,7 +121,7 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       idx = jnp.clip(jnp.searchsorted(cdf, u, side="right", method=search), 0, cdf.shape[0] - 1)  # [E, B]
       loss, grads = jax.value_and_grad(loss_fn)(c.net, x[idx], y[idx])
       updates, opt_state = optimizer.update(grads, c.opt_state, c.net)
-      net = optax.apply_updates(c.net, updates)
+      net = optax.apply_updates(c.net, jax.tree.map(lambda u: -lr * u, updates))
       return _StepCarry(net=net, opt_state=opt_state, key=key, loss_sum=c.loss_sum + loss / num_members)
 
     def epoch(c: _EpochCarry, _):

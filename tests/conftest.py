@@ -31,7 +31,7 @@ class _CompileCounter(logging.Handler):
 def full_run_with_compiles(tmp_path_factory):
   """tiny_runs.TINY run once per session (test_mbrl checks it; test_mbmf distils its expert):
   (run dir, metrics history, compilations counted at each progress call)."""
-  from mbrl_jax import mbrl
+  from mbrl_jax import mbrl, runner
   from tiny_runs import TINY
 
   out = tmp_path_factory.mktemp("full")
@@ -41,7 +41,7 @@ def full_run_with_compiles(tmp_path_factory):
   jax.config.update("jax_log_compiles", True)
   marks = []
   try:
-    history = mbrl.run(TINY, out, log=lambda s: None, progress_fn=lambda p: marks.append(counter.count))
+    history = runner.run(TINY, out, log=lambda s: None, progress_fn=lambda p: marks.append(counter.count))
   finally:
     jax.config.update("jax_log_compiles", False)
     logger.removeHandler(counter)

@@ -5,7 +5,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, data, mbrl, normalization
+from mbrl_jax import configs, data, mbrl, normalization, runner
 from mbrl_jax.data import Transitions
 
 T, N = 40, 2
@@ -21,7 +21,7 @@ def _aggregate_twice(aggregate: bool):
                                         "data.aggregate": aggregate})
   m = mbrl.make_mbrl(cfg)
   state = mbrl.MBRLState(model=None, d_rand=None, d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),
-                         iteration=jnp.zeros((), jnp.int32))
+                         iteration=jnp.zeros((), jnp.int32), hparams=mbrl.run_params(cfg))
   for offset in (1, 2):
     state = m.aggregate(state, _episode(offset), jnp.array([0, offset], jnp.uint32))
   return state
@@ -37,9 +37,11 @@ def test_aggregation_keeps_every_iteration():
 
 def test_without_aggregation_only_the_latest_iteration_remains():
   state = _aggregate_twice(False)
-  assert state.d_rl.capacity == T * N
+  # The capacity is a shape, equal with and without aggregation, so both kinds of run pack into
+  # one program; without it D_RL restarts at slot 0 every iteration.
+  assert state.d_rl.capacity == 3 * T * N
   assert int(state.d_rl.size) == T * N
-  assert set(np.asarray(state.d_rl.obs[:, 0]).tolist()) == {2.0}
+  assert set(np.asarray(state.d_rl.obs[: T * N, 0]).tolist()) == {2.0}
 
 
 def _params(std=1.0):
@@ -75,7 +77,7 @@ def test_compile_ahead_builds_the_programs_the_later_calls_use():
   evaluate = jax.jit(lambda s, t: jnp.mean(t, axis=1) + 0.125)
   fails = jax.jit(lambda s, t, k: s @ t)  # [2, 5] @ [2, 3]: its own call reports the error, not the thread
   state, key = jnp.ones((2, 5)), jnp.zeros((2, 2), jnp.uint32)
-  futures = mbrl._compile_ahead(train, collect, evaluate, fails, jax.eval_shape(lambda: state), key)
+  futures = runner._compile_ahead(train, collect, evaluate, fails, jax.eval_shape(lambda: state), key)
   for f in futures.values():
     f.result(timeout=60)
   compiles.clear()

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from mbrl_jax import configs, mbrl
+from mbrl_jax import configs, mbrl, runner
 from mbrl_jax.checkpoint import Checkpointer
 from tiny_runs import TINY, time_free
 
@@ -75,9 +75,9 @@ def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path)
       raise _Killed()
 
   with pytest.raises(_Killed):
-    mbrl.run(TINY, tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
+    runner.run(TINY, tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
   assert Checkpointer(tmp_path / "checkpoints").latest_step() == 1
-  resumed = mbrl.run(TINY, tmp_path, resume=True, log=lambda s: None)
+  resumed = runner.run(TINY, tmp_path, resume=True, log=lambda s: None)
   assert time_free(resumed) == time_free(reference)
 
 
@@ -88,8 +88,8 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monk
   out, reference = full_run
   shutil.copytree(out, tmp_path / "run")
   started = []
-  monkeypatch.setattr(mbrl, "_compile_ahead", lambda *a: started.append(a) or {})
-  assert time_free(mbrl.run(TINY, tmp_path / "run", resume=True, log=lambda s: None)) == time_free(reference)
+  monkeypatch.setattr(runner, "_compile_ahead", lambda *a: started.append(a) or {})
+  assert time_free(runner.run(TINY, tmp_path / "run", resume=True, log=lambda s: None)) == time_free(reference)
   assert started == []
 
 

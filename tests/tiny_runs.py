@@ -1,7 +1,7 @@
 """The tiny Algorithm-1 run several test modules share (one run per test session, see conftest.py)."""
 import math
 
-from mbrl_jax import configs, mbrl
+from mbrl_jax import configs, mbrl, runner
 
 # 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
 TINY = configs.replace(
@@ -15,7 +15,7 @@ TINY = configs.replace(
 def time_free(rows):
   """Rows without wall times, NaN made comparable (NaN != NaN)."""
   return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
-           for k, v in r.items() if k not in mbrl.TIME_COLUMNS} for r in rows]
+           for k, v in r.items() if k not in runner.TIME_COLUMNS} for r in rows]
 
 
 def load_script(name: str):

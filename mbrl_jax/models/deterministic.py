@@ -43,9 +43,15 @@ class DynamicsNormalizer(NamedTuple):
 
 @struct.dataclass
 class DynamicsParams:
-  """What a prediction needs: stacked network weights (leading axis E) and the normalizer."""
+  """What a prediction needs: stacked network weights (leading axis E) and the normalizer.
+
+  `delta` (scalar bool) says whether the net predicts s' - s or s'. It is an array, not read from
+  the config, so that runs of both kinds (the report's Fig 4.1) pack into one program; None falls
+  back to the config's `predict_delta`.
+  """
   net: Any
   normalizer: DynamicsNormalizer
+  delta: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,8 +65,10 @@ class DynamicsModel:
   def net(self) -> MLP:
     return MLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim, activation=self.config.activation)
 
-  def init(self, key: jax.Array) -> DynamicsParams:
-    """Independent initializations for the E members; identity normalizer until fitted."""
+  def init(self, key: jax.Array, delta: Any = None) -> DynamicsParams:
+    """Independent initializations for the E members; identity normalizer until fitted.
+
+    delta: scalar bool (array or Python), whether targets are s' - s; None takes the config's."""
     keys = jax.random.split(key, self.config.ensemble_size)
     dummy = jnp.zeros((self.obs_dim + self.action_dim,), jnp.float32)
     net = jax.vmap(self.net.init, in_axes=(0, None))(keys, dummy)
@@ -68,11 +76,22 @@ class DynamicsModel:
         obs=normalization.identity(self.obs_dim),
         action=normalization.identity(self.action_dim),
         target=normalization.identity(self.obs_dim))
-    return DynamicsParams(net=net, normalizer=norm)
+    delta = jnp.asarray(self.config.predict_delta if delta is None else delta, bool)
+    return DynamicsParams(net=net, normalizer=norm, delta=delta)
 
-  def target(self, obs: jax.Array, next_obs: jax.Array) -> jax.Array:
-    """The unnormalized regression target: [..., O]."""
-    return next_obs - obs if self.config.predict_delta else next_obs
+  def target(self, obs: jax.Array, next_obs: jax.Array, delta: Any = None) -> jax.Array:
+    """The unnormalized regression target: [..., O]; delta as in `DynamicsParams`."""
+    delta = self.config.predict_delta if delta is None else delta
+    if isinstance(delta, bool):
+      return next_obs - obs if delta else next_obs
+    return jnp.where(delta, next_obs - obs, next_obs)
+
+  def next_obs(self, delta: Any, obs: jax.Array, out: jax.Array) -> jax.Array:
+    """The prediction's next observation from its raw target `out`: s + out (delta) or out."""
+    delta = self.config.predict_delta if delta is None else delta
+    if isinstance(delta, bool):
+      return obs + out if delta else out
+    return jnp.where(delta, obs + out, out)
 
   def inputs(self, norm: DynamicsNormalizer, obs: jax.Array, action: jax.Array) -> jax.Array:
     """[..., O], [..., A] -> normalized network input [..., O + A]."""
@@ -112,7 +131,7 @@ class DynamicsModel:
     if dtype != x.dtype:  # matmuls in `dtype`; the state update stays in the observation's dtype
       net, x = jax.tree.map(lambda w: w.astype(dtype), net), x.astype(dtype)
     out = jax.vmap(self.net.apply, in_axes=(0, None))(net, x).astype(obs.dtype)
-    return obs + out if self.config.predict_delta else out
+    return self.next_obs(params.delta, obs, out)
 
   def predict(self, params: DynamicsParams, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Ensemble-mean next observation: [..., O], [..., A] -> [..., O].
@@ -149,17 +168,18 @@ class DynamicsModel:
     (next obs mean [N, O], None: no predicted std).
     """
     net = self.folded_net(params)
-    return _blockwise(self, net, obs, action, members), None
+    return _blockwise(self, net, params.delta, obs, action, members), None
 
 
-def _blockwise(model: DynamicsModel, net: Any, obs: jax.Array, action: jax.Array, members: int) -> jax.Array:
+def _blockwise(model: DynamicsModel, net: Any, delta: Any, obs: jax.Array, action: jax.Array,
+               members: int) -> jax.Array:
   n = obs.shape[0]
   x = jnp.concatenate([obs, action], axis=-1).reshape(members, n // members, -1)
   dtype = jnp.dtype(model.config.predict_dtype)
   if dtype != x.dtype:
     net, x = jax.tree.map(lambda w: w.astype(dtype), net), x.astype(dtype)
   out = jax.vmap(model.net.apply)(net, x).astype(obs.dtype).reshape(n, -1)
-  return obs + out if model.config.predict_delta else out
+  return model.next_obs(delta, obs, out)
 
 
 def make_dynamics(config: DynamicsConfig, obs_dim: int, action_dim: int) -> DynamicsModel:

@@ -46,6 +46,7 @@ class ProbabilisticParams:
   net: Any
   normalizer: DynamicsNormalizer
   elites: jax.Array  # [num_elites] int32, best validation NLL first
+  delta: Any = None  # scalar bool: targets are s' - s (see DynamicsParams)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,9 +62,9 @@ class ProbabilisticEnsemble(DynamicsModel):
   def num_elites(self) -> int:
     return self.config.planning_members
 
-  def init(self, key: jax.Array) -> ProbabilisticParams:
-    det = super().init(key)
-    return ProbabilisticParams(net=det.net, normalizer=det.normalizer,
+  def init(self, key: jax.Array, delta: Any = None) -> ProbabilisticParams:
+    det = super().init(key, delta)
+    return ProbabilisticParams(net=det.net, normalizer=det.normalizer, delta=det.delta,
                                elites=jnp.arange(self.num_elites, dtype=jnp.int32))
 
   def apply_members(self, params: ProbabilisticParams, x: jax.Array) -> jax.Array:
@@ -105,7 +106,7 @@ class ProbabilisticEnsemble(DynamicsModel):
     t = params.normalizer.target
     mean = normalization.denormalize(t, mean_n.astype(obs.dtype))
     std = jnp.exp(0.5 * logvar.astype(obs.dtype)) * t.std
-    return (obs + mean if self.config.predict_delta else mean), std
+    return self.next_obs(params.delta, obs, mean), std
 
   def predict_members(self, params: ProbabilisticParams, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Mean next observation per elite member: [..., O], [..., A] -> [E', ..., O]."""

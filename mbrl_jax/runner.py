@@ -1,0 +1,463 @@
+"""The run loop shared by `run` and `sweep`: R runs packed into one program, sharded over devices.
+
+`run_packed(configs, out_dir)` runs Algorithm 1's stages (mbrl.py) for runs whose configs differ
+only in `mbrl.PACKED_FIELDS` (seed, target, aggregation, D_RL share, learning rate): every stage is
+`jit(vmap(stage))` over a leading run axis R, compiled once, with the run axis sharded over a
+`Mesh` of the devices (`NamedSharding`, no pmap), so D devices take D times the runs in about the
+same time. R is padded to a multiple of the devices used (the padding repeats the last run and is
+dropped from every output). Around the stages it times them, prints progress with an ETA, writes a
+checkpoint after D_RAND and after every iteration (an iteration counts only once its checkpoint has
+committed) and resumes from the newest intact one. `time_aggregate_s` covers the open-loop
+evaluation and the aggregation.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import errno
+import functools
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mbrl_jax import configs, mbrl, rundir
+from mbrl_jax.configs import MBRLConfig
+from mbrl_jax.training import TrainMetrics
+
+RUN_AXIS = "runs"
+
+
+def run_mesh(num_runs: int, devices: Optional[Sequence[Any]] = None) -> Mesh:
+  """A 1-D mesh over min(num_runs, len(devices)) devices (default: every device of every process)."""
+  devices = list(jax.devices() if devices is None else devices)
+  return Mesh(np.asarray(devices[:max(1, min(num_runs, len(devices)))]), (RUN_AXIS,))
+
+
+def padded_runs(num_runs: int, mesh: Mesh) -> int:
+  """Runs in the program: num_runs rounded up to a multiple of the mesh's devices."""
+  return -(-num_runs // mesh.size) * mesh.size
+
+
+@functools.lru_cache(maxsize=32)
+def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
+  """`jit(vmap(stage))` over a leading run axis for init, train, collect, evaluate, aggregate.
+
+  With a mesh, every argument and result is sharded on its leading (run) axis. Cached per set of
+  stages and mesh, so a run resumed (or repeated) in the same process, and a program compiled
+  ahead by `compile_ahead`, reuse the compiled programs instead of tracing and compiling again.
+  """
+  if mesh is None:
+    batched = lambda f: jax.jit(jax.vmap(f))
+  else:
+    sharding = NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+    batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
+  return (batched(stages.init), batched(stages.train), batched(stages.collect), batched(stages.evaluate),
+          batched(stages.aggregate))
+
+
+@functools.lru_cache(maxsize=8)
+def _key_chain(mesh: Mesh):
+  """`mbrl.next_iteration_keys` with its keys kept on the mesh's run axis."""
+  sharding = NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+  return jax.jit(mbrl.next_iteration_keys, in_shardings=sharding, out_shardings=sharding)
+
+
+def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
+  """One metrics.csv row; model columns are NaN where they do not apply (iteration 0 = D_RAND)."""
+  row = {
+      "iteration": iteration,
+      "return_mean": float(np.mean(returns)),
+      "return_min": float(np.min(returns)),
+      "return_max": float(np.max(returns)),
+      "pred_return": float("nan"),
+      "train_loss": float("nan"),
+      "val_loss": float("nan"),
+  }
+  for h in config.eval_horizons:
+    row[f"pred_err_h{h}"] = float("nan")
+  row.update({"train_steps": 0, "d_rand_size": 0, "d_rl_size": 0,
+              "time_train_s": 0.0, "time_mpc_s": 0.0, "time_aggregate_s": 0.0, "time_iteration_s": 0.0})
+  row.update(extra)
+  return row
+
+
+TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s",
+                "wall_s")
+
+
+def _timed(fn, *args):
+  start = time.perf_counter()
+  out = jax.block_until_ready(fn(*args))
+  return out, time.perf_counter() - start
+
+
+class Progress(NamedTuple):
+  iteration: int
+  total: int
+  rows: list  # this iteration's metrics row, one per run
+  eta_s: float
+  histories: list  # every row so far, one list per run
+
+  @property
+  def row(self) -> dict:
+    return self.rows[0]
+
+  @property
+  def history(self) -> list:
+    return self.histories[0]
+
+
+def _host(x: jax.Array) -> np.ndarray:
+  """A (possibly multi-process) array as one NumPy array on every process."""
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+  return np.asarray(x)
+
+
+def _run_rows(runs: Sequence[MBRLConfig], iteration: int, returns: np.ndarray, per_run: dict, shared: dict) -> list:
+  """Splits batched [R, ...] metrics into one row per run."""
+  rows = []
+  for i, config in enumerate(runs):
+    extra = {k: (float(v[i]) if np.issubdtype(np.asarray(v).dtype, np.floating) else int(v[i]))
+             for k, v in per_run.items()}
+    rows.append(metrics_row(config, iteration, returns[i], **extra, **shared))
+  return rows
+
+
+def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, key: jax.Array) -> dict:
+  """Compiles the iteration's programs on background threads while D_RAND is collected.
+
+  XLA compiles outside the GIL, so on a multi-core host the training and MPC programs (~30 s of
+  compilation for the paper preset on the GPU) build while the device runs the random episodes. A
+  compiled program lands in jit's own cache, so the later ordinary call finds it; where the
+  arguments' types differ after all (or compiling fails), that call compiles (or fails) as usual.
+  Not daemon threads: a process that ends while XLA is still compiling (an interrupted run, a
+  script that returns early) waits for the compile instead of tearing the interpreter down under
+  it, which crashes (SIGSEGV).
+
+  Args:
+    state: the abstract [R]-batched MBRLState (`jax.eval_shape` of the init stage).
+    key: [R, 2] keys, or their shape.
+  Returns:
+    {'train' | 'collect' | 'evaluate' | 'aggregate': Future}, each done when its program is.
+  """
+  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype)
+  futures = {name: concurrent.futures.Future() for name in ("train", "collect", "evaluate", "aggregate")}
+
+  def build(names, make_args):
+    for name, fn in names:
+      try:
+        fn.lower(*make_args(name)).compile()
+      except Exception:  # the stage's own call reports it
+        pass
+      futures[name].set_result(None)
+
+  def args(name):
+    if name in ("train", "collect"):
+      return state, key_abs
+    transitions = jax.eval_shape(collect_fn, state, key_abs).transitions
+    return (state, transitions) if name == "evaluate" else (state, transitions, key_abs)
+
+  for group in ((("train", train_fn),), (("collect", collect_fn), ("evaluate", evaluate_fn),
+                                         ("aggregate", aggregate_fn))):
+    threading.Thread(target=build, args=(group, args), name=f"compile-ahead-{group[0][0]}").start()
+  return futures
+
+
+class Program(NamedTuple):
+  """R runs that share one compiled program, laid out for a mesh."""
+  config: MBRLConfig  # the program config (mbrl.program_config)
+  runs: tuple  # the R real runs' configs
+  stages: mbrl.MBRL
+  mesh: Mesh
+  num_padded: int  # R rounded up to the mesh's devices
+  keys: jax.Array  # [R_pad, 2] root keys
+  hparams: mbrl.RunParams  # [R_pad] each field
+
+  @property
+  def batched(self) -> tuple:
+    return batched_stages(self.stages, self.mesh)
+
+
+def make_program(runs: Sequence[MBRLConfig], devices: Optional[Sequence[Any]] = None) -> Program:
+  """Lays out runs with equal program configs (and decided predict dtypes) for a mesh of devices."""
+  runs = tuple(runs)
+  if not runs:
+    raise ValueError("runs: a program needs at least one run")
+  program = mbrl.program_config(runs[0])
+  for c in runs[1:]:
+    if mbrl.program_config(c) != program:
+      raise ValueError("runs: these configs differ in fields that shape the program (only "
+                       f"{', '.join(mbrl.PACKED_FIELDS)} may differ within one program)")
+  if program.dynamics.predict_dtype == "auto":
+    raise ValueError("dynamics.predict_dtype: 'auto' is decided before the runs are packed (precision.resolve)")
+  mesh = run_mesh(len(runs), devices)
+  padded = runs + (runs[-1],) * (padded_runs(len(runs), mesh) - len(runs))
+  hparams = jax.tree.map(lambda *xs: np.stack(xs), *[mbrl.run_params(c) for c in padded])
+  return Program(config=program, runs=runs, stages=mbrl.make_mbrl(program), mesh=mesh, num_padded=len(padded),
+                 keys=mbrl.root_keys([c.seed for c in padded]), hparams=hparams)
+
+
+def _place(program: Program, tree: Any) -> Any:
+  """Puts [R_pad, ...] host arrays on the program's mesh, split along the run axis."""
+  sharding = NamedSharding(program.mesh, PartitionSpec(RUN_AXIS))
+  return jax.tree.map(lambda x: jax.make_array_from_callback(np.shape(x), sharding, lambda i: np.asarray(x)[i]), tree)
+
+
+def compile_ahead(program: Program) -> concurrent.futures.Future:
+  """Compiles all five of the program's stages on background threads (for the next program of a
+  sweep while the current one runs); the Future is done when they are."""
+  init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
+  key_abs = jax.ShapeDtypeStruct(program.keys.shape, program.keys.dtype)
+  hp_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), program.hparams)
+  done: concurrent.futures.Future = concurrent.futures.Future()
+
+  def build():
+    try:
+      init_fn.lower(key_abs, hp_abs).compile()
+      state = jax.eval_shape(init_fn, key_abs, hp_abs)[0]
+      for f in _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state, key_abs).values():
+        f.result()
+    except Exception:  # the stage's own call reports it
+      pass
+    done.set_result(None)
+
+  threading.Thread(target=build, name="compile-ahead-program").start()
+  return done
+
+
+def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
+        progress_fn: Optional[Callable[[Progress], None]] = None,
+        log: Callable[[str], None] = print) -> list:
+  """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_packed`)."""
+  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log)[0]
+
+
+def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: bool = False,
+              progress_fn: Optional[Callable[[Progress], None]] = None,
+              log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None) -> list:
+  """`run_packed` of `config` for each of `seeds` (config.seed is ignored)."""
+  if config.dynamics.predict_dtype == "auto":
+    from mbrl_jax import precision
+    config = precision.resolve(config, log)
+  runs = [configs.replace(config, seed=int(s)) for s in seeds]
+  return run_packed(runs, out_dir, resume, progress_fn, log, devices)
+
+
+def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
+               progress_fn: Optional[Callable[[Progress], None]] = None,
+               log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None) -> list:
+  """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
+
+  Args:
+    runs: R configs that differ only in `mbrl.PACKED_FIELDS` (a ValueError otherwise), with their
+      predict dtype decided (not 'auto').
+    out_dir: the program's directory; checkpoints (all runs in one) go to out_dir/checkpoints and
+      the first run's config to out_dir/config.json.
+    resume: continue from the newest intact checkpoint in out_dir (its metrics history included).
+    progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
+    log: where stage messages go.
+    devices: the devices to shard the runs over (default: all).
+  Returns:
+    One metrics history per run, one dict per iteration (iteration 0 = the random-data episodes).
+  """
+  from mbrl_jax.checkpoint import Checkpointer  # orbax is heavy; import where needed
+
+  out_dir = Path(out_dir)
+  program = make_program(runs, devices)
+  runs, num_runs, config = program.runs, len(program.runs), program.runs[0]
+  init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
+  if resume:  # Orbax reads every step's metrics JSON when it opens the directory
+    for step in damaged_metrics(out_dir / "checkpoints"):
+      _set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
+  ckpt = Checkpointer(out_dir / "checkpoints")
+  progress_fn = progress_fn or (lambda p: None)
+  run_start = time.perf_counter()
+  seeds = [c.seed for c in runs]
+  run_dicts = [c.to_dict() for c in runs]
+
+  def record(step, state, key, histories):
+    # Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then.
+    try:
+      ckpt.save(step, (state, key), config, {"seeds": seeds, "runs": run_dicts, "padded": program.num_padded,
+                                             "histories": histories})
+      ckpt.wait()
+    except Exception as e:  # Orbax wraps the OS error (disk full, permissions) in its own types
+      text = str(e)
+      cause = next((c for c in ("No space left on device", "Permission denied", "Read-only file system",
+                                "Disk quota exceeded") if c in text), text.strip().splitlines()[0][:200] if text else "")
+      raise OSError(errno.EIO, f"checkpoint {step} did not commit ({cause})", str(ckpt.directory / str(step))) from e
+
+  key, init_key = (_place(program, k) for k in mbrl.split_batch(program.keys))
+  hparams = _place(program, program.hparams)
+  # Traced here once; the init call below reuses the trace.
+  state_like = jax.eval_shape(init_fn, init_key, hparams)[0]
+  compiled = {}
+  start_compile = lambda: compiled.update(
+      _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
+  try:
+    restored = _restore_newest_intact(ckpt, program, out_dir, log) if resume else None
+    if resume and restored is None:
+      log(f"no committed checkpoint in {ckpt.directory}: starting the run from the beginning")
+    if restored is not None:
+      latest, (state, key), saved = restored
+      saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(runs)
+      if saved_runs != list(runs) or saved["seeds"] != seeds:
+        raise ConfigMismatch(f"checkpoint in {ckpt.directory} holds other runs (seeds {saved['seeds']}, "
+                             f"not {seeds}): resume with the same runs")
+      histories = saved["histories"]
+      log(f"resumed from {ckpt.directory} at iteration {latest}")
+      wall_offset = histories[0][-1]["wall_s"]
+      if int(_host(state.iteration)[0]) < config.iterations:  # a finished run compiles nothing
+        start_compile()
+    else:
+      out_dir.mkdir(parents=True, exist_ok=True)
+      rundir.write_text(out_dir / "config.json", config.to_json() + "\n")
+      start_compile()
+      log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
+          f"x {num_runs} run(s) on {program.mesh.size} device(s) (includes compilation; the iteration's "
+          "programs compile meanwhile)")
+      (state, random_t), t_random = _timed(init_fn, init_key, hparams)
+      wall_offset = 0.0
+      rows = _run_rows(runs, 0, _host(jnp.sum(random_t.reward, axis=1))[:num_runs],
+                       {"d_rand_size": _host(state.d_rand.size)},
+                       {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start})
+      histories = [[r] for r in rows]
+      record(0, state, key, histories)
+      progress_fn(Progress(0, config.iterations, rows, float("nan"), histories))
+
+    start_iteration = int(_host(state.iteration)[0])
+    for it in range(start_iteration, config.iterations):
+      key, (train_key, collect_key, aggregate_key) = _key_chain(program.mesh)(key)
+      for future in compiled.values():  # a no-op after the first iteration
+        future.result()
+      it_start = time.perf_counter()
+      (state, train_m), t_train = _timed(train_fn, state, train_key)
+      if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
+        _check_training(it + 1, jax.tree.map(lambda x: _host(x)[:num_runs], train_m), histories, log)
+      mpc, t_mpc = _timed(collect_fn, state, collect_key)
+      agg_start = time.perf_counter()
+      pred_error = evaluate_fn(state, mpc.transitions)
+      state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
+      t_agg = time.perf_counter() - agg_start
+      t_iter = time.perf_counter() - it_start
+
+      real = lambda x: _host(x)[:num_runs]
+      returns = real(jnp.sum(mpc.transitions.reward, axis=1))  # [R, N]
+      pred_return = real(jnp.mean(mpc.plan_info.best_return, axis=(1, 2)))  # [R]
+      if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
+        raise FloatingPointError(f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
+                                 f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})")
+      per_run = {"pred_return": pred_return, "train_loss": real(train_m.train_loss),
+                 "val_loss": real(train_m.val_loss), "train_steps": real(train_m.steps),
+                 "d_rand_size": real(state.d_rand.size), "d_rl_size": real(state.d_rl.size)}
+      errors = real(pred_error)
+      per_run.update({f"pred_err_h{h}": errors[:, j] for j, h in enumerate(config.eval_horizons)})
+      rows = _run_rows(runs, it + 1, returns, per_run, {
+          "time_train_s": t_train, "time_mpc_s": t_mpc, "time_aggregate_s": t_agg, "time_iteration_s": t_iter,
+          "wall_s": wall_offset + time.perf_counter() - run_start})
+      for h, r in zip(histories, rows):
+        h.append(r)
+      record(it + 1, state, key, histories)
+      done_times = [r["time_iteration_s"] for r in histories[0][1:]]
+      # The first iteration pays for compilation; later ones predict the rest better.
+      per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
+      progress_fn(Progress(it + 1, config.iterations, rows, per_it * (config.iterations - it - 1), histories))
+  finally:
+    ckpt.close()
+  return histories
+
+
+class ConfigMismatch(ValueError):
+  """The run directory's checkpoints were written with another config."""
+
+
+def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log: Callable[[str], None]) -> None:
+  """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
+  train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
+  if not np.all(np.isfinite(train_loss)):
+    raise FloatingPointError(f"iteration {iteration}, stage train: non-finite model loss {train_loss.tolist()}")
+  previous = [h[-1].get("val_loss", float("nan")) for h in histories]
+  for seed, (v, p) in enumerate(zip(np.atleast_1d(val_loss), previous)):
+    if np.isfinite(v) and (v > 1e3 or (np.isfinite(p) and p > 0 and v > 10 * p)):
+      log(f"warning: iteration {iteration}: validation loss {v:.4g} of run #{seed} is diverging "
+          f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)")
+
+
+def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
+  """((state, key) of the step's real runs, its metrics JSON), on this process's first device.
+
+  The checkpoint may hold padding runs (a program sharded over more devices); they are dropped.
+  """
+  meta = ckpt.restore_metrics(step)
+  num_runs = len(meta["seeds"])
+  (state, key), saved = ckpt.restore(step, mbrl.checkpoint_like(stages, meta.get("padded", num_runs)))
+  return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
+
+
+def _restore_newest_intact(ckpt, program: Program, out_dir: Path, log: Callable[[str], None]):
+  """(step, (state, key) laid out for `program`, metrics) of the newest checkpoint that restores, or None.
+
+  A step that fails to restore (truncated or missing files) is reported with its step and moved to
+  out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it. A checkpoint
+  written on another number of devices (other padding) restores too.
+  """
+  want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(program.stages, 1)))
+  failed = None  # the step set aside before this one
+  for step in sorted(ckpt.all_steps(), reverse=True):
+    try:
+      saved_shapes = sorted((shape[1:], dtype) for shape, dtype in ckpt.array_shapes(step))
+    except Exception:  # unreadable metadata: the restore below reports the damage
+      saved_shapes = want
+    if saved_shapes != want:
+      differ = sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))
+      raise ConfigMismatch(f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
+                           f"({differ} differ): config.json was changed after the run started")
+    try:
+      (state, key), saved = restore_runs(ckpt, step, program.stages)
+    except Exception as e:  # Orbax raises many types for damaged files
+      reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
+      if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
+        raise OSError(errno.EIO, f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
+                      str(ckpt.directory)) from e
+      _set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
+      failed = step
+      ckpt.reload()
+      continue
+    if jax.tree.leaves(state)[0].shape[0] != len(program.runs):
+      raise ConfigMismatch(f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
+                           f"runs, not {len(program.runs)}: resume with the same runs")
+    pad = program.num_padded - len(program.runs)
+    tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] + [np.asarray(x[-1:])] * pad), (state, key))
+    return step, _place(program, tree), saved
+  return None
+
+
+def damaged_metrics(directory: Path) -> list:
+  """Steps under `directory` whose committed metrics JSON is unreadable (truncated, edited)."""
+  import json
+  bad = []
+  for step_dir in sorted(Path(directory).glob("[0-9]*")):
+    if not step_dir.name.isdigit():  # Orbax's temporary directories of an unfinished write
+      continue
+    f = step_dir / "metrics" / "metrics"
+    if f.is_file():
+      try:
+        json.loads(f.read_text())
+      except (ValueError, UnicodeDecodeError):
+        bad.append(int(step_dir.name))
+  return bad
+
+
+def _set_aside(out_dir: Path, step_dir: Path, step: int, reason: str, log: Callable[[str], None]) -> None:
+  """Moves a damaged checkpoint step to out_dir/corrupt/ (nothing is deleted) and says so."""
+  aside = out_dir / "corrupt" / f"{step}-{int(time.time())}"
+  aside.parent.mkdir(parents=True, exist_ok=True)
+  step_dir.rename(aside)
+  log(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")
