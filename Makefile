@@ -48,7 +48,7 @@ bench: $(STAMP)
 	$(BIN)/python experiments/bench.py --write $(ARGS)
 
 ablations: $(STAMP)
-	$(BIN)/python experiments/ablations.py --out runs/ablations $(ARGS)
+	$(BIN)/python -m mbrl_jax sweep --studies all --out runs/ablations $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .jax_cache

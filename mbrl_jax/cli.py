@@ -169,7 +169,27 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
   mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
   mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
+  sw = sub.add_parser("sweep", help="run many variants x seeds, packed into few programs and sharded over "
+                                     "the devices (the report's ablations); the same command resumes")
+  sw.add_argument("env", nargs="?", default="halfcheetah", help=f"environment: one of {', '.join(configs.ENV_NAMES)}")
+  sw.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
+  sw.add_argument("--studies", nargs="+", default=[], metavar="STUDY",
+                  help=f"the report's ablations: {', '.join(STUDY_NAMES)} or all")
+  sw.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2",
+                  help="a study of any config field, e.g. planner.horizon=5,10 dynamics.learning_rate=1e-3,3e-4")
+  sw.add_argument("--seeds", type=_int_at_least(0), nargs="+", default=[0], help="seeds of every variant")
+  sw.add_argument("--out", type=Path, required=True, help="sweep directory (the same command continues it)")
+  sw.add_argument("--iterations", type=_int_at_least(1), help="Algorithm-1 iterations of every run")
+  sw.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                  help="config fields for every run, e.g. env.ls_iterations=4")
+  sw.add_argument("--time-limit", type=_float_in(0.0, 1e9), metavar="SECONDS",
+                  help="stop after the first iteration that ends past this wall time (committed); "
+                       "the same command continues")
+  sw.add_argument("--devices", type=_int_at_least(1), metavar="N", help="shard over the first N devices (default all)")
   return parser
+
+
+STUDY_NAMES = ("target", "aggregation", "episode_length", "horizon", "candidates")  # sweep.STUDIES
 
 
 def _option_for(message: str) -> str:
@@ -314,6 +334,74 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
     field = str(e).split(":", 1)[0].split(".")[-1]
     option = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in MBMF_OVERRIDES.items()}.get(field, field)
     raise UsageError(f"argument {option}: {str(e).split(': ', 1)[-1]}")
+
+
+def prepare_sweep(args: argparse.Namespace):
+  """The sweep's plan from the arguments, checked against --out and memory; writes nothing."""
+  from mbrl_jax import sweep
+  if args.env not in configs.ENV_NAMES:
+    raise UsageError(f"argument env: unknown environment {args.env!r} (choose from {', '.join(configs.ENV_NAMES)})")
+  if args.preset not in configs.PRESETS:
+    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.PRESETS)})")
+  studies = list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
+  bad = [s for s in studies if s not in sweep.STUDIES]
+  if bad:
+    raise UsageError(f"argument --studies: unknown study {bad[0]!r} (choose from {', '.join(sweep.STUDIES)}, all)")
+  if len(set(args.seeds)) != len(args.seeds):
+    raise UsageError(f"argument --seeds: must be distinct (got {args.seeds})")
+  try:
+    sets = configs.parse_overrides(args.set)
+    if args.iterations is not None:
+      sets["iterations"] = args.iterations
+    base = configs.replace(configs.get_preset(args.preset), **sets)
+  except ValueError as e:
+    raise UsageError(f"argument --set: {e}")
+  try:
+    plan = sweep.plan_sweep(base, studies, args.seeds, sweep.parse_vary(args.vary))
+  except ValueError as e:
+    raise UsageError(f"argument --vary: {e}")
+  _check_out(args.out)
+  try:
+    sweep.check_plan_dir(plan, args.out)
+  except ValueError as e:
+    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
+  for _, idx in plan.programs:
+    _check_memory(plan.runs[idx[0]].config, len(idx))
+  return plan
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+  plan = prepare_sweep(args)
+  with rundir.lock(args.out):
+    setup_jax()
+    import jax
+    from mbrl_jax import sweep
+    devices = None
+    if args.devices is not None:
+      if args.devices > len(jax.devices()):
+        raise UsageError(f"argument --devices: {args.devices} asked, {len(jax.devices())} present")
+      devices = jax.devices()[:args.devices]
+    n_dev = len(devices or jax.devices())
+    print(f"mbrl-jax sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x "
+          f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
+          f"{jax.devices()[0].platform} device(s)")
+    print(f"sweep directory: {args.out}")
+    _RUN_DIR[0] = None
+    command = "python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else ""
+    try:
+      histories = sweep.run_sweep(plan, args.out, args.time_limit, devices, log=lambda s: print(s, flush=True),
+                                  progress_fn=lambda p: print(sweep.eta_line(p), flush=True))
+    except sweep.TimeUp as e:
+      print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
+      return 0
+    paths = sweep.write_results(plan, args.out, histories, command)
+  text = (args.out / "results" / "summary.md").read_text()
+  print()
+  print(text.split("\n## ", 2)[0] + "\n## " + text.split("\n## ", 2)[1] if "\n## " in text else text)
+  print("outputs:")
+  for p in paths:
+    print(f"  {p}")
+  return 0
 
 
 def cmd_mbmf(args: argparse.Namespace) -> int:
@@ -532,6 +620,8 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
       return cmd_render(args)
     if args.command == "mbmf":
       return cmd_mbmf(args)
+    if args.command == "sweep":
+      return cmd_sweep(args)
   except UsageError as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE

@@ -532,6 +532,17 @@ PETS_CPU = MBRLConfig(
 
 PRESETS = {"cpu": CPU, "paper": PAPER, "pets": PETS, "pets-cpu": PETS_CPU}
 
+# The fields a run's program takes as data (mbrl.RunParams), with the value `program_config` gives
+# them; the seed packs as well (it only makes the root key). Every other field shapes the program.
+PACKED_FIELDS = {"seed": 0, "dynamics.predict_delta": True, "data.aggregate": True, "data.rl_fraction": None,
+                 "dynamics.learning_rate": 1e-3}
+
+
+def program_config(config: MBRLConfig) -> MBRLConfig:
+  """`config` with its packed fields at fixed values: runs with equal program configs share one
+  compiled program (runner.py packs them on a run axis)."""
+  return replace(config, **PACKED_FIELDS)
+
 
 def get_preset(name: str) -> MBRLConfig:
   if name not in PRESETS:

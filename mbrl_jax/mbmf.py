@@ -92,7 +92,12 @@ def _evaluate(env, networks, episode_length: int, episodes: int):
 
 
 def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print):
-  """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps)."""
+  """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
+
+  The params returned are those of the round whose policy scored best (PPO starts from them): a
+  DAgger round can make the policy worse (on an H100 at the paper preset, cloning gave 554, round 1
+  0.6 and round 2 264), and fine-tuning the last round's policy then starts far below the best one.
+  The rows mark the round chosen (`chosen` = 1)."""
   dc = config.distill
   env = envs.make_env(expert.config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
@@ -107,6 +112,7 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
   rows, dagger_steps = [], 0
+  best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
     fit_key, eval_key, roll_key, label_key, split_key, key = jax.random.split(key, 6)
@@ -118,6 +124,8 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
            "return_max": float(returns.max()), "env_steps": expert.env_steps + dagger_steps,
            "time_s": time.perf_counter() - start}
     rows.append(row)
+    if best is None or row["return_mean"] > best[0]:
+      best = (row["return_mean"], round_, params)
     log(f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
         f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
         f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
@@ -132,7 +140,12 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
     new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
     obs, actions = jnp.concatenate([obs, visited]), jnp.concatenate([actions, new_actions])
     is_val = jnp.concatenate([is_val, new_val])
-  return params, rows, dagger_steps
+  for row in rows:
+    row["chosen"] = int(row["round"] == best[1])
+  if dc.dagger_rounds:
+    log(f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
+        f"{dc.dagger_rounds + 1} rounds")
+  return best[2], rows, dagger_steps
 
 
 def abstract_params(env_config, config: MBMFConfig):

@@ -33,10 +33,8 @@ class RunParams(NamedTuple):
   learning_rate: jax.Array  # float32: the model's Adam step size
 
 
-# The config fields that `RunParams` carries, with the value `program_config` gives them; the seed
-# packs as well (it only makes the root key). Every other field shapes the compiled program.
-PACKED_FIELDS = {"seed": 0, "dynamics.predict_delta": True, "data.aggregate": True, "data.rl_fraction": None,
-                 "dynamics.learning_rate": 1e-3}
+PACKED_FIELDS = configs.PACKED_FIELDS
+program_config = configs.program_config
 
 
 def run_params(config: MBRLConfig) -> RunParams:
@@ -46,11 +44,6 @@ def run_params(config: MBRLConfig) -> RunParams:
                    aggregate=np.asarray(config.data.aggregate, bool),
                    rl_fraction=np.asarray(np.nan if fraction is None else fraction, np.float32),
                    learning_rate=np.asarray(config.dynamics.learning_rate, np.float32))
-
-
-def program_config(config: MBRLConfig) -> MBRLConfig:
-  """`config` with its packed fields at fixed values: runs with equal program configs share a program."""
-  return configs.replace(config, **PACKED_FIELDS)
 
 
 @struct.dataclass

@@ -20,7 +20,7 @@ import pytest
 
 from mbrl_jax import cli, configs, mbrl, rundir, runner
 from mbrl_jax.checkpoint import Checkpointer
-from tiny_runs import SMALL_SET, load_script
+from tiny_runs import SMALL_SET
 
 ROOT = Path(__file__).resolve().parents[1]
 T = ["--iterations", "2", "--horizon", "3", "--candidates", "32", "--episode-length", "50", "--random-episodes", "2",
@@ -141,44 +141,19 @@ def test_bad_places_and_configs_are_one_line_errors(tmp_path, capsys, case):
   assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
 
 
-BAD_SCRIPTS = [
-    ("run_seeds", ["--set", "foo.bar=1"], "--set"), ("run_seeds", ["--set", "env=5"], "--set"),
-    ("run_seeds", ["--iterations", "-1"], "--iterations"), ("run_seeds", ["--iterations", "0"], "--iterations"),
-    ("run_seeds", ["--seeds", "-1", "0", "0"], "--seeds"), ("run_seeds", ["--preset", "nope"], "--preset"),
-    ("ablations", ["--set", "foo.bar=1"], "--set"), ("ablations", ["--iterations", "-1"], "--iterations"),
-    ("ablations", ["--seeds", "0", "0"], "--seeds"), ("ablations", ["--studies", "colour"], "--studies"),
-    ("run_seeds", ["--iterations", "1000000000000"], "--iterations"),
-    ("ablations", ["--iterations", "1000000000000"], "--iterations"),
-]
-
-
-@pytest.mark.parametrize("name,argv,option", BAD_SCRIPTS, ids=[f"{n} {' '.join(a)}" for n, a, _ in BAD_SCRIPTS])
-def test_experiment_scripts_refuse_bad_arguments_in_one_line(tmp_path, capsys, monkeypatch, name, argv, option):
-  out = tmp_path / "o"
-  monkeypatch.setattr(sys, "argv", [f"{name}.py", "--out", str(out), *argv])
-  with pytest.raises(SystemExit) as e:
-    load_script(name).main()
-  assert e.value.code == 2
-  err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("usage")]
-  assert len(err) == 1 and option in err[0], err
-  assert not out.exists()
-
-
-def test_run_seeds_stops_at_its_time_limit_and_resumes_to_the_end(finished, tmp_path, capsys, monkeypatch):
+def test_a_sweep_stops_at_its_time_limit_and_the_same_command_finishes_it(finished, tmp_path, capsys):
   """What the device scripts rely on: a call cut by --time-limit leaves a committed checkpoint, and
-  the same command with --resume finishes the run (T's config: the programs `finished` compiled)."""
+  the same command finishes the sweep (T's config: the programs `finished` compiled)."""
   _, expected = finished
   out = tmp_path / "seeds"
-  argv = ["run_seeds.py", "--seeds", "0", "--out", str(out), "--iterations", "2", "--set", *SMALL_SET]
-  script = load_script("run_seeds")
-  monkeypatch.setattr(sys, "argv", argv + ["--time-limit", "0"])
-  script.main()
-  assert "time limit: stopped" in capsys.readouterr().out and not (out / "finished").exists()
-  monkeypatch.setattr(sys, "argv", argv + ["--resume"])
-  script.main()
+  argv = ["sweep", "--seeds", "0", "--out", str(out), "--iterations", "2", "--set", *SMALL_SET]
+  assert cli.main(argv + ["--time-limit", "0"]) == 0
+  assert "the same command continues" in capsys.readouterr().out and not (out / "finished").exists()
+  assert cli.main(argv + ["--time-limit", "0"]) == 0  # one more iteration per call
+  assert cli.main(argv) == 0
   assert "resumed from" in capsys.readouterr().out and (out / "finished").exists()
-  assert "| 2 |" in (out / "summary.md").read_text()
-  with open(out / "metrics_seed0.csv") as f:
+  assert "| 2 |" in (out / "results" / "summary.md").read_text()
+  with open(out / "runs" / "baseline" / "metrics_seed0.csv") as f:
     rows = [{k: v for k, v in r.items() if not k.startswith("time") and k != "wall_s"} for r in csv.DictReader(f)]
   assert rows == expected  # the same run as `run` with these options
 
@@ -315,7 +290,7 @@ def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():
 def test_a_floating_point_error_is_one_line_with_exit_1(tmp_path, capsys, monkeypatch):
   def diverge(*a, **k):
     raise FloatingPointError("iteration 1, stage mpc: non-finite return in the MPC episode")
-  monkeypatch.setattr(mbrl, "run", diverge)
+  monkeypatch.setattr(runner, "run", diverge)
   assert _run(tmp_path / "nan") == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "stage mpc" in err[0] and "last good checkpoint is kept" in err[0]
@@ -324,7 +299,7 @@ def test_a_floating_point_error_is_one_line_with_exit_1(tmp_path, capsys, monkey
 def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, monkeypatch):
   def broken(*a, **k):
     raise RuntimeError("something inside broke")
-  monkeypatch.setattr(mbrl, "run", broken)
+  monkeypatch.setattr(runner, "run", broken)
   assert _run(tmp_path / "bug") == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "internal error: RuntimeError: something inside broke" in err[0]
@@ -422,6 +397,6 @@ def test_an_interrupt_a_library_rewrapped_is_still_an_interrupt(tmp_path, capsys
       cli._on_signal(signal.SIGINT, None)
     except KeyboardInterrupt:
       raise ValueError("Cache keys should be comparable using __eq__. The error was: ") from None
-  monkeypatch.setattr(mbrl, "run", interrupted_inside_jax)
+  monkeypatch.setattr(runner, "run", interrupted_inside_jax)
   assert _run(tmp_path / "int") == 130
   assert "interrupted; nothing was committed yet" in capsys.readouterr().err

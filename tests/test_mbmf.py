@@ -98,6 +98,9 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run, mb_run)
     ckpt.close()
   assert isinstance(params, distill.PolicyParams) and len(meta["rows"]) == 2
   assert meta["dagger_steps"] == TINY_MB.env.episode_length
+  # PPO starts from the best round's policy, not the last one's.
+  chosen = [r for r in meta["rows"] if r["chosen"]]
+  assert len(chosen) == 1 and chosen[0]["return_mean"] == max(r["return_mean"] for r in meta["rows"])
 
 
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run, mb_run):

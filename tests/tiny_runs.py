@@ -18,16 +18,6 @@ def time_free(rows):
            for k, v in r.items() if k not in runner.TIME_COLUMNS} for r in rows]
 
 
-def load_script(name: str):
-  """experiments/NAME.py as a module, so a test can call its main() in this process (and reuse the
-  programs other tests compiled)."""
-  import importlib.util
-  from pathlib import Path
-  path = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
-  spec = importlib.util.spec_from_file_location(f"experiments_{name}", path)
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
 
 
 # The tiny config of the CLI-level tests (tests/test_faults.py's options), as --set fields, so that

@@ -1,0 +1,387 @@
+"""Sweeps: lists of runs (variant x seed), packed into as few programs as their shapes allow.
+
+A sweep is planned from a preset, studies (the reference report's ablations, `STUDIES`, or a field
+varied with `vary`) and seeds. Runs whose configs differ only in `mbrl.PACKED_FIELDS` (seed, target,
+aggregation, D_RL share, learning rate) share a program: they run as one `jit(vmap)` over a run
+axis, sharded over the devices (runner.py). Variants that change shapes (K, H, episode length)
+get a program each; the programs run back to back in one process, the next one compiling on
+background threads while the current one runs.
+
+Layout of a sweep directory OUT:
+  sweep.json                the plan (what makes "the same command" resume)
+  programs/<name>/          one runner directory per program: checkpoints/, config.json
+  runs/<variant>/           config.json and metrics_seed<S>.csv per run
+  results/                  summary.md (every table), <study>.png (one figure per study) and
+                            runs.tgz (the per-run CSVs and configs): at most 8 files
+A sweep cut at any point continues with the same command: finished programs are read back from
+their checkpoints, a cut one resumes from its newest intact checkpoint.
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import tarfile
+import time
+from pathlib import Path
+from typing import Any, Callable, NamedTuple, Optional, Sequence
+
+import numpy as np
+
+from mbrl_jax import configs, rundir
+from mbrl_jax.configs import MBRLConfig  # JAX and the simulator load only when a sweep runs
+
+# study -> (dotted field, values, label): the reference report's Sec. 4 ablations.
+STUDIES = {
+    "target": ("dynamics.predict_delta", (True, False), lambda v: "delta s'-s" if v else "next state s'"),
+    "aggregation": ("data.aggregate", (True, False), lambda v: "with aggregation" if v else "without aggregation"),
+    "episode_length": ("env.episode_length", (250, 500, 1000), lambda v: f"T={v}"),
+    "horizon": ("planner.horizon", (1, 5, 10, 15), lambda v: f"H={v}"),
+    "candidates": ("planner.num_candidates", (100, 300, 500, 1000), lambda v: f"K={v}"),
+}
+
+MAX_RESULT_FILES = 8
+
+
+class Run(NamedTuple):
+  variant: str  # directory name under runs/
+  seed: int
+  config: MBRLConfig
+
+
+class Study(NamedTuple):
+  name: str
+  field: str
+  variants: tuple  # ((label, variant directory), ...) in the order of the field's values
+
+
+class Plan(NamedTuple):
+  base: MBRLConfig
+  seeds: tuple
+  studies: tuple  # Study
+  runs: tuple  # Run
+  programs: tuple  # ((program name, (index into runs, ...)), ...)
+
+  def to_json(self) -> str:
+    return json.dumps({
+        "base": self.base.to_dict(), "seeds": list(self.seeds),
+        "studies": [{"name": s.name, "field": s.field, "variants": [list(v) for v in s.variants]} for s in self.studies],
+        "runs": [{"variant": r.variant, "seed": r.seed, "config": r.config.to_dict()} for r in self.runs],
+        "programs": [{"name": n, "runs": list(i)} for n, i in self.programs]}, indent=1, sort_keys=True)
+
+
+def _flat(config: MBRLConfig) -> dict:
+  out = {}
+  for group, sub in config.to_dict().items():
+    if isinstance(sub, dict):
+      out.update({f"{group}.{k}": v for k, v in sub.items()})
+    else:
+      out[group] = sub
+  return out
+
+
+def variant_name(config: MBRLConfig, base: MBRLConfig) -> str:
+  """A directory name from the fields where `config` differs from `base` ('baseline' if none)."""
+  a, b = _flat(config), _flat(base)
+  diff = {k: v for k, v in a.items() if b.get(k) != v and k != "seed"}
+  text = "_".join(f"{k.split('.')[-1]}-{v}" for k, v in sorted(diff.items())) or "baseline"
+  return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)
+
+
+def parse_vary(items: Sequence[str]) -> dict:
+  """["planner.horizon=5,10,15"] -> {"planner.horizon": (5, 10, 15)} (values as JSON or bare words)."""
+  out = {}
+  for item in items:
+    field, sep, values = item.partition("=")
+    if not sep or not field or not values:
+      raise ValueError(f"vary: must be FIELD=V1,V2,..., e.g. planner.horizon=5,10,15 (got {item!r})")
+    parsed = [configs.parse_overrides([f"{field}={v}"])[field] for v in values.split(",")]
+    if len(set(map(json.dumps, parsed))) != len(parsed):
+      raise ValueError(f"vary: {field} lists a value twice ({values})")
+    out[field] = tuple(parsed)
+  return out
+
+
+def plan_sweep(base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[int] = (0,),
+               vary: Optional[dict] = None) -> Plan:
+  """The runs of `studies` (names in STUDIES) and `vary` ({field: values}) over `seeds`.
+
+  Each study holds the base's own value of its field (added where the study does not list it);
+  a variant shared by studies (the base itself) runs once. Runs are grouped into programs by
+  `configs.program_config`. Raises ValueError naming a bad study, field or value.
+  """
+  seeds = tuple(int(s) for s in seeds)
+  if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+    raise ValueError(f"seeds: must be distinct integers >= 0 (got {list(seeds)})")
+  wanted = [(s, *STUDIES[s]) if s in STUDIES else _unknown_study(s) for s in studies]
+  for field, values in (vary or {}).items():
+    wanted.append((field, field, values, lambda v, f=field: f"{f.split('.')[-1]}={v}"))
+  if not wanted:
+    wanted.append(("baseline", "seed", (), None))
+  variants: dict = {}  # variant directory -> config (seed of the base)
+  study_list = []
+  for name, field, values, label in wanted:
+    group, _, leaf = field.rpartition(".")
+    own = getattr(getattr(base, group), leaf) if group else getattr(base, leaf)
+    values = tuple(values) if own in values or field == "seed" else tuple(values) + (own,)
+    entries = []
+    for v in values:
+      config = configs.replace(base, **{field: v})
+      vname = variant_name(config, base)
+      variants.setdefault(vname, config)
+      text = label(v) + (" (preset)" if v == own and v not in STUDIES.get(name, ("", ()))[1] else "")
+      entries.append((v, text, vname))
+    if not entries:  # no study: the base alone
+      variants.setdefault("baseline", base)
+      entries = [(None, "preset", "baseline")]
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v, _, _ in entries):
+      entries.sort(key=lambda e: e[0])
+    study_list.append(Study(name, field, tuple((t, n) for _, t, n in entries)))
+  runs = tuple(Run(vname, s, configs.replace(c, seed=s)) for vname, c in variants.items() for s in seeds)
+  groups: dict = {}
+  for i, r in enumerate(runs):
+    groups.setdefault(configs.program_config(r.config), []).append(i)
+  base_program = configs.program_config(base)
+  programs = tuple((variant_name(p, base_program), tuple(idx)) for p, idx in groups.items())
+  return Plan(base=base, seeds=seeds, studies=tuple(study_list), runs=runs, programs=programs)
+
+
+def _unknown_study(name: str):
+  raise ValueError(f"studies: unknown study {name!r} (choose from {', '.join(STUDIES)})")
+
+
+class TimeUp(Exception):
+  """The sweep's time limit passed; everything up to the last committed iteration is kept."""
+
+
+class SweepProgress(NamedTuple):
+  program: int  # 0-based index of the running program
+  num_programs: int
+  name: str
+  inner: Any  # runner.Progress of the running program
+
+
+def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices: Optional[Sequence[Any]] = None,
+              log: Callable[[str], None] = print,
+              progress_fn: Optional[Callable[[SweepProgress], None]] = None) -> dict:
+  """Runs (or continues) the plan's programs in `out`; returns {run index: metrics history}.
+
+  `time_limit` (seconds): stop after the first iteration that ends past it, its checkpoint
+  committed (raises TimeUp after writing the results so far). The same call continues the sweep.
+  """
+  from mbrl_jax import precision, runner
+
+  out = Path(out)
+  check_plan_dir(plan, out)
+  out.mkdir(parents=True, exist_ok=True)
+  rundir.write_text(out / "sweep.json", plan.to_json() + "\n")
+  start = time.perf_counter()
+  histories: dict = {}
+  programs = []
+  for name, idx in plan.programs:  # the predict dtype: as recorded by a started program, else decided now
+    saved = out / "programs" / name / "config.json"
+    runs = [plan.runs[i].config for i in idx]
+    if saved.is_file():
+      dtype = MBRLConfig.from_json(saved.read_text()).dynamics.predict_dtype
+    else:
+      dtype = precision.resolve(runs[0], log).dynamics.predict_dtype
+    runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
+    programs.append((name, idx, runs))
+  ahead = None
+  for p, (name, idx, runs) in enumerate(programs):
+    pdir = out / "programs" / name
+    resume = (pdir / "checkpoints").is_dir()
+    first = plan.runs[idx[0]].config
+    log(f"[program {p + 1}/{len(programs)}] {name}: {len(idx)} run(s) (variants "
+        f"{', '.join(sorted({plan.runs[i].variant for i in idx}))}), K={first.planner.num_candidates} "
+        f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else ""))
+    if ahead is not None:
+      ahead.result()
+    if p + 1 < len(programs):  # the next program compiles while this one runs
+      ahead = runner.compile_ahead(runner.make_program(programs[p + 1][2], devices))
+
+    def progress(pr, p=p, name=name, idx=idx):
+      for i, h in zip(idx, pr.histories):
+        histories[i] = h
+      _write_run_csvs(plan, out, idx, pr.histories)
+      if progress_fn is not None:
+        progress_fn(SweepProgress(p, len(programs), name, pr))
+      if time_limit is not None and time.perf_counter() - start > time_limit and pr.iteration < pr.total:
+        raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
+
+    try:
+      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices)
+    except TimeUp:
+      if ahead is not None:
+        ahead.result()  # no compile left running under the interpreter's exit
+      write_results(plan, out, histories)
+      raise
+    for i, h in zip(idx, result):
+      histories[i] = h
+    _write_run_csvs(plan, out, idx, result)
+    write_results(plan, out, histories)
+  rundir.write_text(out / "finished", f"{len(plan.runs)} runs in {len(programs)} programs\n")
+  return histories
+
+
+def check_plan_dir(plan: Plan, out: Path) -> None:
+  """Refuses a directory that holds another sweep, or something that is not a sweep (ValueError)."""
+  if out.exists() and not out.is_dir():
+    raise ValueError(f"out: {out} is a file")
+  saved = out / "sweep.json"
+  if saved.is_file():
+    if json.loads(saved.read_text()) != json.loads(plan.to_json()):
+      raise ValueError(f"out: {out} holds another sweep (its sweep.json differs); continue it with the command "
+                       "that started it, or pick another directory")
+  elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
+    raise ValueError(f"out: {out} is not empty and holds no sweep.json; pick another directory")
+
+
+def _write_run_csvs(plan: Plan, out: Path, idx: Sequence[int], histories: Sequence[list]) -> None:
+  from mbrl_jax import reporting
+  for i, h in zip(idx, histories):
+    run = plan.runs[i]
+    d = out / "runs" / run.variant
+    d.mkdir(parents=True, exist_ok=True)
+    if not (d / "config.json").exists():
+      rundir.write_text(d / "config.json", dataclasses.replace(run.config, seed=plan.seeds[0]).to_json() + "\n")
+    reporting.write_metrics_csv(d / f"metrics_seed{run.seed}.csv", h)
+
+
+def curve(histories: Sequence[list]) -> tuple:
+  """Per iteration >= 1 reached by every run: (iterations, mean over runs of the mean return,
+  min over runs of the mean return, max over runs of the mean return) - the seed band."""
+  n = min(len(h) for h in histories)
+  its = np.arange(1, n)
+  per = np.array([[h[i]["return_mean"] for h in histories] for i in its]).reshape(len(its), len(histories))
+  return its, per.mean(axis=1), per.min(axis=1), per.max(axis=1)
+
+
+def _variant_histories(plan: Plan, histories: dict, variant: str) -> list:
+  return [histories[i] for i, r in enumerate(plan.runs) if r.variant == variant and i in histories]
+
+
+def summary(plan: Plan, histories: dict, command: str = "") -> str:
+  """Every study's table (mean return per iteration, [min, max] over seeds) and a per-variant summary."""
+  lines = ["# Sweep results", ""]
+  if command:
+    lines.append(f"- command: `{command}`")
+  lines += [f"- seeds: {list(plan.seeds)}; {len(plan.runs)} runs in {len(plan.programs)} program(s)",
+            "- cell: mean over seeds of each seed's mean episode return [min, max over seeds]", ""]
+  lines += ["## Runs", "", "| variant | seeds done | iterations | best-iteration mean | last-iteration mean | "
+            "last [min, max] over seeds | wall s |", "| --- | --- | --- | --- | --- | --- | --- |"]
+  for variant in dict.fromkeys(r.variant for r in plan.runs):
+    hs = _variant_histories(plan, histories, variant)
+    done = [h for h in hs if len(h) > 1]
+    if not done:
+      lines.append(f"| {variant} | 0 | 0 | | | | |")
+      continue
+    n = min(len(h) for h in done) - 1
+    best = np.mean([max(r["return_mean"] for r in h[1:n + 1]) for h in done])
+    last = [h[n]["return_mean"] for h in done]
+    lines.append(f"| {variant} | {len(done)} | {n} | {best:.1f} | {np.mean(last):.1f} | [{min(last):.1f}, "
+                 f"{max(last):.1f}] | {max(h[n]['wall_s'] for h in done):.0f} |")
+  lines += ["", "## Programs", "", "Wall time per stage, the mean over iterations 2.. (iteration 1 also compiles "
+            "where compile-ahead had not finished); all of a program's runs share these times.", "",
+            "| program | runs | iterations | D_RAND s (compiles) | train s | MPC s | iteration s | wall s |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+  for name, idx in plan.programs:
+    h = histories.get(idx[0])
+    if not h:
+      lines.append(f"| {name} | {len(idx)} | 0 | | | | | |")
+      continue
+    later = h[2:] or h[1:]
+    t = lambda k: np.mean([r[k] for r in later]) if later else float("nan")
+    lines.append(f"| {name} | {len(idx)} | {len(h) - 1} | {h[0].get('time_random_s', float('nan')):.1f} | "
+                 f"{t('time_train_s'):.2f} | {t('time_mpc_s'):.2f} | {t('time_iteration_s'):.2f} | {h[-1]['wall_s']:.0f} |")
+  for study in plan.studies:
+    lines += ["", f"## {study.name} ({study.field})", ""]
+    results = {label: _variant_histories(plan, histories, v) for label, v in study.variants}
+    results = {k: [h for h in v if len(h) > 1] for k, v in results.items()}
+    labels = [k for k, v in results.items() if v]
+    if not labels:
+      lines.append("(no iteration finished yet)")
+      continue
+    curves = {label: curve(results[label]) for label in labels}
+    n = max(len(c[0]) for c in curves.values())
+    lines += ["| iteration | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
+    for i in range(n):
+      cells = [f"{curves[l][1][i]:.1f} [{curves[l][2][i]:.0f}, {curves[l][3][i]:.0f}]" if i < len(curves[l][0]) else ""
+               for l in labels]
+      lines.append(f"| {i + 1} | " + " | ".join(cells) + " |")
+    lines.append("| best | " + " | ".join(f"{curves[l][1].max():.1f}" for l in labels) + " |")
+    lines.append("| random (D_RAND) | " + " | ".join(
+        f"{np.mean([h[0]['return_mean'] for h in results[l]]):.1f}" for l in labels) + " |")
+  return "\n".join(lines) + "\n"
+
+
+def plot_study(path: Path, plan: Plan, study: Study, histories: dict) -> bool:
+  """The report's figure: mean return per iteration with the min-max band over seeds, per variant."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+  drawn = False
+  for label, variant in study.variants:
+    hs = [h for h in _variant_histories(plan, histories, variant) if len(h) > 1]
+    if not hs:
+      continue
+    its, mean, low, high = curve(hs)
+    line, = ax.plot(its, mean, "o-", label=f"{label} ({len(hs)} seeds)")
+    ax.fill_between(its, low, high, color=line.get_color(), alpha=0.15)
+    drawn = True
+  ax.set_xlabel("iteration")
+  ax.set_ylabel("episode return")
+  ax.set_title(f"ablation: {study.name} (mean, min-max over seeds)")
+  ax.grid(alpha=0.3)
+  if drawn:
+    ax.legend(loc="best", fontsize=8)
+  fig.tight_layout()
+  rundir.replace_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+  plt.close(fig)
+  return drawn
+
+
+def write_results(plan: Plan, out: Path, histories: dict, command: str = "") -> list:
+  """results/: summary.md, one figure per study and runs.tgz (per-run CSVs, configs, sweep.json).
+
+  At most MAX_RESULT_FILES files, each rewritten atomically; returns their paths."""
+  res = out / "results"
+  res.mkdir(parents=True, exist_ok=True)
+  paths = [res / "summary.md"]
+  rundir.write_text(paths[0], summary(plan, histories, command))
+  for study in plan.studies[:MAX_RESULT_FILES - 2]:
+    if len(study.variants) > 1 and plot_study(res / f"{study.name}.png", plan, study, histories):
+      paths.append(res / f"{study.name}.png")
+  buf = io.BytesIO()
+  with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+    for f in sorted([out / "sweep.json", *(out / "runs").rglob("*.csv"), *(out / "runs").rglob("config.json"),
+                     *(out / "programs").glob("*/config.json")]):
+      if f.is_file():
+        tar.add(f, arcname=str(f.relative_to(out)))
+  rundir.replace_with(res / "runs.tgz", lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
+  paths.append(res / "runs.tgz")
+  return paths
+
+
+def read_histories(plan: Plan, out: Path) -> dict:
+  """{run index: history} from the per-run CSVs of a sweep directory (what results/ is made of)."""
+  from mbrl_jax import reporting
+  got = {}
+  for i, r in enumerate(plan.runs):
+    f = out / "runs" / r.variant / f"metrics_seed{r.seed}.csv"
+    if f.is_file():
+      got[i] = reporting.read_metrics_csv(f)
+  return got
+
+
+def eta_line(p: SweepProgress) -> str:
+  """'[program 2/9 horizon-5] <the runner's progress line>'."""
+  from mbrl_jax import reporting
+  return f"[program {p.program + 1}/{p.num_programs} {p.name}] " + reporting.progress_line(p.inner) + (
+      f"; {p.num_programs - p.program - 1} program(s) after this" if p.program + 1 < p.num_programs else "")
+
+
+__all__ = ["STUDIES", "Plan", "Run", "Study", "TimeUp", "plan_sweep", "parse_vary", "run_sweep", "write_results",
+           "summary", "read_histories", "variant_name", "check_plan_dir", "curve"]
