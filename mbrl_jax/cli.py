@@ -169,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
   mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
   mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
+  mbmf.add_argument("--run-index", type=_int_at_least(0), default=0,
+                    help="which of the directory's runs is the expert (a sweep program holds several; default 0)")
   sw = sub.add_parser("sweep", help="run many variants x seeds, packed into few programs and sharded over "
                                      "the devices (the report's ablations); the same command resumes")
   sw.add_argument("env", nargs="?", default="halfcheetah", help=f"environment: one of {', '.join(configs.ENV_NAMES)}")
@@ -420,7 +422,7 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
       held.enter_context(rundir.lock(out))
     try:
       rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
-                           log=lambda s: print(s, flush=True))
+                           log=lambda s: print(s, flush=True), run_index=args.run_index)
     except ValueError as e:
       raise UsageError(str(e))
   print()

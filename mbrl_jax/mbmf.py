@@ -28,9 +28,10 @@ STAGES = ("distill", "ppo", "mf")
 
 
 class Expert:
-  """A finished MB run: its config, stages, and first seed's final state."""
+  """A finished MB run: its config, stages, and one run's final state (`index` into the runs a
+  directory of `run` or a sweep program holds; 0 = the first)."""
 
-  def __init__(self, run_dir: Path):
+  def __init__(self, run_dir: Path, index: int = 0):
     from mbrl_jax.checkpoint import Checkpointer
 
     self.run_dir = Path(run_dir)
@@ -47,9 +48,13 @@ class Expert:
       (state, _), meta = runner.restore_runs(ckpt, step, self.mbrl)
     finally:
       ckpt.close()
-    self.seed = meta["seeds"][0]
-    self.history = meta["histories"][0]
-    self.state = jax.tree.map(lambda x: x[0], state)
+    if not 0 <= index < len(meta["seeds"]):
+      raise ValueError(f"run index {index}: {self.run_dir} holds {len(meta['seeds'])} run(s)")
+    if "runs" in meta:  # a sweep program: the chosen run's own config (its seed and packed fields)
+      self.config = MBRLConfig.from_dict(meta["runs"][index])
+    self.seed = meta["seeds"][index]
+    self.history = meta["histories"][index]
+    self.state = jax.tree.map(lambda x: x[index], state)
 
   @property
   def env_steps(self) -> int:
@@ -193,7 +198,7 @@ def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
 
 
 def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
-             log: Callable[[str], None] = print) -> list:
+             log: Callable[[str], None] = print, run_index: int = 0) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
@@ -205,7 +210,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   unknown = [s for s in stages if s not in STAGES]
   if unknown:
     raise ValueError(f"stages: must be among {STAGES} (got {unknown})")
-  expert = Expert(run_dir)
+  expert = Expert(run_dir, run_index)
   out = Path(out_dir) if out_dir is not None else expert.run_dir / "mbmf"
   saved_config = out / "config.json"
   if saved_config.is_file():
@@ -269,3 +274,41 @@ def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log):
 def _mb_steps(config: MBRLConfig, iteration: int) -> int:
   """Real env steps the MB stage had used by the end of `iteration` (0 = D_RAND)."""
   return config.env.episode_length * (config.data.random_episodes + iteration * config.data.mpc_episodes)
+
+
+def first_reach(rows: list, stage: str, target: float) -> Optional[int]:
+  """Real env steps of the first `stage` row whose return reaches `target` (None if none does)."""
+  for r in rows:
+    if r["stage"] == stage and r["return_mean"] >= target:
+      return int(r["env_steps"])
+  return None
+
+
+def compare(rows_by_seed: dict) -> dict:
+  """MB-MF against MF per seed, from each seed's `run_mbmf` rows.
+
+  Returns {seed: {...}} with: mb_best (the MPC expert's best iteration), mbmf_start (MB-MF's return
+  at its first PPO evaluation) and its real steps, mbmf_final, mf_final, mf_steps_to_start (real steps
+  MF needed to reach mbmf_start; None if it never did) and ratio = mf_steps_to_start /
+  mbmf_start_steps (Nagabandi et al.: 3-5x), or ratio_at_least = MF's last steps / mbmf_start_steps
+  when MF never reached it."""
+  out = {}
+  for seed, rows in rows_by_seed.items():
+    ppo = [r for r in rows if r["stage"] == "ppo"]
+    mf = [r for r in rows if r["stage"] == "mf"]
+    mb = [r for r in rows if r["stage"] == "mb" and r["iteration"] > 0]
+    if not ppo or not mf:
+      continue
+    start = ppo[0]
+    reach = first_reach(rows, "mf", start["return_mean"])
+    entry = {"mb_best": max((r["return_mean"] for r in mb), default=float("nan")),
+             "mbmf_start": start["return_mean"], "mbmf_start_steps": int(start["env_steps"]),
+             "mbmf_final": ppo[-1]["return_mean"], "mbmf_best": max(r["return_mean"] for r in ppo),
+             "mf_final": mf[-1]["return_mean"], "mf_best": max(r["return_mean"] for r in mf),
+             "mf_steps_to_start": reach}
+    if reach is not None:
+      entry["ratio"] = reach / max(start["env_steps"], 1)
+    else:
+      entry["ratio_at_least"] = int(mf[-1]["env_steps"]) / max(start["env_steps"], 1)
+    out[seed] = entry
+  return out

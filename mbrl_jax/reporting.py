@@ -131,3 +131,28 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
       ax.plot([r["env_steps"] for r in part], [r["return_mean"] for r in part], fmt, color=color, label=label)
   ax.set_xscale("symlog", linthresh=1e4)
   _finish(fig, ax, path, "real env steps", title)
+
+
+def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
+  """MB, MB-MF and MF against real env steps (log x): the mean over seeds with the min-max band."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  import numpy as np
+
+  fig, ax = plt.subplots(figsize=(6.5, 4), dpi=100)
+  styles = {"mb": ("o-", "tab:blue", "MB (MPC)"), "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
+            "mf": (".-", "tab:gray", "MF (PPO from scratch)")}
+  for stage, (fmt, color, label) in styles.items():
+    parts = [[r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
+             for rows in rows_by_seed.values()]
+    parts = [p for p in parts if p]
+    if not parts:
+      continue
+    n = min(len(p) for p in parts)
+    steps = np.array([p[i]["env_steps"] for p in parts for i in range(n)]).reshape(len(parts), n).mean(axis=0)
+    ret = np.array([[p[i]["return_mean"] for i in range(n)] for p in parts])
+    ax.plot(steps, ret.mean(axis=0), fmt, color=color, label=f"{label}, {len(parts)} seeds")
+    ax.fill_between(steps, ret.min(axis=0), ret.max(axis=0), color=color, alpha=0.15)
+  ax.set_xscale("log")
+  _finish(fig, ax, path, "real env steps", title)

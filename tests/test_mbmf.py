@@ -144,3 +144,20 @@ def test_render_a_stage_policy_through_the_cli(mbmf_run, mb_run, capsys):
   assert len(frames) == 7 and frames[0].shape == (48, 64, 3)
   assert cli.main(["render", str(mb_run), "--policy", "mf", "--iteration", "1"]) == cli.EXIT_USAGE
   assert "--iteration" in capsys.readouterr().err
+
+
+def test_seeds_compare_finds_the_steps_mf_needs_to_reach_mbmf(tmp_path):
+  from mbrl_jax import reporting
+
+  def rows(mf_returns):
+    mb = [{"stage": "mb", "iteration": i, "env_steps": 1000 * (i + 1), "return_mean": 100.0 * i} for i in range(3)]
+    ppo = [{"stage": "ppo", "env_steps": 3000 + s, "return_mean": 300.0 + s / 100} for s in (0, 1000, 2000)]
+    mf = [{"stage": "mf", "env_steps": s, "return_mean": r} for s, r in zip((0, 6000, 12000), mf_returns)]
+    return mb + ppo + mf
+  table = mbmf.compare({0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))})
+  assert table[0]["mbmf_start"] == 300.0 and table[0]["mbmf_start_steps"] == 3000
+  assert table[0]["mf_steps_to_start"] == 12000 and table[0]["ratio"] == 4.0
+  assert table[0]["mbmf_final"] == 320.0 and table[0]["mf_final"] == 310.0 and table[0]["mb_best"] == 200.0
+  assert table[1]["mf_steps_to_start"] is None and table[1]["ratio_at_least"] == 4.0
+  reporting.plot_mbmf_seeds(tmp_path / "f.png", {0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))}, "t")
+  assert (tmp_path / "f.png").stat().st_size > 0

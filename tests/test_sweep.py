@@ -153,3 +153,14 @@ def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, tmp
   two = sweep.read_histories(PLAN, out)
   for i in range(len(PLAN.runs)):
     _close(time_free(two[i]), time_free(histories[i]))
+
+
+def test_a_sweep_program_is_an_mbmf_expert_per_run(swept):
+  from mbrl_jax import mbmf
+  out, _, histories, _ = swept
+  name, idx = PLAN.programs[0]
+  expert = mbmf.Expert(out / "programs" / name, index=1)
+  assert expert.config == PLAN.runs[idx[1]].config and not expert.config.dynamics.predict_delta
+  assert expert.history == histories[idx[1]] and expert.iteration == SMALL.iterations
+  with pytest.raises(ValueError, match="holds 5 run"):
+    mbmf.Expert(out / "programs" / name, index=5)
