@@ -39,13 +39,13 @@ def test_pets_options_run_end_to_end(tmp_path, capsys):
   out = tmp_path / "pets"
   code = cli.main(["run", "halfcheetah", "--out", str(out), *TINY, "--planner", "cem", "--model", "pe",
                    "--particles", "2", "--propagation", "ts_inf", "--ensemble-size", "3",
+                   "--predict-dtype", "float32",  # 'auto' is measured in test_models; here it would compile twice more
                    "--set", "dynamics.num_elites=2", "planner.iterations=2", "dynamics.activation=silu"])
   assert code == 0
   printed = capsys.readouterr().out.splitlines()
-  assert printed[0].startswith("predict dtype ") and "(auto: plan()" in printed[0]  # the preset's 'auto'
-  assert "planner cem" in printed[1] and "model pe (ts_inf" in printed[1]
+  assert "planner cem" in printed[0] and "model pe (ts_inf" in printed[0]
   saved = json.loads((out / "config.json").read_text())
-  assert saved["dynamics"]["predict_dtype"] in ("float32", "bfloat16")
+  assert saved["dynamics"]["predict_dtype"] == "float32"
   assert saved["planner"]["type"] == "cem" and saved["dynamics"]["num_elites"] == 2
   config = configs.MBRLConfig.from_json((out / "config.json").read_text())
   assert isinstance(config.planner, configs.CEMConfig) and config.planner.iterations == 2
