@@ -71,7 +71,7 @@ def main():
   cfg = configs.PlannerConfig(horizon=args.horizon, num_candidates=args.candidates, unroll=args.unroll)
   model, params = model_params(tuple(args.hidden), args.predict_dtype)
   plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
-  tag = (f"ls={env.sys.opt.ls_iterations} it={env.sys.opt.iterations} unroll={args.unroll} "
+  tag = (f"ls={env.mjx_model.opt.ls_iterations} it={env.mjx_model.opt.iterations} unroll={args.unroll} "
          f"K={args.candidates} H={args.horizon} {args.predict_dtype} flags={os.environ.get('XLA_FLAGS', '')!r}")
   key = jax.random.PRNGKey(0)
   if "train" in args.only:  # minibatch sampling: searchsorted as a loop vs unrolled

@@ -118,7 +118,7 @@ def main():
       newton, ls = count_iterations(env, args.batch, args.steps, key)
       print(f"{spec:30s} B={args.batch:<4d} Newton iterations per substep: env mean {newton.mean():.2f}, "
             f"batch max {newton.max(1).mean():.2f}; line-search steps per search: env mean {ls.mean():.2f}, "
-            f"batch max {ls.max(1).mean():.2f}, at the cap {np.mean(ls >= env.sys.opt.ls_iterations):.0%}", flush=True)
+            f"batch max {ls.max(1).mean():.2f}, at the cap {np.mean(ls >= env.mjx_model.opt.ls_iterations):.0%}", flush=True)
       continue
     fn = program(env, args.batch, args.steps)
     first, med = timed(fn, key, repeats=args.repeats)

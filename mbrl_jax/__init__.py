@@ -1,7 +1,7 @@
 """mbrl-jax: Nagabandi et al. 2017 (model-based RL with model-free fine-tuning) on MJX, in JAX."""
 from mbrl_jax._gl import choose_gl_backend
 
-choose_gl_backend()  # before brax imports mujoco
+choose_gl_backend()  # before anything imports mujoco
 
 from mbrl_jax.configs import (CEMConfig, DataConfig, DistillConfig, DynamicsConfig, EnvConfig, ICEMConfig, MBMFConfig,
                               MBRLConfig, MPPIConfig, PlannerConfig, PPOConfig, PRESETS, RandomShootingConfig,

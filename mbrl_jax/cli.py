@@ -439,11 +439,15 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
 
 
 def setup_jax() -> None:
-  """The process-wide settings of a command: JAX's persistent compilation cache, and Orbax's absl
-  log lines kept off the terminal (their errors reach the user as this CLI's one-line messages)."""
+  """The process-wide settings of a command: JAX's persistent compilation cache, Orbax's absl log
+  lines kept off the terminal (their errors reach the user as this CLI's one-line messages), and
+  mujoco.mjx imported without its notice for the optional Warp backend (brax's PPO and
+  distillation modules import mujoco.mjx too, so it comes first here)."""
   import logging
   for name in ("absl", "asyncio"):  # asyncio: Orbax's failed writes, reported again at exit
     logging.getLogger(name).setLevel(logging.CRITICAL)
+  from mbrl_jax.envs import core
+  core.import_mjx()
   import jax
   cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
   if cache:  # MBRL_JAX_CACHE= (empty) turns the persistent compilation cache off

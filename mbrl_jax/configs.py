@@ -11,7 +11,8 @@ import json
 import math
 from typing import Any, ClassVar, Optional
 
-ENV_NAMES = ("halfcheetah",)
+ENV_NAMES = ("halfcheetah",)  # mbrl_jax.envs.REGISTRY's keys (tests check them)
+ENV_IMPLS = ("jax", "warp")  # MJX implementations (mujoco.mjx.put_model's impl)
 # (observation, action) sizes per env, for estimates made before an env is built (tests check them).
 ENV_DIMS = {"halfcheetah": (17, 6)}
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
@@ -49,14 +50,15 @@ class EnvConfig:
   Attributes:
     name: environment name (only 'halfcheetah').
     episode_length: control steps per episode; episodes never reset mid-way.
-    backend: brax physics backend; 'mjx' is the design's choice.
+    backend: physics engine; only 'mjx' (the envs are MJX's, mbrl_jax/envs/; brax's other
+      pipelines are no longer used). Kept so saved configs load.
+    impl: MJX implementation: 'jax' (any device) or 'warp' (NVIDIA GPUs, needs the warp package).
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
       Fewer are faster on a GPU but change the dynamics (experiments/solver_fidelity.py), and 1
       gave NaN states in MPC episodes on an H100 (docs/BENCHMARKS.md).
     ls_iterations: cap on MJX line-search iterations per solver iteration, default 8; None keeps
-      the model's own (50). Both caps apply to the 'mjx' backend only. Batched MJX runs every
-      line-search step as a sequential step even after the search has converged, so the cap
-      sets the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of
+      the model's own (50). Batched MJX runs every line-search step as a sequential step even
+      after the search has converged, so the cap sets the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of
       16 random 1000-step episodes bit-identical to 50 (the others first differ after 193-759
       steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
     solver_tolerance: MJX solver's early-exit tolerance; None keeps MuJoCo's 1e-8.
@@ -66,6 +68,7 @@ class EnvConfig:
   name: str = "halfcheetah"
   episode_length: int = 1000
   backend: str = "mjx"
+  impl: str = "jax"
   solver_iterations: Optional[int] = None
   ls_iterations: Optional[int] = 8
   solver_tolerance: Optional[float] = None
@@ -74,14 +77,18 @@ class EnvConfig:
   def __post_init__(self):
     _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
     _check_int(self, "episode_length", 1)
-    _check(self.backend in ("mjx", "generalized", "positional", "spring"), "env.backend",
-           "must be a brax backend name", self.backend)
+    _check(self.backend == "mjx", "env.backend", "must be 'mjx' (brax's other pipelines are not used)",
+           self.backend)
+    _check(self.impl in ENV_IMPLS, "env.impl", f"must be one of {ENV_IMPLS}", self.impl)
     for field in ("solver_iterations", "ls_iterations"):
       if getattr(self, field) is not None:
         _check_int(self, field, 1)
     if self.solver_tolerance is not None:
       _check_float(self, "solver_tolerance", 0.0, 1.0, low_open=True)
     _check(isinstance(self.small_linalg, bool), "small_linalg", "must be true or false", self.small_linalg)
+    # the unrolled Cholesky replaces jax.scipy calls that only the JAX implementation makes
+    _check(not (self.small_linalg and self.impl != "jax"), "small_linalg", "needs env.impl 'jax'",
+           self.small_linalg)
 
 
 @dataclasses.dataclass(frozen=True)

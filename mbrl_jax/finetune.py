@@ -17,6 +17,7 @@ from brax.training.agents.ppo import train as ppo
 
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import DistillConfig, PPOConfig
+from mbrl_jax.envs import brax_env
 
 
 def _device_put_replicated(x, devices):
@@ -46,7 +47,8 @@ def train_ppo(env, config: PPOConfig, networks_config: DistillConfig, episode_le
   """Runs brax PPO; returns (PolicyParams, one row per evaluation).
 
   Args:
-    env: the unwrapped brax env (PPO adds its episode, auto-reset and vmap wrappers).
+    env: the unwrapped env (`envs.make_env`; PPO gets it through `brax_env.BraxEnv` and adds its
+      episode, auto-reset and vmap wrappers).
     init: start from these parameters (the value network too unless None is passed there); None
       starts from brax's initialization.
     env_steps_offset: real env steps spent before this stage (the MB stage for MB-MF), added to
@@ -68,7 +70,7 @@ def train_ppo(env, config: PPOConfig, networks_config: DistillConfig, episode_le
     restore = (init.normalizer, init.policy, init.value)
   with _brax_jax_compat():
     _, params, _ = ppo.train(
-        environment=env, num_timesteps=config.num_timesteps, episode_length=episode_length,
+        environment=brax_env.as_brax_env(env), num_timesteps=config.num_timesteps, episode_length=episode_length,
         num_envs=config.num_envs, batch_size=config.batch_size, num_minibatches=config.num_minibatches,
         unroll_length=config.unroll_length, num_updates_per_batch=config.num_updates_per_batch,
         learning_rate=config.learning_rate, entropy_cost=config.entropy_cost, discounting=config.discounting,

@@ -128,7 +128,7 @@ def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[i
       f"{episode.replayed_return:.1f}{recorded}")
   qpos = episode.qpos[: (steps + 1) if steps else None]
   env = envs.make_env(config.env)
-  frames = render_frames(env.sys.mj_model, qpos, width, height)
+  frames = render_frames(env.mj_model, qpos, width, height)
   out = run_dir / "videos"
   out.mkdir(exist_ok=True)
   mp4, gif = out / f"mpc_iter{episode.iteration}.mp4", out / f"mpc_iter{episode.iteration}.gif"
@@ -154,7 +154,7 @@ def render_policy(run_dir: Path, stage: str, steps: Optional[int] = None, width:
   log(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
   qpos = np.asarray(qpos)[: (steps + 1) if steps else None]
   env = envs.make_env(env_config)
-  frames = render_frames(env.sys.mj_model, qpos, width, height)
+  frames = render_frames(env.mj_model, qpos, width, height)
   out = run_dir / "mbmf" / "videos"
   out.mkdir(parents=True, exist_ok=True)
   mp4, gif = out / f"{stage}.mp4", out / f"{stage}.gif"

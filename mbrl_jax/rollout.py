@@ -24,7 +24,7 @@ class _RolloutCarry(NamedTuple):
 
 
 class Rollout(NamedTuple):
-  env_state: Any  # final batched brax State
+  env_state: Any  # final batched envs.State
   transitions: Transitions  # [T, N]
   infos: Any  # [T, ...] what the policy reported
   qpos: jax.Array  # [T + 1, N, nq] simulator positions, for replaying into MuJoCo to render
@@ -33,7 +33,7 @@ class Rollout(NamedTuple):
 def make_rollout(env, policy_fn: PolicyFn, num_steps: int, observe: Callable | None = None):
   """Returns rollout(params, env_state, policy_state, key) -> Rollout.
 
-  `env_state` is a batched brax State ([N] leading axis, from `envs.reset_batch`). `observe` maps it
+  `env_state` is a batched envs.State ([N] leading axis, from `envs.reset_batch`). `observe` maps it
   to what the policy sees (default its observations; the oracle planner sees the state itself).
   """
   observe = observe or (lambda s: s.obs)
@@ -44,11 +44,11 @@ def make_rollout(env, policy_fn: PolicyFn, num_steps: int, observe: Callable | N
       action, policy_state, info = policy_fn(params, observe(c.env_state), policy_key, c.policy_state)
       next_state = envs.step_batch(env, c.env_state, action)
       t = Transitions(obs=c.env_state.obs, action=action, next_obs=next_state.obs, reward=next_state.reward)
-      return _RolloutCarry(next_state, policy_state, key), (t, info, c.env_state.pipeline_state.q)
+      return _RolloutCarry(next_state, policy_state, key), (t, info, c.env_state.pipeline_state.qpos)
 
     final, (transitions, infos, qpos) = jax.lax.scan(
         step, _RolloutCarry(env_state, policy_state, key), None, length=num_steps)
-    qpos = jnp.concatenate([qpos, final.env_state.pipeline_state.q[None]], axis=0)
+    qpos = jnp.concatenate([qpos, final.env_state.pipeline_state.qpos[None]], axis=0)
     return Rollout(env_state=final.env_state, transitions=transitions, infos=infos, qpos=qpos)
 
   return rollout

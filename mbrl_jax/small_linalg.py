@@ -6,7 +6,7 @@ of tiny matrices each call is a launch-bound kernel sequence that XLA cannot fus
 neighbours. Unrolled over the (static) size, the same algorithm is a few fusable element-wise ops.
 
 `patched()` swaps these in for `jax.scipy.linalg.cho_factor` / `cho_solve` while a function is
-traced (see `envs.make_env`); nothing outside that trace sees the change.
+traced (see `envs.core.with_small_linalg`); nothing outside that trace sees the change.
 """
 from __future__ import annotations
 

@@ -1,10 +1,16 @@
-"""The MJX HalfCheetah env, batched random rollouts, and the planner reward's gap to brax's reward."""
+"""The MJX HalfCheetah env (against brax's), batched random rollouts, the planner reward's gap to the
+simulator's reward, the env's options, and brax PPO's interface to it."""
+import subprocess
+import sys
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mbrl_jax import configs, envs, rollout, small_linalg
+from mbrl_jax.envs import brax_env
 
 N, T = 4, 150
 
@@ -25,7 +31,10 @@ def test_env_spaces_and_backend(random_rollout):
   env, t = random_rollout
   assert envs.observation_size(env) == 17 and env.action_size == 6
   assert abs(float(env.dt) - 0.05) < 1e-6
-  assert env.backend == "mjx"
+  assert env.impl == "jax" and isinstance(env, envs.Env)
+  assert tuple(envs.REGISTRY) == configs.ENV_NAMES
+  for name, spec in envs.REGISTRY.items():  # the sizes estimates use before building an env
+    assert (spec.observation_size, spec.action_size) == configs.ENV_DIMS[name]
   assert t.obs.shape == (T, N, 17) and t.action.shape == (T, N, 6) and t.reward.shape == (T, N)
   assert float(jnp.min(t.action)) >= -1.0 and float(jnp.max(t.action)) <= 1.0
   assert bool(jnp.all(jnp.isfinite(t.obs)))
@@ -58,13 +67,103 @@ def test_random_policy_scores_badly(random_rollout):
   assert -0.8 < per_step < 0.2  # about -0.3 per step: the reference for "learning" in test_mbrl.py
 
 
-def test_solver_caps_reach_the_mjx_model():
+def test_options_reach_the_mjx_model():
   env = envs.make_env(configs.EnvConfig(ls_iterations=8, solver_iterations=2))
-  assert (env.sys.opt.ls_iterations, env.sys.opt.iterations) == (8, 2)
-  assert envs.make_env(configs.EnvConfig()).sys.opt.ls_iterations == 8
-  model = envs.make_env(configs.EnvConfig(ls_iterations=None))
-  assert (model.sys.opt.ls_iterations, model.sys.opt.iterations) == (50, 4)  # brax's own values
-  assert envs.make_env(configs.EnvConfig(solver_tolerance=1e-5)).sys.opt.tolerance == pytest.approx(1e-5)
+  assert (env.mjx_model.opt.ls_iterations, env.mjx_model.opt.iterations) == (8, 2)
+  assert (env.mj_model.opt.ls_iterations, env.mj_model.opt.iterations) == (8, 2)  # put_model copied them
+  assert envs.make_env(configs.EnvConfig()).mjx_model.opt.ls_iterations == 8
+  model = envs.make_env(configs.EnvConfig(ls_iterations=None)).mjx_model
+  assert (model.opt.ls_iterations, model.opt.iterations) == (50, 4)  # the XML's (brax's) own values
+  assert float(model.opt.timestep) == pytest.approx(0.01) and float(model.opt.tolerance) == pytest.approx(1e-8)
+  tol = envs.make_env(configs.EnvConfig(solver_tolerance=1e-5)).mjx_model
+  assert float(tol.opt.tolerance) == pytest.approx(1e-5)
+  assert str(getattr(tol, "impl", "jax")).lower().endswith("jax")  # mujoco's Impl.JAX
+
+
+@pytest.mark.parametrize("field, value", [
+    ("impl", "cuda"), ("backend", "generalized"), ("ls_iterations", 0), ("solver_iterations", 1.5),
+    ("solver_tolerance", 0.0), ("small_linalg", 1)])
+def test_bad_env_options_name_the_field(field, value):
+  with pytest.raises(ValueError, match=field):
+    configs.EnvConfig(**{field: value})
+
+
+def test_warp_options_are_checked():
+  with pytest.raises(ValueError, match="small_linalg"):  # the unrolled Cholesky is MJX-JAX's
+    configs.EnvConfig(impl="warp", small_linalg=True)
+  if envs.core.warp_available():
+    pytest.skip("warp is importable here: impl='warp' builds")
+  with pytest.raises(ValueError, match="env.impl.*warp"):
+    envs.make_env(configs.EnvConfig(impl="warp"))
+
+
+def test_same_steps_as_brax_halfcheetah():
+  """1000 random-action steps from the same reset keys: brax's halfcheetah (mjx backend, the solver
+  options set on its System as mbrl_jax did before its own env) and this env agree."""
+  n, steps, ls = 2, 1000, 8
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # brax's "not actively being maintained": the reference only
+    from brax import envs as brax_envs
+    ref = brax_envs.get_environment("halfcheetah", backend="mjx")
+  ref.sys = ref.sys.replace(opt=ref.sys.opt.replace(ls_iterations=ls))
+  mine = envs.make_env(configs.EnvConfig(ls_iterations=ls))
+  reset_key, action_key = jax.random.split(jax.random.PRNGKey(7))
+  actions = jax.random.uniform(action_key, (steps, n, 6), minval=-1.0, maxval=1.0)
+
+  def episode(env):
+    @jax.jit
+    def run(key, actions):
+      state = jax.vmap(env.reset)(jax.random.split(key, n))
+      def step(s, a):
+        s = jax.vmap(env.step)(s, a)
+        return s, (s.obs, s.reward)
+      _, (obs, reward) = jax.lax.scan(step, state, actions)
+      return state.obs, obs, reward
+    return run(reset_key, actions)
+
+  want, got = episode(ref), episode(mine)
+  # bit-identical on a CPU (jax 0.12.1, mujoco 4.0.1); the tolerance leaves room for other devices' fusion
+  np.testing.assert_array_equal(got[0], want[0])  # the same reset noise from the same keys
+  scale = np.std(np.asarray(want[1]), axis=(0, 1))
+  np.testing.assert_allclose(np.asarray(got[1]) / scale, np.asarray(want[1]) / scale, atol=1e-4)
+  np.testing.assert_allclose(got[2], want[2], atol=1e-3 * float(np.std(np.asarray(want[2]))))
+
+
+def test_brax_training_wrappers_step_the_env():
+  """brax PPO's view of the env (episode, auto-reset and vmap wrappers over `BraxEnv`): sizes and the
+  shapes of a traced reset and step (traced, not compiled: test_mbmf.py runs brax's PPO on it)."""
+  from brax.envs.base import Env as BraxBase
+  from brax.envs.wrappers import training
+  env = envs.make_env(configs.EnvConfig(episode_length=3))
+  adapted = brax_env.as_brax_env(env)
+  assert isinstance(adapted, BraxBase) and brax_env.as_brax_env(adapted) is adapted
+  wrapped = training.wrap(adapted, episode_length=3)
+  assert (wrapped.observation_size, wrapped.action_size) == (17, 6)
+  assert envs.action_bounds(wrapped)[0].shape == (6,)  # through brax's `unwrapped`
+
+  def reset_and_step(keys):
+    state = wrapped.reset(keys)
+    return state, wrapped.step(state, jnp.zeros((2, 6)))
+  state, later = jax.eval_shape(reset_and_step, jax.random.split(jax.random.PRNGKey(0), 2))
+  for s in (state, later):
+    assert s.obs.shape == (2, 17) and s.reward.shape == (2,) and s.done.shape == (2,)
+    assert s.pipeline_state.qpos.shape == (2, 9) and s.info["steps"].shape == (2,)
+  assert jax.tree.structure(state) == jax.tree.structure(later)  # what PPO's scan over steps needs
+
+
+def test_no_brax_warning_or_mjx_notice_on_a_normal_run():
+  """Building and stepping the env, and importing brax's PPO after the CLI's setup, print nothing."""
+  code = ("import warnings; warnings.simplefilter('always')\n"
+          "from mbrl_jax import cli, configs, envs\n"
+          "cli.setup_jax()\n"
+          "import brax.training.agents.ppo.train\n"
+          "from mbrl_jax import finetune, mbmf\n"
+          "envs.make_env(configs.EnvConfig())\n")
+  env = {"JAX_PLATFORMS": "cpu", "MBRL_JAX_CACHE": "", "PYTHONPATH": ":".join(sys.path)}
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+  printed = out.stdout + out.stderr
+  for noise in ("not actively being maintained", "Failed to import warp", "mujoco_warp", "settotalmass"):
+    assert noise not in printed
 
 
 def test_small_linalg_matches_jax_cholesky():
@@ -90,7 +189,7 @@ def test_small_linalg_env_steps_like_the_library_one(random_rollout):
   """The unrolled Cholesky is a float-rounding change: the fixture's actions give its states."""
   env, t = random_rollout
   fast = envs.make_env(configs.EnvConfig(episode_length=T, small_linalg=True))
-  assert isinstance(fast, envs.brax_envs.Wrapper) and fast.sys.opt.ls_iterations == env.sys.opt.ls_iterations
+  assert fast.mjx_model.opt.ls_iterations == env.mjx_model.opt.ls_iterations
   steps = 15
   @jax.jit
   def roll(actions):

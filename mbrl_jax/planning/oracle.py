@@ -1,6 +1,6 @@
 """Oracle MPC: the planners scoring their candidates on copies of the true simulator.
 
-The planner's "observation" is then the env's own state (a brax `State` over `mjx.Data`) and the
+The planner's "observation" is then the env's own state (an `envs.State` over `mjx.Data`) and the
 dynamics step K x P copies of it as one batch, so each horizon step of each planning round is one
 batched MJX step; the reward is the simulator's. No model is learned: this is the upper bound a
 perfect model would reach with the same planner.

@@ -1,0 +1,94 @@
+"""The project's MJX envs, batched reset/step, the action box, and the planner's reward from observations.
+
+Each env is pure functions over `mujoco.mjx` (see `core.Env`); `REGISTRY` maps a name to its
+constructor, its reward-from-observations function and its sizes, so a second env is one entry.
+The paper's MPC scores imagined trajectories with a reward of (s_t, a_t, s_{t+1}) alone, since the
+learned model predicts observations, not simulator state. brax's PPO gets an env through
+`mbrl_jax.envs.brax_env.BraxEnv`.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import numpy as np
+
+from mbrl_jax.configs import EnvConfig
+from mbrl_jax.envs import halfcheetah
+from mbrl_jax.envs.core import Env, State, import_mjx
+from mbrl_jax.envs.halfcheetah import halfcheetah_reward
+
+RewardFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+
+HALFCHEETAH_XVEL = halfcheetah.XVEL
+HALFCHEETAH_CTRL_COST = halfcheetah.CTRL_COST_WEIGHT
+
+
+class EnvSpec(NamedTuple):
+  """A registry entry.
+
+  Attributes:
+    make: EnvConfig -> Env.
+    reward_fn: (obs [..., O], action [..., A], next_obs [..., O]) -> [...] reward, for the planner.
+    observation_size, action_size: O and A, known without building the env.
+  """
+  make: Callable[[EnvConfig], Env]
+  reward_fn: RewardFn
+  observation_size: int
+  action_size: int
+
+
+REGISTRY = {
+    "halfcheetah": EnvSpec(halfcheetah.make_halfcheetah, halfcheetah_reward, halfcheetah.OBSERVATION_SIZE,
+                           halfcheetah.ACTION_SIZE),
+}
+REWARD_FNS = {name: spec.reward_fn for name, spec in REGISTRY.items()}
+
+
+def _spec(name: str) -> EnvSpec:
+  if name not in REGISTRY:
+    raise ValueError(f"env.name: must be one of {tuple(REGISTRY)} (got {name!r})")
+  return REGISTRY[name]
+
+
+def make_env(config: EnvConfig) -> Env:
+  """The unwrapped single env; batch with `reset_batch` / `step_batch`."""
+  return _spec(config.name).make(config)
+
+
+def get_reward_fn(config: EnvConfig) -> RewardFn:
+  return _spec(config.name).reward_fn
+
+
+def observation_size(env) -> int:
+  """O; brax envs (which have no static size) by tracing a reset, not running one eagerly."""
+  if isinstance(env, Env):
+    return env.observation_size
+  return jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
+
+def action_bounds(env) -> tuple:
+  """(low [A], high [A]) of the env's actuators' control range (HalfCheetah: [-1, 1])."""
+  mj_model = env.unwrapped.mj_model
+  ctrl = np.asarray(mj_model.actuator_ctrlrange, np.float32)
+  limited = np.asarray(mj_model.actuator_ctrllimited, bool)
+  low = np.where(limited, ctrl[:, 0], -np.inf).astype(np.float32)
+  high = np.where(limited, ctrl[:, 1], np.inf).astype(np.float32)
+  if not np.all(np.isfinite(low)) or not np.all(np.isfinite(high)):
+    raise ValueError(f"env: actuators without a control range cannot be planned over (low {low}, high {high})")
+  return low, high
+
+
+def reset_batch(env: Env, key: jax.Array, num_envs: int) -> State:
+  """Resets `num_envs` envs; every leaf of the returned state has a leading [N] axis."""
+  return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+
+def step_batch(env: Env, state: State, action: jax.Array) -> State:
+  """Steps a batch of envs; action: [N, A]."""
+  return jax.vmap(env.step)(state, action)
+
+
+__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "REWARD_FNS", "RewardFn", "HALFCHEETAH_XVEL",
+           "HALFCHEETAH_CTRL_COST", "halfcheetah_reward", "make_env", "get_reward_fn", "observation_size",
+           "action_bounds", "reset_batch", "step_batch", "import_mjx"]

@@ -1,0 +1,136 @@
+"""What every env shares: its state, its pure-function interface, and the MJX model it steps.
+
+An env is pure functions over `mujoco.mjx` (MuJoCo Playground's style, no brax pipeline): `reset`
+and `step` of one env, batched with `vmap` by the caller, plus the static sizes. `State` has brax's
+`State` fields, so brax's training wrappers (`brax_env.BraxEnv`, for PPO) step it unchanged.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib.util
+import inspect
+import io
+import sys
+from typing import Any, Callable, Dict
+
+import jax
+from flax import struct
+
+from mbrl_jax import small_linalg
+from mbrl_jax.configs import EnvConfig
+
+
+@struct.dataclass
+class State:
+  """One env's state (brax's `State` fields); batched, every leaf has a leading [N] axis.
+
+  Attributes:
+    pipeline_state: the simulator's `mjx.Data` (qpos [nq], qvel [nv], xpos [nbody, 3], ...).
+    obs: [O] observation.
+    reward: [] reward of the step that led here (0 after reset).
+    done: [] 1.0 when the episode ended (HalfCheetah never terminates).
+    metrics: named [] diagnostics of the last step.
+    info: what wrappers carry along (brax's episode and auto-reset wrappers use it).
+  """
+  pipeline_state: Any
+  obs: jax.Array
+  reward: jax.Array
+  done: jax.Array
+  metrics: Dict[str, jax.Array] = struct.field(default_factory=dict)
+  info: Dict[str, Any] = struct.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Env:
+  """A single (unbatched) env: pure `reset(key) -> State` and `step(state, action [A]) -> State`.
+
+  Attributes:
+    name: registry name.
+    reset, step: traceable; batch them with `envs.reset_batch` / `envs.step_batch`.
+    mj_model: the MuJoCo model (host), for rendering and the actuator box.
+    mjx_model: the device model `step` closes over.
+    dt: seconds per control step (timestep x frames per step).
+    observation_size, action_size: O and A.
+    impl: the MJX implementation stepping it ('jax' or 'warp').
+  """
+  name: str
+  reset: Callable[[jax.Array], State]
+  step: Callable[[State, jax.Array], State]
+  mj_model: Any
+  mjx_model: Any
+  dt: float
+  observation_size: int
+  action_size: int
+  impl: str = "jax"
+
+  @property
+  def unwrapped(self) -> "Env":
+    return self
+
+
+def import_mjx():
+  """`mujoco.mjx`, imported once with its stdout notice for the optional Warp backend swallowed.
+
+  mujoco.mjx prints "Failed to import warp" on import when Warp is absent, which this project never
+  needs for impl='jax'. Called from env construction (an explicit setup step), never at import time.
+  """
+  if "mujoco.mjx" in sys.modules:
+    return sys.modules["mujoco.mjx"]
+  with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
+  return mjx
+
+
+def warp_available() -> bool:
+  return importlib.util.find_spec("warp") is not None
+
+
+def apply_options(mj_model, config: EnvConfig) -> None:
+  """Writes the config's solver caps into `mj_model.opt` (in place, before `put_model` copies it)."""
+  if config.solver_iterations is not None:
+    mj_model.opt.iterations = config.solver_iterations
+  if config.ls_iterations is not None:
+    mj_model.opt.ls_iterations = config.ls_iterations
+  if config.solver_tolerance is not None:
+    mj_model.opt.tolerance = config.solver_tolerance
+
+
+def put_model(mj_model, config: EnvConfig):
+  """The device model of `mj_model` with the config's options, on the config's MJX implementation.
+
+  Raises:
+    ValueError: impl 'warp' where Warp is not importable or this mujoco's MJX has no `impl`.
+  """
+  mjx = import_mjx()
+  apply_options(mj_model, config)
+  if "impl" not in inspect.signature(mjx.put_model).parameters:
+    if config.impl != "jax":
+      raise ValueError(f"env.impl: mujoco {_mujoco_version()}'s MJX has only the JAX implementation "
+                       f"(got {config.impl!r})")
+    return mjx.put_model(mj_model)
+  if config.impl == "warp" and not warp_available():
+    raise ValueError("env.impl: 'warp' needs NVIDIA Warp (pip install warp-lang) and an NVIDIA GPU; "
+                     "warp is not importable here (got 'warp')")
+  return mjx.put_model(mj_model, impl=config.impl)
+
+
+def make_data(mjx_model, impl: str):
+  """Zeroed `mjx.Data` for the model (reset fills qpos/qvel and runs `mjx.forward`)."""
+  mjx = import_mjx()
+  if "impl" in inspect.signature(mjx.make_data).parameters:
+    return mjx.make_data(mjx_model, impl=impl)
+  return mjx.make_data(mjx_model)
+
+
+def with_small_linalg(fn: Callable) -> Callable:
+  """`fn` traced with mbrl_jax.small_linalg's unrolled Cholesky in place of jax.scipy's."""
+  def wrapped(*args):
+    with small_linalg.patched():
+      return fn(*args)
+  return wrapped
+
+
+def _mujoco_version() -> str:
+  import mujoco
+  return mujoco.__version__
