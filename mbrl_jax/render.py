@@ -67,7 +67,8 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   finally:
     ckpt.close()
   _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
-  result = runner.batched_stages(m)[2](state, collect_key)  # the program the run's MPC stage ran
+  # The very program (and jit) the run's MPC stage ran, so a render in the run's process compiles nothing.
+  result = runner.batched_stages(m, runner.run_mesh(len(seeds)))[2](state, collect_key)
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))

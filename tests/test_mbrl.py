@@ -93,6 +93,7 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monk
   assert started == []
 
 
+@pytest.mark.slow  # the runner's stage-wise path is what runs (tests/test_sweep.py); this is the composed one
 def test_iteration_is_one_pure_function_vmappable_over_seeds():
   """The composed iteration runs under jit(vmap) over a batch of seeds (the sweep path)."""
   small = configs.replace(TINY, **{"env.episode_length": 32, "data.random_episodes": 1, "iterations": 1,

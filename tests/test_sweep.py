@@ -43,7 +43,21 @@ def _close(a, b):
 
 
 @pytest.fixture(scope="module")
-def swept(tmp_path_factory):
+def two_devices(tmp_path_factory):
+  """The same sweep on 2 virtual CPU devices, in a subprocess started first: it compiles while this
+  process runs the one-device tests (XLA compiles on one core), and is collected at the end."""
+  out = tmp_path_factory.mktemp("two") / "two"
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+  proc = subprocess.Popen([sys.executable, "-c", CHECK_SHARDS, str(out), *CLI_ARGS], env=env, cwd=ROOT,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+  yield out, proc
+  if proc.poll() is None:
+    proc.kill()
+    proc.communicate()
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory, two_devices):
   """PLAN run once, cut by a time limit after D_RAND and continued by the same call."""
   out = tmp_path_factory.mktemp("sweep") / "s"
   with pytest.raises(sweep.TimeUp):
@@ -138,18 +152,16 @@ print(json.dumps({"devices": len(jax.devices()), "mesh": program.mesh.size, "pad
 """
 
 
-def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, tmp_path):
+def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, two_devices):
   _, _, histories, _ = swept
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-  out = tmp_path / "two"
-  proc = subprocess.run([sys.executable, "-c", CHECK_SHARDS, str(out), *CLI_ARGS], env=env, cwd=ROOT,
-                        capture_output=True, text=True, timeout=600)
-  assert proc.returncode == 0, proc.stderr[-2000:]
-  report = json.loads(proc.stdout.strip().splitlines()[-1])
+  out, proc = two_devices
+  stdout, stderr = proc.communicate(timeout=600)
+  assert proc.returncode == 0, stderr[-2000:]
+  report = json.loads(stdout.strip().splitlines()[-1])
   # 5 runs on 2 devices: padded to 6, 3 on each device.
   assert report["devices"] == 2 and report["mesh"] == 2 and report["padded"] == 6
   assert [s[0] for s in report["shards"]] == [3, 3] and report["global"][0] == 6
-  assert "on 2 device(s)" in proc.stdout
+  assert "on 2 device(s)" in stdout
   two = sweep.read_histories(PLAN, out)
   for i in range(len(PLAN.runs)):
     _close(time_free(two[i]), time_free(histories[i]))
