@@ -1,8 +1,5 @@
 """mbrl-jax: Nagabandi et al. 2017 (model-based RL with model-free fine-tuning) on MJX, in JAX."""
-from mbrl_jax._gl import choose_gl_backend
-
-choose_gl_backend()  # before anything imports mujoco
-
+from mbrl_jax._gl import choose_gl_backend as setup_gl
 from mbrl_jax.configs import (CEMConfig, DataConfig, DistillConfig, DynamicsConfig, EnvConfig, ICEMConfig, MBMFConfig,
                               MBRLConfig, MPPIConfig, PlannerConfig, PPOConfig, PRESETS, RandomShootingConfig,
                               get_preset)
@@ -13,6 +10,7 @@ from mbrl_jax.planning import (PlanInfo, PlannerState, evaluate_sequences, init_
                                make_planner, plan)
 
 __all__ = [
+    "setup_gl",
     "DataConfig", "DynamicsConfig", "EnvConfig", "MBRLConfig", "PlannerConfig", "PRESETS", "get_preset",
     "RandomShootingConfig", "CEMConfig", "ICEMConfig", "MPPIConfig",
     "DistillConfig", "MBMFConfig", "PPOConfig",

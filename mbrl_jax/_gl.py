@@ -1,5 +1,7 @@
-"""Picks MuJoCo's headless OpenGL backend. MuJoCo reads MUJOCO_GL once, when it is first imported
-(brax imports it), so `mbrl_jax/__init__.py` calls this before anything else."""
+"""Picks MuJoCo's headless OpenGL backend. MuJoCo reads MUJOCO_GL once, when it is first imported,
+so this runs before this project imports mujoco: from the CLI's start, env construction and
+rendering (explicit calls, not at import). A program that imports mujoco or brax itself before
+mbrl_jax should call `mbrl_jax.setup_gl()` first (or set MUJOCO_GL) to render."""
 import ctypes.util
 import os
 

@@ -609,6 +609,8 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`), so after an
   interrupt further signals stay ignored through the interpreter's wind-down; in-process callers
   get their signal handlers back."""
+  from mbrl_jax._gl import choose_gl_backend
+  choose_gl_backend()  # MuJoCo reads MUJOCO_GL at its first import, which later commands cause
   parser = build_parser()
   _RUN_DIR[0] = None
   _SIGNALLED[0] = False

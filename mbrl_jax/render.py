@@ -22,6 +22,8 @@ GL_HINT = "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJO
 
 def check_gl() -> Optional[str]:
   """None if an offscreen context can be made, else a one-line reason with the fix."""
+  from mbrl_jax._gl import choose_gl_backend
+  choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   try:
     import mujoco
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")

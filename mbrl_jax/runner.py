@@ -147,7 +147,9 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   Returns:
     {'train' | 'collect' | 'evaluate' | 'aggregate': Future}, each done when its program is.
   """
-  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype)
+  # With the keys' own sharding: a later call whose argument shardings differ from the lowered ones
+  # would trace and lower its program again (only XLA's compile comes from the cache then).
+  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype, sharding=getattr(key, "sharding", None))
   futures = {name: concurrent.futures.Future() for name in ("train", "collect", "evaluate", "aggregate")}
 
   def build(names, make_args):
@@ -214,8 +216,9 @@ def compile_ahead(program: Program) -> concurrent.futures.Future:
   """Compiles all five of the program's stages on background threads (for the next program of a
   sweep while the current one runs); the Future is done when they are."""
   init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
-  key_abs = jax.ShapeDtypeStruct(program.keys.shape, program.keys.dtype)
-  hp_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), program.hparams)
+  sharding = NamedSharding(program.mesh, PartitionSpec(RUN_AXIS))
+  key_abs = jax.ShapeDtypeStruct(program.keys.shape, program.keys.dtype, sharding=sharding)
+  hp_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), program.hparams)
   done: concurrent.futures.Future = concurrent.futures.Future()
 
   def build():

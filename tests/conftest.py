@@ -6,6 +6,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
 
+from mbrl_jax import setup_gl  # noqa: E402
+
+setup_gl()  # a headless GL backend before any test imports mujoco (rendering tests need it)
+
 _CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -21,10 +25,12 @@ class _CompileCounter(logging.Handler):
   def __init__(self):
     super().__init__(logging.DEBUG)
     self.count = 0
+    self.seen = []  # (thread name, "Compiling jit(NAME)")
 
   def emit(self, record):
     if "Compiling" in record.getMessage():
       self.count += 1
+      self.seen.append((record.threadName, record.getMessage().split(" with ")[0]))
 
 
 @pytest.fixture(scope="session")
@@ -45,10 +51,10 @@ def full_run_with_compiles(tmp_path_factory):
   finally:
     jax.config.update("jax_log_compiles", False)
     logger.removeHandler(counter)
-  return out, history, marks
+  return out, history, marks, counter.seen
 
 
 @pytest.fixture(scope="session")
 def full_run(full_run_with_compiles):
-  out, history, _ = full_run_with_compiles
+  out, history, _, _ = full_run_with_compiles
   return out, history

@@ -123,3 +123,12 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
   _, err = proc.communicate(timeout=300)
   assert proc.returncode == 130, err[-2000:]
   assert "interrupted; nothing was committed yet" in err  # D_RAND's checkpoint was not written
+
+
+def test_importing_the_package_changes_no_process_settings():
+  env = {k: v for k, v in __import__("os").environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+  code = ("import os, sys; import mbrl_jax, mbrl_jax.runner, mbrl_jax.sweep; "
+          "print('MUJOCO_GL' in os.environ, 'mujoco' in sys.modules)")
+  proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+  assert proc.returncode == 0, proc.stderr[-1000:]
+  assert proc.stdout.split() == ["False", "False"] and proc.stderr.strip() == ""

@@ -12,9 +12,14 @@ from mbrl_jax.checkpoint import Checkpointer
 from tiny_runs import TINY, time_free
 
 def test_stages_compile_once_per_run(full_run_with_compiles):
-  _, _, marks = full_run_with_compiles  # compilations seen at D_RAND and after each iteration
+  _, _, marks, seen = full_run_with_compiles  # compilations seen at D_RAND and after each iteration
   assert marks[1] > marks[0] > 0  # D_RAND, then the first iteration's stages compile
   assert marks[2:] == [marks[1]] * (len(marks) - 2), marks  # later iterations reuse them
+  # The iteration's stages compile ahead on background threads, and the run's calls use those
+  # programs: none is traced and lowered again on the main thread.
+  stages = {f"Compiling jit({s})" for s in ("train", "collect", "evaluate", "aggregate")}
+  assert {m for t, m in seen if t.startswith("compile-ahead")} == stages
+  assert not [m for t, m in seen if m in stages and not t.startswith("compile-ahead")], seen
 
 
 def test_history_has_a_row_per_iteration(full_run):

@@ -77,6 +77,8 @@ def import_mjx():
   """
   if "mujoco.mjx" in sys.modules:
     return sys.modules["mujoco.mjx"]
+  from mbrl_jax._gl import choose_gl_backend
+  choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
   return mjx
