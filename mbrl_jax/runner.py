@@ -149,7 +149,10 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   """
   # With the keys' own sharding: a later call whose argument shardings differ from the lowered ones
   # would trace and lower its program again (only XLA's compile comes from the cache then).
-  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype, sharding=getattr(key, "sharding", None))
+  # (Keys placed on a mesh carry a NamedSharding; plain arrays are left to the call's default.)
+  sharding = getattr(key, "sharding", None)
+  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype,
+                                 sharding=sharding if isinstance(sharding, NamedSharding) else None)
   futures = {name: concurrent.futures.Future() for name in ("train", "collect", "evaluate", "aggregate")}
 
   def build(names, make_args):
