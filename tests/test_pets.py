@@ -14,6 +14,7 @@ TINY = ["--iterations", "1", "--episode-length", "30", "--random-episodes", "2",
         "--no-render"]
 
 
+@pytest.mark.slow  # ~25 s of MJX compilation for K x P simulator copies; the oracle's CLI run is slow too
 def test_oracle_scores_are_the_simulators_returns():
   env = envs.make_env(configs.EnvConfig(episode_length=10))
   state = env.reset(jax.random.PRNGKey(0))
@@ -53,7 +54,7 @@ def test_pets_options_run_end_to_end(tmp_path, capsys):
   assert len(rows) == 2 and np.isfinite(float(rows[1]["return_mean"])) and np.isfinite(float(rows[1]["val_loss"]))
 
 
-@pytest.mark.slow  # the oracle's scores are checked above; this is the CLI path with MPPI on top
+@pytest.mark.slow  # the CLI path with MPPI on top of the oracle (its scores: the slow test above)
 def test_oracle_mppi_runs_and_learns_nothing(tmp_path):
   out = tmp_path / "oracle"
   args = [a if a != "16" else "8" for a in TINY]  # K = 8 copies of the simulator
