@@ -113,7 +113,9 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
   fit = jax.jit(distill_lib.make_fit(dc, networks))
   T = expert.config.env.episode_length
   evaluate = jax.jit(_evaluate(env, networks, T, dc.eval_episodes))
-  rollout_fn = jax.jit(_evaluate(env, networks, T, dc.dagger_episodes))
+  # The same program where the batch sizes agree (one compilation instead of two).
+  rollout_fn = evaluate if dc.dagger_episodes == dc.eval_episodes else jax.jit(
+      _evaluate(env, networks, T, dc.dagger_episodes))
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
   rows, dagger_steps = [], 0

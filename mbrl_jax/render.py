@@ -115,8 +115,11 @@ def write_videos(frames: list, mp4_path: Path, gif_path: Optional[Path], fps: fl
 
 
 def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[int] = None,
-               width: int = 320, height: int = 240, log=print) -> tuple:
-  """Writes RUN_DIR/videos/mpc_iterN.mp4 and .gif; returns their paths."""
+               width: int = 320, height: int = 240, log=print, episode: Optional["Episode"] = None) -> tuple:
+  """Writes RUN_DIR/videos/mpc_iterN.mp4 and .gif; returns their paths.
+
+  episode: the iteration's `replay_mpc_episode`, where the caller has it already (the replay
+  re-simulates the whole MPC episode)."""
   from mbrl_jax import envs
   from mbrl_jax.configs import MBRLConfig
 
@@ -124,7 +127,7 @@ def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[i
   config = MBRLConfig.from_json((run_dir / "config.json").read_text())
   if steps is not None and not 1 <= steps <= config.env.episode_length:
     raise ValueError(f"--steps must be in [1, {config.env.episode_length}] (the run's episode length)")
-  episode = replay_mpc_episode(run_dir, iteration)
+  episode = replay_mpc_episode(run_dir, iteration) if episode is None else episode
   recorded = "" if episode.recorded_return is None else (
       " (recorded for that iteration: mean {:.1f}, min {:.1f}, max {:.1f})".format(*episode.recorded_return))
   log(f"replayed iteration {episode.iteration} MPC episode of seed {episode.seed}: return "

@@ -13,7 +13,7 @@ from tiny_runs import TINY as TINY_MB
 
 TINY = configs.MBMFConfig(
     distill=configs.DistillConfig(hidden_sizes=(16,), value_hidden_sizes=(8,), epochs=20, batch_size=32,
-                                  dagger_rounds=1, dagger_episodes=1, eval_episodes=2),
+                                  dagger_rounds=1, dagger_episodes=2, eval_episodes=2),
     ppo=configs.PPOConfig(num_timesteps=400, num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5,
                           num_updates_per_batch=1, num_evals=2, num_eval_envs=2))
 
@@ -81,7 +81,7 @@ def test_mbmf_writes_every_stage(mbmf_run):
   assert distill_rows[0]["env_steps"] == mb_steps
   # the last 3 iterations' MPC episodes, then one DAgger episode labelled by the MPC expert
   assert distill_rows[0]["samples"] == 3 * TINY_MB.data.mpc_episodes * T
-  assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + T
+  assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + 2 * T
   ppo_rows = [r for r in rows if r["stage"] == "ppo"]
   assert ppo_rows[0]["env_steps"] == mb_steps + T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
   assert all(np.isfinite(r["return_mean"]) for r in rows)
@@ -97,7 +97,7 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run, mb_run)
   finally:
     ckpt.close()
   assert isinstance(params, distill.PolicyParams) and len(meta["rows"]) == 2
-  assert meta["dagger_steps"] == TINY_MB.env.episode_length
+  assert meta["dagger_steps"] == 2 * TINY_MB.env.episode_length
   # PPO starts from the best round's policy, not the last one's.
   chosen = [r for r in meta["rows"] if r["chosen"]]
   assert len(chosen) == 1 and chosen[0]["return_mean"] == max(r["return_mean"] for r in meta["rows"])

@@ -135,7 +135,7 @@ def test_render_replays_the_recorded_episode_to_video(full_run):
   np.testing.assert_allclose(episode.replayed_return, history[-1]["return_mean"], rtol=1e-5, atol=1e-3)
   assert episode.qpos.shape == (TINY.env.episode_length + 1, 9)
   assert episode.qpos[-1, 0] - episode.qpos[0, 0] > 1.0  # the torso moved forward
-  mp4, gif = render.render_run(out, steps=12, width=96, height=64, log=lambda s: None)
+  mp4, gif = render.render_run(out, steps=12, width=96, height=64, log=lambda s: None, episode=episode)
   import imageio.v2 as imageio
   frames = [f for f in imageio.get_reader(mp4)]
   assert len(frames) == 13 and frames[0].shape == (64, 96, 3)
