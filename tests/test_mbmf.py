@@ -79,11 +79,11 @@ def test_mbmf_writes_every_stage(mbmf_run):
   mb_steps = T * (TINY_MB.data.random_episodes + TINY_MB.iterations * TINY_MB.data.mpc_episodes)
   distill_rows = [r for r in rows if r["stage"] == "distill"]
   assert distill_rows[0]["env_steps"] == mb_steps
-  # the last 3 iterations' MPC episodes, then one DAgger episode labelled by the MPC expert
+  # the last 3 iterations' MPC episodes, then two DAgger episodes labelled by the MPC expert
   assert distill_rows[0]["samples"] == 3 * TINY_MB.data.mpc_episodes * T
   assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + 2 * T
   ppo_rows = [r for r in rows if r["stage"] == "ppo"]
-  assert ppo_rows[0]["env_steps"] == mb_steps + T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
+  assert ppo_rows[0]["env_steps"] == mb_steps + 2 * T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
   assert all(np.isfinite(r["return_mean"]) for r in rows)
 
 
