@@ -13,6 +13,7 @@ mean with the min-max band over seeds). Finished stages are reused, so the same 
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,6 @@ def main() -> None:
   args = p.parse_args()
   if len(set(args.runs)) != len(args.runs) or min(args.runs) < 0:
     p.error(f"--runs: must be distinct integers >= 0 (got {args.runs})")
-  import sys
   command = " ".join(["python"] + sys.argv)
   rows_by_seed = {}
   for index in args.runs:

@@ -13,7 +13,6 @@ absolute per-step reward gap. A learned model's one-step error is ~0.03-0.05 in 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]

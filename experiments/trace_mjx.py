@@ -22,7 +22,6 @@ import glob
 import gzip
 import json
 import os
-import sys
 import tempfile
 from pathlib import Path
 

@@ -388,7 +388,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
           f"{jax.devices()[0].platform} device(s)")
     print(f"sweep directory: {args.out}")
-    _RUN_DIR[0] = None
     command = "python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else ""
     try:
       histories = sweep.run_sweep(plan, args.out, args.time_limit, devices, log=lambda s: print(s, flush=True),
@@ -397,9 +396,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
       print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
       return 0
     paths = sweep.write_results(plan, args.out, histories, command)
-  text = (args.out / "results" / "summary.md").read_text()
+  head, runs_table = (args.out / "results" / "summary.md").read_text().split("\n## ")[:2]
   print()
-  print(text.split("\n## ", 2)[0] + "\n## " + text.split("\n## ", 2)[1] if "\n## " in text else text)
+  print(f"{head}\n## {runs_table}")  # the header and the per-variant table; the rest is in the file
   print("outputs:")
   for p in paths:
     print(f"  {p}")

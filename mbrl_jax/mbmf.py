@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, finetune, mbrl, planning, rollout, runner
+from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, runner
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
 
 STAGES = ("distill", "ppo", "mf")
@@ -44,7 +44,7 @@ class Expert:
       if step is None or step < 1:
         raise ValueError(f"{self.run_dir} has no completed MPC iteration to distil (checkpoint {step})")
       self.iteration = step
-      self.mbrl = mbrl.make_mbrl(mbrl.program_config(self.config))
+      self.mbrl = mbrl.make_mbrl(configs.program_config(self.config))
       (state, _), meta = runner.restore_runs(ckpt, step, self.mbrl)
     finally:
       ckpt.close()

@@ -18,7 +18,7 @@ import numpy as np
 from flax import struct
 
 from mbrl_jax import data as data_lib
-from mbrl_jax import configs, envs, models, planning, rollout
+from mbrl_jax import envs, models, planning, rollout
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.data import Dataset, Transitions
 from mbrl_jax.models import DynamicsModel
@@ -33,8 +33,6 @@ class RunParams(NamedTuple):
   learning_rate: jax.Array  # float32: the model's Adam step size
 
 
-PACKED_FIELDS = configs.PACKED_FIELDS
-program_config = configs.program_config
 
 
 def run_params(config: MBRLConfig) -> RunParams:
@@ -147,7 +145,6 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
   if config.dynamics.predict_dtype == "auto":
     raise ValueError("dynamics.predict_dtype: 'auto' is decided when a run starts (precision.resolve)")
   env = envs.make_env(config.env)
-  reward_fn = envs.get_reward_fn(config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
   model = models.make_model(config.dynamics, obs_dim, action_dim)
   trainer = make_trainer(model)
@@ -207,8 +204,9 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
                            config.eval_stride)
 
   def aggregate(state: MBRLState, transitions: Transitions, key):
-    keep = state.hparams.aggregate
-    d_rl = state.d_rl.replace(size=jnp.where(keep, state.d_rl.size, 0), cursor=jnp.where(keep, state.d_rl.cursor, 0))
+    # Per run: the kept D_RL, or the cleared one (aggregation is data, mbrl.RunParams).
+    d_rl = jax.tree.map(functools.partial(jnp.where, state.hparams.aggregate), state.d_rl,
+                        data_lib.clear(state.d_rl))
     d_rl = data_lib.add(d_rl, data_lib.flatten(transitions), key, val_fraction)
     return state.replace(d_rl=d_rl, iteration=state.iteration + 1)
 

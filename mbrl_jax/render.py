@@ -44,10 +44,9 @@ class Episode(NamedTuple):
 
 def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index: int = 0) -> Episode:
   """Re-simulates iteration N's MPC episode of the run's first seed (N = last iteration by default)."""
-  import jax
   import jax.numpy as jnp
 
-  from mbrl_jax import mbrl, runner
+  from mbrl_jax import configs, mbrl, runner
   from mbrl_jax.checkpoint import Checkpointer
   from mbrl_jax.configs import MBRLConfig
 
@@ -62,7 +61,7 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     iteration = max(done) if iteration is None else iteration
     if iteration not in done:
       raise ValueError(f"--iteration must be one of {done} (iteration 0 is random data)")
-    m = mbrl.make_mbrl(mbrl.program_config(config))
+    m = mbrl.make_mbrl(configs.program_config(config))
     (state, _), meta = runner.restore_runs(ckpt, iteration, m)
     seeds = meta["seeds"]
     (_, key_before), _ = runner.restore_runs(ckpt, iteration - 1, m)

@@ -1,7 +1,7 @@
 """The run loop shared by `run` and `sweep`: R runs packed into one program, sharded over devices.
 
 `run_packed(configs, out_dir)` runs Algorithm 1's stages (mbrl.py) for runs whose configs differ
-only in `mbrl.PACKED_FIELDS` (seed, target, aggregation, D_RL share, learning rate): every stage is
+only in `configs.PACKED_FIELDS` (seed, target, aggregation, D_RL share, learning rate): every stage is
 `jit(vmap(stage))` over a leading run axis R, compiled once, with the run axis sharded over a
 `Mesh` of the devices (`NamedSharding`, no pmap), so D devices take D times the runs in about the
 same time. R is padded to a multiple of the devices used (the padding repeats the last run and is
@@ -38,6 +38,11 @@ def run_mesh(num_runs: int, devices: Optional[Sequence[Any]] = None) -> Mesh:
   return Mesh(np.asarray(devices[:max(1, min(num_runs, len(devices)))]), (RUN_AXIS,))
 
 
+def run_sharding(mesh: Mesh) -> NamedSharding:
+  """Arrays split along their leading (run) axis over the mesh."""
+  return NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+
+
 def padded_runs(num_runs: int, mesh: Mesh) -> int:
   """Runs in the program: num_runs rounded up to a multiple of the mesh's devices."""
   return -(-num_runs // mesh.size) * mesh.size
@@ -54,7 +59,7 @@ def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
   if mesh is None:
     batched = lambda f: jax.jit(jax.vmap(f))
   else:
-    sharding = NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+    sharding = run_sharding(mesh)
     batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
   return (batched(stages.init), batched(stages.train), batched(stages.collect), batched(stages.evaluate),
           batched(stages.aggregate))
@@ -63,7 +68,7 @@ def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
 @functools.lru_cache(maxsize=8)
 def _key_chain(mesh: Mesh):
   """`mbrl.next_iteration_keys` with its keys kept on the mesh's run axis."""
-  sharding = NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+  sharding = run_sharding(mesh)
   return jax.jit(mbrl.next_iteration_keys, in_shardings=sharding, out_shardings=sharding)
 
 
@@ -176,8 +181,7 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
 
 
 class Program(NamedTuple):
-  """R runs that share one compiled program, laid out for a mesh."""
-  config: MBRLConfig  # the program config (mbrl.program_config)
+  """R runs that share one compiled program (configs.program_config), laid out for a mesh."""
   runs: tuple  # the R real runs' configs
   stages: mbrl.MBRL
   mesh: Mesh
@@ -195,31 +199,35 @@ def make_program(runs: Sequence[MBRLConfig], devices: Optional[Sequence[Any]] = 
   runs = tuple(runs)
   if not runs:
     raise ValueError("runs: a program needs at least one run")
-  program = mbrl.program_config(runs[0])
+  program = configs.program_config(runs[0])
   for c in runs[1:]:
-    if mbrl.program_config(c) != program:
+    if configs.program_config(c) != program:
       raise ValueError("runs: these configs differ in fields that shape the program (only "
-                       f"{', '.join(mbrl.PACKED_FIELDS)} may differ within one program)")
+                       f"{', '.join(configs.PACKED_FIELDS)} may differ within one program)")
   if program.dynamics.predict_dtype == "auto":
     raise ValueError("dynamics.predict_dtype: 'auto' is decided before the runs are packed (precision.resolve)")
   mesh = run_mesh(len(runs), devices)
   padded = runs + (runs[-1],) * (padded_runs(len(runs), mesh) - len(runs))
   hparams = jax.tree.map(lambda *xs: np.stack(xs), *[mbrl.run_params(c) for c in padded])
-  return Program(config=program, runs=runs, stages=mbrl.make_mbrl(program), mesh=mesh, num_padded=len(padded),
+  return Program(runs=runs, stages=mbrl.make_mbrl(program), mesh=mesh, num_padded=len(padded),
                  keys=mbrl.root_keys([c.seed for c in padded]), hparams=hparams)
 
 
 def _place(program: Program, tree: Any) -> Any:
-  """Puts [R_pad, ...] host arrays on the program's mesh, split along the run axis."""
-  sharding = NamedSharding(program.mesh, PartitionSpec(RUN_AXIS))
-  return jax.tree.map(lambda x: jax.make_array_from_callback(np.shape(x), sharding, lambda i: np.asarray(x)[i]), tree)
+  """Puts [R_pad, ...] arrays on the program's mesh, split along the run axis."""
+  sharding = run_sharding(program.mesh)
+
+  def place(x):
+    x = np.asarray(x)  # once, not once per shard
+    return jax.make_array_from_callback(x.shape, sharding, lambda i: x[i])
+  return jax.tree.map(place, tree)
 
 
 def compile_ahead(program: Program) -> concurrent.futures.Future:
   """Compiles all five of the program's stages on background threads (for the next program of a
   sweep while the current one runs); the Future is done when they are."""
   init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
-  sharding = NamedSharding(program.mesh, PartitionSpec(RUN_AXIS))
+  sharding = run_sharding(program.mesh)
   key_abs = jax.ShapeDtypeStruct(program.keys.shape, program.keys.dtype, sharding=sharding)
   hp_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), program.hparams)
   done: concurrent.futures.Future = concurrent.futures.Future()
@@ -262,7 +270,7 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
 
   Args:
-    runs: R configs that differ only in `mbrl.PACKED_FIELDS` (a ValueError otherwise), with their
+    runs: R configs that differ only in `configs.PACKED_FIELDS` (a ValueError otherwise), with their
       predict dtype decided (not 'auto').
     out_dir: the program's directory; checkpoints (all runs in one) go to out_dir/checkpoints and
       the first run's config to out_dir/config.json.

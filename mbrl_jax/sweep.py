@@ -1,7 +1,7 @@
 """Sweeps: lists of runs (variant x seed), packed into as few programs as their shapes allow.
 
 A sweep is planned from a preset, studies (the reference report's ablations, `STUDIES`, or a field
-varied with `vary`) and seeds. Runs whose configs differ only in `mbrl.PACKED_FIELDS` (seed, target,
+varied with `vary`) and seeds. Runs whose configs differ only in `configs.PACKED_FIELDS` (seed, target,
 aggregation, D_RL share, learning rate) share a program: they run as one `jit(vmap)` over a run
 axis, sharded over the devices (runner.py). Variants that change shapes (K, H, episode length)
 get a program each; the programs run back to back in one process, the next one compiling on
@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import math
 import tarfile
 import time
 from pathlib import Path

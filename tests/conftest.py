@@ -37,7 +37,7 @@ class _CompileCounter(logging.Handler):
 def full_run_with_compiles(tmp_path_factory):
   """tiny_runs.TINY run once per session (test_mbrl checks it; test_mbmf distils its expert):
   (run dir, metrics history, compilations counted at each progress call)."""
-  from mbrl_jax import mbrl, runner
+  from mbrl_jax import runner
   from tiny_runs import TINY
 
   out = tmp_path_factory.mktemp("full")

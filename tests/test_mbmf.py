@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import cli, configs, distill, envs, finetune, mbmf, mbrl
+from mbrl_jax import cli, configs, distill, envs, finetune, mbmf
 from mbrl_jax.checkpoint import Checkpointer
 from tiny_runs import TINY as TINY_MB
 

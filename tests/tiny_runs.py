@@ -1,7 +1,7 @@
 """The tiny Algorithm-1 run several test modules share (one run per test session, see conftest.py)."""
 import math
 
-from mbrl_jax import configs, mbrl, runner
+from mbrl_jax import configs, runner
 
 # 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
 TINY = configs.replace(

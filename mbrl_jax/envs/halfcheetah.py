@@ -46,8 +46,7 @@ def load_mj_model():
   on every load); MuJoCo's replacement, mj_setTotalmass + mj_setConst on the compiled model, gives
   the same model bit for bit (every array equal, checked on mujoco 4.0.1).
   """
-  from mbrl_jax._gl import choose_gl_backend
-  choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
+  core.import_mjx()  # chooses the GL backend before mujoco's first import, which reads MUJOCO_GL
   import mujoco
   root = ElementTree.fromstring(xml_path().read_text())
   total_mass = None
