@@ -10,13 +10,12 @@ import contextlib
 import datetime
 import math
 import os
-import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
-from mbrl_jax import configs, rundir
+from mbrl_jax import configs, interrupts, rundir
 
 EXIT_USAGE = 2
 
@@ -256,7 +255,8 @@ def prepare_run(args: argparse.Namespace):
     if args.out is None:
       raise UsageError("argument --resume: needs --out DIR, the run to continue")
     if not (args.out / "config.json").is_file():
-      raise UsageError(f"argument --resume: {args.out} holds no run (no config.json)")
+      hint = "; run the command without --resume to start it" if rundir.run_files(args.out) else ""
+      raise UsageError(f"argument --resume: {args.out} holds no run (no config.json){hint}")
     given = _explicit_overrides(args)
     if given:
       raise UsageError(f"argument --resume: continues {args.out} with its saved config; drop {', '.join(given)}")
@@ -268,20 +268,31 @@ def prepare_run(args: argparse.Namespace):
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path("runs") / f"{args.env}-{args.preset}-s{config.seed}-{stamp}"
   _check_out(out)
-  _check_fresh(out)
+  _check_fresh(out, config)
   _check_memory(config)
   return config, out
 
 
-def _check_fresh(out: Path) -> None:
-  """Refuses a directory that holds (part of) a run, naming what is there."""
+def _check_fresh(out: Path, config: configs.MBRLConfig) -> None:
+  """Refuses a directory that holds (part of) a run, naming what is there. One that holds nothing
+  committed (a start interrupted or killed before its first checkpoint) is accepted when it holds
+  no config or this one: the run starts over there (cmd_run clears it under the lock)."""
   present = rundir.run_files(out)
   if not present:
     return
+  if rundir.committed_steps(out / "checkpoints"):
+    if "config.json" in present:
+      raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
+    raise UsageError(f"argument --out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it "
+                     "cannot be resumed; remove it or pick another --out")
   if "config.json" in present:
-    raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
-  raise UsageError(f"argument --out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it "
-                   "cannot be resumed; remove it or pick another --out")
+    try:
+      same = configs.MBRLConfig.from_json((out / "config.json").read_text()) == config
+    except (ValueError, TypeError, OSError):
+      same = False
+    if not same:
+      raise UsageError(f"argument --out: {out} holds another run's config.json (nothing committed); remove it or "
+                       "pick another --out")
 
 
 def check_memory(config: configs.MBRLConfig, seeds: int = 1) -> Optional[str]:
@@ -374,6 +385,7 @@ def prepare_sweep(args: argparse.Namespace):
 
 def cmd_sweep(args: argparse.Namespace) -> int:
   plan = prepare_sweep(args)
+  _SESSION.kind, _SESSION.out, _SESSION.created = "sweep", args.out, not args.out.exists()
   with rundir.lock(args.out):
     setup_jax()
     import jax
@@ -391,7 +403,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     command = "python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else ""
     try:
       histories = sweep.run_sweep(plan, args.out, args.time_limit, devices, log=lambda s: print(s, flush=True),
-                                  progress_fn=lambda p: print(sweep.eta_line(p), flush=True))
+                                  progress_fn=lambda p: print(sweep.eta_line(p), flush=True),
+                                  watch=_SESSION.watch)
     except sweep.TimeUp as e:
       print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
       return 0
@@ -412,6 +425,7 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
   from mbrl_jax import mbmf
 
   out = args.out or args.run_dir / "mbmf"
+  _SESSION.kind, _SESSION.out, _SESSION.created = "mbmf", out, not out.exists()
   print(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}, "
         f"PPO {config.ppo.num_timesteps} steps x {config.ppo.num_envs} envs, on {jax.devices()[0].platform}")
   print(f"output directory: {out}")
@@ -421,7 +435,8 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
       held.enter_context(rundir.lock(out))
     try:
       rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
-                           log=lambda s: print(s, flush=True), run_index=args.run_index)
+                           log=lambda s: print(s, flush=True), run_index=args.run_index,
+                           watch=_SESSION.watch)
     except ValueError as e:
       raise UsageError(str(e))
   print()
@@ -456,9 +471,13 @@ def setup_jax() -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
   config, out = prepare_run(args)
+  _SESSION.kind, _SESSION.out, _SESSION.created = "run", out, not out.exists()
   with rundir.lock(out):
     if not args.resume:
-      _check_fresh(out)  # again, under the lock: another process may have started here meanwhile
+      _check_fresh(out, config)  # again, under the lock: another process may have started here meanwhile
+      if rundir.run_files(out):  # leftovers of a start that committed nothing, with this config
+        print(f"starting over in {out}: it holds nothing committed")
+        rundir.remove_uncommitted(out)
     return _run_locked(args, config, out)
 
 
@@ -477,7 +496,6 @@ def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path)
   print(f"run directory: {out}")
   title = (f"{args.env}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
            f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
-  _RUN_DIR[0] = out
 
   def on_progress(p: "runner.Progress"):
     # Called once the iteration's checkpoint has committed; rewritten atomically every time, so a
@@ -487,7 +505,7 @@ def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path)
     reporting.plot_rewards(out / "reward.png", p.history, title)
 
   try:
-    history = runner.run(config, out, resume=args.resume, progress_fn=on_progress)
+    history = runner.run(config, out, resume=args.resume, progress_fn=on_progress, watch=_SESSION.watch)
   except runner.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   reporting.write_metrics_csv(out / "metrics.csv", history)
@@ -502,9 +520,6 @@ def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path)
   for path in outputs:
     print(f"  {path}")
   return 0
-
-
-_RUN_DIR: list = [None]  # the run directory of this process's run, for the interrupt message
 
 
 def _render_or_notice(run_dir: Path) -> list:
@@ -547,48 +562,49 @@ def _render_locked(args: argparse.Namespace) -> int:
   return 0
 
 
-def _resume_hint() -> str:
-  out = _RUN_DIR[0]
-  if out is not None and (out / "checkpoints").is_dir() and any(p.name.isdigit() for p in (out / "checkpoints").iterdir()):
-    return f"continue with --resume --out {out}"
-  return "nothing was committed yet; run the command again to start over"
+class _Session:
+  """What the command in progress is doing, for the messages after an interrupt or a failure."""
+
+  def __init__(self, watch: interrupts.Watch = interrupts.INACTIVE):
+    self.watch = watch
+    self.kind = ""  # run | sweep | mbmf
+    self.out: Optional[Path] = None
+    self.created = False  # this command created `out`
+
+  def hint(self, clean: bool = True) -> str:
+    """How to go on, and what was cleared (with `clean`); the advice works as printed."""
+    out = self.out
+    if out is None:
+      return "nothing was written"
+    if self.kind == "sweep":
+      return "the same command continues the sweep"
+    if self.kind == "mbmf":
+      return "the same command continues (finished stages are reused)"
+    if rundir.committed_steps(out / "checkpoints"):
+      return f"continue with --resume --out {out}"
+    if self.kind == "run" and self.created and clean:  # all of it ours and nothing committed: leave nothing
+      rundir.remove_uncommitted(out, remove_dir=True)
+      return f"nothing was committed and {out} was removed; run the command again to start over"
+    return f"nothing was committed; run the command again to start over in {out}"
 
 
-def _quiet_interrupts() -> None:
-  """After the first interrupt, further Ctrl-C / SIGTERM are ignored while the process winds down:
-  ending it under a running XLA compile (or an Orbax write) crashes it or leaves half a file."""
-  for sig in (signal.SIGINT, signal.SIGTERM):
-    try:
-      signal.signal(sig, signal.SIG_IGN)
-    except ValueError:  # not the main thread
-      pass
-
-
-_SIGNALLED = [False]
+_SESSION = _Session()
 
 
 def _interrupted() -> int:
   """What an interrupted command prints and returns (130); later signals are ignored from here."""
-  _quiet_interrupts()
-  print(f"\ninterrupted; {_resume_hint()}", file=sys.stderr)
-  if any(t.name.startswith("compile-ahead") for t in threading.enumerate()):
+  _SESSION.watch.ignore_further()
+  print(f"interrupted; {_SESSION.hint()}", file=sys.stderr)
+  if any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate()):
     print("(exits once a background compilation finishes)", file=sys.stderr)
-  return 130
-
-
-def _on_signal(signum, frame):
-  _SIGNALLED[0] = True
-  raise KeyboardInterrupt
+  return interrupts.EXIT_CODE
 
 
 def _caused_by_interrupt(e: BaseException) -> bool:
-  """Whether `e` comes from Ctrl-C / SIGTERM: a KeyboardInterrupt in its chain of causes, or one that
-  a library turned into its own error without a chain (jaxlib's cache does) after our handler ran."""
-  if _SIGNALLED[0]:
-    return True
+  """Whether `e` comes from Ctrl-C in a caller without a watch: a KeyboardInterrupt in its chain."""
   seen = set()
   while e is not None and id(e) not in seen:
-    if isinstance(e, KeyboardInterrupt):
+    if isinstance(e, (KeyboardInterrupt, interrupts.Interrupted)):
       return True
     seen.add(id(e))
     e = e.__cause__ or e.__context__
@@ -605,20 +621,23 @@ def _save_traceback() -> Path:
 
 
 def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
-  """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`), so after an
-  interrupt further signals stay ignored through the interpreter's wind-down; in-process callers
-  get their signal handlers back."""
+  """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`): a second Ctrl-C
+  quits at once, and after an interrupt further signals stay ignored through the interpreter's
+  wind-down; in-process callers get their signal handlers back."""
+  global _SESSION
   from mbrl_jax._gl import choose_gl_backend
   choose_gl_backend()  # MuJoCo reads MUJOCO_GL at its first import, which later commands cause
   parser = build_parser()
-  _RUN_DIR[0] = None
-  _SIGNALLED[0] = False
-  previous = {}
-  if threading.current_thread() is threading.main_thread():  # SIGTERM stops a run like Ctrl-C
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in previous:  # SIGTERM stops a run like Ctrl-C; both are remembered (see _caused_by_interrupt)
-      signal.signal(sig, _on_signal)
-  interrupted = False
+  watch = interrupts.Watch(exit_on_second=exiting)
+  _SESSION = _Session(watch)
+  watch.quit_hint = lambda: _SESSION.hint(clean=False)  # from the notice thread: removes nothing
+  with contextlib.ExitStack() as stack:
+    stack.enter_context(watch)
+    return _dispatch(parser, argv, exiting, stack)
+  return 0
+
+
+def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:
   try:
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -635,8 +654,9 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   except rundir.Busy as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE
-  except KeyboardInterrupt:
-    interrupted = True
+  except (interrupts.Interrupted, KeyboardInterrupt):
+    if exiting:  # signals stay ignored through the interpreter's wind-down
+      stack.pop_all()
     return _interrupted()
   except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
     # --resume would replay the same state and keys into the same NaN: say what helps instead.
@@ -645,21 +665,15 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
     where = f" {e.filename}" if getattr(e, "filename", None) else ""
-    print(f"mbrl_jax: error: cannot write or read{where}: {e.strerror or e}; {_resume_hint()}", file=sys.stderr)
+    print(f"mbrl_jax: error: cannot write or read{where}: {e.strerror or e}; {_SESSION.hint()}", file=sys.stderr)
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file
     if _caused_by_interrupt(e):  # Ctrl-C landed inside a library that re-raised it as its own error
-      interrupted = True
+      if exiting:
+        stack.pop_all()
       return _interrupted()
     path = _save_traceback()
     first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
     print(f"mbrl_jax: internal error: {type(e).__name__}: {first} (traceback: {path})", file=sys.stderr)
     return 1
-  finally:
-    if not (exiting and interrupted):
-      for sig, handler in previous.items():
-        try:
-          signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
-        except (ValueError, TypeError):
-          pass
   return 0

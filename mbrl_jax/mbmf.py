@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -96,13 +96,15 @@ def _evaluate(env, networks, episode_length: int, episodes: int):
   return evaluate
 
 
-def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print):
+def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print,
+            check: Callable[[], None] = lambda: None):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (on an H100 at the paper preset, cloning gave 554, round 1
   0.6 and round 2 264), and fine-tuning the last round's policy then starts far below the best one.
-  The rows mark the round chosen (`chosen` = 1)."""
+  The rows mark the round chosen (`chosen` = 1). `check` is called after each round (it raises to
+  stop, e.g. interrupts.Watch.check)."""
   dc = config.distill
   env = envs.make_env(expert.config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
@@ -137,6 +139,7 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
         f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
         f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
         f"{row['time_s']:.0f}s)")
+    check()
     if round_ == dc.dagger_rounds:
       break
     # DAgger: the expert labels the states the policy visits.
@@ -200,14 +203,18 @@ def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
 
 
 def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
-             log: Callable[[str], None] = print, run_index: int = 0) -> list:
+             log: Callable[[str], None] = print, run_index: int = 0, watch: Optional[Any] = None) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
   Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
+  `watch` (interrupts.Watch): a signal stops at the next distillation round or PPO evaluation
+  (interrupts.Interrupted); finished stages stay committed.
   """
-  from mbrl_jax import reporting
+  from mbrl_jax import interrupts, reporting
   from mbrl_jax.checkpoint import Checkpointer
+
+  check = (watch or interrupts.INACTIVE).check
 
   unknown = [s for s in stages if s not in STAGES]
   if unknown:
@@ -241,7 +248,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
     results[name] = (params, metrics)
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, log)
+    params, rows, dagger_steps = distill(expert, config, log, check)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
@@ -252,9 +259,9 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log))
+    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check))
   if "mf" in wanted:
-    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log))
+    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check))
 
   rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": _mb_steps(expert.config, h["iteration"]),
            "return_mean": h["return_mean"], "return_min": h["return_min"], "return_max": h["return_max"]}
@@ -267,9 +274,9 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   return rows
 
 
-def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log):
+def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check):
   params, rows = finetune.train_ppo(env, config.ppo, config.distill, episode_length, config.seed, init=init,
-                                    env_steps_offset=offset, stage=name, log=log)
+                                    env_steps_offset=offset, stage=name, log=log, check=check)
   return params, {"rows": rows}
 
 

@@ -75,3 +75,34 @@ def replace_with(path: Path, write: Callable[[Path], None]) -> None:
 
 def write_text(path: Path, text: str) -> None:
   replace_with(path, lambda tmp: tmp.write_text(text))
+
+
+def committed_steps(checkpoints: Path) -> list:
+  """The committed checkpoint steps under `checkpoints` (Orbax renames a step's temporary directory
+  to its number only once the write is complete)."""
+  checkpoints = Path(checkpoints)
+  if not checkpoints.is_dir():
+    return []
+  return sorted(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
+
+
+def remove_uncommitted(directory: Path, remove_dir: bool = False) -> None:
+  """Removes a run's files from a directory that holds nothing committed (a start interrupted or
+  killed before its first checkpoint); with `remove_dir`, the directory too if nothing else is left.
+  Refuses (ValueError) where a committed checkpoint exists."""
+  import shutil
+  directory = Path(directory)
+  if committed_steps(directory / "checkpoints"):
+    raise ValueError(f"out: {directory} holds committed checkpoints; nothing removed")
+  for name in RUN_FILES:
+    path = directory / name
+    if path.is_dir():
+      shutil.rmtree(path)
+    elif path.exists():
+      path.unlink()
+  if remove_dir:
+    (directory / LOCK_NAME).unlink(missing_ok=True)  # the flock holder may still hold it: harmless
+    try:
+      directory.rmdir()
+    except OSError:  # something else is in it: leave it
+      pass

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from mbrl_jax import configs, mbrl, rundir
+from mbrl_jax import configs, interrupts, mbrl, rundir
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.training import TrainMetrics
 
@@ -248,25 +248,27 @@ def compile_ahead(program: Program) -> concurrent.futures.Future:
 
 def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
         progress_fn: Optional[Callable[[Progress], None]] = None,
-        log: Callable[[str], None] = print) -> list:
+        log: Callable[[str], None] = print, watch: interrupts.Watch = interrupts.INACTIVE) -> list:
   """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_packed`)."""
-  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log)[0]
+  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log, watch=watch)[0]
 
 
 def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: bool = False,
               progress_fn: Optional[Callable[[Progress], None]] = None,
-              log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None) -> list:
+              log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None,
+              watch: interrupts.Watch = interrupts.INACTIVE) -> list:
   """`run_packed` of `config` for each of `seeds` (config.seed is ignored)."""
   if config.dynamics.predict_dtype == "auto":
     from mbrl_jax import precision
     config = precision.resolve(config, log)
   runs = [configs.replace(config, seed=int(s)) for s in seeds]
-  return run_packed(runs, out_dir, resume, progress_fn, log, devices)
+  return run_packed(runs, out_dir, resume, progress_fn, log, devices, watch)
 
 
 def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
                progress_fn: Optional[Callable[[Progress], None]] = None,
-               log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None) -> list:
+               log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None,
+               watch: interrupts.Watch = interrupts.INACTIVE) -> list:
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
 
   Args:
@@ -278,6 +280,8 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
     progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
     log: where stage messages go.
     devices: the devices to shard the runs over (default: all).
+    watch: a signal raises `interrupts.Interrupted` at the next safe point: after a stage or a
+      checkpoint's commit, or while waiting for compilation (never in the middle of a write).
   Returns:
     One metrics history per run, one dict per iteration (iteration 0 = the random-data episodes).
   """
@@ -298,6 +302,7 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
 
   def record(step, state, key, histories):
     # Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then.
+    watch.stage = f"writing checkpoint {step}"  # no check: the finished work is committed first
     try:
       ckpt.save(step, (state, key), config, {"seeds": seeds, "runs": run_dicts, "padded": program.num_padded,
                                              "histories": histories})
@@ -334,6 +339,7 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       out_dir.mkdir(parents=True, exist_ok=True)
       rundir.write_text(out_dir / "config.json", config.to_json() + "\n")
       start_compile()
+      watch.at("collecting D_RAND")
       log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
           f"x {num_runs} run(s) on {program.mesh.size} device(s) (includes compilation; the iteration's "
           "programs compile meanwhile)")
@@ -345,17 +351,22 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       histories = [[r] for r in rows]
       record(0, state, key, histories)
       progress_fn(Progress(0, config.iterations, rows, float("nan"), histories))
+      watch.check()
 
     start_iteration = int(_host(state.iteration)[0])
     for it in range(start_iteration, config.iterations):
       key, (train_key, collect_key, aggregate_key) = _key_chain(program.mesh)(key)
+      watch.at(f"compiling iteration {it + 1}'s programs")
       for future in compiled.values():  # a no-op after the first iteration
-        future.result()
+        watch.wait(future)
       it_start = time.perf_counter()
+      watch.at(f"iteration {it + 1}'s model training")
       (state, train_m), t_train = _timed(train_fn, state, train_key)
       if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
         _check_training(it + 1, jax.tree.map(lambda x: _host(x)[:num_runs], train_m), histories, log)
+      watch.at(f"iteration {it + 1}'s MPC episodes")
       mpc, t_mpc = _timed(collect_fn, state, collect_key)
+      watch.at(f"iteration {it + 1}'s aggregation")
       agg_start = time.perf_counter()
       pred_error = evaluate_fn(state, mpc.transitions)
       state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
@@ -383,6 +394,7 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       # The first iteration pays for compilation; later ones predict the rest better.
       per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
       progress_fn(Progress(it + 1, config.iterations, rows, per_it * (config.iterations - it - 1), histories))
+      watch.check()
   finally:
     ckpt.close()
   return histories

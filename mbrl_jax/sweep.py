@@ -163,13 +163,17 @@ class SweepProgress(NamedTuple):
 
 def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices: Optional[Sequence[Any]] = None,
               log: Callable[[str], None] = print,
-              progress_fn: Optional[Callable[[SweepProgress], None]] = None) -> dict:
+              progress_fn: Optional[Callable[[SweepProgress], None]] = None,
+              watch: Optional[Any] = None) -> dict:
   """Runs (or continues) the plan's programs in `out`; returns {run index: metrics history}.
 
   `time_limit` (seconds): stop after the first iteration that ends past it, its checkpoint
   committed (raises TimeUp after writing the results so far). The same call continues the sweep.
+  `watch` (interrupts.Watch): a signal stops the sweep at the next safe point
+  (interrupts.Interrupted), the results so far written; the same call continues it.
   """
-  from mbrl_jax import precision, runner
+  from mbrl_jax import interrupts, precision, runner
+  watch = watch or interrupts.INACTIVE
 
   out = Path(out)
   check_plan_dir(plan, out)
@@ -196,7 +200,7 @@ def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices
         f"{', '.join(sorted({plan.runs[i].variant for i in idx}))}), K={first.planner.num_candidates} "
         f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else ""))
     if ahead is not None:
-      ahead.result()
+      watch.wait(ahead)
     if p + 1 < len(programs):  # the next program compiles while this one runs
       ahead = runner.compile_ahead(runner.make_program(programs[p + 1][2], devices))
 
@@ -210,8 +214,9 @@ def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
-      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices)
-    except TimeUp:
+      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices,
+                                 watch=watch)
+    except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit
       write_results(plan, out, histories)

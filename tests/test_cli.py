@@ -103,8 +103,9 @@ def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, exp
 
 
 def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
-  """Ctrl-C while D_RAND runs and the iteration's programs compile on other threads: the usual
-  message and exit code 130, no crash from the interpreter ending under XLA."""
+  """Ctrl-C while D_RAND runs and the iteration's programs compile on other threads: exit code 130
+  (never 0: a Ctrl-C landing in jaxlib's garbage-collector callback was once lost), the advice, no
+  crash from the interpreter ending under XLA."""
   import os
   import signal
   # SIGINT's handler set explicitly: a child of a shell's background job starts with it ignored.
@@ -122,7 +123,8 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
       break
   _, err = proc.communicate(timeout=300)
   assert proc.returncode == 130, err[-2000:]
-  assert "interrupted; nothing was committed yet" in err  # D_RAND's checkpoint was not written
+  # D_RAND, which was running, finished and its checkpoint committed before the stop
+  assert f"interrupted; continue with --resume --out {tmp_path / 'r'}" in err
 
 
 def test_importing_the_package_changes_no_process_settings():
