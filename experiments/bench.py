@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from mbrl_jax import configs, data, envs, models, planning, rollout, training
-from mbrl_jax.models import make_dynamics
+from mbrl_jax.models import make_model
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +50,7 @@ def mlp_macs(hidden, obs_dim=17, act_dim=6) -> int:
 
 
 def model_params(hidden, predict_dtype="float32"):
-  model = make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, predict_dtype=predict_dtype), 17, 6)
+  model = make_model(configs.DynamicsConfig(hidden_sizes=hidden, predict_dtype=predict_dtype), 17, 6)
   return model, model.init(jax.random.PRNGKey(0))
 
 
@@ -58,7 +58,7 @@ def bench_plan(grid, hidden, repeats):
   model, params = model_params(hidden)
   rows = []
   for k, h in grid:
-    cfg = configs.PlannerConfig(horizon=h, num_candidates=k)
+    cfg = configs.RandomShootingConfig(horizon=h, num_candidates=k)
     fn = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
     state = planning.init_planner_state(cfg, 6)
     first, med = timed(fn, params, jnp.zeros(17), jax.random.PRNGKey(1), state, repeats=repeats)
@@ -69,7 +69,7 @@ def bench_plan(grid, hidden, repeats):
 def bench_mpc(batches, k, h, hidden, steps, repeats):
   model, params = model_params(hidden)
   env = envs.make_env(configs.EnvConfig(episode_length=steps))
-  cfg = configs.PlannerConfig(horizon=h, num_candidates=k)
+  cfg = configs.RandomShootingConfig(horizon=h, num_candidates=k)
   plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
   run = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), steps)
   flop_per_step = 2 * k * h * mlp_macs(hidden)
@@ -100,7 +100,7 @@ def bench_env(batches, steps, repeats):
 
 
 def bench_train(n, hidden, batch, repeats):
-  model = make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, epochs=1, batch_size=batch), 17, 6)
+  model = make_model(configs.DynamicsConfig(hidden_sizes=hidden, epochs=1, batch_size=batch), 17, 6)
   trainer = training.make_trainer(model)
   key = jax.random.PRNGKey(0)
   t = data.Transitions(obs=jax.random.normal(key, (n, 17)), action=jax.random.uniform(key, (n, 6)),
@@ -122,12 +122,12 @@ def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
   flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), t)
   n = flat.obs.shape[0]
   cfg32 = configs.DynamicsConfig(hidden_sizes=hidden, epochs=epochs, batch_size=256)
-  model32 = make_dynamics(cfg32, 17, 6)
-  model16 = make_dynamics(dataclasses.replace(cfg32, predict_dtype="bfloat16"), 17, 6)
+  model32 = make_model(cfg32, 17, 6)
+  model16 = make_model(dataclasses.replace(cfg32, predict_dtype="bfloat16"), 17, 6)
   trainer = training.make_trainer(model32)
   view = data.training_view(data.add(data.empty(n, 17, 6), flat, key, 0.1), data.empty(1, 17, 6), None)
   params = jax.jit(trainer.train)(trainer.init(key), view, key)[0].params
-  cfg = configs.PlannerConfig(horizon=h, num_candidates=k)
+  cfg = configs.RandomShootingConfig(horizon=h, num_candidates=k)
   obs = flat.obs[jax.random.choice(key, n, (n_states,), replace=False)]
   keys = jax.random.split(jax.random.PRNGKey(1), n_states)
 
@@ -161,9 +161,9 @@ FIRST_ACTION = textwrap.dedent("""
       jax.config.update("jax_compilation_cache_dir", sys.argv[2])
       jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     from mbrl_jax import configs, envs, planning
-    from mbrl_jax.models import make_dynamics
+    from mbrl_jax.models import make_model
     env = envs.make_env(configs.EnvConfig())
-    model = make_dynamics(configs.replace(configs.CPU, **{"dynamics.predict_dtype": "float32"}).dynamics,
+    model = make_model(configs.replace(configs.CPU, **{"dynamics.predict_dtype": "float32"}).dynamics,
                           envs.observation_size(env), env.action_size)
     params = model.init(jax.random.PRNGKey(0))
     cfg = configs.CPU.planner

@@ -67,7 +67,7 @@ def main():
   args = p.parse_args()
   env = envs.make_env(configs.EnvConfig(episode_length=args.steps, ls_iterations=args.ls_iterations,
                                         solver_iterations=args.solver_iterations))
-  cfg = configs.PlannerConfig(horizon=args.horizon, num_candidates=args.candidates, unroll=args.unroll)
+  cfg = configs.RandomShootingConfig(horizon=args.horizon, num_candidates=args.candidates, unroll=args.unroll)
   model, params = model_params(tuple(args.hidden), args.predict_dtype)
   plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
   tag = (f"ls={env.mjx_model.opt.ls_iterations} it={env.mjx_model.opt.iterations} unroll={args.unroll} "

@@ -13,41 +13,143 @@ import os
 import sys
 import threading
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 from mbrl_jax import configs, interrupts, rundir
 
 EXIT_USAGE = 2
 
-# CLI option -> dotted MBRLConfig field.
-OVERRIDES = {
-    "iterations": "iterations",
-    "horizon": "planner.horizon",
-    "candidates": "planner.num_candidates",
-    "episode_length": "env.episode_length",
-    "seed": "seed",
-    "random_episodes": "data.random_episodes",
-    "mpc_episodes": "data.mpc_episodes",
-    "rl_fraction": "data.rl_fraction",
-    "epochs": "dynamics.epochs",
-    "batch_size": "dynamics.batch_size",
-    "lr": "dynamics.learning_rate",
-    "hidden": "dynamics.hidden_sizes",
-    "ensemble_size": "dynamics.ensemble_size",
-    "unroll": "planner.unroll",
-    "predict_dtype": "dynamics.predict_dtype",
-    "ls_iterations": "env.ls_iterations",
-    "solver_iterations": "env.solver_iterations",
-    "solver_tolerance": "env.solver_tolerance",
-    "small_linalg": "env.small_linalg",
-    "planner": "planner",  # a planner name: configs.replace switches the planner type first
-    "model": "dynamics.kind",
-    "particles": "planner.num_particles",
-    "propagation": "dynamics.propagation",
-}
-FIELD_TO_OPTION = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in OVERRIDES.items()}
-FIELD_TO_OPTION.update({"predict_delta": "--predict", "aggregate": "--no-aggregation", "kind": "--model",
-                        "num_particles": "--particles"})
+
+
+class Option(NamedTuple):
+  """A command-line option that sets one config field.
+
+  `parse` turns the text into the field's type only (argparse reports text it cannot read);
+  ranges and rules are the config's (`ConfigError.field` leads back to the option).
+  `const` makes a flag: given, it sets the field to `const`.
+  """
+  flag: str
+  field: str
+  help: str
+  parse: Optional[Callable[[str], Any]] = None
+  choices: Optional[Sequence[str]] = None
+  const: Any = None
+
+  @property
+  def dest(self) -> str:
+    return self.flag.lstrip("-").replace("-", "_")
+
+
+def _number(kind: type) -> Callable[[str], Any]:
+  def parse(text: str):
+    try:
+      return kind(text)
+    except ValueError:
+      raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} (got {text!r})")
+  parse.__name__ = kind.__name__
+  return parse
+
+
+def _widths(text: str) -> tuple:
+  try:
+    return tuple(int(w) for w in text.split(","))
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, e.g. 500,500 (got {text!r})")
+
+
+_INT, _FLOAT = _number(int), _number(float)
+
+# The one table of `run`'s config options; --set FIELD=VALUE and the sweep's --vary take the same
+# dotted fields, so every option is a short name for one of them.
+RUN_OPTIONS = (
+    Option("--iterations", "iterations", "Algorithm-1 iterations", _INT),
+    Option("--horizon", "planner.horizon", "H, planning horizon", _INT),
+    Option("--candidates", "planner.num_candidates", "K, candidate action sequences", _INT),
+    Option("--particles", "planner.num_particles", "P, trajectory-sampling particles per candidate", _INT),
+    Option("--unroll", "planner.unroll", "planner horizon steps per loop iteration", _INT),
+    Option("--planner", "planner", "rs (random shooting, the paper), cem (PETS), icem or mppi; its fields via "
+           "--set planner.F=V", choices=configs.PLANNER_NAMES),
+    Option("--episode-length", "env.episode_length", "control steps per episode", _INT),
+    Option("--ls-iterations", "env.ls_iterations", "cap on MJX line-search iterations (default 8; the model's "
+           "own is 50)", _INT),
+    Option("--solver-iterations", "env.solver_iterations", "cap on MJX constraint-solver iterations (default: "
+           "the model's 4)", _INT),
+    Option("--solver-tolerance", "env.solver_tolerance", "MJX solver's early-exit tolerance (default: MuJoCo's "
+           "1e-8)", _FLOAT),
+    Option("--small-linalg", "env.small_linalg", "MJX's 9x9 Cholesky as unrolled element-wise ops instead of "
+           "library calls", const=True),
+    Option("--seed", "seed", "PRNG seed", _INT),
+    Option("--random-episodes", "data.random_episodes", "episodes of random actions in D_RAND", _INT),
+    Option("--mpc-episodes", "data.mpc_episodes", "MPC episodes (batched envs) per iteration", _INT),
+    Option("--rl-fraction", "data.rl_fraction", "share of each minibatch from D_RL", _FLOAT),
+    Option("--no-aggregation", "data.aggregate", "train on D_RAND and only the latest iteration's D_RL",
+           const=False),
+    Option("--model", "dynamics.kind", "det (the paper's ensemble), pe (probabilistic ensemble, PETS) or oracle "
+           "(the true simulator)", choices=configs.MODEL_KINDS),
+    Option("--propagation", "dynamics.propagation", "how particles use the members: expectation (mean), ts_inf "
+           "or ts1 (PETS' TS)", choices=configs.PROPAGATIONS),
+    Option("--epochs", "dynamics.epochs", "model training epochs per iteration", _INT),
+    Option("--batch-size", "dynamics.batch_size", "model minibatch size", _INT),
+    Option("--lr", "dynamics.learning_rate", "model learning rate", _FLOAT),
+    Option("--hidden", "dynamics.hidden_sizes", "hidden layer widths, e.g. 500,500", _widths),
+    Option("--ensemble-size", "dynamics.ensemble_size", "ensemble members E", _INT),
+    Option("--predict-dtype", "dynamics.predict_dtype", "matmul dtype of the planner's model predictions "
+           "(training stays float32)", choices=configs.PREDICT_DTYPES),
+    Option("--predict", "dynamics.predict_delta", "model target: s'-s (paper) or s'", lambda t: t == "delta",
+           choices=("delta", "next")),
+)
+MBMF_OPTIONS = (
+    Option("--timesteps", "ppo.num_timesteps", "PPO env steps per PPO stage", _INT),
+    Option("--num-envs", "ppo.num_envs", "PPO parallel envs", _INT),
+    Option("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)", _INT),
+    Option("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning", _INT),
+    Option("--epochs", "distill.epochs", "behaviour-cloning epochs", _INT),
+    Option("--seed", "seed", "PRNG seed of the MB-MF stages", _INT),
+)
+
+
+def _add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> None:
+  for o in options:
+    if o.const is not None:
+      parser.add_argument(o.flag, dest=o.dest, action="store_const", const=o.const, default=None, help=o.help)
+    elif o.choices is not None and o.parse is not None:  # choices checked on the text, then parsed
+      parser.add_argument(o.flag, dest=o.dest, choices=o.choices, help=o.help)
+    else:
+      parser.add_argument(o.flag, dest=o.dest, type=o.parse, choices=o.choices, help=o.help)
+
+
+def _given(args: argparse.Namespace, options: Sequence[Option]) -> dict:
+  """{field: value} of the options given on the command line."""
+  out = {}
+  for o in options:
+    value = getattr(args, o.dest, None)
+    if value is not None:
+      out[o.field] = o.parse(value) if o.choices is not None and o.parse is not None else value
+  return out
+
+
+def _config_usage(e: "configs.ConfigError", options: Sequence[Option], given: dict, sets: dict,
+                  base: str) -> "UsageError":
+  """The option a ConfigError is about: the option of its field if given, else the --set field,
+  else what the user typed that the rule involves (`base`: the preset the rest came from)."""
+  by_field = {o.field: o.flag for o in options}
+  touches = lambda keys: [k for k in keys if k == e.field or e.field.startswith(k + ".") or k.startswith(e.field + ".")]
+  if e.field in given and e.field in by_field:
+    return UsageError(f"argument {by_field[e.field]}: {e.message}" + _got(e))
+  if touches(sets):
+    return UsageError(f"argument --set: {e}")
+  flags = [by_field[f] for f in given if f in by_field]
+  if sets:
+    flags.append("--set")
+  if len(flags) == 1:
+    return UsageError(f"argument {flags[0]}: {e}")
+  said = f" with {', '.join(flags)}" if flags else ""
+  return UsageError(f"argument {base}{said}: {e}")
+
+
+def _got(e: "configs.ConfigError") -> str:
+  text = str(e)
+  return text[text.rfind(" (got "):] if " (got " in text else ""
 
 
 class UsageError(Exception):
@@ -67,173 +169,105 @@ class ScriptParser(argparse.ArgumentParser):
     raise SystemExit(EXIT_USAGE)
 
 
-def _int_at_least(low: int):
-  def parse(text: str) -> int:
-    try:
-      value = int(text)
-    except ValueError:
-      raise argparse.ArgumentTypeError(f"must be an integer >= {low} (got {text!r})")
-    if value < low:
-      raise argparse.ArgumentTypeError(f"must be an integer >= {low} (got {text!r})")
+def _at_least(low, kind: type = int) -> Callable[[str], Any]:
+  """For options that set no config field (render sizes, run index, time limit)."""
+  read = _number(kind)
+
+  def parse(text: str):
+    value = read(text)
+    if not (value >= low and math.isfinite(value)):
+      raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} >= {low} (got {text!r})")
     return value
   return parse
 
 
-def _float_in(low: float, high: float, low_open: bool = False):
-  def parse(text: str) -> float:
-    try:
-      value = float(text)
-    except ValueError:
-      raise argparse.ArgumentTypeError(f"must be a number (got {text!r})")
-    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-    if not ok:
-      raise argparse.ArgumentTypeError(f"must be in {'(' if low_open else '['}{low}, {high}] (got {text!r})")
-    return value
-  return parse
-
-
-def _widths(text: str) -> tuple:
-  try:
-    widths = tuple(int(w) for w in text.split(","))
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, e.g. 500,500 (got {text!r})")
-  if not widths or min(widths) < 1:
-    raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, e.g. 500,500 (got {text!r})")
-  return widths
+_positive = _at_least(1)
 
 
 def build_parser() -> argparse.ArgumentParser:
+  from mbrl_jax import sweep
   parser = _Parser(prog="python -m mbrl_jax", description=__doc__.split("\n")[0])
   sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
   run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
-  run.add_argument("env", help=f"environment: one of {', '.join(configs.ENV_NAMES)}")
+  run.add_argument("env", help=f"environment: one of {', '.join(configs.env_names())}")
   run.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
   run.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-  run.add_argument("--iterations", type=_int_at_least(1), help="Algorithm-1 iterations")
-  run.add_argument("--horizon", type=_int_at_least(1), help="H, planning horizon")
-  run.add_argument("--candidates", type=_int_at_least(1), help="K, candidate action sequences")
-  run.add_argument("--episode-length", type=_int_at_least(16), help="control steps per episode")
-  run.add_argument("--seed", type=_int_at_least(0), help="PRNG seed")
-  run.add_argument("--random-episodes", type=_int_at_least(1), help="episodes of random actions in D_RAND")
-  run.add_argument("--mpc-episodes", type=_int_at_least(1), help="MPC episodes (batched envs) per iteration")
-  run.add_argument("--rl-fraction", type=_float_in(0.0, 1.0), help="share of each minibatch from D_RL")
-  run.add_argument("--epochs", type=_int_at_least(1), help="model training epochs per iteration")
-  run.add_argument("--batch-size", type=_int_at_least(1), help="model minibatch size")
-  run.add_argument("--lr", type=_float_in(0.0, 1.0, low_open=True), help="model learning rate")
-  run.add_argument("--hidden", type=_widths, help="hidden layer widths, e.g. 500,500")
-  run.add_argument("--ensemble-size", type=_int_at_least(1), help="ensemble members E")
-  run.add_argument("--predict-dtype", choices=configs.PREDICT_DTYPES,
-                   help="matmul dtype of the planner's model predictions (training stays float32)")
-  run.add_argument("--unroll", type=_int_at_least(1), help="planner horizon steps per loop iteration")
-  run.add_argument("--ls-iterations", type=_int_at_least(1),
-                   help="cap on MJX line-search iterations (default 8; the model's own is 50)")
-  run.add_argument("--solver-iterations", type=_int_at_least(1),
-                   help="cap on MJX constraint-solver iterations (default: the model's 4)")
-  run.add_argument("--solver-tolerance", type=_float_in(0.0, 1.0, low_open=True),
-                   help="MJX solver's early-exit tolerance (default: MuJoCo's 1e-8)")
-  run.add_argument("--small-linalg", action="store_true", default=None,
-                   help="MJX's 9x9 Cholesky as unrolled element-wise ops instead of library calls")
-  run.add_argument("--planner", choices=configs.PLANNER_NAMES,
-                   help="rs (random shooting, the paper), cem (PETS), icem or mppi; its fields via --set planner.F=V")
-  run.add_argument("--model", choices=configs.MODEL_KINDS,
-                   help="det (the paper's ensemble), pe (probabilistic ensemble, PETS) or oracle (the true simulator)")
-  run.add_argument("--particles", type=_int_at_least(1), help="P, trajectory-sampling particles per candidate")
-  run.add_argument("--propagation", choices=configs.PROPAGATIONS,
-                   help="how particles use the members: expectation (mean), ts_inf or ts1 (PETS' TS)")
+  _add_options(run, RUN_OPTIONS)
   run.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="any config field, e.g. planner.iterations=3 dynamics.num_elites=5 (after the options)")
-  run.add_argument("--predict", choices=("delta", "next"), help="model target: s'-s (paper) or s'")
-  run.add_argument("--no-aggregation", action="store_true",
-                   help="train on D_RAND and only the latest iteration's D_RL")
   run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
+  run.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files to OUT/tensorboard")
   render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode or an MB-MF policy")
   render.add_argument("run_dir", type=Path, help="a run directory (with config.json and checkpoints/)")
-  render.add_argument("--iteration", type=_int_at_least(1), help="which iteration's episode (default: the last)")
-  render.add_argument("--policy", default="mpc", choices=("mpc",) + mbmf_stages(),
+  render.add_argument("--iteration", type=_positive, help="which iteration's episode (default: the last)")
+  render.add_argument("--policy", default="mpc", choices=("mpc",) + configs.MBMF_STAGES,
                       help="mpc (an iteration's MPC episode) or an MB-MF stage's policy: distill, ppo, mf")
-  render.add_argument("--steps", type=_int_at_least(1), help="render only the first STEPS control steps")
-  render.add_argument("--width", type=_int_at_least(16), default=320)
-  render.add_argument("--height", type=_int_at_least(16), default=240)
+  render.add_argument("--steps", type=_positive, help="render only the first STEPS control steps")
+  render.add_argument("--width", type=_at_least(16), default=320)
+  render.add_argument("--height", type=_at_least(16), default=240)
   mbmf = sub.add_parser("mbmf", help="distil a finished run's MPC expert into a policy, fine-tune it with "
                                       "PPO (MB-MF) and train PPO from scratch (MF)")
   mbmf.add_argument("run_dir", type=Path, help="a run directory of `run` (config.json and checkpoints/)")
   mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")
-  mbmf.add_argument("--stages", nargs="+", default=list(mbmf_stages()), metavar="STAGE",
-                    help=f"which of {', '.join(mbmf_stages())} (default all); a finished stage is reused")
+  mbmf.add_argument("--stages", nargs="+", default=list(configs.MBMF_STAGES), metavar="STAGE",
+                    help=f"which of {', '.join(configs.MBMF_STAGES)} (default all); a finished stage is reused")
   mbmf.add_argument("--out", type=Path, default=None, help="output directory (default RUN_DIR/mbmf)")
-  mbmf.add_argument("--timesteps", type=_int_at_least(1), help="PPO env steps per PPO stage")
-  mbmf.add_argument("--num-envs", type=_int_at_least(1), help="PPO parallel envs")
-  mbmf.add_argument("--num-evals", type=_int_at_least(1), help="PPO evaluations (the first before training)")
-  mbmf.add_argument("--dagger-rounds", type=_int_at_least(0), help="DAgger rounds after behaviour cloning")
-  mbmf.add_argument("--epochs", type=_int_at_least(1), help="behaviour-cloning epochs")
-  mbmf.add_argument("--seed", type=_int_at_least(0), help="PRNG seed of the MB-MF stages")
-  mbmf.add_argument("--run-index", type=_int_at_least(0), default=0,
+  _add_options(mbmf, MBMF_OPTIONS)
+  mbmf.add_argument("--run-index", type=_at_least(0), default=0,
                     help="which of the directory's runs is the expert (a sweep program holds several; default 0)")
   sw = sub.add_parser("sweep", help="run many variants x seeds, packed into few programs and sharded over "
                                      "the devices (the report's ablations); the same command resumes")
-  sw.add_argument("env", nargs="?", default="halfcheetah", help=f"environment: one of {', '.join(configs.ENV_NAMES)}")
+  sw.add_argument("env", nargs="?", default="halfcheetah", help=f"environment: one of {', '.join(configs.env_names())}")
   sw.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
   sw.add_argument("--studies", nargs="+", default=[], metavar="STUDY",
-                  help=f"the report's ablations: {', '.join(STUDY_NAMES)} or all")
+                  help=f"the report's ablations: {', '.join(sweep.STUDIES)} or all")
   sw.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2",
                   help="a study of any config field, e.g. planner.horizon=5,10 dynamics.learning_rate=1e-3,3e-4")
-  sw.add_argument("--seeds", type=_int_at_least(0), nargs="+", default=[0], help="seeds of every variant")
+  sw.add_argument("--seeds", type=_INT, nargs="+", default=[0], help="seeds of every variant")
   sw.add_argument("--out", type=Path, required=True, help="sweep directory (the same command continues it)")
-  sw.add_argument("--iterations", type=_int_at_least(1), help="Algorithm-1 iterations of every run")
+  sw.add_argument("--iterations", type=_INT, help="Algorithm-1 iterations of every run")
   sw.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                   help="config fields for every run, e.g. env.ls_iterations=4")
-  sw.add_argument("--time-limit", type=_float_in(0.0, 1e9), metavar="SECONDS",
+  sw.add_argument("--time-limit", type=_at_least(0, float), metavar="SECONDS",
                   help="stop after the first iteration that ends past this wall time (committed); "
                        "the same command continues")
-  sw.add_argument("--devices", type=_int_at_least(1), metavar="N", help="shard over the first N devices (default all)")
+  sw.add_argument("--devices", type=_positive, metavar="N", help="shard over the first N devices (default all)")
   return parser
 
 
-STUDY_NAMES = ("target", "aggregation", "episode_length", "horizon", "candidates")  # sweep.STUDIES
+def _check_env(name: str) -> None:
+  if name not in configs.env_names():
+    raise UsageError(f"argument env: unknown environment {name!r} (choose from {', '.join(configs.env_names())})")
 
 
-def _option_for(message: str) -> str:
-  field = message.split(":", 1)[0].split(".")[-1]
-  return FIELD_TO_OPTION.get(field, field)
+def _preset(name: str, presets: dict) -> Any:
+  if name not in presets:
+    raise UsageError(f"argument --preset: unknown preset {name!r} (choose from {', '.join(presets)})")
+  return presets[name]
+
+
+def _sets(items: Sequence[str]) -> dict:
+  try:
+    return configs.parse_overrides(items)
+  except configs.ConfigError as e:
+    raise UsageError(f"argument --set: {e}")
 
 
 def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
   """Preset + explicit options -> a validated config; raises UsageError naming the option."""
-  if args.env not in configs.ENV_NAMES:
-    raise UsageError(f"argument env: unknown environment {args.env!r} (choose from {', '.join(configs.ENV_NAMES)})")
-  if args.preset not in configs.PRESETS:
-    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.PRESETS)})")
-  overrides = {field: getattr(args, opt) for opt, field in OVERRIDES.items() if getattr(args, opt) is not None}
-  if args.predict is not None:
-    overrides["dynamics.predict_delta"] = args.predict == "delta"
-  if args.no_aggregation:
-    overrides["data.aggregate"] = False
-  try:
-    sets = configs.parse_overrides(args.set)
-  except ValueError as e:
-    raise UsageError(f"argument --set: {e}")
+  _check_env(args.env)
+  base = _preset(args.preset, configs.PRESETS)
+  given, sets = _given(args, RUN_OPTIONS), _sets(args.set)
   try:  # one replace, so that options and --set fields are validated together
-    return configs.replace(configs.get_preset(args.preset), **{**overrides, **sets})
-  except ValueError as e:
-    field = str(e).split(":", 1)[0]
-    from_set = any(k == field or k.endswith("." + field.split(".")[-1]) or field.startswith(k + ".")
-                   for k in sets)
-    option = "--set" if from_set else _option_for(str(e))
-    if option not in FIELD_TO_OPTION.values() and not option.startswith("--"):
-      option = "--set"
-    raise UsageError(f"argument {option}: {str(e) if option == '--set' else str(e).split(': ', 1)[-1]}")
+    return configs.replace(base, **{"env.name": args.env, **given, **sets})
+  except configs.ConfigError as e:
+    raise _config_usage(e, RUN_OPTIONS, given, sets, f"--preset {args.preset}")
 
 
 def _explicit_overrides(args: argparse.Namespace) -> list:
-  given = ["--" + o.replace("_", "-") for o in OVERRIDES if getattr(args, o) is not None]
-  if args.predict is not None:
-    given.append("--predict")
-  if args.no_aggregation:
-    given.append("--no-aggregation")
-  if args.set:
-    given.append("--set")
-  return given
+  given = [o.flag for o in RUN_OPTIONS if getattr(args, o.dest, None) is not None]
+  return given + (["--set"] if args.set else [])
 
 
 def _check_out(out: Path, option: str = "--out") -> None:
@@ -269,117 +303,105 @@ def prepare_run(args: argparse.Namespace):
     out = Path("runs") / f"{args.env}-{args.preset}-s{config.seed}-{stamp}"
   _check_out(out)
   _check_fresh(out, config)
-  _check_memory(config)
+  flags = {o.field: o.flag for o in RUN_OPTIONS}
+  _check_memory(config, 1, {**{f: "--set" for f in _sets(args.set)}, **{f: flags[f] for f in _given(args, RUN_OPTIONS)}})
   return config, out
 
 
 def _check_fresh(out: Path, config: configs.MBRLConfig) -> None:
-  """Refuses a directory that holds (part of) a run, naming what is there. One that holds nothing
-  committed (a start interrupted or killed before its first checkpoint) is accepted when it holds
-  no config or this one: the run starts over there (cmd_run clears it under the lock)."""
-  present = rundir.run_files(out)
-  if not present:
-    return
-  if rundir.committed_steps(out / "checkpoints"):
-    if "config.json" in present:
-      raise UsageError(f"argument --out: {out} already holds a run; pass --resume to continue it or pick another --out")
-    raise UsageError(f"argument --out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it "
-                     "cannot be resumed; remove it or pick another --out")
-  if "config.json" in present:
-    try:
-      same = configs.MBRLConfig.from_json((out / "config.json").read_text()) == config
-    except (ValueError, TypeError, OSError):
-      same = False
-    if not same:
-      raise UsageError(f"argument --out: {out} holds another run's config.json (nothing committed); remove it or "
-                       "pick another --out")
-
-
-def check_memory(config: configs.MBRLConfig, seeds: int = 1) -> Optional[str]:
-  """For experiments/ scripts: the one-line reason `config` x `seeds` cannot fit here, or None."""
+  """Refuses a directory that holds (part of) another run (api.check_fresh), naming what is there."""
+  from mbrl_jax import api
   try:
-    _check_memory(config, seeds)
-  except UsageError as e:
-    return str(e)
-  return None
+    api.check_fresh(out, config)
+  except api.NotFresh as e:
+    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
 
 
 def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
   try:
     return configs.MBRLConfig.from_json((run_dir / "config.json").read_text())
-  except (ValueError, TypeError, OSError) as e:
-    raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config ({e})")
+  except (ValueError, TypeError, OSError) as e:  # ConfigError is a ValueError
+    raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config of this release ({e}); "
+                     "start the run anew")
 
 
-def _check_memory(config: configs.MBRLConfig, seeds: int = 1) -> None:
-  """Refuses datasets that cannot fit in this machine's memory, before anything is allocated."""
-  need = configs.dataset_bytes(config, seeds)
+def _device_memory() -> tuple:
+  """(bytes, where) of the first device's memory: an accelerator's own, else this machine's."""
+  import jax
+  device = jax.devices()[0]
+  stats = device.memory_stats() if device.platform != "cpu" else None
+  if stats and stats.get("bytes_limit"):
+    return int(stats["bytes_limit"]), f"{device.device_kind}'s memory"
   try:
-    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "this machine's memory"
   except (ValueError, OSError, AttributeError):
+    return 1 << 62, "memory"
+
+
+def _check_memory(config: configs.MBRLConfig, runs: int = 1, typed: Optional[dict] = None) -> None:
+  """Refuses sizes whose buffers cannot fit in the device's memory, before anything is allocated
+  or written, naming the option the user typed (`typed`: {field: option}) that sizes the largest
+  (else --preset)."""
+  available, where = _device_memory()
+  over = configs.over_memory(config, available, runs)
+  if over is None:
     return
-  if need > have:
-    raise UsageError(f"argument --iterations: D_RAND + D_RL need {need / 2**30:.1f} GiB, more than this machine's "
-                     f"{have / 2**30:.1f} GiB (fewer iterations, episodes or a shorter episode)")
-
-
-def mbmf_stages() -> tuple:
-  return ("distill", "ppo", "mf")  # mbrl_jax.mbmf.STAGES, without importing brax for --help
-
-
-MBMF_OVERRIDES = {"timesteps": "ppo.num_timesteps", "num_envs": "ppo.num_envs", "num_evals": "ppo.num_evals",
-                  "dagger_rounds": "distill.dagger_rounds", "epochs": "distill.epochs", "seed": "seed"}
+  part, total = over
+  typed = typed or {}
+  option = next((typed[f] for f in part.fields if f in typed), "--preset")
+  raise UsageError(f"argument {option}: {part.what} need ~{part.bytes / 2**30:.1f} GiB ({', '.join(part.fields)}; "
+                   f"~{total / 2**30:.1f} GiB in all{f' for {runs} runs' if runs > 1 else ''}), more than the "
+                   f"{available / 2**30:.1f} GiB of {where}")
 
 
 def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
-  if args.preset not in configs.MBMF_PRESETS:
-    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.MBMF_PRESETS)})")
-  bad = [s for s in args.stages if s not in mbmf_stages()]
+  base = _preset(args.preset, configs.MBMF_PRESETS)
+  bad = [s for s in args.stages if s not in configs.MBMF_STAGES]
   if bad:
-    raise UsageError(f"argument --stages: unknown stage {bad[0]!r} (choose from {', '.join(mbmf_stages())})")
+    raise UsageError(f"argument --stages: unknown stage {bad[0]!r} (choose from {', '.join(configs.MBMF_STAGES)})")
+  given = _given(args, MBMF_OPTIONS)
+  try:
+    config = configs.replace(base, **given)
+  except configs.ConfigError as e:
+    raise _config_usage(e, MBMF_OPTIONS, given, {}, f"--preset {args.preset}")
   if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
     raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
   _check_out(args.out if args.out is not None else args.run_dir / "mbmf")
-  overrides = {field: getattr(args, opt) for opt, field in MBMF_OVERRIDES.items() if getattr(args, opt) is not None}
-  try:
-    return configs.replace(configs.MBMF_PRESETS[args.preset], **overrides)
-  except ValueError as e:
-    field = str(e).split(":", 1)[0].split(".")[-1]
-    option = {v.split(".")[-1]: "--" + k.replace("_", "-") for k, v in MBMF_OVERRIDES.items()}.get(field, field)
-    raise UsageError(f"argument {option}: {str(e).split(': ', 1)[-1]}")
+  return config
 
 
 def prepare_sweep(args: argparse.Namespace):
   """The sweep's plan from the arguments, checked against --out and memory; writes nothing."""
   from mbrl_jax import sweep
-  if args.env not in configs.ENV_NAMES:
-    raise UsageError(f"argument env: unknown environment {args.env!r} (choose from {', '.join(configs.ENV_NAMES)})")
-  if args.preset not in configs.PRESETS:
-    raise UsageError(f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.PRESETS)})")
+  _check_env(args.env)
+  preset = _preset(args.preset, configs.PRESETS)
   studies = list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
   bad = [s for s in studies if s not in sweep.STUDIES]
   if bad:
     raise UsageError(f"argument --studies: unknown study {bad[0]!r} (choose from {', '.join(sweep.STUDIES)}, all)")
   if len(set(args.seeds)) != len(args.seeds):
     raise UsageError(f"argument --seeds: must be distinct (got {args.seeds})")
+  sets = _sets(args.set)
+  given = {"iterations": args.iterations} if args.iterations is not None else {}
+  options = (Option("--iterations", "iterations", ""),)
   try:
-    sets = configs.parse_overrides(args.set)
-    if args.iterations is not None:
-      sets["iterations"] = args.iterations
-    base = configs.replace(configs.get_preset(args.preset), **sets)
-  except ValueError as e:
-    raise UsageError(f"argument --set: {e}")
+    base = configs.replace(preset, **{"env.name": args.env, **given, **sets})
+  except configs.ConfigError as e:
+    raise _config_usage(e, options, given, sets, f"--preset {args.preset}")
   try:
     plan = sweep.plan_sweep(base, studies, args.seeds, sweep.parse_vary(args.vary))
-  except ValueError as e:
-    raise UsageError(f"argument --vary: {e}")
+  except ValueError as e:  # ConfigError too: an unknown field or a bad value of --vary
+    raise UsageError(f"argument --vary: {e}" if args.vary else f"argument --seeds: {e}")
+  plan_vary = sweep.parse_vary(args.vary)
   _check_out(args.out)
   try:
     sweep.check_plan_dir(plan, args.out)
   except ValueError as e:
     raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
   for _, idx in plan.programs:
-    _check_memory(plan.runs[idx[0]].config, len(idx))
+    typed = {**{f: "--set" for f in sets}, **{f: "--iterations" for f in given},
+             **{s.field: "--vary" if s.field in plan_vary else "--studies" for s in plan.studies}}
+    _check_memory(plan.runs[idx[0]].config, len(idx), typed)
   return plan
 
 
@@ -472,49 +494,35 @@ def setup_jax() -> None:
 def cmd_run(args: argparse.Namespace) -> int:
   config, out = prepare_run(args)
   _SESSION.kind, _SESSION.out, _SESSION.created = "run", out, not out.exists()
-  with rundir.lock(out):
-    if not args.resume:
-      _check_fresh(out, config)  # again, under the lock: another process may have started here meanwhile
-      if rundir.run_files(out):  # leftovers of a start that committed nothing, with this config
-        print(f"starting over in {out}: it holds nothing committed")
-        rundir.remove_uncommitted(out)
-    return _run_locked(args, config, out)
-
-
-def _run_locked(args: argparse.Namespace, config: configs.MBRLConfig, out: Path) -> int:
   setup_jax()
   import jax
-  from mbrl_jax import precision, reporting, runner
+  from mbrl_jax import api, reporting, runner
 
-  if config.dynamics.predict_dtype == "auto":
-    config = precision.resolve(config)
   print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
         f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
         f"K={config.planner.num_candidates} H={config.planner.horizon} P={config.planner.num_particles}, "
         f"model {config.dynamics.kind} ({config.dynamics.propagation}, {config.dynamics.predict_dtype}), "
         f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}")
   print(f"run directory: {out}")
-  title = (f"{args.env}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
-           f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
 
-  def on_progress(p: "runner.Progress"):
-    # Called once the iteration's checkpoint has committed; rewritten atomically every time, so a
-    # killed run keeps the metrics and plot of exactly its committed iterations.
-    print(reporting.progress_line(p), flush=True)
-    reporting.write_metrics_csv(out / "metrics.csv", p.history)
-    reporting.plot_rewards(out / "reward.png", p.history, title)
+  def on_progress(iteration: int, row: dict) -> None:
+    print(reporting.progress_line(iteration, config.iterations, row, row["eta_s"]), flush=True)
 
   try:
-    history = runner.run(config, out, resume=args.resume, progress_fn=on_progress, watch=_SESSION.watch)
+    result = api.train(None if args.resume else config, out, resume=args.resume, progress_fn=on_progress,
+                       tensorboard=args.tensorboard, watch=_SESSION.watch)
+  except api.NotFresh as e:  # another process started a run there meanwhile
+    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
   except runner.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
-  reporting.write_metrics_csv(out / "metrics.csv", history)
-  reporting.plot_rewards(out / "reward.png", history, title)
   outputs = [out / name for name in ("config.json", "metrics.csv", "reward.png", "checkpoints")]
+  if args.tensorboard:
+    outputs.append(out / "tensorboard")
   if not args.no_render:
-    outputs += _render_or_notice(out)
+    with rundir.lock(out):
+      outputs += _render_or_notice(out)
   print()
-  print(reporting.summary_table(history, config.eval_horizons))
+  print(reporting.summary_table(result.history, result.config.eval_horizons))
   print()
   print("outputs:")
   for path in outputs:

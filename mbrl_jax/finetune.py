@@ -43,7 +43,8 @@ def _brax_jax_compat():
 
 def train_ppo(env, config: PPOConfig, networks_config: DistillConfig, episode_length: int, seed: int,
               init: Optional[distill_lib.PolicyParams] = None, env_steps_offset: int = 0,
-              stage: str = "ppo", log: Callable[[str], None] = print, check: Callable[[], None] = lambda: None):
+              stage: str = "ppo", log: Callable[[str], None] = print, check: Callable[[], None] = lambda: None,
+              on_row: Callable[[dict], None] = lambda row: None):
   """Runs brax PPO; returns (PolicyParams, one row per evaluation).
 
   Args:
@@ -54,6 +55,7 @@ def train_ppo(env, config: PPOConfig, networks_config: DistillConfig, episode_le
     env_steps_offset: real env steps spent before this stage (the MB stage for MB-MF), added to
       each row's `env_steps` so curves line up as in the paper's figures.
     check: called after each evaluation; it raises to stop the stage (interrupts.Watch.check).
+    on_row: gets each evaluation's row as it comes.
   """
   rows = []
   start = time.perf_counter()
@@ -65,6 +67,7 @@ def train_ppo(env, config: PPOConfig, networks_config: DistillConfig, episode_le
                  "time_s": time.perf_counter() - start})
     log(f"[{stage}] {int(num_steps):>10d} PPO steps  eval return {reward:8.1f}  "
         f"({rows[-1]['time_s']:.0f}s{', includes compilation' if len(rows) <= 2 else ''})")
+    on_row(rows[-1])
     check()
 
   restore = None

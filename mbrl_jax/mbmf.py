@@ -22,9 +22,9 @@ import numpy as np
 
 from mbrl_jax import distill as distill_lib
 from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, runner
-from mbrl_jax.configs import MBMFConfig, MBRLConfig
+from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
-STAGES = ("distill", "ppo", "mf")
+STAGES = MBMF_STAGES  # the order they run in
 
 
 class Expert:
@@ -59,7 +59,7 @@ class Expert:
   @property
   def env_steps(self) -> int:
     """Real transitions the MB stage used (D_RAND and every MPC episode)."""
-    return _mb_steps(self.config, self.iteration)
+    return configs.real_steps(self.config, self.iteration)
 
   def latest_mpc_data(self, iterations: int):
     """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes."""
@@ -97,14 +97,14 @@ def _evaluate(env, networks, episode_length: int, episodes: int):
 
 
 def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print,
-            check: Callable[[], None] = lambda: None):
+            check: Callable[[], None] = lambda: None, on_row: Callable[[dict], None] = lambda row: None):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (on an H100 at the paper preset, cloning gave 554, round 1
   0.6 and round 2 264), and fine-tuning the last round's policy then starts far below the best one.
-  The rows mark the round chosen (`chosen` = 1). `check` is called after each round (it raises to
-  stop, e.g. interrupts.Watch.check)."""
+  The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
+  `check()` is called (it raises to stop, e.g. interrupts.Watch.check)."""
   dc = config.distill
   env = envs.make_env(expert.config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
@@ -139,6 +139,7 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
         f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
         f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
         f"{row['time_s']:.0f}s)")
+    on_row(row)
     check()
     if round_ == dc.dagger_rounds:
       break
@@ -203,18 +204,21 @@ def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
 
 
 def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
-             log: Callable[[str], None] = print, run_index: int = 0, watch: Optional[Any] = None) -> list:
+             log: Callable[[str], None] = print, run_index: int = 0, watch: Optional[Any] = None,
+             progress_fn: Optional[Callable[[int, dict], None]] = None) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
   Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
   `watch` (interrupts.Watch): a signal stops at the next distillation round or PPO evaluation
-  (interrupts.Interrupted); finished stages stay committed.
+  (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps, row)` after each
+  distillation round and PPO evaluation.
   """
   from mbrl_jax import interrupts, reporting
   from mbrl_jax.checkpoint import Checkpointer
 
   check = (watch or interrupts.INACTIVE).check
+  on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
 
   unknown = [s for s in stages if s not in STAGES]
   if unknown:
@@ -248,7 +252,7 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
     results[name] = (params, metrics)
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, log, check)
+    params, rows, dagger_steps = distill(expert, config, log, check, on_row)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
@@ -259,11 +263,11 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check))
+    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check, on_row))
   if "mf" in wanted:
-    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check))
+    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check, on_row))
 
-  rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": _mb_steps(expert.config, h["iteration"]),
+  rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": configs.real_steps(expert.config, h["iteration"]),
            "return_mean": h["return_mean"], "return_min": h["return_min"], "return_max": h["return_max"]}
           for h in expert.history]
   for name in ("distill", "ppo", "mf"):
@@ -274,15 +278,10 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   return rows
 
 
-def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check):
+def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row):
   params, rows = finetune.train_ppo(env, config.ppo, config.distill, episode_length, config.seed, init=init,
-                                    env_steps_offset=offset, stage=name, log=log, check=check)
+                                    env_steps_offset=offset, stage=name, log=log, check=check, on_row=on_row)
   return params, {"rows": rows}
-
-
-def _mb_steps(config: MBRLConfig, iteration: int) -> int:
-  """Real env steps the MB stage had used by the end of `iteration` (0 = D_RAND)."""
-  return config.env.episode_length * (config.data.random_episodes + iteration * config.data.mpc_episodes)
 
 
 def first_reach(rows: list, stage: str, target: float) -> Optional[int]:

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Sequence
 
 from mbrl_jax import rundir
-from mbrl_jax.runner import Progress
 
 
 def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
@@ -82,17 +81,17 @@ def _duration(seconds: float) -> str:
   return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
 
 
-def progress_line(p: Progress) -> str:
-  r = p.row
-  if p.iteration == 0:
-    return (f"[iter 0/{p.total}] D_RAND: {r['d_rand_size']} transitions, random return {r['return_mean']:.1f} "
+def progress_line(iteration: int, total: int, r: dict, eta_s: float) -> str:
+  """The line printed after an iteration (0 = D_RAND) of `total`, from its metrics row."""
+  if iteration == 0:
+    return (f"[iter 0/{total}] D_RAND: {r['d_rand_size']} transitions, random return {r['return_mean']:.1f} "
             f"({_duration(r.get('time_random_s', 0.0))}, includes compilation)")
   width = 20
-  filled = int(width * p.iteration / p.total)
+  filled = int(width * iteration / total)
   bar = "#" * filled + "." * (width - filled)
-  return (f"[{bar}] iter {p.iteration}/{p.total}  return {r['return_mean']:8.1f} "
+  return (f"[{bar}] iter {iteration}/{total}  return {r['return_mean']:8.1f} "
           f"[{r['return_min']:.1f}, {r['return_max']:.1f}]  loss train {r['train_loss']:.4f} val {r['val_loss']:.4f}  "
-          f"train {_duration(r['time_train_s'])} mpc {_duration(r['time_mpc_s'])}  ETA {_duration(p.eta_s)}")
+          f"train {_duration(r['time_train_s'])} mpc {_duration(r['time_mpc_s'])}  ETA {_duration(eta_s)}")
 
 
 def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:

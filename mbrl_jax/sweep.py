@@ -29,7 +29,7 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence
 import numpy as np
 
 from mbrl_jax import configs, rundir
-from mbrl_jax.configs import MBRLConfig  # JAX and the simulator load only when a sweep runs
+from mbrl_jax.configs import MBRLConfig
 
 # study -> (dotted field, values, label): the reference report's Sec. 4 ablations.
 STUDIES = {
@@ -115,6 +115,11 @@ def plan_sweep(base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[in
     raise ValueError(f"seeds: must be distinct integers >= 0 (got {list(seeds)})")
   wanted = [(s, *STUDIES[s]) if s in STUDIES else _unknown_study(s) for s in studies]
   for field, values in (vary or {}).items():
+    if field == "seed":
+      raise configs.ConfigError("vary", "seed is no study field: every variant runs the seeds of --seeds (seeds=)",
+                                field)
+    for v in values:  # an unknown field or a bad value: a ConfigError naming it, before anything runs
+      configs.replace(base, **{field: v})
     wanted.append((field, field, values, lambda v, f=field: f"{f.split('.')[-1]}={v}"))
   if not wanted:
     wanted.append(("baseline", "seed", (), None))
@@ -383,7 +388,7 @@ def read_histories(plan: Plan, out: Path) -> dict:
 def eta_line(p: SweepProgress) -> str:
   """'[program 2/9 horizon-5] <the runner's progress line>'."""
   from mbrl_jax import reporting
-  return f"[program {p.program + 1}/{p.num_programs} {p.name}] " + reporting.progress_line(p.inner) + (
+  return f"[program {p.program + 1}/{p.num_programs} {p.name}] " + reporting.progress_line(p.inner.iteration, p.inner.total, p.inner.row, p.inner.eta_s) + (
       f"; {p.num_programs - p.program - 1} program(s) after this" if p.program + 1 < p.num_programs else "")
 
 

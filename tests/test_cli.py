@@ -46,13 +46,13 @@ def test_out_path_that_is_a_file_is_refused(tmp_path, capsys):
 
 def test_existing_run_is_not_overwritten_and_resume_rejects_new_flags(tmp_path, capsys):
   run = tmp_path / "run"
-  run.mkdir()
+  (run / "checkpoints" / "0").mkdir(parents=True)  # a committed checkpoint: a run, not leftovers
   (run / "config.json").write_text(cli.configs.CPU.to_json())
   assert cli.main(["run", "halfcheetah", "--out", str(run)]) == 2
   assert "already holds a run" in capsys.readouterr().err
   assert cli.main(["run", "halfcheetah", "--out", str(run), "--resume", "--horizon", "3"]) == 2
   assert "--horizon" in capsys.readouterr().err
-  assert sorted(p.name for p in run.iterdir()) == ["config.json"]
+  assert sorted(p.name for p in run.iterdir()) == ["checkpoints", "config.json"]
 
 
 def test_overrides_reach_the_config():

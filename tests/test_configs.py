@@ -58,10 +58,32 @@ def test_configs_are_frozen():
     configs.CPU.iterations = 3
 
 
-def test_config_json_from_before_the_solver_cap_keeps_brax_solver():
+def test_a_config_json_of_an_earlier_release_is_refused_naming_the_field():
   d = configs.CPU.to_dict()
-  del d["env"]["ls_iterations"], d["env"]["solver_iterations"]
-  assert configs.MBRLConfig.from_dict(d).env.ls_iterations is None
+  d["env"]["backend"] = "mjx"  # a field that 0.x releases before this one wrote
+  with pytest.raises(configs.ConfigError) as e:
+    configs.MBRLConfig.from_dict(d)
+  assert e.value.field == "env.backend"
+  d = configs.CPU.to_dict()
+  del d["planner"]["type"]
+  with pytest.raises(configs.ConfigError, match="planner.type"):
+    configs.MBRLConfig.from_dict(d)
+  assert configs.MBRLConfig.from_dict(configs.PETS.to_dict()) == configs.PETS
+
+
+def test_config_errors_carry_the_dotted_field_of_every_group():
+  cases = {"planner.horizon": 0, "env.episode_length": 0, "dynamics.epochs": 0, "data.random_episodes": 0,
+           "iterations": 0, "seed": -1, "env.name": "walker"}
+  for field, value in cases.items():
+    with pytest.raises(configs.ConfigError) as e:
+      configs.replace(configs.CPU, **{field: value})
+    assert e.value.field == field, (field, e.value)
+  with pytest.raises(configs.ConfigError) as e:
+    configs.replace(configs.MBMF_PRESETS["cpu"], **{"ppo.num_envs": 0})
+  assert e.value.field == "ppo.num_envs"
+  with pytest.raises(configs.ConfigError) as e:
+    configs.MBMFConfig.from_dict({"ppo": {"num_envs": 4}, "bogus": 1})
+  assert e.value.field == "bogus"
 
 
 def test_parse_overrides_reads_json_values_and_names_bad_items():

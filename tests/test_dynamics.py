@@ -8,7 +8,7 @@ from mbrl_jax import models
 
 def _model(**kw):
   cfg = configs.DynamicsConfig(hidden_sizes=(16, 16), **kw)
-  return models.make_dynamics(cfg, obs_dim=5, action_dim=2)
+  return models.make_model(cfg, obs_dim=5, action_dim=2)
 
 
 def test_ensemble_members_are_stacked_and_differ():
@@ -49,7 +49,7 @@ def test_normalizer_is_applied_to_inputs_and_outputs():
 
 def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
   for hidden, delta in (((16, 16), True), ((8,), False)):
-    model = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
+    model = models.make_model(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
                                                           predict_delta=delta), obs_dim=5, action_dim=2)
     params = model.init(jax.random.PRNGKey(3))
     keys = iter(jax.random.split(jax.random.PRNGKey(4), 6))
@@ -65,7 +65,7 @@ def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
 
 def test_bfloat16_predictions_stay_close_to_float32():
   model32 = _model()
-  model16 = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=(16, 16), predict_dtype="bfloat16"), 5, 2)
+  model16 = models.make_model(configs.DynamicsConfig(hidden_sizes=(16, 16), predict_dtype="bfloat16"), 5, 2)
   params = model32.init(jax.random.PRNGKey(7))
   obs, act = jax.random.normal(jax.random.PRNGKey(8), (64, 5)), jax.random.uniform(jax.random.PRNGKey(9), (64, 2))
   p32, p16 = model32.predict(params, obs, act), model16.predict(params, obs, act)

@@ -93,9 +93,11 @@ BAD_PLACES = {
     "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out"),
     "out is a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f"))], "is a file"),
     "out under a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f") / "sub")], "is a file"),
-    "out holds a run": lambda tmp: (["run", "halfcheetah", "--out", str(_bad_config_dir(tmp, "{}"))], "already holds"),
-    "out holds part of a run": lambda tmp: (["run", "halfcheetah", "--out", str(_mkdir(tmp / "p" / "checkpoints").parent)],
-                                            "part of a run"),
+    "out holds a run": lambda tmp: (["run", "halfcheetah", "--out",
+                                     str(_mkdir(_bad_config_dir(tmp, "{}") / "checkpoints" / "0").parents[1])],
+                                    "already holds"),
+    "out holds part of a run": lambda tmp: (["run", "halfcheetah", "--out",
+                                             str(_mkdir(tmp / "p" / "checkpoints" / "0").parents[1])], "part of a run"),
     "resume without out": lambda tmp: (["run", "halfcheetah", "--resume"], "--resume"),
     "resume of nothing": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(tmp / "none")], "no config.json"),
     "resume with options": lambda tmp: (["run", "halfcheetah", "--resume", "--horizon", "3", "--out",
@@ -109,14 +111,14 @@ BAD_PLACES = {
     "config.json unknown planner": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
                                                  str(_bad_config_dir(tmp, '{"planner": {"type": "ga"}}'))], "planner.type"),
     "config.json bad value": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
-                                           str(_bad_config_dir(tmp, '{"planner": {"horizon": -1}}'))], "horizon"),
+                                           str(_bad_config_dir(tmp, '{"planner": {"type": "rs", "horizon": -1}}'))], "horizon"),
     "render of nothing": lambda tmp: (["render", str(tmp / "none")], "not a run directory"),
     "render bad iteration": lambda tmp: (["render", str(tmp), "--iteration", "0"], "--iteration"),
     "render bad size": lambda tmp: (["render", str(tmp), "--width", "2"], "--width"),
     "mbmf of nothing": lambda tmp: (["mbmf", str(tmp / "none")], "not a run directory"),
     "mbmf bad stage": lambda tmp: (["mbmf", str(tmp), "--stages", "rl"], "--stages"),
     "mbmf bad preset": lambda tmp: (["mbmf", str(tmp), "--preset", "huge"], "--preset"),
-    "mbmf bad timesteps": lambda tmp: (["mbmf", str(tmp), "--timesteps", "0"], "--timesteps"),
+    "mbmf bad timesteps": lambda tmp: (["mbmf", str(tmp), "--timesteps", "-1"], "--timesteps"),
     "no command": lambda tmp: ([], "required"),
 }
 
@@ -499,3 +501,25 @@ def test_a_start_killed_before_its_first_checkpoint_is_no_dead_end(finished, tmp
   assert "another run's config.json" in capsys.readouterr().err
   (other / "config.json").unlink()
   assert _run(other) == 0 and _metrics(other) == expected
+
+
+# --- memory: refused before anything is allocated or written ---------------------------------------
+
+@pytest.mark.parametrize("args,option", [
+    (["--candidates", "100000000"], "--candidates"), (["--horizon", "100000000"], "--horizon"),
+    (["--particles", "100000000"], "--particles"), (["--hidden", "100000,100000"], "--hidden"),
+    (["--ensemble-size", "100000"], "--ensemble-size"), (["--batch-size", "100000000"], "--batch-size"),
+    (["--set", "dynamics.batch_size=100000000"], "--set")])
+def test_sizes_that_cannot_fit_are_refused_before_anything_is_written(tmp_path, capsys, args, option):
+  out = tmp_path / "big"
+  assert cli.main(["run", "halfcheetah", "--out", str(out), *args]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and f"argument {option}:" in err[0] and "GiB" in err[0], err
+  assert not out.exists()
+
+
+def test_a_sweep_whose_programs_cannot_fit_is_refused_before_it_starts(tmp_path, capsys):
+  out = tmp_path / "sw"
+  assert cli.main(["sweep", "--vary", "planner.num_candidates=100000000,200000000", "--out", str(out)]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "GiB" in err[0] and not out.exists(), err

@@ -74,7 +74,7 @@ def test_ts_inf_keeps_each_particles_member_and_ts1_reshuffles():
 
 def test_ts_inf_scores_are_the_mean_over_each_members_own_rollout():
   cfg = configs.DynamicsConfig(hidden_sizes=(8,), ensemble_size=2, propagation="ts_inf")
-  model = models.make_dynamics(cfg, 3, 2)
+  model = models.make_model(cfg, 3, 2)
   params = model.init(jax.random.PRNGKey(0))
   actions = jax.random.uniform(jax.random.PRNGKey(1), (5, 4, 2), minval=-1, maxval=1)
   obs = jnp.array([0.1, -0.2, 0.3])
@@ -128,7 +128,7 @@ def test_auto_predict_dtype_takes_bfloat16_only_where_faster_and_alike(monkeypat
 
 def test_particles_that_do_not_split_over_the_members_are_refused():
   cfg = configs.DynamicsConfig(hidden_sizes=(8,), ensemble_size=2, propagation="ts_inf")
-  model = models.make_dynamics(cfg, 3, 2)
+  model = models.make_model(cfg, 3, 2)
   actions = jnp.zeros((4, 2, 2))
   with pytest.raises(ValueError, match="num_particles"):
     evaluate_sequences(models.make_dynamics_fn(model), lambda o, a, n: n[..., 0], model.init(jax.random.PRNGKey(0)),

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import PlannerConfig, cli, configs, envs, init_planner_state, make_oracle, make_planner
+from mbrl_jax import RandomShootingConfig, cli, configs, envs, init_planner_state, make_oracle, make_planner
 
 TINY = ["--iterations", "1", "--episode-length", "30", "--random-episodes", "2", "--mpc-episodes", "1",
         "--epochs", "2", "--batch-size", "64", "--hidden", "16,16", "--horizon", "3", "--candidates", "16",
@@ -18,7 +18,7 @@ TINY = ["--iterations", "1", "--episode-length", "30", "--random-episodes", "2",
 def test_oracle_scores_are_the_simulators_returns():
   env = envs.make_env(configs.EnvConfig(episode_length=10))
   state = env.reset(jax.random.PRNGKey(0))
-  cfg = PlannerConfig(horizon=3, num_candidates=8)
+  cfg = RandomShootingConfig(horizon=3, num_candidates=8)
   dynamics_fn, reward_fn = make_oracle(env)
   action, ps, info = jax.jit(make_planner(cfg, dynamics_fn, reward_fn))(
       None, state, jax.random.PRNGKey(1), init_planner_state(cfg, env.action_size, *envs.action_bounds(env)))

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import CEMConfig, ICEMConfig, MPPIConfig, PlannerConfig, configs, init_planner_state, make_planner
+from mbrl_jax import RandomShootingConfig, CEMConfig, ICEMConfig, MPPIConfig, configs, init_planner_state, make_planner
 from mbrl_jax.planning import cem, core
 
 H, A = 4, 3
@@ -57,7 +57,7 @@ def test_planner_finds_the_known_optimum(name):
 @pytest.mark.parametrize("name", ["cem", "icem"])
 def test_cem_family_beats_random_shooting_at_equal_samples(name):
   cfg = CONFIGS[name]
-  rs = PlannerConfig(horizon=H, num_candidates=_samples(cfg))
+  rs = RandomShootingConfig(horizon=H, num_candidates=_samples(cfg))
   keys = jax.random.split(jax.random.PRNGKey(1), 6)
   err = lambda c: np.mean([float(jnp.sum(jnp.square(_plan(c, k)[0] - TARGET[0]))) for k in keys])
   assert err(cfg) < 0.25 * err(rs)

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import PlannerConfig, configs, envs, init_planner_state, make_planner, models, plan
+from mbrl_jax import RandomShootingConfig, configs, envs, init_planner_state, make_planner, models, plan
 
 GOAL = jnp.array([0.6, -0.3])
 
@@ -20,7 +20,7 @@ def goal_reward(obs, action, next_obs):
 
 
 PARAMS = {"scale": jnp.float32(1.0)}
-CFG = PlannerConfig(horizon=1, num_candidates=4000)
+CFG = RandomShootingConfig(horizon=1, num_candidates=4000)
 
 
 def test_one_step_optimum_is_found():
@@ -44,7 +44,7 @@ def test_clipped_optimum_lies_on_the_action_bound():
 def test_multi_step_horizon_prefers_delayed_reward():
   # Reward only for the final position after H steps: any first action that can still reach the
   # goal works, but reaching x = 2.4 in 3 steps of |a| <= 1 requires a first action near +1.
-  cfg = PlannerConfig(horizon=3, num_candidates=4000)
+  cfg = RandomShootingConfig(horizon=3, num_candidates=4000)
   def final_only(obs, action, next_obs):
     return -jnp.square(next_obs[..., 0] - 2.4) * (obs[..., 1] > 1.5)
   def counting(params, obs, action):  # obs[1] counts steps
@@ -72,8 +72,8 @@ def test_jit_vmap_and_determinism():
 
 
 def test_different_keys_give_different_candidates():
-  fn = jax.jit(make_planner(PlannerConfig(horizon=2, num_candidates=8), integrator, goal_reward))
-  s = init_planner_state(PlannerConfig(horizon=2, num_candidates=8), 2)
+  fn = jax.jit(make_planner(RandomShootingConfig(horizon=2, num_candidates=8), integrator, goal_reward))
+  s = init_planner_state(RandomShootingConfig(horizon=2, num_candidates=8), 2)
   a1, _, _ = fn(PARAMS, jnp.zeros(2), jax.random.PRNGKey(0), s)
   a2, _, _ = fn(PARAMS, jnp.zeros(2), jax.random.PRNGKey(1), s)
   assert not np.allclose(a1, a2)
@@ -88,23 +88,23 @@ def test_nan_returns_are_not_hidden():
 
 def test_works_inside_scan_as_mpc():
   """Closed loop with the perfect model: the state reaches the goal and stays."""
-  fn = make_planner(PlannerConfig(horizon=2, num_candidates=500), integrator, goal_reward)
+  fn = make_planner(RandomShootingConfig(horizon=2, num_candidates=500), integrator, goal_reward)
   def step(carry, key):
     obs, ps = carry
     a, ps, _ = fn(PARAMS, obs, key, ps)
     return (obs + 0.5 * a, ps), obs
   (final, _), _ = jax.jit(lambda k: jax.lax.scan(step, (jnp.array([-1.0, 1.0]),
-                                                        init_planner_state(PlannerConfig(horizon=2), 2)),
+                                                        init_planner_state(RandomShootingConfig(horizon=2), 2)),
                                                  jax.random.split(k, 10)))(jax.random.PRNGKey(0))
   # the planner's model says scale 1 while the plant moves 0.5: MPC still converges by feedback
   np.testing.assert_allclose(final, GOAL, atol=0.1)
 
 
 def test_unrolled_horizon_loop_plans_the_same():
-  cfg = PlannerConfig(horizon=6, num_candidates=64)
+  cfg = RandomShootingConfig(horizon=6, num_candidates=64)
   args = (PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(3), init_planner_state(cfg, 2))
   rolled = jax.jit(make_planner(cfg, integrator, goal_reward))(*args)
-  unrolled = jax.jit(make_planner(PlannerConfig(horizon=6, num_candidates=64, unroll=6), integrator,
+  unrolled = jax.jit(make_planner(RandomShootingConfig(horizon=6, num_candidates=64, unroll=6), integrator,
                                   goal_reward))(*args)
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), rolled, unrolled)
 
@@ -113,9 +113,9 @@ def test_random_shooting_is_bit_identical_to_before_the_planning_package():
   """tests/data/rs_regression.npz was written by the planner of main before planning/ existed
   (a 2-member 2x32 ensemble, K=64, H=5, HalfCheetah's reward, fixed keys)."""
   ref = np.load(pathlib.Path(__file__).parent / "data" / "rs_regression.npz")
-  model = models.make_dynamics(configs.DynamicsConfig(hidden_sizes=(32, 32), ensemble_size=2), 17, 6)
+  model = models.make_model(configs.DynamicsConfig(hidden_sizes=(32, 32), ensemble_size=2), 17, 6)
   params = model.init(jax.random.PRNGKey(0))
-  cfg = PlannerConfig(horizon=5, num_candidates=64)
+  cfg = RandomShootingConfig(horizon=5, num_candidates=64)
   fn = jax.jit(make_planner(cfg, model.predict, envs.halfcheetah_reward))  # the key-less form, as then
   obs = jax.random.normal(jax.random.PRNGKey(1), (17,))
   action, state, info = fn(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))

@@ -22,7 +22,7 @@ def _linear_view(n=2048, val=0.1, seed=0):
 def trained():
   view, t = _linear_view()
   cfg = configs.DynamicsConfig(hidden_sizes=(32, 32), ensemble_size=2, epochs=15, batch_size=128)
-  model = models.make_dynamics(cfg, 3, 2)
+  model = models.make_model(cfg, 3, 2)
   trainer = training.make_trainer(model)
   state0 = trainer.init(jax.random.PRNGKey(0))
   train = jax.jit(trainer.train)

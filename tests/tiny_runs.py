@@ -24,3 +24,6 @@ def time_free(rows):
 # tests of the experiments/ scripts run the very programs those tests compiled.
 SMALL_SET = ["planner.horizon=3", "planner.num_candidates=32", "env.episode_length=50", "data.random_episodes=2",
              "data.mpc_episodes=1", "dynamics.epochs=2", "dynamics.hidden_sizes=[16,16]", "dynamics.predict_dtype=float32"]
+
+# The same tiny run as a config, for tests of the Python API (equal to what test_faults' options give).
+SMALL = configs.replace(configs.CPU, **configs.parse_overrides(SMALL_SET), iterations=2)

@@ -8,20 +8,19 @@ learned model predicts observations, not simulator state. brax's PPO gets an env
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import jax
 import numpy as np
 
-from mbrl_jax.configs import EnvConfig
 from mbrl_jax.envs import halfcheetah
 from mbrl_jax.envs.core import Env, State, import_mjx
 from mbrl_jax.envs.halfcheetah import halfcheetah_reward
 
-RewardFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+if TYPE_CHECKING:  # configs validates env names against REGISTRY at call time: no import cycle
+  from mbrl_jax.configs import EnvConfig
 
-HALFCHEETAH_XVEL = halfcheetah.XVEL
-HALFCHEETAH_CTRL_COST = halfcheetah.CTRL_COST_WEIGHT
+RewardFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 class EnvSpec(NamedTuple):
@@ -42,7 +41,6 @@ REGISTRY = {
     "halfcheetah": EnvSpec(halfcheetah.make_halfcheetah, halfcheetah_reward, halfcheetah.OBSERVATION_SIZE,
                            halfcheetah.ACTION_SIZE),
 }
-REWARD_FNS = {name: spec.reward_fn for name, spec in REGISTRY.items()}
 
 
 def _spec(name: str) -> EnvSpec:
@@ -89,6 +87,5 @@ def step_batch(env: Env, state: State, action: jax.Array) -> State:
   return jax.vmap(env.step)(state, action)
 
 
-__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "REWARD_FNS", "RewardFn", "HALFCHEETAH_XVEL",
-           "HALFCHEETAH_CTRL_COST", "halfcheetah_reward", "make_env", "get_reward_fn", "observation_size",
+__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "RewardFn", "halfcheetah_reward", "make_env", "get_reward_fn", "observation_size",
            "action_bounds", "reset_batch", "step_batch", "import_mjx"]

@@ -12,13 +12,15 @@ import importlib.util
 import inspect
 import io
 import sys
-from typing import Any, Callable, Dict
+from typing import TYPE_CHECKING, Any, Callable, Dict
 
 import jax
 from flax import struct
 
 from mbrl_jax import small_linalg
-from mbrl_jax.configs import EnvConfig
+
+if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
+  from mbrl_jax.configs import EnvConfig
 
 
 @struct.dataclass

@@ -10,15 +10,18 @@ from __future__ import annotations
 
 import importlib.util
 import pathlib
+from typing import TYPE_CHECKING
 from xml.etree import ElementTree
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.configs import EnvConfig
 from mbrl_jax.envs import core
 from mbrl_jax.envs.core import Env, State
+
+if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
+  from mbrl_jax.configs import EnvConfig
 
 N_FRAMES = 5
 FORWARD_REWARD_WEIGHT = 1.0

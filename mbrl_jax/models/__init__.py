@@ -8,7 +8,7 @@ dynamics function the planners take.
 from __future__ import annotations
 
 from mbrl_jax.configs import DynamicsConfig
-from mbrl_jax.models.deterministic import MLP, DynamicsModel, DynamicsNormalizer, DynamicsParams, make_dynamics
+from mbrl_jax.models.deterministic import MLP, DynamicsModel, DynamicsNormalizer, DynamicsParams
 from mbrl_jax.models.probabilistic import GaussianMLP, ProbabilisticEnsemble, ProbabilisticParams
 from mbrl_jax.models.propagation import make_dynamics_fn, member_of_rows
 
@@ -22,5 +22,5 @@ def make_model(config: DynamicsConfig, obs_dim: int, action_dim: int) -> Dynamic
 
 __all__ = [
     "MLP", "DynamicsModel", "DynamicsNormalizer", "DynamicsParams", "GaussianMLP", "ProbabilisticEnsemble",
-    "ProbabilisticParams", "make_dynamics", "make_dynamics_fn", "make_model", "member_of_rows",
+    "ProbabilisticParams", "make_dynamics_fn", "make_model", "member_of_rows",
 ]

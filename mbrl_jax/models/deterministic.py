@@ -181,6 +181,3 @@ def _blockwise(model: DynamicsModel, net: Any, delta: Any, obs: jax.Array, actio
   out = jax.vmap(model.net.apply)(net, x).astype(obs.dtype).reshape(n, -1)
   return model.next_obs(delta, obs, out)
 
-
-def make_dynamics(config: DynamicsConfig, obs_dim: int, action_dim: int) -> DynamicsModel:
-  return DynamicsModel(config=config, obs_dim=obs_dim, action_dim=action_dim)

@@ -1,57 +1,40 @@
-"""Frozen, validated configs and named presets.
+"""The config schemas of a model-based run: env, dynamics model, planners, data, and MBRLConfig.
 
-Every field that fixes a shape or a trip count (K, H, ensemble size, widths, episode length, epochs)
-lives here, so that a config closed over by a `make_*` factory determines one XLA program.
-Values derived from a config come from functions, never written back into it.
+Frozen dataclasses validated on construction. Every field that fixes a shape or a trip count (K,
+H, ensemble size, widths, episode length, epochs) lives here, so that a config closed over by a
+`make_*` factory determines one XLA program. Values derived from a config come from functions,
+never written back into it.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from typing import Any, ClassVar, Optional
 
-ENV_NAMES = ("halfcheetah",)  # mbrl_jax.envs.REGISTRY's keys (tests check them)
+from mbrl_jax.configs._validate import ConfigError, check as _check, check_bool, check_float as _check_float
+from mbrl_jax.configs._validate import check_int as _check_int, group
+
 ENV_IMPLS = ("jax", "warp")  # MJX implementations (mujoco.mjx.put_model's impl)
-# (observation, action) sizes per env, for estimates made before an env is built (tests check them).
-ENV_DIMS = {"halfcheetah": (17, 6)}
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
 MODEL_KINDS = ("det", "pe", "oracle")
 ACTIVATIONS = ("relu", "silu")
 PROPAGATIONS = ("expectation", "ts_inf", "ts1")
 
 
-def _check(cond: bool, field: str, msg: str, value: Any) -> None:
-  if not cond:
-    raise ValueError(f"{field}: {msg} (got {value!r})")
+def env_names() -> tuple:
+  """The names of the registered envs (`mbrl_jax.envs.REGISTRY`, which a user may extend)."""
+  from mbrl_jax import envs  # at call time: envs imports this package
+  return tuple(envs.REGISTRY)
 
 
-def _check_int(obj: Any, field: str, low: int, high: Optional[int] = None) -> None:
-  value = getattr(obj, field)
-  ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
-  if high is not None:
-    ok = ok and value <= high
-  rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-  _check(ok, field, f"must be an integer {rng}", value)
-
-
-def _check_float(obj: Any, field: str, low: float, high: float, low_open: bool = False) -> None:
-  value = getattr(obj, field)
-  ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-  ok = ok and (value > low if low_open else value >= low) and value <= high
-  bracket = "(" if low_open else "["
-  _check(ok, field, f"must be a number in {bracket}{low}, {high}]", value)
-
-
+@group("env")
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
   """The simulated task.
 
   Attributes:
-    name: environment name (only 'halfcheetah').
+    name: a registered env (`mbrl_jax.envs.REGISTRY`).
     episode_length: control steps per episode; episodes never reset mid-way.
-    backend: physics engine; only 'mjx' (the envs are MJX's, mbrl_jax/envs/; brax's other
-      pipelines are no longer used). Kept so saved configs load.
     impl: MJX implementation: 'jax' (any device) or 'warp' (NVIDIA GPUs, needs the warp package).
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
       Fewer are faster on a GPU but change the dynamics (experiments/solver_fidelity.py), and 1
@@ -67,7 +50,6 @@ class EnvConfig:
   """
   name: str = "halfcheetah"
   episode_length: int = 1000
-  backend: str = "mjx"
   impl: str = "jax"
   solver_iterations: Optional[int] = None
   ls_iterations: Optional[int] = 8
@@ -75,22 +57,22 @@ class EnvConfig:
   small_linalg: bool = False
 
   def __post_init__(self):
-    _check(self.name in ENV_NAMES, "env.name", f"must be one of {ENV_NAMES}", self.name)
+    names = env_names()
+    _check(self.name in names, "name", f"must be one of {names}", self.name)
     _check_int(self, "episode_length", 1)
-    _check(self.backend == "mjx", "env.backend", "must be 'mjx' (brax's other pipelines are not used)",
-           self.backend)
-    _check(self.impl in ENV_IMPLS, "env.impl", f"must be one of {ENV_IMPLS}", self.impl)
+    _check(self.impl in ENV_IMPLS, "impl", f"must be one of {ENV_IMPLS}", self.impl)
     for field in ("solver_iterations", "ls_iterations"):
       if getattr(self, field) is not None:
         _check_int(self, field, 1)
     if self.solver_tolerance is not None:
       _check_float(self, "solver_tolerance", 0.0, 1.0, low_open=True)
-    _check(isinstance(self.small_linalg, bool), "small_linalg", "must be true or false", self.small_linalg)
+    check_bool(self, "small_linalg")
     # the unrolled Cholesky replaces jax.scipy calls that only the JAX implementation makes
     _check(not (self.small_linalg and self.impl != "jax"), "small_linalg", "needs env.impl 'jax'",
            self.small_linalg)
 
 
+@group("dynamics")
 @dataclasses.dataclass(frozen=True)
 class DynamicsConfig:
   """Ensemble of MLPs predicting normalized state deltas (or next states).
@@ -150,7 +132,7 @@ class DynamicsConfig:
              "is for the probabilistic ensemble (kind 'pe'); the deterministic one uses all members",
              self.num_elites)
     _check(self.propagation in PROPAGATIONS, "propagation", f"must be one of {PROPAGATIONS}", self.propagation)
-    _check(isinstance(self.predict_delta, bool), "predict_delta", "must be a bool", self.predict_delta)
+    check_bool(self, "predict_delta")
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
     _check_float(self, "weight_decay", 0.0, 1.0)
     _check_float(self, "logvar_penalty", 0.0, 1e3)
@@ -167,6 +149,7 @@ class DynamicsConfig:
     return self.num_elites or self.ensemble_size
 
 
+@group("planner")
 @dataclasses.dataclass(frozen=True)
 class RandomShootingConfig:
   """Random shooting, the paper's MPC (Sec. IV-B): K uniform candidates, the best one's first action.
@@ -195,9 +178,7 @@ class RandomShootingConfig:
     _check_int(self, "unroll", 1)
 
 
-PlannerConfig = RandomShootingConfig  # the name the paper's planner has always had here
-
-
+@group("planner")
 @dataclasses.dataclass(frozen=True)
 class CEMConfig(RandomShootingConfig):
   """The cross-entropy method as PETS runs it (Chua et al. 2018; mbrl-lib's CEMOptimizer).
@@ -231,10 +212,11 @@ class CEMConfig(RandomShootingConfig):
     _check_float(self, "alpha", 0.0, 1.0)
     _check(self.alpha < 1.0, "alpha", "must be below 1 (1 never moves the distribution)", self.alpha)
     _check_float(self, "init_std", 0.0, 10.0, low_open=True)
-    _check(isinstance(self.return_best, bool), "return_best", "must be true or false", self.return_best)
+    check_bool(self, "return_best")
     _check(self.num_candidates >= 2, "num_candidates", "must be >= 2 for CEM's elites", self.num_candidates)
 
 
+@group("planner")
 @dataclasses.dataclass(frozen=True)
 class ICEMConfig(CEMConfig):
   """iCEM (Pinneri et al. 2020): CEM with colored noise, a shrinking population and kept elites.
@@ -265,6 +247,7 @@ class ICEMConfig(CEMConfig):
     _check_float(self, "keep_elites_fraction", 0.0, 1.0)
 
 
+@group("planner")
 @dataclasses.dataclass(frozen=True)
 class MPPIConfig(RandomShootingConfig):
   """Model-predictive path integral control (Williams et al. 2017; mbrl-lib's MPPIOptimizer).
@@ -312,6 +295,7 @@ def with_planner(config: "MBRLConfig", name: str) -> "MBRLConfig":
   return dataclasses.replace(config, planner=PLANNER_CONFIGS[name](**shared))
 
 
+@group("data")
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
   """What Algorithm 1 collects and how it is mixed.
@@ -331,12 +315,12 @@ class DataConfig:
   def __post_init__(self):
     _check_int(self, "random_episodes", 1)
     _check_int(self, "mpc_episodes", 1)
-    _check(isinstance(self.aggregate, bool), "aggregate", "must be a bool", self.aggregate)
+    check_bool(self, "aggregate")
     if self.rl_fraction is not None:
       _check_float(self, "rl_fraction", 0.0, 1.0)
 
 
-class _Json:
+class Json:
   """to_dict / to_json for the top-level configs (their from_dict rebuilds the sub-configs)."""
 
   def to_dict(self) -> dict:
@@ -346,13 +330,13 @@ class _Json:
     return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-def _check_seed(obj: Any) -> None:
+def check_seed(obj: Any) -> None:
   _check(isinstance(obj.seed, int) and not isinstance(obj.seed, bool) and 0 <= obj.seed < 2**31,
          "seed", "must be an integer in [0, 2**31)", obj.seed)
 
 
 @dataclasses.dataclass(frozen=True)
-class MBRLConfig(_Json):
+class MBRLConfig(Json):
   """Algorithm 1 end to end.
 
   Attributes:
@@ -373,7 +357,7 @@ class MBRLConfig(_Json):
   def __post_init__(self):
     object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))
     _check_int(self, "iterations", 1)
-    _check_seed(self)
+    check_seed(self)
     _check(len(self.eval_horizons) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.eval_horizons),
            "eval_horizons", "must be positive integers", self.eval_horizons)
     _check_int(self, "eval_stride", 1)
@@ -384,7 +368,7 @@ class MBRLConfig(_Json):
     members, particles = self.dynamics.planning_members, self.planner.num_particles
     # Trajectory sampling gives each member an equal block of particles (models/propagation.py).
     _check(self.dynamics.propagation == "expectation" or self.dynamics.kind == "oracle" or particles % members == 0,
-           "num_particles", f"must be a multiple of the {members} planning member(s) for propagation "
+           "planner.num_particles", f"must be a multiple of the {members} planning member(s) for propagation "
            f"{self.dynamics.propagation!r}", particles)
 
   def to_dict(self) -> dict:
@@ -394,277 +378,30 @@ class MBRLConfig(_Json):
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBRLConfig":
+    """The config `to_dict` wrote; unknown or mistyped fields are ConfigErrors naming them (a run
+    directory of an older 0.x release may be refused so: start it anew)."""
+    from mbrl_jax.configs.overrides import build
     _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)
     d = dict(d)
-    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
-    _check(not unknown, unknown[0] if unknown else "", "is not a config field", d.get(unknown[0]) if unknown else None)
-    if "env" in d and "ls_iterations" not in d["env"]:  # written before the cap existed: brax's own 50
-      d["env"] = dict(d["env"], ls_iterations=None)
+    for name in sorted(set(d) - {f.name for f in dataclasses.fields(cls)}):
+      raise ConfigError(name, "is not a config field", d[name])
     if "planner" in d:
+      _check(isinstance(d["planner"], dict), "planner", "must be a JSON object of fields", d["planner"])
       planner = dict(d["planner"])
-      kind = planner.pop("type", "rs")  # written before there were several planners: random shooting
+      kind = planner.pop("type", None)
       _check(kind in PLANNER_CONFIGS, "planner.type", f"must be one of {PLANNER_NAMES}", kind)
-      # Written before the action box came from the env: these were always brax's [-1, 1].
-      for bound, value in (("action_low", -1.0), ("action_high", 1.0)):
-        _check(planner.pop(bound, value) == value, f"planner.{bound}", "is the env's action box now", value)
-      d["planner"] = _build(PLANNER_CONFIGS[kind], planner, "planner")
+      d["planner"] = build(PLANNER_CONFIGS[kind], planner, "planner")
     sub = {"env": EnvConfig, "dynamics": DynamicsConfig, "data": DataConfig}
     for name, klass in sub.items():
       if name in d:
-        d[name] = _build(klass, d[name], name)
-    return cls(**d)
+        d[name] = build(klass, d[name], name)
+    try:
+      return cls(**d)
+    except TypeError as e:
+      raise ConfigError("config", str(e)) from None
 
   @classmethod
   def from_json(cls, text: str) -> "MBRLConfig":
     return cls.from_dict(json.loads(text))
 
 
-def dataset_bytes(config: "MBRLConfig", seeds: int = 1) -> int:
-  """Bytes of D_RAND + D_RL (obs, action, next obs as float32, a flag per slot) for `seeds` seeds."""
-  obs_dim, action_dim = ENV_DIMS[config.env.name]
-  per_iteration = config.data.mpc_episodes * config.env.episode_length
-  slots = (config.data.random_episodes * config.env.episode_length
-           + per_iteration * config.iterations)  # D_RL holds every iteration, aggregated or not (mbrl.d_rl_capacity)
-  return seeds * slots * (4 * (2 * obs_dim + action_dim) + 1)
-
-
-def parse_overrides(items) -> dict:
-  """["planner.horizon=5", "dynamics.predict_dtype=bfloat16"] -> {"planner.horizon": 5, ...}.
-
-  Values are JSON (5, 0.1, true, [64,64], null); a bare word that is not JSON is a string, so
-  `dynamics.predict_dtype=bfloat16` needs no quotes. Types are checked when the config is built.
-  """
-  out = {}
-  for item in items:
-    field, sep, value = item.partition("=")
-    _check(bool(sep and field), "override", "must be FIELD=VALUE, e.g. planner.horizon=5", item)
-    try:
-      out[field] = json.loads(value)
-    except json.JSONDecodeError:
-      _check(value.isidentifier(), field, "must be JSON (5, 0.1, true, [64,64]) or a bare word", value)
-      out[field] = value
-  return out
-
-
-def _build(klass, fields: Any, group: str):
-  """klass(**fields) with unknown or mistyped fields as ValueErrors naming them."""
-  _check(isinstance(fields, dict), group, "must be a JSON object of fields", fields)
-  names = {f.name for f in dataclasses.fields(klass)}
-  for name in fields:
-    _check(name in names, f"{group}.{name}", f"is not a field of {group} ({', '.join(sorted(names))})", fields[name])
-  try:
-    return klass(**fields)
-  except TypeError as e:
-    raise ValueError(f"{group}: {e}")
-
-
-def replace(config, **overrides: Any):
-  """Returns a copy with dotted overrides, e.g. replace(c, **{"planner.horizon": 5, "seed": 1}).
-
-  `planner="cem"` (a planner name) switches the planner type first (`with_planner`); unknown groups
-  or fields are ValueErrors naming them.
-  """
-  groups: dict = {}
-  top: dict = {}
-  if isinstance(overrides.get("planner"), str):
-    config = with_planner(config, overrides.pop("planner"))
-  names = {f.name: f for f in dataclasses.fields(config)}
-  for key, value in overrides.items():
-    group, dot, field = key.partition(".")
-    _check(group in names, key, f"is not a config field (fields: {', '.join(sorted(names))})", value)
-    if dot:
-      _check(dataclasses.is_dataclass(getattr(config, group)), key, f"{group} has no sub-fields", value)
-      groups.setdefault(group, {})[field] = value
-    else:
-      _check(not dataclasses.is_dataclass(getattr(config, group)), key,
-             f"is a group of fields; set {group}.FIELD=VALUE", value)
-      top[key] = value
-  for group, fields in groups.items():
-    sub = getattr(config, group)
-    top[group] = _build(type(sub), {**{f.name: getattr(sub, f.name) for f in dataclasses.fields(sub)}, **fields},
-                        group)
-  try:
-    return dataclasses.replace(config, **top)
-  except TypeError as e:
-    raise ValueError(f"config: {e}")
-
-
-# Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
-CPU = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="auto"),
-    planner=PlannerConfig(horizon=10, num_candidates=500),
-    data=DataConfig(random_episodes=20, mpc_episodes=2),
-    iterations=8,
-)
-
-# The reference report's settings: lr 1e-3, 1000-step episodes, 15 iterations, H = 15, K = 1000.
-PAPER = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(500, 500), epochs=60, batch_size=512, learning_rate=1e-3),
-    planner=PlannerConfig(horizon=15, num_candidates=1000),
-    data=DataConfig(random_episodes=20, mpc_episodes=10),
-    iterations=15,
-)
-
-# PETS (Chua et al. 2018) from mbrl-lib's HalfCheetah settings: a 7-member probabilistic ensemble
-# (4 x 200 SiLU, 5 elites), CEM 400 x 5 iterations over H = 30 with 20 TS-inf particles, one 1000-step
-# episode per iteration after one random episode, the model retrained every episode: 50 k real steps
-# in 49 iterations. Sized for a GPU.
-PETS = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200, 200), activation="silu", ensemble_size=7,
-                            num_elites=5, propagation="ts_inf", learning_rate=3e-4, weight_decay=5e-5,
-                            batch_size=256, epochs=20, val_fraction=0.1),
-    planner=CEMConfig(horizon=30, num_candidates=400, num_particles=20, iterations=5, elite_fraction=0.16,
-                      alpha=0.1),
-    data=DataConfig(random_episodes=1, mpc_episodes=1),
-    iterations=49,
-)
-
-# PETS' ingredients sized for the 2-core CPU's <= 15 minutes (docs/RESULTS.md says what was tried):
-# a 3-member probabilistic ensemble (3 x 200 SiLU) planned by its elites' mean prediction, CEM
-# 150 x 3 iterations over H = 15, 20 random episodes first (cheap here, and the model needs them)
-# and 60 epochs per iteration (20 left the model underfit: val loss 0.75 vs 0.25).
-PETS_CPU = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=3,
-                            num_elites=3, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
-                            batch_size=256, epochs=60, val_fraction=0.1, predict_dtype="auto"),
-    planner=CEMConfig(horizon=15, num_candidates=150, num_particles=1, iterations=3, elite_fraction=0.1,
-                      alpha=0.1),
-    data=DataConfig(random_episodes=20, mpc_episodes=1),
-    iterations=12,
-)
-
-PRESETS = {"cpu": CPU, "paper": PAPER, "pets": PETS, "pets-cpu": PETS_CPU}
-
-# The fields a run's program takes as data (mbrl.RunParams), with the value `program_config` gives
-# them; the seed packs as well (it only makes the root key). Every other field shapes the program.
-PACKED_FIELDS = {"seed": 0, "dynamics.predict_delta": True, "data.aggregate": True, "data.rl_fraction": None,
-                 "dynamics.learning_rate": 1e-3}
-
-
-def program_config(config: MBRLConfig) -> MBRLConfig:
-  """`config` with its packed fields at fixed values: runs with equal program configs share one
-  compiled program (runner.py packs them on a run axis)."""
-  return replace(config, **PACKED_FIELDS)
-
-
-def get_preset(name: str) -> MBRLConfig:
-  if name not in PRESETS:
-    raise ValueError(f"preset: must be one of {sorted(PRESETS)} (got {name!r})")
-  return PRESETS[name]
-
-
-@dataclasses.dataclass(frozen=True)
-class DistillConfig:
-  """Imitating the MPC expert with a Gaussian policy (the paper's policy initialization).
-
-  The policy and value networks are brax PPO's (`make_ppo_networks`, tanh-Gaussian policy), so the
-  PPO stage fine-tunes exactly these parameters.
-
-  Attributes:
-    hidden_sizes: policy MLP widths. MPC actions are noisy (random shooting's best first action);
-      on the CPU preset's run a 2x256 policy cloned for 200 epochs outscored its expert (516-598
-      vs 426) where a 2x64 one stayed near 0 (docs/RESULTS.md).
-    value_hidden_sizes: value MLP widths (initialized here, trained by PPO).
-    last_iterations: imitate the MPC episodes of the run's last this-many iterations (earlier
-      iterations are a weaker expert).
-    epochs: passes over the imitation data.
-    batch_size: minibatch size.
-    learning_rate: Adam step size.
-    dagger_rounds: DAgger rounds after behaviour cloning: run the policy, label the states it
-      visits with the MPC expert (`plan()` with the run's final model), add them, refit.
-    dagger_episodes: policy episodes per DAgger round (a batch of envs).
-    eval_episodes: episodes that measure the distilled policy (mode actions).
-  """
-  hidden_sizes: tuple = (256, 256)
-  value_hidden_sizes: tuple = (256, 256)
-  last_iterations: int = 3
-  epochs: int = 200
-  batch_size: int = 256
-  learning_rate: float = 1e-3
-  dagger_rounds: int = 0
-  dagger_episodes: int = 2
-  eval_episodes: int = 4
-
-  def __post_init__(self):
-    for field in ("hidden_sizes", "value_hidden_sizes"):
-      object.__setattr__(self, field, tuple(getattr(self, field)))
-      widths = getattr(self, field)
-      _check(len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths), field,
-             "must be one or more positive integers", widths)
-    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "eval_episodes"):
-      _check_int(self, field, 1)
-    _check_int(self, "dagger_rounds", 0)
-    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-  """brax PPO's settings for the model-free stage (arguments of `brax.training.agents.ppo.train`).
-
-  Env steps per PPO update: batch_size * num_minibatches * unroll_length; batch_size *
-  num_minibatches must be a multiple of num_envs (brax's requirement).
-  """
-  num_timesteps: int = 500_000
-  num_envs: int = 32
-  batch_size: int = 32
-  num_minibatches: int = 8
-  unroll_length: int = 20
-  num_updates_per_batch: int = 4
-  learning_rate: float = 3e-4
-  entropy_cost: float = 1e-3
-  discounting: float = 0.95
-  reward_scaling: float = 1.0
-  num_evals: int = 6
-  num_eval_envs: int = 4
-
-  def __post_init__(self):
-    _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
-    for field in ("num_envs", "batch_size", "num_minibatches", "unroll_length", "num_updates_per_batch",
-                  "num_evals", "num_eval_envs"):
-      _check_int(self, field, 1)
-    per_update = self.batch_size * self.num_minibatches
-    _check(per_update % self.num_envs == 0, "num_envs",
-           f"must divide batch_size * num_minibatches = {per_update} (brax PPO)", self.num_envs)
-    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
-    _check_float(self, "entropy_cost", 0.0, 1.0)
-    _check_float(self, "discounting", 0.0, 1.0)
-    _check_float(self, "reward_scaling", 0.0, 1e6, low_open=True)
-
-  @property
-  def steps_per_update(self) -> int:
-    return self.batch_size * self.num_minibatches * self.unroll_length
-
-
-@dataclasses.dataclass(frozen=True)
-class MBMFConfig(_Json):
-  """Model-based -> model-free: distil the MPC expert of a finished run, fine-tune it with PPO, and
-  train the same PPO from scratch (the MF baseline)."""
-  distill: DistillConfig = DistillConfig()
-  ppo: PPOConfig = PPOConfig()
-  seed: int = 0
-
-  def __post_init__(self):
-    _check_seed(self)
-
-  @classmethod
-  def from_dict(cls, d: dict) -> "MBMFConfig":
-    d = dict(d)
-    if "distill" in d:
-      d["distill"] = DistillConfig(**d["distill"])
-    if "ppo" in d:
-      d["ppo"] = PPOConfig(**d["ppo"])
-    return cls(**d)
-
-
-# CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
-MBMF_PRESETS = {
-    "cpu": MBMFConfig(),
-    "paper": MBMFConfig(
-        distill=DistillConfig(dagger_rounds=2, dagger_episodes=10, eval_episodes=10),
-        ppo=PPOConfig(num_timesteps=50_000_000, num_envs=2048, batch_size=512, num_minibatches=32,
-                      unroll_length=20, num_updates_per_batch=8, num_evals=20, num_eval_envs=128)),
-}

@@ -1,0 +1,25 @@
+"""Frozen, validated configs by job: the schemas of a run (`schemas`), dotted-field changes
+(`overrides`), named presets and program packing (`presets`), sizes known before allocation
+(`sizes`) and MB-MF's configs (`mbmf`). Every rule raises `ConfigError` naming its dotted field.
+
+Everything is re-exported here: `from mbrl_jax import configs; configs.replace(configs.CPU, ...)`.
+"""
+from mbrl_jax.configs._validate import ConfigError
+from mbrl_jax.configs.mbmf import MBMF_PRESETS, MBMF_STAGES, DistillConfig, MBMFConfig, PPOConfig
+from mbrl_jax.configs.overrides import build, parse_overrides, replace
+from mbrl_jax.configs.presets import (CPU, PACKED_FIELDS, PAPER, PETS, PETS_CPU, PETS_CPU_50K, PRESETS, get_preset,
+                                      program_config)
+from mbrl_jax.configs.schemas import (ACTIVATIONS, ENV_IMPLS, MODEL_KINDS, PLANNER_CONFIGS, PLANNER_NAMES,
+                                      PREDICT_DTYPES, PROPAGATIONS, CEMConfig, DataConfig, DynamicsConfig, EnvConfig,
+                                      ICEMConfig, MBRLConfig, MPPIConfig, RandomShootingConfig, env_names,
+                                      planner_name, with_planner)
+from mbrl_jax.configs.sizes import dataset_bytes, dataset_slots, env_dims, memory_parts, over_memory, real_steps
+
+__all__ = [
+    "ConfigError", "MBMF_PRESETS", "MBMF_STAGES", "DistillConfig", "MBMFConfig", "PPOConfig", "build", "parse_overrides", "replace",
+    "CPU", "PACKED_FIELDS", "PAPER", "PETS", "PETS_CPU", "PETS_CPU_50K", "PRESETS", "get_preset", "program_config",
+    "ACTIVATIONS", "ENV_IMPLS", "MODEL_KINDS", "PLANNER_CONFIGS", "PLANNER_NAMES", "PREDICT_DTYPES", "PROPAGATIONS",
+    "CEMConfig", "DataConfig", "DynamicsConfig", "EnvConfig", "ICEMConfig", "MBRLConfig", "MPPIConfig",
+    "RandomShootingConfig", "env_names", "planner_name", "with_planner", "dataset_bytes", "dataset_slots", "env_dims",
+    "real_steps", "memory_parts", "over_memory",
+]

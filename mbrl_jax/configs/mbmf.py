@@ -1,0 +1,130 @@
+"""The configs of MB-MF: distilling the MPC expert, fine-tuning it with brax's PPO, and their presets."""
+from __future__ import annotations
+
+import dataclasses
+
+from mbrl_jax.configs._validate import check as _check, check_float as _check_float, check_int as _check_int, group
+from mbrl_jax.configs.overrides import build
+from mbrl_jax.configs.schemas import Json, check_seed
+
+MBMF_STAGES = ("distill", "ppo", "mf")  # distil the expert, fine-tune it with PPO (MB-MF), PPO from scratch (MF)
+
+
+
+@group("distill")
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+  """Imitating the MPC expert with a Gaussian policy (the paper's policy initialization).
+
+  The policy and value networks are brax PPO's (`make_ppo_networks`, tanh-Gaussian policy), so the
+  PPO stage fine-tunes exactly these parameters.
+
+  Attributes:
+    hidden_sizes: policy MLP widths. MPC actions are noisy (random shooting's best first action);
+      on the CPU preset's run a 2x256 policy cloned for 200 epochs outscored its expert (516-598
+      vs 426) where a 2x64 one stayed near 0 (docs/RESULTS.md).
+    value_hidden_sizes: value MLP widths (initialized here, trained by PPO).
+    last_iterations: imitate the MPC episodes of the run's last this-many iterations (earlier
+      iterations are a weaker expert).
+    epochs: passes over the imitation data.
+    batch_size: minibatch size.
+    learning_rate: Adam step size.
+    dagger_rounds: DAgger rounds after behaviour cloning: run the policy, label the states it
+      visits with the MPC expert (`plan()` with the run's final model), add them, refit.
+    dagger_episodes: policy episodes per DAgger round (a batch of envs).
+    eval_episodes: episodes that measure the distilled policy (mode actions).
+  """
+  hidden_sizes: tuple = (256, 256)
+  value_hidden_sizes: tuple = (256, 256)
+  last_iterations: int = 3
+  epochs: int = 200
+  batch_size: int = 256
+  learning_rate: float = 1e-3
+  dagger_rounds: int = 0
+  dagger_episodes: int = 2
+  eval_episodes: int = 4
+
+  def __post_init__(self):
+    for field in ("hidden_sizes", "value_hidden_sizes"):
+      object.__setattr__(self, field, tuple(getattr(self, field)))
+      widths = getattr(self, field)
+      _check(len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths), field,
+             "must be one or more positive integers", widths)
+    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "eval_episodes"):
+      _check_int(self, field, 1)
+    _check_int(self, "dagger_rounds", 0)
+    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
+
+
+@group("ppo")
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+  """brax PPO's settings for the model-free stage (arguments of `brax.training.agents.ppo.train`).
+
+  Env steps per PPO update: batch_size * num_minibatches * unroll_length; batch_size *
+  num_minibatches must be a multiple of num_envs (brax's requirement).
+  """
+  num_timesteps: int = 500_000
+  num_envs: int = 32
+  batch_size: int = 32
+  num_minibatches: int = 8
+  unroll_length: int = 20
+  num_updates_per_batch: int = 4
+  learning_rate: float = 3e-4
+  entropy_cost: float = 1e-3
+  discounting: float = 0.95
+  reward_scaling: float = 1.0
+  num_evals: int = 6
+  num_eval_envs: int = 4
+
+  def __post_init__(self):
+    _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
+    for field in ("num_envs", "batch_size", "num_minibatches", "unroll_length", "num_updates_per_batch",
+                  "num_evals", "num_eval_envs"):
+      _check_int(self, field, 1)
+    per_update = self.batch_size * self.num_minibatches
+    _check(per_update % self.num_envs == 0, "num_envs",
+           f"must divide batch_size * num_minibatches = {per_update} (brax PPO)", self.num_envs)
+    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
+    _check_float(self, "entropy_cost", 0.0, 1.0)
+    _check_float(self, "discounting", 0.0, 1.0)
+    _check_float(self, "reward_scaling", 0.0, 1e6, low_open=True)
+
+  @property
+  def steps_per_update(self) -> int:
+    return self.batch_size * self.num_minibatches * self.unroll_length
+
+
+@dataclasses.dataclass(frozen=True)
+class MBMFConfig(Json):
+  """Model-based -> model-free: distil the MPC expert of a finished run, fine-tune it with PPO, and
+  train the same PPO from scratch (the MF baseline)."""
+  distill: DistillConfig = DistillConfig()
+  ppo: PPOConfig = PPOConfig()
+  seed: int = 0
+
+  def __post_init__(self):
+    check_seed(self)
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "MBMFConfig":
+    """As MBRLConfig.from_dict: unknown or mistyped fields are ConfigErrors naming them."""
+    from mbrl_jax.configs._validate import ConfigError
+    _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)
+    d = dict(d)
+    for name in sorted(set(d) - {f.name for f in dataclasses.fields(cls)}):
+      raise ConfigError(name, "is not a config field", d[name])
+    for name, klass in (("distill", DistillConfig), ("ppo", PPOConfig)):
+      if name in d:
+        d[name] = build(klass, d[name], name)
+    return cls(**d)
+
+
+# CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
+MBMF_PRESETS = {
+    "cpu": MBMFConfig(),
+    "paper": MBMFConfig(
+        distill=DistillConfig(dagger_rounds=2, dagger_episodes=10, eval_episodes=10),
+        ppo=PPOConfig(num_timesteps=50_000_000, num_envs=2048, batch_size=512, num_minibatches=32,
+                      unroll_length=20, num_updates_per_batch=8, num_evals=20, num_eval_envs=128)),
+}
