@@ -46,6 +46,11 @@ class BraxEnv(brax_base.Env):
     return self._env
 
   @property
+  def action_box(self):
+    """The adapted env's action box, where it is not the actuators' range (`envs.action_bounds`)."""
+    return self._env.action_box
+
+  @property
   def mj_model(self):
     """The host MuJoCo model (`envs.action_bounds` reads its actuator box through `unwrapped`)."""
     return self._env.mj_model

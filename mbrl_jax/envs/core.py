@@ -12,9 +12,10 @@ import importlib.util
 import inspect
 import io
 import sys
-from typing import TYPE_CHECKING, Any, Callable, Dict
+from typing import TYPE_CHECKING, Any, Callable, Dict, Optional, Tuple
 
 import jax
+import numpy as np
 from flax import struct
 
 from mbrl_jax import small_linalg
@@ -55,6 +56,8 @@ class Env:
     dt: seconds per control step (timestep x frames per step).
     observation_size, action_size: O and A.
     impl: the MJX implementation stepping it ('jax' or 'warp').
+    action_box: (low [A], high [A]) of the actions `step` takes, where they are not the actuators'
+      control range (InvertedPendulum rescales [-1, 1] to its ctrlrange); None: that range.
   """
   name: str
   reset: Callable[[jax.Array], State]
@@ -65,6 +68,7 @@ class Env:
   observation_size: int
   action_size: int
   impl: str = "jax"
+  action_box: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
   @property
   def unwrapped(self) -> "Env":
