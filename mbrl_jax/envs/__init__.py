@@ -1,7 +1,9 @@
-"""The project's MJX envs, batched reset/step, the action box, and the planner's reward from observations.
+"""The project's MJX envs, batched reset/step, the action box, and the planner's reward and
+termination from observations.
 
-Each env is pure functions over `mujoco.mjx` (see `core.Env`); `REGISTRY` maps a name to its
-constructor, its reward-from-observations function and its sizes, so a second env is one entry.
+Each env is pure functions over `mujoco.mjx` (see `core.Env`), one module per body over the shared
+`locomotion` helpers; `REGISTRY` maps a name to its constructor, its reward- and
+termination-from-observations functions and its sizes, so another env is one entry.
 The paper's MPC scores imagined trajectories with a reward of (s_t, a_t, s_{t+1}) alone, since the
 learned model predicts observations, not simulator state. brax's PPO gets an env through
 `mbrl_jax.envs.brax_env.BraxEnv`.
@@ -13,12 +15,14 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 import jax
 import numpy as np
 
-from mbrl_jax.envs import halfcheetah
+from mbrl_jax.envs import ant, halfcheetah, hopper, inverted_pendulum, swimmer, walker2d
 from mbrl_jax.envs.core import Env, State, import_mjx
-from mbrl_jax.envs.halfcheetah import halfcheetah_reward
+from mbrl_jax.envs.halfcheetah import halfcheetah_reward, halfcheetah_termination
 
 if TYPE_CHECKING:  # configs validates env names against REGISTRY at call time: no import cycle
   from mbrl_jax.configs import EnvConfig
+
+TerminationFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 RewardFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -30,16 +34,29 @@ class EnvSpec(NamedTuple):
     make: EnvConfig -> Env.
     reward_fn: (obs [..., O], action [..., A], next_obs [..., O]) -> [...] reward, for the planner.
     observation_size, action_size: O and A, known without building the env.
+    termination_fn: (obs [..., O], action [..., A], next_obs [..., O]) -> [...] bool, the env's done
+      from observations, for the planner (default: never done).
   """
   make: Callable[[EnvConfig], Env]
   reward_fn: RewardFn
   observation_size: int
   action_size: int
+  termination_fn: TerminationFn = halfcheetah_termination
 
 
 REGISTRY = {
     "halfcheetah": EnvSpec(halfcheetah.make_halfcheetah, halfcheetah_reward, halfcheetah.OBSERVATION_SIZE,
-                           halfcheetah.ACTION_SIZE),
+                           halfcheetah.ACTION_SIZE, halfcheetah_termination),
+    "swimmer": EnvSpec(swimmer.make_swimmer, swimmer.swimmer_reward, swimmer.OBSERVATION_SIZE,
+                       swimmer.ACTION_SIZE, swimmer.swimmer_termination),
+    "hopper": EnvSpec(hopper.make_hopper, hopper.hopper_reward, hopper.OBSERVATION_SIZE, hopper.ACTION_SIZE,
+                      hopper.hopper_termination),
+    "walker2d": EnvSpec(walker2d.make_walker2d, walker2d.walker2d_reward, walker2d.OBSERVATION_SIZE,
+                        walker2d.ACTION_SIZE, walker2d.walker2d_termination),
+    "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination),
+    "inverted_pendulum": EnvSpec(inverted_pendulum.make_inverted_pendulum,
+                                 inverted_pendulum.inverted_pendulum_reward, inverted_pendulum.OBSERVATION_SIZE,
+                                 inverted_pendulum.ACTION_SIZE, inverted_pendulum.inverted_pendulum_termination),
 }
 
 
@@ -58,6 +75,10 @@ def get_reward_fn(config: EnvConfig) -> RewardFn:
   return _spec(config.name).reward_fn
 
 
+def get_termination_fn(config: EnvConfig) -> TerminationFn:
+  return _spec(config.name).termination_fn
+
+
 def observation_size(env) -> int:
   """O; brax envs (which have no static size) by tracing a reset, not running one eagerly."""
   if isinstance(env, Env):
@@ -66,7 +87,11 @@ def observation_size(env) -> int:
 
 
 def action_bounds(env) -> tuple:
-  """(low [A], high [A]) of the env's actuators' control range (HalfCheetah: [-1, 1])."""
+  """(low [A], high [A]) of the actions the env's step takes: its `action_box` where it has one
+  (InvertedPendulum's [-1, 1]), else its actuators' control range (HalfCheetah: [-1, 1])."""
+  box = getattr(env.unwrapped, "action_box", None)
+  if box is not None:
+    return tuple(np.asarray(b, np.float32) for b in box)
   mj_model = env.unwrapped.mj_model
   ctrl = np.asarray(mj_model.actuator_ctrlrange, np.float32)
   limited = np.asarray(mj_model.actuator_ctrllimited, bool)
@@ -87,5 +112,6 @@ def step_batch(env: Env, state: State, action: jax.Array) -> State:
   return jax.vmap(env.step)(state, action)
 
 
-__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "RewardFn", "halfcheetah_reward", "make_env", "get_reward_fn", "observation_size",
+__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "RewardFn", "TerminationFn", "halfcheetah_reward",
+           "halfcheetah_termination", "make_env", "get_reward_fn", "get_termination_fn", "observation_size",
            "action_bounds", "reset_batch", "step_batch", "import_mjx"]

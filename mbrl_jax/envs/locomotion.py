@@ -10,16 +10,18 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import pathlib
-from typing import Callable, Optional, Tuple
+from typing import TYPE_CHECKING, Callable, Optional, Tuple
 from xml.etree import ElementTree
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.configs import EnvConfig
 from mbrl_jax.envs import core
 from mbrl_jax.envs.core import Env, State
+
+if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
+  from mbrl_jax.configs import EnvConfig
 
 TORSO = 1  # body id of every task's root body (0 is the world): brax's `x.pos[0]`
 
