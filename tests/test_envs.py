@@ -1,8 +1,11 @@
 """The MJX HalfCheetah env (against brax's), batched random rollouts, the planner reward's gap to the
-simulator's reward, the env's options, and brax PPO's interface to it."""
+simulator's reward, the env's options, and brax PPO's interface to it; brax's other locomotion tasks
+(swimmer, hopper, walker2d, ant, inverted_pendulum) against brax's envs, with their planner reward
+and termination functions against the env's own on real transitions."""
 import subprocess
 import sys
 import warnings
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -198,3 +201,121 @@ def test_small_linalg_env_steps_like_the_library_one(random_rollout):
   mine = roll(t.action[:steps])
   scale = np.std(np.asarray(t.next_obs - t.obs), axis=(0, 1))
   assert float(np.max(np.abs(np.asarray(mine - t.next_obs[:steps])) / scale)) < 1e-2
+
+
+# --- brax's other locomotion tasks: swimmer, hopper, walker2d, ant, inverted_pendulum ---
+
+LOCOMOTION = ("swimmer", "hopper", "walker2d", "ant", "inverted_pendulum")
+N_PAIRED, T_PAIRED = 4, 1000
+
+
+class _Step(NamedTuple):
+  """One recorded control step of a batch: obs, next_obs [N, O], action [N, A], reward, done [N]."""
+  obs: jax.Array
+  action: jax.Array
+  next_obs: jax.Array
+  reward: jax.Array
+  done: jax.Array
+
+
+class _Carry(NamedTuple):
+  state: Any
+
+
+def _brax_env(name):
+  """brax's own env of the task on its mjx pipeline, with brax's defaults and solver options.
+
+  brax's Swimmer refuses backend='mjx' in its constructor (only that check; its reset and step are
+  backend-agnostic), so its instance gets brax's mjx pipeline set through brax's PipelineEnv init.
+  """
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # brax's "not actively being maintained": the reference only
+    from brax import envs as brax_envs
+    from brax.envs.base import PipelineEnv
+    if name != "swimmer":
+      return brax_envs.get_environment(name, backend="mjx")
+    ref = brax_envs.get_environment(name)
+    PipelineEnv.__init__(ref, sys=ref.sys, backend="mjx", n_frames=ref._n_frames)
+    return ref
+
+
+def _rollout_with_resets(env, key, actions):
+  """actions [T, N, A] -> _Step with [T, N, ...] leaves; an env that is done is reset (from a key of
+  the step index) before its next step, so episodes that terminate early are all in the record."""
+  def body(c, xs):
+    t, action = xs
+    nxt = jax.vmap(env.step)(c.state, action)
+    fresh = jax.vmap(env.reset)(jax.random.split(jax.random.fold_in(key, t), action.shape[0]))
+    done = nxt.done > 0
+    pick = lambda f, s: jnp.where(done.reshape(done.shape + (1,) * (jnp.ndim(s) - 1)), f, s)
+    out = _Step(c.state.obs, action, nxt.obs, jnp.broadcast_to(nxt.reward, done.shape), nxt.done)
+    return _Carry(jax.tree.map(pick, fresh, nxt)), out
+  state = jax.vmap(env.reset)(jax.random.split(key, actions.shape[1]))
+  return jax.lax.scan(body, _Carry(state), (jnp.arange(actions.shape[0]), actions))[1]
+
+
+@pytest.fixture(scope="module", params=LOCOMOTION)
+def paired(request):
+  """(name, ours, brax's): the same random actions and reset keys through our env and brax's."""
+  name = request.param
+  spec = envs.REGISTRY[name]
+  # ls_iterations None keeps the model's own options, brax's (EnvConfig's name check knows only
+  # its own names; the constructor reads the solver options only)
+  mine = spec.make(configs.EnvConfig(ls_iterations=None))
+  action_key, reset_key = jax.random.split(jax.random.PRNGKey(11))
+  actions = jax.random.uniform(action_key, (T_PAIRED, N_PAIRED, spec.action_size), minval=-1.0, maxval=1.0)
+  got = jax.jit(lambda k, a: _rollout_with_resets(mine, k, a))(reset_key, actions)
+  want = jax.jit(lambda k, a: _rollout_with_resets(_brax_env(name), k, a))(reset_key, actions)
+  return name, jax.device_get(got), jax.device_get(want)
+
+
+def test_locomotion_registry_and_boxes():
+  for name in LOCOMOTION:
+    spec = envs.REGISTRY[name]
+    obs, act = jnp.zeros((2, spec.observation_size)), jnp.zeros((2, spec.action_size))
+    assert spec.reward_fn(obs, act, obs).shape == (2,)
+    assert spec.termination_fn(obs, act, obs).shape == (2,) and spec.termination_fn(obs, act, obs).dtype == bool
+  cheetah = envs.REGISTRY["halfcheetah"].termination_fn(jnp.zeros((3, 17)), jnp.zeros((3, 6)), jnp.zeros((3, 17)))
+  assert cheetah.shape == (3,) and not bool(jnp.any(cheetah))
+  # InvertedPendulum's step takes [-1, 1] and rescales it to its motor's [-3, 3]
+  pendulum = envs.REGISTRY["inverted_pendulum"].make(configs.EnvConfig())
+  assert [b.tolist() for b in envs.action_bounds(pendulum)] == [[-1.0], [1.0]]
+  assert envs.action_bounds(brax_env.as_brax_env(pendulum))[1].tolist() == [1.0]
+  assert pendulum.mj_model.actuator_ctrlrange.tolist() == [[-3.0, 3.0]]
+
+
+def test_same_steps_as_brax(paired):
+  """Every step of 1000 x 4 random-action steps, resets after termination included: obs, reward and
+  done as brax's env (mjx backend, brax's defaults) gives them."""
+  name, got, want = paired
+  np.testing.assert_array_equal(got.obs[0], want.obs[0])  # the same reset noise from the same keys
+  np.testing.assert_array_equal(got.done, want.done)
+  # bit-identical on a CPU (jax 0.12.1, mujoco 4.0.1); the tolerance leaves room for other devices' fusion
+  scale = np.maximum(np.std(want.next_obs, axis=(0, 1)), 1e-6)
+  np.testing.assert_allclose(got.next_obs / scale, want.next_obs / scale, atol=1e-4)
+  np.testing.assert_allclose(got.reward, want.reward, atol=1e-3 * max(float(np.std(want.reward)), 1.0))
+  if name in ("hopper", "walker2d", "inverted_pendulum"):  # random actions end these episodes
+    assert want.done.sum() >= 10
+
+
+def test_termination_fn_is_the_envs_done(paired):
+  """From observations alone, the termination function gives the env's done on every real step."""
+  name, got, _ = paired
+  mine = envs.REGISTRY[name].termination_fn(got.obs, got.action, got.next_obs)
+  np.testing.assert_array_equal(mine, got.done > 0)
+
+
+# bounds on the planner reward's gap to the env's reward on these transitions: (mean, 99th percentile);
+# measured (CPU): swimmer 0.028, 0.14; hopper 0.010, 0.036; walker2d 0.030, 0.10; ant 0.097, 0.66
+_REWARD_GAP = {"swimmer": (0.04, 0.2), "hopper": (0.015, 0.05), "walker2d": (0.045, 0.15), "ant": (0.15, 1.0),
+               "inverted_pendulum": (0.0, 0.0)}
+
+
+def test_planner_reward_is_close_to_env_reward(paired):
+  name, got, _ = paired
+  mine = np.asarray(envs.REGISTRY[name].reward_fn(got.obs, got.action, got.next_obs))
+  gap = np.abs(mine - got.reward)
+  mean_bound, p99_bound = _REWARD_GAP[name]
+  assert gap.mean() <= mean_bound and np.percentile(gap, 99) <= p99_bound
+  if name != "inverted_pendulum":  # the pendulum's reward is a constant; the others' must rank alike
+    assert np.corrcoef(mine.ravel(), got.reward.ravel())[0, 1] > 0.9
