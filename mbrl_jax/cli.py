@@ -303,6 +303,7 @@ def prepare_run(args: argparse.Namespace):
     out = Path("runs") / f"{args.env}-{args.preset}-s{config.seed}-{stamp}"
   _check_out(out)
   _check_fresh(out, config)
+  _check_impl(config)
   flags = {o.field: o.flag for o in RUN_OPTIONS}
   _check_memory(config, 1, {**{f: "--set" for f in _sets(args.set)}, **{f: flags[f] for f in _given(args, RUN_OPTIONS)}})
   return config, out
@@ -323,6 +324,15 @@ def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
   except (ValueError, TypeError, OSError) as e:  # ConfigError is a ValueError
     raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config of this release ({e}); "
                      "start the run anew")
+
+
+def _check_impl(config: configs.MBRLConfig) -> None:
+  """MuJoCo Warp only where its package imports (the env would refuse it later, after writing)."""
+  if config.env.impl == "warp":
+    from mbrl_jax.envs import core
+    if not core.warp_available():
+      raise UsageError("argument --set: env.impl 'warp' needs MuJoCo Warp (pip install mujoco-warp warp-lang; an "
+                       "NVIDIA GPU), which is not importable here")
 
 
 def _device_memory() -> tuple:
@@ -398,6 +408,7 @@ def prepare_sweep(args: argparse.Namespace):
     sweep.check_plan_dir(plan, args.out)
   except ValueError as e:
     raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
+  _check_impl(base)
   for _, idx in plan.programs:
     typed = {**{f: "--set" for f in sets}, **{f: "--iterations" for f in given},
              **{s.field: "--vary" if s.field in plan_vary else "--studies" for s in plan.studies}}

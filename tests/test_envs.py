@@ -35,9 +35,9 @@ def test_env_spaces_and_backend(random_rollout):
   assert envs.observation_size(env) == 17 and env.action_size == 6
   assert abs(float(env.dt) - 0.05) < 1e-6
   assert env.impl == "jax" and isinstance(env, envs.Env)
-  assert tuple(envs.REGISTRY) == configs.ENV_NAMES
+  assert configs.env_names() == tuple(envs.REGISTRY)
   for name, spec in envs.REGISTRY.items():  # the sizes estimates use before building an env
-    assert (spec.observation_size, spec.action_size) == configs.ENV_DIMS[name]
+    assert configs.env_dims(name) == (spec.observation_size, spec.action_size)
   assert t.obs.shape == (T, N, 17) and t.action.shape == (T, N, 6) and t.reward.shape == (T, N)
   assert float(jnp.min(t.action)) >= -1.0 and float(jnp.max(t.action)) <= 1.0
   assert bool(jnp.all(jnp.isfinite(t.obs)))
@@ -84,7 +84,7 @@ def test_options_reach_the_mjx_model():
 
 
 @pytest.mark.parametrize("field, value", [
-    ("impl", "cuda"), ("backend", "generalized"), ("ls_iterations", 0), ("solver_iterations", 1.5),
+    ("impl", "cuda"), ("name", "humanoid"), ("ls_iterations", 0), ("solver_iterations", 1.5),
     ("solver_tolerance", 0.0), ("small_linalg", 1)])
 def test_bad_env_options_name_the_field(field, value):
   with pytest.raises(ValueError, match=field):
