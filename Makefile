@@ -8,7 +8,7 @@ PYTHON ?= $(shell for p in python3.12 $$(pyenv root 2>/dev/null)/versions/3.12*/
   "$$p" -c 'import sys; assert sys.version_info >= (3, 11)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
 ARGS ?=
 
-.PHONY: venv test test-slow run-halfcheetah run-halfcheetah-paper run-pets-cpu run-pets mbmf bench ablations clean
+.PHONY: venv lint test test-slow run-halfcheetah run-halfcheetah-paper run-pets-cpu run-pets mbmf bench ablations clean
 
 venv: $(STAMP)
 
@@ -21,8 +21,13 @@ $(STAMP): requirements.lock pyproject.toml
 	  || $(BIN)/python -m pip install -q --disable-pip-version-check --no-deps -e .
 	@touch $(STAMP)
 
-test: $(STAMP)
+# `make test` checks the formatting and lint first (ruff, configured in pyproject.toml).
+test: lint
 	$(BIN)/python -m pytest -q $(ARGS)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow $(ARGS)
