@@ -8,6 +8,7 @@ Every timing is the median of repeated calls after a warm-up call, with `block_u
 the clock is read; compilation is timed separately. Prints a table and, with --write, appends the
 rows to docs/BENCHMARKS.md with the card, date, versions and this command.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -75,16 +76,22 @@ def bench_mpc(batches, k, h, hidden, steps, repeats):
   flop_per_step = 2 * k * h * mlp_macs(hidden)
   rows = []
   for b in batches:
+
     @jax.jit
     def episode(params, key):
       reset_key, key = jax.random.split(key)
       ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), planning.init_planner_state(cfg, 6))
       return run(params, envs.reset_batch(env, reset_key, b), ps, key).transitions.reward
+
     first, med = timed(episode, params, jax.random.PRNGKey(0), repeats=repeats)
     per_step = med / steps
-    rows.append((f"MPC episode B={b} K={k} H={h} {hidden}", f"{per_step * 1e3:.3f} ms/control step",
-                 f"{b / per_step:.0f} env-steps/s, {b * flop_per_step / per_step / 1e12:.2f} TFLOP/s eff., "
-                 f"compile {first:.1f}s"))
+    rows.append(
+      (
+        f"MPC episode B={b} K={k} H={h} {hidden}",
+        f"{per_step * 1e3:.3f} ms/control step",
+        f"{b / per_step:.0f} env-steps/s, {b * flop_per_step / per_step / 1e12:.2f} TFLOP/s eff., compile {first:.1f}s",
+      )
+    )
   return rows
 
 
@@ -103,13 +110,22 @@ def bench_train(n, hidden, batch, repeats):
   model = make_model(configs.DynamicsConfig(hidden_sizes=hidden, epochs=1, batch_size=batch), 17, 6)
   trainer = training.make_trainer(model)
   key = jax.random.PRNGKey(0)
-  t = data.Transitions(obs=jax.random.normal(key, (n, 17)), action=jax.random.uniform(key, (n, 6)),
-                       next_obs=jax.random.normal(key, (n, 17)), reward=jnp.zeros(n))
+  t = data.Transitions(
+    obs=jax.random.normal(key, (n, 17)),
+    action=jax.random.uniform(key, (n, 6)),
+    next_obs=jax.random.normal(key, (n, 17)),
+    reward=jnp.zeros(n),
+  )
   view = data.training_view(data.add(data.empty(n, 17, 6), t, key, 0.0), data.empty(1, 17, 6), None)
   fn = jax.jit(trainer.train)
   first, med = timed(fn, trainer.init(key), view, key, repeats=repeats)
-  return [(f"model training, 1 epoch, {n} samples, batch {batch}, {hidden}", f"{n / med:.0f} samples/s",
-           f"compile {first:.1f}s")]
+  return [
+    (
+      f"model training, 1 epoch, {n} samples, batch {batch}, {hidden}",
+      f"{n / med:.0f} samples/s",
+      f"compile {first:.1f}s",
+    )
+  ]
 
 
 def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
@@ -135,7 +151,9 @@ def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
     def one(o, key):
       acts = planning.sample_candidates(cfg, key, 6)
       return planning.evaluate_sequences(model.predict, envs.halfcheetah_reward, params, o, acts)
+
     return jax.jit(jax.vmap(one))
+
   r32, r16 = returns(model32)(obs, keys), returns(model16)(obs, keys)
   best32, best16 = jnp.argmax(r32, -1), jnp.argmax(r16, -1)
   score = lambda idx: jnp.take_along_axis(r32, idx[:, None], -1)[:, 0]  # float32 model's verdict
@@ -144,12 +162,17 @@ def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
   for name, model in (("float32", model32), ("bfloat16", model16)):
     fn = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
     first, med = timed(fn, params, obs[0], keys[0], planning.init_planner_state(cfg, 6), repeats=repeats)
-    rows.append((f"plan() K={k} H={h} {hidden}, {name} predictions", f"{med * 1e3:.2f} ms/action",
-                 f"compile {first:.1f}s"))
-  rows.append((f"bfloat16 vs float32 plans, {n_states} states of random MJX data, model fitted {epochs} epochs",
-               f"{float(jnp.mean(best16 == best32)) * 100:.0f}% same sequence chosen",
-               f"regret of the bf16 choice (float32 model's return, 0 = same as float32, 1 = a random "
-               f"candidate): mean {float(jnp.mean(regret)):.4f}, max {float(jnp.max(regret)):.4f}"))
+    rows.append(
+      (f"plan() K={k} H={h} {hidden}, {name} predictions", f"{med * 1e3:.2f} ms/action", f"compile {first:.1f}s")
+    )
+  rows.append(
+    (
+      f"bfloat16 vs float32 plans, {n_states} states of random MJX data, model fitted {epochs} epochs",
+      f"{float(jnp.mean(best16 == best32)) * 100:.0f}% same sequence chosen",
+      f"regret of the bf16 choice (float32 model's return, 0 = same as float32, 1 = a random "
+      f"candidate): mean {float(jnp.mean(regret)):.4f}, max {float(jnp.max(regret)):.4f}",
+    )
+  )
   return rows
 
 
@@ -181,10 +204,12 @@ def bench_start(cache_dir: Path):
   env = dict(os.environ, PYTHONPATH=str(ROOT))
   for label, cache in (("cold start (no compilation cache)", ""), ("warm start (persistent cache)", str(cache_dir))):
     if cache:  # fill the cache once
-      subprocess.run([sys.executable, "-c", FIRST_ACTION, str(time.time()), cache], env=env, check=True,
-                     capture_output=True)
-    out = subprocess.run([sys.executable, "-c", FIRST_ACTION, str(time.time()), cache], env=env, check=True,
-                         capture_output=True, text=True)
+      subprocess.run(
+        [sys.executable, "-c", FIRST_ACTION, str(time.time()), cache], env=env, check=True, capture_output=True
+      )
+    out = subprocess.run(
+      [sys.executable, "-c", FIRST_ACTION, str(time.time()), cache], env=env, check=True, capture_output=True, text=True
+    )
     rows.append((label + ", CPU preset planner", f"{float(out.stdout.split()[-1]):.1f} s to first action", ""))
   return rows
 
@@ -198,19 +223,30 @@ def bench_cem(cases, repeats):
   obs = jax.random.normal(jax.random.PRNGKey(0), (17,))
   for label, k, p, h, iters, e, elites, hidden in cases:
     for dtype in ("float32", "bfloat16"):
-      cfg = configs.DynamicsConfig(kind="pe", hidden_sizes=hidden, activation="silu", ensemble_size=e,
-                                   num_elites=elites, propagation="ts_inf", predict_dtype=dtype)
+      cfg = configs.DynamicsConfig(
+        kind="pe",
+        hidden_sizes=hidden,
+        activation="silu",
+        ensemble_size=e,
+        num_elites=elites,
+        propagation="ts_inf",
+        predict_dtype=dtype,
+      )
       model = models.make_model(cfg, 17, 6)
       params = model.init(jax.random.PRNGKey(1))
       pc = configs.CEMConfig(horizon=h, num_candidates=k, num_particles=p, iterations=iters)
       fn = jax.jit(planning.make_planner(pc, models.make_dynamics_fn(model), envs.halfcheetah_reward))
-      first, med = timed(fn, params, obs, jax.random.PRNGKey(2), planning.init_planner_state(pc, 6),
-                         repeats=repeats)
+      first, med = timed(fn, params, obs, jax.random.PRNGKey(2), planning.init_planner_state(pc, 6), repeats=repeats)
       widths = [17 + 6, *hidden, 2 * 17]  # a particle-step is one member's pass: mean and log-variance heads
       macs = k * p * h * iters * sum(a * b for a, b in zip(widths[:-1], widths[1:]))
-      rows.append((f"CEM action ({label}): K={k} x P={p} x H={h} x {iters} iterations, {e}x({'x'.join(map(str, hidden))}) "
-                   f"PE, {elites} elites, TS-inf, {dtype}",
-                   f"{med * 1e3:.1f} ms", f"{2 * macs / med / 1e9:.0f} GFLOP/s; compile {first:.1f} s"))
+      rows.append(
+        (
+          f"CEM action ({label}): K={k} x P={p} x H={h} x {iters} iterations, {e}x({'x'.join(map(str, hidden))}) "
+          f"PE, {elites} elites, TS-inf, {dtype}",
+          f"{med * 1e3:.1f} ms",
+          f"{2 * macs / med / 1e9:.0f} GFLOP/s; compile {first:.1f} s",
+        )
+      )
   return rows
 
 
@@ -220,22 +256,45 @@ def main():
   p.add_argument("--tiny", action="store_true", help="minimal sizes (a smoke test of this script)")
   p.add_argument("--write", action="store_true", help="append the table to docs/BENCHMARKS.md")
   p.add_argument("--skip-start", action="store_true", help="skip the cold/warm start measurement")
-  p.add_argument("--only", choices=("all", "cem"), default="all",
-                 help="cem: only the PETS-class CEM rows (mbrl-lib comparison and the pets preset's size)")
+  p.add_argument(
+    "--only",
+    choices=("all", "cem"),
+    default="all",
+    help="cem: only the PETS-class CEM rows (mbrl-lib comparison and the pets preset's size)",
+  )
   args = p.parse_args()
   paper_mlp = (500, 500)
   if args.tiny:
     plan_grid, mpc_b, env_b, steps, reps, train_n, hid = [(16, 3)], [1], [2], 8, 2, 512, (16, 16)
   elif args.sizes == "gpu":
     plan_grid, mpc_b, env_b, steps, reps, train_n, hid = (
-        [(100, 5), (1000, 15), (4096, 30)], [1, 64, 1024], [1, 64, 1024], 200, 5, 100_000, paper_mlp)
+      [(100, 5), (1000, 15), (4096, 30)],
+      [1, 64, 1024],
+      [1, 64, 1024],
+      200,
+      5,
+      100_000,
+      paper_mlp,
+    )
   else:
     plan_grid, mpc_b, env_b, steps, reps, train_n, hid = (
-        [(100, 5), (1000, 15), (4096, 30)], [1, 4], [1, 16], 50, 5, 20_000, paper_mlp)
+      [(100, 5), (1000, 15), (4096, 30)],
+      [1, 4],
+      [1, 16],
+      50,
+      5,
+      20_000,
+      paper_mlp,
+    )
   pets_hidden = (200, 200, 200, 200)
-  cem_cases = ([("tiny", 16, 2, 3, 2, 2, 2, (16, 16))] if args.tiny else
-               [("mbrl-lib's measured case", 1000, 20, 15, 5, 5, 5, pets_hidden),
-                ("the pets preset", 400, 20, 30, 5, 7, 5, pets_hidden)])
+  cem_cases = (
+    [("tiny", 16, 2, 3, 2, 2, 2, (16, 16))]
+    if args.tiny
+    else [
+      ("mbrl-lib's measured case", 1000, 20, 15, 5, 5, 5, pets_hidden),
+      ("the pets preset", 400, 20, 30, 5, 7, 5, pets_hidden),
+    ]
+  )
   rows = []
   if args.only == "cem":
     rows += bench_cem(cem_cases, reps)
@@ -259,10 +318,12 @@ def _write(rows, args):
   card = f"{dev.platform} {getattr(dev, 'device_kind', '')}".strip()
   if dev.platform == "cpu":
     card += f", {os.cpu_count()} cores"
-  header = (f"### {card} — {datetime.date.today().isoformat()}\n\n"
-            f"jax {jax.__version__}, python {platform.python_version()}; command: "
-            f"`python experiments/bench.py {' '.join(sys.argv[1:])}`\n\n"
-            "| what | result | notes |\n| --- | --- | --- |\n")
+  header = (
+    f"### {card} — {datetime.date.today().isoformat()}\n\n"
+    f"jax {jax.__version__}, python {platform.python_version()}; command: "
+    f"`python experiments/bench.py {' '.join(sys.argv[1:])}`\n\n"
+    "| what | result | notes |\n| --- | --- | --- |\n"
+  )
   table = header + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n"
   print(table)
   if args.write:

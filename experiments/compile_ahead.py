@@ -7,6 +7,7 @@ compilation cache), alternating with (`on`) and without (`off`) `runner._compile
 whole time, the D_RAND stage and the first iteration, and the first iteration's return (equal in
 both modes: compiling ahead changes no result).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,19 +22,26 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def one(mode: str, preset: str) -> None:
   import concurrent.futures
+
   from mbrl_jax import configs, runner
+
   if mode == "off":
+
     def done(*args, **kwargs):
       f = concurrent.futures.Future()
       f.set_result(None)
       return {n: f for n in ("train", "collect", "evaluate", "aggregate")}
+
     runner._compile_ahead = done
   cfg = configs.replace(configs.get_preset(preset), iterations=1)
   start = time.perf_counter()
   with tempfile.TemporaryDirectory() as d:
     h = runner.run(cfg, Path(d) / "run", log=lambda s: None)
-  print(f"{mode:3s} whole {time.perf_counter() - start:6.1f} s  D_RAND {h[0]['time_random_s']:5.1f} s  "
-        f"iteration 1 {h[1]['time_iteration_s']:5.1f} s  return {h[1]['return_mean']:.2f}", flush=True)
+  print(
+    f"{mode:3s} whole {time.perf_counter() - start:6.1f} s  D_RAND {h[0]['time_random_s']:5.1f} s  "
+    f"iteration 1 {h[1]['time_iteration_s']:5.1f} s  return {h[1]['return_mean']:.2f}",
+    flush=True,
+  )
 
 
 def main():

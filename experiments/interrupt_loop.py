@@ -1,6 +1,7 @@
 """Sends SIGINT to `python -m mbrl_jax run` while D_RAND runs and the iteration's programs compile
 (cold compilation cache), N times, and counts the exits: every one must be 130 with the resume
 advice (docs/RELIABILITY.md). Usage: python experiments/interrupt_loop.py [N] [--delay S]."""
+
 import argparse
 import os
 import signal
@@ -11,15 +12,34 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--iterations", "2", "--episode-length", "40", "--candidates", "16", "--predict-dtype", "float32",
-        "--horizon", "3", "--hidden", "16,16", "--no-render"]
+ARGS = [
+  "--iterations",
+  "2",
+  "--episode-length",
+  "40",
+  "--candidates",
+  "16",
+  "--predict-dtype",
+  "float32",
+  "--horizon",
+  "3",
+  "--hidden",
+  "16,16",
+  "--no-render",
+]
 
 
 def once(out: Path, delay: float) -> tuple:
   env = dict(os.environ, MBRL_JAX_CACHE="", PYTHONUNBUFFERED="1")
-  proc = subprocess.Popen([sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", *ARGS, "--out", str(out)],
-                          cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                          start_new_session=True)  # SIGINT not ignored as in a shell's background job
+  proc = subprocess.Popen(
+    [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", *ARGS, "--out", str(out)],
+    cwd=ROOT,
+    env=env,
+    text=True,
+    stdout=subprocess.PIPE,
+    stderr=subprocess.PIPE,
+    start_new_session=True,
+  )  # SIGINT not ignored as in a shell's background job
   for line in proc.stdout:
     if line.startswith("collecting D_RAND"):
       time.sleep(delay)

@@ -11,6 +11,7 @@ expert, MB-MF's return at its first PPO evaluation and at the end, MF's, the rea
 reach MB-MF's start and their ratio) and OUT/mbmf_seeds.png (return against real env steps, log x,
 mean with the min-max band over seeds). Finished stages are reused, so the same command continues.
 """
+
 from __future__ import annotations
 
 import sys
@@ -23,17 +24,27 @@ from mbrl_jax.cli import ScriptParser
 
 
 def summary(table: dict, command: str) -> str:
-  lines = ["# MB-MF against MF", "", f"- command: `{command}`", "",
-           "| seed | MB best | MB-MF at first PPO eval (real steps) | MB-MF final | MF final | MF steps to MB-MF's start | ratio |",
-           "| --- | --- | --- | --- | --- | --- | --- |"]
+  lines = [
+    "# MB-MF against MF",
+    "",
+    f"- command: `{command}`",
+    "",
+    "| seed | MB best | MB-MF at first PPO eval (real steps) | MB-MF final | MF final | MF steps to MB-MF's start | ratio |",
+    "| --- | --- | --- | --- | --- | --- | --- |",
+  ]
   for seed, e in table.items():
     reach = e["mf_steps_to_start"]
     ratio = f"{e['ratio']:.1f}" if "ratio" in e else f">= {e['ratio_at_least']:.1f} (MF never reached it)"
-    lines.append(f"| {seed} | {e['mb_best']:.1f} | {e['mbmf_start']:.1f} ({e['mbmf_start_steps']}) | "
-                 f"{e['mbmf_final']:.1f} | {e['mf_final']:.1f} | {reach if reach is not None else '-'} | {ratio} |")
+    lines.append(
+      f"| {seed} | {e['mb_best']:.1f} | {e['mbmf_start']:.1f} ({e['mbmf_start_steps']}) | "
+      f"{e['mbmf_final']:.1f} | {e['mf_final']:.1f} | {reach if reach is not None else '-'} | {ratio} |"
+    )
   if table:
     mean = lambda k: np.mean([e[k] for e in table.values()])
-    lines += ["", f"- mean over {len(table)} seeds: MB-MF final {mean('mbmf_final'):.1f}, MF final {mean('mf_final'):.1f}"]
+    lines += [
+      "",
+      f"- mean over {len(table)} seeds: MB-MF final {mean('mbmf_final'):.1f}, MF final {mean('mf_final'):.1f}",
+    ]
   return "\n".join(lines) + "\n"
 
 
@@ -52,8 +63,19 @@ def main() -> None:
   rows_by_seed = {}
   for index in args.runs:
     out = args.out / f"run{index}"
-    argv = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset,
-            "--out", str(out), *args.extra]
+    argv = [
+      "mbmf",
+      str(args.mb_dir),
+      "--run-index",
+      str(index),
+      "--seed",
+      str(index),
+      "--preset",
+      args.preset,
+      "--out",
+      str(out),
+      *args.extra,
+    ]
     if args.timesteps is not None:
       argv += ["--timesteps", str(args.timesteps)]
     code = cli.main(argv)

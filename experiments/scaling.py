@@ -12,6 +12,7 @@ T(1) / (N T(N)) or, with --weak, T(1) / T(N), and the largest difference of any 
 return from the 1-device sweep's (GPU reductions are not bit-reproducible, so not always 0).
 A finished N is not rerun (the same command continues).
 """
+
 from __future__ import annotations
 
 import json
@@ -47,12 +48,12 @@ def _iteration_s(h: dict, out: Path) -> float:
 
 def main() -> None:
   argv = sys.argv[1:]
-  sweep_args = argv[argv.index("--") + 1:] if "--" in argv else []
+  sweep_args = argv[argv.index("--") + 1 :] if "--" in argv else []
   p = ScriptParser(description=__doc__.split("\n")[0])
   p.add_argument("--gpus", type=int, nargs="+", default=[1, 2])
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--weak", action="store_true", help="N x the seeds on N devices (weak scaling)")
-  args = p.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
+  args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
   if any(n < 1 for n in args.gpus) or 1 not in args.gpus:
     p.error(f"--gpus: must include 1 (the baseline) and be >= 1 (got {args.gpus})")
   if any(a in ("--out", "--devices") for a in sweep_args):
@@ -70,23 +71,36 @@ def main() -> None:
     timing = out / "wall_s.json"
     if not timing.is_file():
       start = time.perf_counter()
-      code = subprocess.call([sys.executable, "-m", "mbrl_jax", "sweep", *extra, "--devices", str(n), "--out", str(out)])
+      code = subprocess.call(
+        [sys.executable, "-m", "mbrl_jax", "sweep", *extra, "--devices", str(n), "--out", str(out)]
+      )
       if code != 0 or not (out / "finished").is_file():
         raise SystemExit(f"scaling.py: the {n}-device sweep did not finish (exit {code}); run the same command again")
       timing.write_text(json.dumps({"wall_s": time.perf_counter() - start}))
     h = _histories(out)
     results[n] = {"wall_s": json.loads(timing.read_text())["wall_s"], "iteration_s": _iteration_s(h, out), "h": h}
   base = results[1]
-  lines = ["# Sweep scaling over devices", "", f"- sweep: `python -m mbrl_jax sweep {' '.join(sweep_args)}`",
-           f"- {'weak (N x the runs)' if args.weak else 'strong (the same runs)'} scaling", "",
-           "| devices | runs | wall s (whole) | s per iteration (all programs) | efficiency | max return diff vs 1 device |",
-           "| --- | --- | --- | --- | --- | --- |"]
+  lines = [
+    "# Sweep scaling over devices",
+    "",
+    f"- sweep: `python -m mbrl_jax sweep {' '.join(sweep_args)}`",
+    f"- {'weak (N x the runs)' if args.weak else 'strong (the same runs)'} scaling",
+    "",
+    "| devices | runs | wall s (whole) | s per iteration (all programs) | efficiency | max return diff vs 1 device |",
+    "| --- | --- | --- | --- | --- | --- |",
+  ]
   for n, r in results.items():
     eff = base["iteration_s"] / r["iteration_s"] if args.weak else base["iteration_s"] / (n * r["iteration_s"])
-    diffs = [abs(a["return_mean"] - b["return_mean"]) for k, hb in base["h"].items() if k in r["h"]
-             for a, b in zip(r["h"][k], hb)]
-    lines.append(f"| {n} | {len(r['h'])} | {r['wall_s']:.1f} | {r['iteration_s']:.2f} | {eff:.0%} | "
-                 f"{max(diffs) if diffs else float('nan'):.3g} |")
+    diffs = [
+      abs(a["return_mean"] - b["return_mean"])
+      for k, hb in base["h"].items()
+      if k in r["h"]
+      for a, b in zip(r["h"][k], hb)
+    ]
+    lines.append(
+      f"| {n} | {len(r['h'])} | {r['wall_s']:.1f} | {r['iteration_s']:.2f} | {eff:.0%} | "
+      f"{max(diffs) if diffs else float('nan'):.3g} |"
+    )
   (args.out / "scaling.md").write_text("\n".join(lines) + "\n")
   print((args.out / "scaling.md").read_text())
 

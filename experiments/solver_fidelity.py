@@ -10,6 +10,7 @@ dimension's std of one-step changes (the units of the dynamics model's normalize
 so directly comparable with the learned model's open-loop error in metrics.csv), and the mean
 absolute per-step reward gap. A learned model's one-step error is ~0.03-0.05 in these units.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,8 +24,7 @@ import jax.numpy as jnp
 from mbrl_jax import configs, envs
 
 REFERENCE = configs.EnvConfig(ls_iterations=None, solver_iterations=None)
-VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,small-linalg", "ls=8,tol=1e-5",
-            "ls=4"]
+VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,small-linalg", "ls=8,tol=1e-5", "ls=4"]
 
 
 def make_variant(spec: str) -> configs.EnvConfig:
@@ -51,10 +51,12 @@ def make_variant(spec: str) -> configs.EnvConfig:
 
 def snapshots(env, key, episodes, steps, every):
   """Reference states at every `every`-th step of random episodes: pytree with [S] leading axis."""
+
   def step(state, k):
     action = jax.random.uniform(k, (episodes, 6), minval=-1.0, maxval=1.0)
     nxt = envs.step_batch(env, state, action)
     return nxt, (state, nxt.obs - state.obs)
+
   k0, k1 = jax.random.split(key)
   _, (states, deltas) = jax.lax.scan(step, envs.reset_batch(env, k0, episodes), jax.random.split(k1, steps))
   states = jax.tree.map(lambda x: x[every::every], states)
@@ -64,9 +66,11 @@ def snapshots(env, key, episodes, steps, every):
 
 def open_loop(env, states, actions):
   """states [S], actions [H, S, 6] -> (obs [H, S, O], reward [H, S])."""
+
   def step(state, a):
     nxt = envs.step_batch(env, state, a)
     return nxt, (nxt.obs, nxt.reward)
+
   return jax.lax.scan(step, states, actions)[1]
 
 
@@ -77,22 +81,28 @@ def main():
   p.add_argument("--snapshots", type=int, default=10, help="start states per episode")
   p.add_argument("--horizon", type=int, default=15)
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--variants", nargs="+", default=VARIANTS, metavar="SPEC",
-                 help=f"e.g. 'ls=8,it=2' or 'ls=8,tol=1e-5,small-linalg' (default: {VARIANTS})")
+  p.add_argument(
+    "--variants",
+    nargs="+",
+    default=VARIANTS,
+    metavar="SPEC",
+    help=f"e.g. 'ls=8,it=2' or 'ls=8,tol=1e-5,small-linalg' (default: {VARIANTS})",
+  )
   args = p.parse_args()
   ref = envs.make_env(REFERENCE)
   key_data, key_act = jax.random.split(jax.random.PRNGKey(args.seed))
   every = max(1, args.steps // (args.snapshots + 1))
-  states, delta_std = jax.jit(snapshots, static_argnums=(0, 2, 3, 4))(
-      ref, key_data, args.episodes, args.steps, every)
+  states, delta_std = jax.jit(snapshots, static_argnums=(0, 2, 3, 4))(ref, key_data, args.episodes, args.steps, every)
   scale = jnp.maximum(delta_std, 1e-6)
   n = jax.tree.leaves(states)[0].shape[0]
   actions = jax.random.uniform(key_act, (args.horizon, n, 6), minval=-1.0, maxval=1.0)
   roll = jax.jit(open_loop, static_argnums=0)
   ref_obs, ref_rew = roll(ref, states, actions)
   marks = sorted({1, min(5, args.horizon), args.horizon})
-  print(f"{n} start states from {args.episodes} random episodes of {args.steps} steps; gap = RMS over "
-        f"dims of |obs - reference| / std(one-step change); reference: brax's iterations 4, line search 50")
+  print(
+    f"{n} start states from {args.episodes} random episodes of {args.steps} steps; gap = RMS over "
+    f"dims of |obs - reference| / std(one-step change); reference: brax's iterations 4, line search 50"
+  )
   print("| variant | " + " | ".join(f"obs gap @{h}" for h in marks) + " | reward gap per step |")
   print("| --- |" + " --- |" * (len(marks) + 1))
   for name in args.variants:
@@ -101,8 +111,7 @@ def main():
     obs, rew = roll(env, states, actions)
     gap = jnp.sqrt(jnp.mean(jnp.square((obs - ref_obs) / scale), axis=-1))  # [H, S]
     cells = [f"{float(jnp.mean(gap[h - 1])):.4f}" for h in marks]
-    print(f"| {name} | " + " | ".join(cells) + f" | {float(jnp.mean(jnp.abs(rew - ref_rew))):.4f} |",
-          flush=True)
+    print(f"| {name} | " + " | ".join(cells) + f" | {float(jnp.mean(jnp.abs(rew - ref_rew))):.4f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ solver takes per substep, per env and as the batch's maximum, which is what a ba
 (a batched `while_loop` runs until its last env is done; MJX's line search is a `scan` of
 `lax.cond`s, which under `vmap` run every step).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,10 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 import jax
 import numpy as np
-
 from bench import timed
-from mbrl_jax import envs, rollout
 from solver_fidelity import make_variant
+
+from mbrl_jax import envs, rollout
 
 
 def program(env, b, steps):
@@ -49,10 +50,16 @@ def kernel_summary(trace_dir: str, steps: int, top: int):
   with gzip.open(files[0]) as f:
     events = json.load(f)
   events = events["traceEvents"] if isinstance(events, dict) else events
-  pnames = {e["pid"]: e.get("args", {}).get("name", "") for e in events
-            if e.get("ph") == "M" and e.get("name") == "process_name"}
-  tnames = {(e["pid"], e["tid"]): e.get("args", {}).get("name", "") for e in events
-            if e.get("ph") == "M" and e.get("name") == "thread_name"}
+  pnames = {
+    e["pid"]: e.get("args", {}).get("name", "")
+    for e in events
+    if e.get("ph") == "M" and e.get("name") == "process_name"
+  }
+  tnames = {
+    (e["pid"], e["tid"]): e.get("args", {}).get("name", "")
+    for e in events
+    if e.get("ph") == "M" and e.get("name") == "thread_name"
+  }
   dev = {p for p, n in pnames.items() if "GPU" in n or "gpu" in n or "TPU" in n}
   xs = [e for e in events if e.get("ph") == "X" and e.get("pid") in dev and "dur" in e]
   if not xs:
@@ -65,8 +72,10 @@ def kernel_summary(trace_dir: str, steps: int, top: int):
   ks = [e for e in xs if (e["pid"], e["tid"]) == stream]
   busy = sum(e["dur"] for e in ks)
   span = max(e["ts"] + e["dur"] for e in ks) - min(e["ts"] for e in ks)
-  print(f"  {len(ks) / steps:.0f} kernels per control step on {tnames.get(stream, stream)}; busy "
-        f"{busy / steps / 1e3:.3f} ms of {span / steps / 1e3:.3f} ms span per step")
+  print(
+    f"  {len(ks) / steps:.0f} kernels per control step on {tnames.get(stream, stream)}; busy "
+    f"{busy / steps / 1e3:.3f} ms of {span / steps / 1e3:.3f} ms span per step"
+  )
   tot, cnt = collections.Counter(), collections.Counter()
   for e in ks:
     tot[e["name"][:90]] += e["dur"]
@@ -78,18 +87,22 @@ def kernel_summary(trace_dir: str, steps: int, top: int):
 def count_iterations(env, b, steps, key):
   """Per substep and env: Newton iterations and line-search steps used -> two [calls, B] arrays."""
   from mujoco.mjx._src import solver  # the counts are read where MJX's loops end
+
   newton, ls = [], []
   record = lambda out, n: jax.debug.callback(lambda v: out.append(np.asarray(v)), n)
   while_loop, ls_scan = jax.lax.while_loop, solver._while_loop_scan
+
   def counted_while(cond, body, init):
     out = while_loop(cond, body, init)
     if hasattr(out, "solver_niter"):
       record(newton, out.solver_niter)
     return out
+
   def counted_scan(cond, body, init, max_iter):
     out = ls_scan(cond, body, init, max_iter)
     record(ls, out.ls_iter)
     return out
+
   jax.lax.while_loop, solver._while_loop_scan = counted_while, counted_scan
   try:
     jax.block_until_ready(program(env, b, steps)(key))
@@ -115,14 +128,16 @@ def main():
     env = envs.make_env(dataclasses.replace(cfg, episode_length=args.steps))
     if args.count:
       newton, ls = count_iterations(env, args.batch, args.steps, key)
-      print(f"{spec:30s} B={args.batch:<4d} Newton iterations per substep: env mean {newton.mean():.2f}, "
-            f"batch max {newton.max(1).mean():.2f}; line-search steps per search: env mean {ls.mean():.2f}, "
-            f"batch max {ls.max(1).mean():.2f}, at the cap {np.mean(ls >= env.mjx_model.opt.ls_iterations):.0%}", flush=True)
+      print(
+        f"{spec:30s} B={args.batch:<4d} Newton iterations per substep: env mean {newton.mean():.2f}, "
+        f"batch max {newton.max(1).mean():.2f}; line-search steps per search: env mean {ls.mean():.2f}, "
+        f"batch max {ls.max(1).mean():.2f}, at the cap {np.mean(ls >= env.mjx_model.opt.ls_iterations):.0%}",
+        flush=True,
+      )
       continue
     fn = program(env, args.batch, args.steps)
     first, med = timed(fn, key, repeats=args.repeats)
-    print(f"{spec:30s} B={args.batch:<4d} {med / args.steps * 1e3:8.3f} ms/step  compile {first:5.1f}s",
-          flush=True)
+    print(f"{spec:30s} B={args.batch:<4d} {med / args.steps * 1e3:8.3f} ms/step  compile {first:5.1f}s", flush=True)
     if args.trace:
       with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):

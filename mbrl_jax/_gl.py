@@ -2,6 +2,7 @@
 so this runs before this project imports mujoco: from the CLI's start, env construction and
 rendering (explicit calls, not at import). A program that imports mujoco or brax itself before
 mbrl_jax should call `mbrl_jax.setup_gl()` first (or set MUJOCO_GL) to render."""
+
 import ctypes.util
 import os
 

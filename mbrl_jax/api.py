@@ -13,6 +13,7 @@ config.json, metrics.csv (rewritten atomically at every step), reward.png, check
 A run directory is held by one process at a time (rundir.lock); a bad value raises ValueError
 naming the config field.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -28,6 +29,7 @@ ProgressFn = Callable[[int, dict], None]
 
 class Result(NamedTuple):
   """What `train` returns."""
+
   out: Path  # the run directory
   config: MBRLConfig  # the config run (its predict dtype decided)
   history: list  # metrics rows, one per iteration (0 = D_RAND), as in metrics.csv
@@ -56,8 +58,10 @@ def check_fresh(out: Path, config: MBRLConfig) -> bool:
   if rundir.committed_steps(out / "checkpoints"):
     if "config.json" in present:
       raise NotFresh(f"out: {out} already holds a run; resume it or pick another directory")
-    raise NotFresh(f"out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it cannot be "
-                   "resumed; remove it or pick another directory")
+    raise NotFresh(
+      f"out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it cannot be "
+      "resumed; remove it or pick another directory"
+    )
   if "config.json" in present:
     try:
       saved = MBRLConfig.from_json((out / "config.json").read_text())
@@ -67,17 +71,20 @@ def check_fresh(out: Path, config: MBRLConfig) -> bool:
     except (ValueError, TypeError, OSError):
       same = False
     if not same:
-      raise NotFresh(f"out: {out} holds another run's config.json (nothing committed); remove it or pick another "
-                     "directory")
+      raise NotFresh(
+        f"out: {out} holds another run's config.json (nothing committed); remove it or pick another directory"
+      )
   return True
 
 
 def _writers(out: Path, title: str, tensorboard: bool):
   """(on_rows(history), close()): metrics.csv, reward.png and TensorBoard scalars after each step."""
   from mbrl_jax import reporting
+
   writer = None
   if tensorboard:
     from tensorboardX import SummaryWriter
+
     writer = SummaryWriter(str(out / "tensorboard"))
 
   def on_rows(history: list, new_row: bool = True) -> None:
@@ -94,12 +101,20 @@ def _writers(out: Path, title: str, tensorboard: bool):
   def close() -> None:
     if writer is not None:
       writer.close()
+
   return on_rows, close
 
 
-def train(config: Optional[MBRLConfig], out: Optional[Path] = None, *, resume: bool = False,
-          progress_fn: Optional[ProgressFn] = None, tensorboard: bool = False,
-          log: Callable[[str], None] = print, watch: Any = None) -> Result:
+def train(
+  config: Optional[MBRLConfig],
+  out: Optional[Path] = None,
+  *,
+  resume: bool = False,
+  progress_fn: Optional[ProgressFn] = None,
+  tensorboard: bool = False,
+  log: Callable[[str], None] = print,
+  watch: Any = None,
+) -> Result:
   """Runs Algorithm 1 (D_RAND, then train / MPC / aggregate per iteration) for `config`.
 
   Args:
@@ -127,8 +142,10 @@ def train(config: Optional[MBRLConfig], out: Optional[Path] = None, *, resume: b
     if not (out / "config.json").is_file():
       raise ValueError(f"out: {out} holds no run to resume (no config.json)")
     saved = MBRLConfig.from_json((out / "config.json").read_text())
-    if config is not None and configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) \
-        != saved:
+    if (
+      config is not None
+      and configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved
+    ):
       raise ValueError(f"config: differs from the one saved in {out}/config.json; resume with that one (config=None)")
     config = saved
   elif config is None:
@@ -139,14 +156,17 @@ def train(config: Optional[MBRLConfig], out: Optional[Path] = None, *, resume: b
       rundir.remove_uncommitted(out)
     if config.dynamics.predict_dtype == "auto":
       config = precision.resolve(config, log)
-    title = (f"{config.env.name}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
-             f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}")
+    title = (
+      f"{config.env.name}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
+      f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}"
+    )
     on_rows, close = _writers(out, title, tensorboard)
 
     def on_progress(p) -> None:
       on_rows(p.history)
       if progress_fn is not None:
         progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s})
+
     try:
       kwargs = {} if watch is None else {"watch": watch}
       history = runner.run(config, out, resume=resume, progress_fn=on_progress, log=log, **kwargs)
@@ -156,10 +176,20 @@ def train(config: Optional[MBRLConfig], out: Optional[Path] = None, *, resume: b
   return Result(out, config, history)
 
 
-def run_sweep(base: MBRLConfig, out: Path, *, studies: Sequence[str] = (), seeds: Sequence[int] = (0,),
-          vary: Optional[dict] = None, time_limit: Optional[float] = None, devices: Optional[Sequence[Any]] = None,
-          progress_fn: Optional[ProgressFn] = None, log: Callable[[str], None] = print, command: str = "",
-          watch: Any = None) -> dict:
+def run_sweep(
+  base: MBRLConfig,
+  out: Path,
+  *,
+  studies: Sequence[str] = (),
+  seeds: Sequence[int] = (0,),
+  vary: Optional[dict] = None,
+  time_limit: Optional[float] = None,
+  devices: Optional[Sequence[Any]] = None,
+  progress_fn: Optional[ProgressFn] = None,
+  log: Callable[[str], None] = print,
+  command: str = "",
+  watch: Any = None,
+) -> dict:
   """Runs (or continues: the same call) variants x seeds packed into few programs, sharded over devices.
 
   Args:
@@ -175,6 +205,7 @@ def run_sweep(base: MBRLConfig, out: Path, *, studies: Sequence[str] = (), seeds
     {run index: metrics history}, the runs in `sweep.plan_sweep`'s order.
   """
   from mbrl_jax import sweep as sweep_lib
+
   plan = sweep_lib.plan_sweep(base, studies, seeds, vary or {})
 
   def progress(p):
@@ -182,17 +213,27 @@ def run_sweep(base: MBRLConfig, out: Path, *, studies: Sequence[str] = (), seeds
       return
     idx = plan.programs[p.program][1]
     for i, row in zip(idx, p.inner.rows):
-      progress_fn(p.inner.iteration, {"program": p.name, "variant": plan.runs[i].variant,
-                                      "seed": plan.runs[i].seed, **row})
+      progress_fn(
+        p.inner.iteration, {"program": p.name, "variant": plan.runs[i].variant, "seed": plan.runs[i].seed, **row}
+      )
+
   with rundir.lock(out):
     histories = sweep_lib.run_sweep(plan, out, time_limit, devices, log=log, progress_fn=progress, watch=watch)
     sweep_lib.write_results(plan, out, histories, command)
   return histories
 
 
-def run_mbmf(run_dir: Path, config: Optional[MBMFConfig] = None, *, stages: Sequence[str] = ("distill", "ppo", "mf"),
-         out: Optional[Path] = None, run_index: int = 0, progress_fn: Optional[ProgressFn] = None,
-         log: Callable[[str], None] = print, watch: Any = None) -> list:
+def run_mbmf(
+  run_dir: Path,
+  config: Optional[MBMFConfig] = None,
+  *,
+  stages: Sequence[str] = ("distill", "ppo", "mf"),
+  out: Optional[Path] = None,
+  run_index: int = 0,
+  progress_fn: Optional[ProgressFn] = None,
+  log: Callable[[str], None] = print,
+  watch: Any = None,
+) -> list:
   """MB-MF from a finished run: distil its MPC expert, fine-tune with PPO, and PPO from scratch (MF).
 
   Args:
@@ -204,6 +245,15 @@ def run_mbmf(run_dir: Path, config: Optional[MBMFConfig] = None, *, stages: Sequ
     Every metrics row (stage mb, distill, ppo, mf), as in out/metrics.csv.
   """
   from mbrl_jax import mbmf as mbmf_lib
+
   config = config or configs.MBMF_PRESETS["cpu"]
-  return mbmf_lib.run_mbmf(Path(run_dir), config, stages=tuple(stages), out_dir=out, log=log, run_index=run_index,
-                           watch=watch, progress_fn=progress_fn)
+  return mbmf_lib.run_mbmf(
+    Path(run_dir),
+    config,
+    stages=tuple(stages),
+    out_dir=out,
+    log=log,
+    run_index=run_index,
+    watch=watch,
+    progress_fn=progress_fn,
+  )

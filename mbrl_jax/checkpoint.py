@@ -4,6 +4,7 @@ plus the config and the metrics history as JSON, one step per Algorithm-1 iterat
 Orbax writes each step to a temporary directory and renames it when complete, so `latest_step()`
 never returns a half-written checkpoint of a killed run.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -21,16 +22,24 @@ class Checkpointer:
   def __init__(self, directory: Path, max_to_keep: Optional[int] = None):
     self.directory = Path(directory).absolute()  # orbax needs absolute paths
     self._manager = ocp.CheckpointManager(
-        self.directory,
-        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
-        item_handlers={"state": ocp.StandardCheckpointHandler(), "config": ocp.JsonCheckpointHandler(),
-                       "metrics": ocp.JsonCheckpointHandler()})
+      self.directory,
+      options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+      item_handlers={
+        "state": ocp.StandardCheckpointHandler(),
+        "config": ocp.JsonCheckpointHandler(),
+        "metrics": ocp.JsonCheckpointHandler(),
+      },
+    )
 
   def save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
-    self._manager.save(step, args=ocp.args.Composite(
+    self._manager.save(
+      step,
+      args=ocp.args.Composite(
         state=ocp.args.StandardSave(state),
         config=ocp.args.JsonSave(config.to_dict()),
-        metrics=ocp.args.JsonSave(metrics)))
+        metrics=ocp.args.JsonSave(metrics),
+      ),
+    )
 
   def latest_step(self) -> Optional[int]:
     return self._manager.latest_step()
@@ -47,10 +56,12 @@ class Checkpointer:
     would otherwise refuse the other platform's topology)."""
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), like)
-    out = self._manager.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract),
-        config=ocp.args.JsonRestore(),
-        metrics=ocp.args.JsonRestore()))
+    out = self._manager.restore(
+      step,
+      args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore(), metrics=ocp.args.JsonRestore()
+      ),
+    )
     return out.state, out.metrics
 
   def array_shapes(self, step: int) -> list:

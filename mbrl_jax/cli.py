@@ -3,6 +3,7 @@
 Every value is checked before anything is written: a bad one gets a one-line error naming the
 option and exit code 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,6 @@ from mbrl_jax import configs, interrupts, rundir
 EXIT_USAGE = 2
 
 
-
 class Option(NamedTuple):
   """A command-line option that sets one config field.
 
@@ -28,6 +28,7 @@ class Option(NamedTuple):
   ranges and rules are the config's (`ConfigError.field` leads back to the option).
   `const` makes a flag: given, it sets the field to `const`.
   """
+
   flag: str
   field: str
   help: str
@@ -46,6 +47,7 @@ def _number(kind: type) -> Callable[[str], Any]:
       return kind(text)
     except ValueError:
       raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} (got {text!r})")
+
   parse.__name__ = kind.__name__
   return parse
 
@@ -62,49 +64,79 @@ _INT, _FLOAT = _number(int), _number(float)
 # The one table of `run`'s config options; --set FIELD=VALUE and the sweep's --vary take the same
 # dotted fields, so every option is a short name for one of them.
 RUN_OPTIONS = (
-    Option("--iterations", "iterations", "Algorithm-1 iterations", _INT),
-    Option("--horizon", "planner.horizon", "H, planning horizon", _INT),
-    Option("--candidates", "planner.num_candidates", "K, candidate action sequences", _INT),
-    Option("--particles", "planner.num_particles", "P, trajectory-sampling particles per candidate", _INT),
-    Option("--unroll", "planner.unroll", "planner horizon steps per loop iteration", _INT),
-    Option("--planner", "planner", "rs (random shooting, the paper), cem (PETS), icem or mppi; its fields via "
-           "--set planner.F=V", choices=configs.PLANNER_NAMES),
-    Option("--episode-length", "env.episode_length", "control steps per episode", _INT),
-    Option("--ls-iterations", "env.ls_iterations", "cap on MJX line-search iterations (default 8; the model's "
-           "own is 50)", _INT),
-    Option("--solver-iterations", "env.solver_iterations", "cap on MJX constraint-solver iterations (default: "
-           "the model's 4)", _INT),
-    Option("--solver-tolerance", "env.solver_tolerance", "MJX solver's early-exit tolerance (default: MuJoCo's "
-           "1e-8)", _FLOAT),
-    Option("--small-linalg", "env.small_linalg", "MJX's 9x9 Cholesky as unrolled element-wise ops instead of "
-           "library calls", const=True),
-    Option("--seed", "seed", "PRNG seed", _INT),
-    Option("--random-episodes", "data.random_episodes", "episodes of random actions in D_RAND", _INT),
-    Option("--mpc-episodes", "data.mpc_episodes", "MPC episodes (batched envs) per iteration", _INT),
-    Option("--rl-fraction", "data.rl_fraction", "share of each minibatch from D_RL", _FLOAT),
-    Option("--no-aggregation", "data.aggregate", "train on D_RAND and only the latest iteration's D_RL",
-           const=False),
-    Option("--model", "dynamics.kind", "det (the paper's ensemble), pe (probabilistic ensemble, PETS) or oracle "
-           "(the true simulator)", choices=configs.MODEL_KINDS),
-    Option("--propagation", "dynamics.propagation", "how particles use the members: expectation (mean), ts_inf "
-           "or ts1 (PETS' TS)", choices=configs.PROPAGATIONS),
-    Option("--epochs", "dynamics.epochs", "model training epochs per iteration", _INT),
-    Option("--batch-size", "dynamics.batch_size", "model minibatch size", _INT),
-    Option("--lr", "dynamics.learning_rate", "model learning rate", _FLOAT),
-    Option("--hidden", "dynamics.hidden_sizes", "hidden layer widths, e.g. 500,500", _widths),
-    Option("--ensemble-size", "dynamics.ensemble_size", "ensemble members E", _INT),
-    Option("--predict-dtype", "dynamics.predict_dtype", "matmul dtype of the planner's model predictions "
-           "(training stays float32)", choices=configs.PREDICT_DTYPES),
-    Option("--predict", "dynamics.predict_delta", "model target: s'-s (paper) or s'", lambda t: t == "delta",
-           choices=("delta", "next")),
+  Option("--iterations", "iterations", "Algorithm-1 iterations", _INT),
+  Option("--horizon", "planner.horizon", "H, planning horizon", _INT),
+  Option("--candidates", "planner.num_candidates", "K, candidate action sequences", _INT),
+  Option("--particles", "planner.num_particles", "P, trajectory-sampling particles per candidate", _INT),
+  Option("--unroll", "planner.unroll", "planner horizon steps per loop iteration", _INT),
+  Option(
+    "--planner",
+    "planner",
+    "rs (random shooting, the paper), cem (PETS), icem or mppi; its fields via --set planner.F=V",
+    choices=configs.PLANNER_NAMES,
+  ),
+  Option("--episode-length", "env.episode_length", "control steps per episode", _INT),
+  Option(
+    "--ls-iterations", "env.ls_iterations", "cap on MJX line-search iterations (default 8; the model's own is 50)", _INT
+  ),
+  Option(
+    "--solver-iterations",
+    "env.solver_iterations",
+    "cap on MJX constraint-solver iterations (default: the model's 4)",
+    _INT,
+  ),
+  Option(
+    "--solver-tolerance", "env.solver_tolerance", "MJX solver's early-exit tolerance (default: MuJoCo's 1e-8)", _FLOAT
+  ),
+  Option(
+    "--small-linalg",
+    "env.small_linalg",
+    "MJX's 9x9 Cholesky as unrolled element-wise ops instead of library calls",
+    const=True,
+  ),
+  Option("--seed", "seed", "PRNG seed", _INT),
+  Option("--random-episodes", "data.random_episodes", "episodes of random actions in D_RAND", _INT),
+  Option("--mpc-episodes", "data.mpc_episodes", "MPC episodes (batched envs) per iteration", _INT),
+  Option("--rl-fraction", "data.rl_fraction", "share of each minibatch from D_RL", _FLOAT),
+  Option("--no-aggregation", "data.aggregate", "train on D_RAND and only the latest iteration's D_RL", const=False),
+  Option(
+    "--model",
+    "dynamics.kind",
+    "det (the paper's ensemble), pe (probabilistic ensemble, PETS) or oracle (the true simulator)",
+    choices=configs.MODEL_KINDS,
+  ),
+  Option(
+    "--propagation",
+    "dynamics.propagation",
+    "how particles use the members: expectation (mean), ts_inf or ts1 (PETS' TS)",
+    choices=configs.PROPAGATIONS,
+  ),
+  Option("--epochs", "dynamics.epochs", "model training epochs per iteration", _INT),
+  Option("--batch-size", "dynamics.batch_size", "model minibatch size", _INT),
+  Option("--lr", "dynamics.learning_rate", "model learning rate", _FLOAT),
+  Option("--hidden", "dynamics.hidden_sizes", "hidden layer widths, e.g. 500,500", _widths),
+  Option("--ensemble-size", "dynamics.ensemble_size", "ensemble members E", _INT),
+  Option(
+    "--predict-dtype",
+    "dynamics.predict_dtype",
+    "matmul dtype of the planner's model predictions (training stays float32)",
+    choices=configs.PREDICT_DTYPES,
+  ),
+  Option(
+    "--predict",
+    "dynamics.predict_delta",
+    "model target: s'-s (paper) or s'",
+    lambda t: t == "delta",
+    choices=("delta", "next"),
+  ),
 )
 MBMF_OPTIONS = (
-    Option("--timesteps", "ppo.num_timesteps", "PPO env steps per PPO stage", _INT),
-    Option("--num-envs", "ppo.num_envs", "PPO parallel envs", _INT),
-    Option("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)", _INT),
-    Option("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning", _INT),
-    Option("--epochs", "distill.epochs", "behaviour-cloning epochs", _INT),
-    Option("--seed", "seed", "PRNG seed of the MB-MF stages", _INT),
+  Option("--timesteps", "ppo.num_timesteps", "PPO env steps per PPO stage", _INT),
+  Option("--num-envs", "ppo.num_envs", "PPO parallel envs", _INT),
+  Option("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)", _INT),
+  Option("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning", _INT),
+  Option("--epochs", "distill.epochs", "behaviour-cloning epochs", _INT),
+  Option("--seed", "seed", "PRNG seed of the MB-MF stages", _INT),
 )
 
 
@@ -128,8 +160,9 @@ def _given(args: argparse.Namespace, options: Sequence[Option]) -> dict:
   return out
 
 
-def _config_usage(e: "configs.ConfigError", options: Sequence[Option], given: dict, sets: dict,
-                  base: str) -> "UsageError":
+def _config_usage(
+  e: "configs.ConfigError", options: Sequence[Option], given: dict, sets: dict, base: str
+) -> "UsageError":
   """The option a ConfigError is about: the option of its field if given, else the --set field,
   else what the user typed that the rule involves (`base`: the preset the rest came from)."""
   by_field = {o.field: o.flag for o in options}
@@ -149,7 +182,7 @@ def _config_usage(e: "configs.ConfigError", options: Sequence[Option], given: di
 
 def _got(e: "configs.ConfigError") -> str:
   text = str(e)
-  return text[text.rfind(" (got "):] if " (got " in text else ""
+  return text[text.rfind(" (got ") :] if " (got " in text else ""
 
 
 class UsageError(Exception):
@@ -178,6 +211,7 @@ def _at_least(low, kind: type = int) -> Callable[[str], Any]:
     if not (value >= low and math.isfinite(value)):
       raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} >= {low} (got {text!r})")
     return value
+
   return parse
 
 
@@ -186,6 +220,7 @@ _positive = _at_least(1)
 
 def build_parser() -> argparse.ArgumentParser:
   from mbrl_jax import sweep
+
   parser = _Parser(prog="python -m mbrl_jax", description=__doc__.split("\n")[0])
   sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
   run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
@@ -194,44 +229,82 @@ def build_parser() -> argparse.ArgumentParser:
   run.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   _add_options(run, RUN_OPTIONS)
-  run.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                   help="any config field, e.g. planner.iterations=3 dynamics.num_elites=5 (after the options)")
+  run.add_argument(
+    "--set",
+    nargs="+",
+    default=[],
+    metavar="FIELD=VALUE",
+    help="any config field, e.g. planner.iterations=3 dynamics.num_elites=5 (after the options)",
+  )
   run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
   run.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files to OUT/tensorboard")
   render = sub.add_parser("render", help="write an MP4 and a GIF of a run's MPC episode or an MB-MF policy")
   render.add_argument("run_dir", type=Path, help="a run directory (with config.json and checkpoints/)")
   render.add_argument("--iteration", type=_positive, help="which iteration's episode (default: the last)")
-  render.add_argument("--policy", default="mpc", choices=("mpc",) + configs.MBMF_STAGES,
-                      help="mpc (an iteration's MPC episode) or an MB-MF stage's policy: distill, ppo, mf")
+  render.add_argument(
+    "--policy",
+    default="mpc",
+    choices=("mpc",) + configs.MBMF_STAGES,
+    help="mpc (an iteration's MPC episode) or an MB-MF stage's policy: distill, ppo, mf",
+  )
   render.add_argument("--steps", type=_positive, help="render only the first STEPS control steps")
   render.add_argument("--width", type=_at_least(16), default=320)
   render.add_argument("--height", type=_at_least(16), default=240)
-  mbmf = sub.add_parser("mbmf", help="distil a finished run's MPC expert into a policy, fine-tune it with "
-                                      "PPO (MB-MF) and train PPO from scratch (MF)")
+  mbmf = sub.add_parser(
+    "mbmf",
+    help="distil a finished run's MPC expert into a policy, fine-tune it with "
+    "PPO (MB-MF) and train PPO from scratch (MF)",
+  )
   mbmf.add_argument("run_dir", type=Path, help="a run directory of `run` (config.json and checkpoints/)")
   mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")
-  mbmf.add_argument("--stages", nargs="+", default=list(configs.MBMF_STAGES), metavar="STAGE",
-                    help=f"which of {', '.join(configs.MBMF_STAGES)} (default all); a finished stage is reused")
+  mbmf.add_argument(
+    "--stages",
+    nargs="+",
+    default=list(configs.MBMF_STAGES),
+    metavar="STAGE",
+    help=f"which of {', '.join(configs.MBMF_STAGES)} (default all); a finished stage is reused",
+  )
   mbmf.add_argument("--out", type=Path, default=None, help="output directory (default RUN_DIR/mbmf)")
   _add_options(mbmf, MBMF_OPTIONS)
-  mbmf.add_argument("--run-index", type=_at_least(0), default=0,
-                    help="which of the directory's runs is the expert (a sweep program holds several; default 0)")
-  sw = sub.add_parser("sweep", help="run many variants x seeds, packed into few programs and sharded over "
-                                     "the devices (the report's ablations); the same command resumes")
+  mbmf.add_argument(
+    "--run-index",
+    type=_at_least(0),
+    default=0,
+    help="which of the directory's runs is the expert (a sweep program holds several; default 0)",
+  )
+  sw = sub.add_parser(
+    "sweep",
+    help="run many variants x seeds, packed into few programs and sharded over "
+    "the devices (the report's ablations); the same command resumes",
+  )
   sw.add_argument("env", nargs="?", default="halfcheetah", help=f"environment: one of {', '.join(configs.env_names())}")
   sw.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
-  sw.add_argument("--studies", nargs="+", default=[], metavar="STUDY",
-                  help=f"the report's ablations: {', '.join(sweep.STUDIES)} or all")
-  sw.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2",
-                  help="a study of any config field, e.g. planner.horizon=5,10 dynamics.learning_rate=1e-3,3e-4")
+  sw.add_argument(
+    "--studies",
+    nargs="+",
+    default=[],
+    metavar="STUDY",
+    help=f"the report's ablations: {', '.join(sweep.STUDIES)} or all",
+  )
+  sw.add_argument(
+    "--vary",
+    nargs="+",
+    default=[],
+    metavar="FIELD=V1,V2",
+    help="a study of any config field, e.g. planner.horizon=5,10 dynamics.learning_rate=1e-3,3e-4",
+  )
   sw.add_argument("--seeds", type=_INT, nargs="+", default=[0], help="seeds of every variant")
   sw.add_argument("--out", type=Path, required=True, help="sweep directory (the same command continues it)")
   sw.add_argument("--iterations", type=_INT, help="Algorithm-1 iterations of every run")
-  sw.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                  help="config fields for every run, e.g. env.ls_iterations=4")
-  sw.add_argument("--time-limit", type=_at_least(0, float), metavar="SECONDS",
-                  help="stop after the first iteration that ends past this wall time (committed); "
-                       "the same command continues")
+  sw.add_argument(
+    "--set", nargs="+", default=[], metavar="FIELD=VALUE", help="config fields for every run, e.g. env.ls_iterations=4"
+  )
+  sw.add_argument(
+    "--time-limit",
+    type=_at_least(0, float),
+    metavar="SECONDS",
+    help="stop after the first iteration that ends past this wall time (committed); the same command continues",
+  )
   sw.add_argument("--devices", type=_positive, metavar="N", help="shard over the first N devices (default all)")
   return parser
 
@@ -305,13 +378,16 @@ def prepare_run(args: argparse.Namespace):
   _check_fresh(out, config)
   _check_impl(config)
   flags = {o.field: o.flag for o in RUN_OPTIONS}
-  _check_memory(config, 1, {**{f: "--set" for f in _sets(args.set)}, **{f: flags[f] for f in _given(args, RUN_OPTIONS)}})
+  _check_memory(
+    config, 1, {**{f: "--set" for f in _sets(args.set)}, **{f: flags[f] for f in _given(args, RUN_OPTIONS)}}
+  )
   return config, out
 
 
 def _check_fresh(out: Path, config: configs.MBRLConfig) -> None:
   """Refuses a directory that holds (part of) another run (api.check_fresh), naming what is there."""
   from mbrl_jax import api
+
   try:
     api.check_fresh(out, config)
   except api.NotFresh as e:
@@ -322,22 +398,27 @@ def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
   try:
     return configs.MBRLConfig.from_json((run_dir / "config.json").read_text())
   except (ValueError, TypeError, OSError) as e:  # ConfigError is a ValueError
-    raise UsageError(f"argument {option}: {run_dir}/config.json is not a valid config of this release ({e}); "
-                     "start the run anew")
+    raise UsageError(
+      f"argument {option}: {run_dir}/config.json is not a valid config of this release ({e}); start the run anew"
+    )
 
 
 def _check_impl(config: configs.MBRLConfig) -> None:
   """MuJoCo Warp only where its package imports (the env would refuse it later, after writing)."""
   if config.env.impl == "warp":
     from mbrl_jax.envs import core
+
     if not core.warp_available():
-      raise UsageError("argument --set: env.impl 'warp' needs MuJoCo Warp (pip install mujoco-warp warp-lang; an "
-                       "NVIDIA GPU), which is not importable here")
+      raise UsageError(
+        "argument --set: env.impl 'warp' needs MuJoCo Warp (pip install mujoco-warp warp-lang; an "
+        "NVIDIA GPU), which is not importable here"
+      )
 
 
 def _device_memory() -> tuple:
   """(bytes, where) of the first device's memory: an accelerator's own, else this machine's."""
   import jax
+
   device = jax.devices()[0]
   stats = device.memory_stats() if device.platform != "cpu" else None
   if stats and stats.get("bytes_limit"):
@@ -359,9 +440,11 @@ def _check_memory(config: configs.MBRLConfig, runs: int = 1, typed: Optional[dic
   part, total = over
   typed = typed or {}
   option = next((typed[f] for f in part.fields if f in typed), "--preset")
-  raise UsageError(f"argument {option}: {part.what} need ~{part.bytes / 2**30:.1f} GiB ({', '.join(part.fields)}; "
-                   f"~{total / 2**30:.1f} GiB in all{f' for {runs} runs' if runs > 1 else ''}), more than the "
-                   f"{available / 2**30:.1f} GiB of {where}")
+  raise UsageError(
+    f"argument {option}: {part.what} need ~{part.bytes / 2**30:.1f} GiB ({', '.join(part.fields)}; "
+    f"~{total / 2**30:.1f} GiB in all{f' for {runs} runs' if runs > 1 else ''}), more than the "
+    f"{available / 2**30:.1f} GiB of {where}"
+  )
 
 
 def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
@@ -383,6 +466,7 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
 def prepare_sweep(args: argparse.Namespace):
   """The sweep's plan from the arguments, checked against --out and memory; writes nothing."""
   from mbrl_jax import sweep
+
   _check_env(args.env)
   preset = _preset(args.preset, configs.PRESETS)
   studies = list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
@@ -410,8 +494,11 @@ def prepare_sweep(args: argparse.Namespace):
     raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
   _check_impl(base)
   for _, idx in plan.programs:
-    typed = {**{f: "--set" for f in sets}, **{f: "--iterations" for f in given},
-             **{s.field: "--vary" if s.field in plan_vary else "--studies" for s in plan.studies}}
+    typed = {
+      **{f: "--set" for f in sets},
+      **{f: "--iterations" for f in given},
+      **{s.field: "--vary" if s.field in plan_vary else "--studies" for s in plan.studies},
+    }
     _check_memory(plan.runs[idx[0]].config, len(idx), typed)
   return plan
 
@@ -422,22 +509,32 @@ def cmd_sweep(args: argparse.Namespace) -> int:
   with rundir.lock(args.out):
     setup_jax()
     import jax
+
     from mbrl_jax import sweep
+
     devices = None
     if args.devices is not None:
       if args.devices > len(jax.devices()):
         raise UsageError(f"argument --devices: {args.devices} asked, {len(jax.devices())} present")
-      devices = jax.devices()[:args.devices]
+      devices = jax.devices()[: args.devices]
     n_dev = len(devices or jax.devices())
-    print(f"mbrl-jax sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x "
-          f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
-          f"{jax.devices()[0].platform} device(s)")
+    print(
+      f"mbrl-jax sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x "
+      f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
+      f"{jax.devices()[0].platform} device(s)"
+    )
     print(f"sweep directory: {args.out}")
     command = "python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else ""
     try:
-      histories = sweep.run_sweep(plan, args.out, args.time_limit, devices, log=lambda s: print(s, flush=True),
-                                  progress_fn=lambda p: print(sweep.eta_line(p), flush=True),
-                                  watch=_SESSION.watch)
+      histories = sweep.run_sweep(
+        plan,
+        args.out,
+        args.time_limit,
+        devices,
+        log=lambda s: print(s, flush=True),
+        progress_fn=lambda p: print(sweep.eta_line(p), flush=True),
+        watch=_SESSION.watch,
+      )
     except sweep.TimeUp as e:
       print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
       return 0
@@ -455,21 +552,30 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
   config = resolve_mbmf_config(args)
   setup_jax()
   import jax
+
   from mbrl_jax import mbmf
 
   out = args.out or args.run_dir / "mbmf"
   _SESSION.kind, _SESSION.out, _SESSION.created = "mbmf", out, not out.exists()
-  print(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}, "
-        f"PPO {config.ppo.num_timesteps} steps x {config.ppo.num_envs} envs, on {jax.devices()[0].platform}")
+  print(
+    f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}, "
+    f"PPO {config.ppo.num_timesteps} steps x {config.ppo.num_envs} envs, on {jax.devices()[0].platform}"
+  )
   print(f"output directory: {out}")
   with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
     held.enter_context(rundir.lock(args.run_dir))
     if not out.resolve().is_relative_to(args.run_dir.resolve()):
       held.enter_context(rundir.lock(out))
     try:
-      rows = mbmf.run_mbmf(args.run_dir, config, stages=tuple(args.stages), out_dir=out,
-                           log=lambda s: print(s, flush=True), run_index=args.run_index,
-                           watch=_SESSION.watch)
+      rows = mbmf.run_mbmf(
+        args.run_dir,
+        config,
+        stages=tuple(args.stages),
+        out_dir=out,
+        log=lambda s: print(s, flush=True),
+        run_index=args.run_index,
+        watch=_SESSION.watch,
+      )
     except ValueError as e:
       raise UsageError(str(e))
   print()
@@ -477,8 +583,10 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
     part = [r for r in rows if r["stage"] == stage]
     if part:
       best = max(part, key=lambda r: r["return_mean"])
-      print(f"  {stage:8s} last return {part[-1]['return_mean']:8.1f} at {part[-1]['env_steps']:>10d} env steps; "
-            f"best {best['return_mean']:8.1f}")
+      print(
+        f"  {stage:8s} last return {part[-1]['return_mean']:8.1f} at {part[-1]['env_steps']:>10d} env steps; "
+        f"best {best['return_mean']:8.1f}"
+      )
   print("outputs:")
   for name in ("config.json", "metrics.csv", "mbmf.png", *[s for s in ("distill", "ppo", "mf") if (out / s).exists()]):
     print(f"  {out / name}")
@@ -491,11 +599,14 @@ def setup_jax() -> None:
   mujoco.mjx imported without its notice for the optional Warp backend (brax's PPO and
   distillation modules import mujoco.mjx too, so it comes first here)."""
   import logging
+
   for name in ("absl", "asyncio"):  # asyncio: Orbax's failed writes, reported again at exit
     logging.getLogger(name).setLevel(logging.CRITICAL)
   from mbrl_jax.envs import core
+
   core.import_mjx()
   import jax
+
   cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
   if cache:  # MBRL_JAX_CACHE= (empty) turns the persistent compilation cache off
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -507,21 +618,30 @@ def cmd_run(args: argparse.Namespace) -> int:
   _SESSION.kind, _SESSION.out, _SESSION.created = "run", out, not out.exists()
   setup_jax()
   import jax
+
   from mbrl_jax import api, reporting, runner
 
-  print(f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
-        f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
-        f"K={config.planner.num_candidates} H={config.planner.horizon} P={config.planner.num_particles}, "
-        f"model {config.dynamics.kind} ({config.dynamics.propagation}, {config.dynamics.predict_dtype}), "
-        f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}")
+  print(
+    f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
+    f"{config.iterations} iterations, planner {configs.planner_name(config.planner)} "
+    f"K={config.planner.num_candidates} H={config.planner.horizon} P={config.planner.num_particles}, "
+    f"model {config.dynamics.kind} ({config.dynamics.propagation}, {config.dynamics.predict_dtype}), "
+    f"episode {config.env.episode_length} steps, seed {config.seed}, on {jax.devices()[0].platform}"
+  )
   print(f"run directory: {out}")
 
   def on_progress(iteration: int, row: dict) -> None:
     print(reporting.progress_line(iteration, config.iterations, row, row["eta_s"]), flush=True)
 
   try:
-    result = api.train(None if args.resume else config, out, resume=args.resume, progress_fn=on_progress,
-                       tensorboard=args.tensorboard, watch=_SESSION.watch)
+    result = api.train(
+      None if args.resume else config,
+      out,
+      resume=args.resume,
+      progress_fn=on_progress,
+      tensorboard=args.tensorboard,
+      watch=_SESSION.watch,
+    )
   except api.NotFresh as e:  # another process started a run there meanwhile
     raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
   except runner.ConfigMismatch as e:
@@ -544,6 +664,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _render_or_notice(run_dir: Path) -> list:
   """Renders the last iteration's episode; without a GL backend, a one-line notice instead."""
   from mbrl_jax import render
+
   problem = render.check_gl()
   if problem:
     print(f"note: no video: {problem}")
@@ -556,6 +677,7 @@ def cmd_render(args: argparse.Namespace) -> int:
   if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
     raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
   from mbrl_jax import render
+
   problem = render.check_gl()
   if problem:
     print(f"mbrl_jax: error: {problem}", file=sys.stderr)
@@ -567,6 +689,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def _render_locked(args: argparse.Namespace) -> int:
   from mbrl_jax import render
+
   try:
     if args.policy == "mpc":
       paths = render.render_run(args.run_dir, args.iteration, args.steps, args.width, args.height)
@@ -633,6 +756,7 @@ def _caused_by_interrupt(e: BaseException) -> bool:
 def _save_traceback() -> Path:
   import tempfile
   import traceback
+
   fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
   with os.fdopen(fd, "w") as f:
     traceback.print_exc(file=f)
@@ -645,6 +769,7 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   wind-down; in-process callers get their signal handlers back."""
   global _SESSION
   from mbrl_jax._gl import choose_gl_backend
+
   choose_gl_backend()  # MuJoCo reads MUJOCO_GL at its first import, which later commands cause
   parser = build_parser()
   watch = interrupts.Watch(exit_on_second=exiting)
@@ -679,8 +804,11 @@ def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:
     return _interrupted()
   except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
     # --resume would replay the same state and keys into the same NaN: say what helps instead.
-    print(f"mbrl_jax: error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new "
-          "run with a smaller --lr or fewer --epochs)", file=sys.stderr)
+    print(
+      f"mbrl_jax: error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new "
+      "run with a smaller --lr or fewer --epochs)",
+      file=sys.stderr,
+    )
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
     where = f" {e.filename}" if getattr(e, "filename", None) else ""

@@ -3,6 +3,7 @@
 Capacities are static (they follow from the config), so adding data never changes a shape and
 the whole Algorithm-1 iteration compiles once.
 """
+
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -14,6 +15,7 @@ from flax import struct
 
 class Transitions(NamedTuple):
   """A batch of real transitions; leading axes are [T, N] from rollouts or [M] once flattened."""
+
   obs: jax.Array  # [..., O]
   action: jax.Array  # [..., A]
   next_obs: jax.Array  # [..., O]
@@ -30,6 +32,7 @@ class Dataset:
     size: scalar int32, number of filled slots.
     cursor: scalar int32, next slot to write.
   """
+
   obs: jax.Array
   action: jax.Array
   next_obs: jax.Array
@@ -49,12 +52,13 @@ class Dataset:
 
 def empty(capacity: int, obs_dim: int, action_dim: int) -> Dataset:
   return Dataset(
-      obs=jnp.zeros((capacity, obs_dim), jnp.float32),
-      action=jnp.zeros((capacity, action_dim), jnp.float32),
-      next_obs=jnp.zeros((capacity, obs_dim), jnp.float32),
-      is_val=jnp.zeros((capacity,), bool),
-      size=jnp.zeros((), jnp.int32),
-      cursor=jnp.zeros((), jnp.int32))
+    obs=jnp.zeros((capacity, obs_dim), jnp.float32),
+    action=jnp.zeros((capacity, action_dim), jnp.float32),
+    next_obs=jnp.zeros((capacity, obs_dim), jnp.float32),
+    is_val=jnp.zeros((capacity,), bool),
+    size=jnp.zeros((), jnp.int32),
+    cursor=jnp.zeros((), jnp.int32),
+  )
 
 
 def flatten(t: Transitions) -> Transitions:
@@ -77,12 +81,13 @@ def add(ds: Dataset, t: Transitions, key: jax.Array, val_fraction: float) -> Dat
   idx = (ds.cursor + jnp.arange(m)) % ds.capacity
   is_val = jax.random.uniform(key, (m,)) < val_fraction
   return ds.replace(
-      obs=ds.obs.at[idx].set(t.obs),
-      action=ds.action.at[idx].set(t.action),
-      next_obs=ds.next_obs.at[idx].set(t.next_obs),
-      is_val=ds.is_val.at[idx].set(is_val),
-      size=jnp.minimum(ds.size + m, ds.capacity).astype(jnp.int32),
-      cursor=((ds.cursor + m) % ds.capacity).astype(jnp.int32))
+    obs=ds.obs.at[idx].set(t.obs),
+    action=ds.action.at[idx].set(t.action),
+    next_obs=ds.next_obs.at[idx].set(t.next_obs),
+    is_val=ds.is_val.at[idx].set(is_val),
+    size=jnp.minimum(ds.size + m, ds.capacity).astype(jnp.int32),
+    cursor=((ds.cursor + m) % ds.capacity).astype(jnp.int32),
+  )
 
 
 def clear(ds: Dataset) -> Dataset:
@@ -92,6 +97,7 @@ def clear(ds: Dataset) -> Dataset:
 
 class TrainingView(NamedTuple):
   """D_RAND and D_RL side by side, with per-slot sampling weights."""
+
   obs: jax.Array  # [C, O]
   action: jax.Array  # [C, A]
   next_obs: jax.Array  # [C, O]
@@ -115,12 +121,12 @@ def training_view(d_rand: Dataset, d_rl: Dataset, rl_fraction: Any) -> TrainingV
     n_rl = jnp.sum(train_rl)
     has_rl = n_rl > 0
     uniform = jnp.isnan(fraction)
-    train_rand = jnp.where(uniform, train_rand,
-                           train_rand * jnp.where(has_rl, (1.0 - fraction) / n_rand, 1.0 / n_rand))
+    train_rand = jnp.where(uniform, train_rand, train_rand * jnp.where(has_rl, (1.0 - fraction) / n_rand, 1.0 / n_rand))
     train_rl = jnp.where(uniform, train_rl, train_rl * jnp.where(has_rl, fraction / jnp.maximum(n_rl, 1.0), 0.0))
   return TrainingView(
-      obs=cat(d_rand.obs, d_rl.obs),
-      action=cat(d_rand.action, d_rl.action),
-      next_obs=cat(d_rand.next_obs, d_rl.next_obs),
-      train_weight=cat(train_rand, train_rl),
-      val_mask=cat(d_rand.valid & d_rand.is_val, d_rl.valid & d_rl.is_val))
+    obs=cat(d_rand.obs, d_rl.obs),
+    action=cat(d_rand.action, d_rl.action),
+    next_obs=cat(d_rand.next_obs, d_rl.next_obs),
+    train_weight=cat(train_rand, train_rl),
+    val_mask=cat(d_rand.valid & d_rand.is_val, d_rl.valid & d_rl.is_val),
+  )

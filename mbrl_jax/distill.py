@@ -6,6 +6,7 @@ the likelihood of the expert's actions under the policy's Gaussian before the ta
 Jacobian does not depend on the parameters), which fits both the mean and the state-dependent
 std: PPO then explores about as widely as the expert's actions vary.
 """
+
 from __future__ import annotations
 
 import functools
@@ -26,6 +27,7 @@ _ACTION_CLIP = 1.0 - 1e-3
 
 class PolicyParams(NamedTuple):
   """What brax PPO's `restore_params` takes: (normalizer, policy, value)."""
+
   normalizer: Any  # running_statistics.RunningStatisticsState
   policy: Any
   value: Any
@@ -38,30 +40,34 @@ class DistillMetrics(NamedTuple):
 
 def network_factory(config: DistillConfig) -> Callable:
   """`make_ppo_networks` with the config's widths, as brax PPO's `network_factory` wants it."""
-  return functools.partial(ppo_networks.make_ppo_networks,
-                           policy_hidden_layer_sizes=config.hidden_sizes,
-                           value_hidden_layer_sizes=config.value_hidden_sizes)
+  return functools.partial(
+    ppo_networks.make_ppo_networks,
+    policy_hidden_layer_sizes=config.hidden_sizes,
+    value_hidden_layer_sizes=config.value_hidden_sizes,
+  )
 
 
 def make_networks(config: DistillConfig, obs_dim: int, action_dim: int) -> ppo_networks.PPONetworks:
-  return network_factory(config)(obs_dim, action_dim,
-                                 preprocess_observations_fn=running_statistics.normalize)
+  return network_factory(config)(obs_dim, action_dim, preprocess_observations_fn=running_statistics.normalize)
 
 
 def init_params(networks: ppo_networks.PPONetworks, obs_dim: int, key: jax.Array) -> PolicyParams:
   policy_key, value_key = jax.random.split(key)
   normalizer = running_statistics.init_state(specs.Array((obs_dim,), jnp.dtype("float32")))
-  return PolicyParams(normalizer=normalizer, policy=networks.policy_network.init(policy_key),
-                      value=networks.value_network.init(value_key))
+  return PolicyParams(
+    normalizer=normalizer, policy=networks.policy_network.init(policy_key), value=networks.value_network.init(value_key)
+  )
 
 
 def mode_policy(networks: ppo_networks.PPONetworks) -> rollout.PolicyFn:
   """The policy's deterministic action (tanh of the Gaussian's mean) as a rollout policy; params are
   PolicyParams."""
+
   def policy(params: PolicyParams, obs, key, state):
     del key
     logits = networks.policy_network.apply(params.normalizer, params.policy, obs)
     return networks.parametric_action_distribution.mode(logits), state, ()
+
   return policy
 
 
@@ -84,8 +90,8 @@ def make_fit(config: DistillConfig, networks: ppo_networks.PPONetworks):
     weight = (~is_val).astype(jnp.float32)
     # Validation rows get weight 0 in the normalizer and are never drawn for training.
     normalizer = running_statistics.update(
-        running_statistics.init_state(specs.Array(obs.shape[-1:], jnp.dtype("float32"))), obs,
-        weights=weight)
+      running_statistics.init_state(specs.Array(obs.shape[-1:], jnp.dtype("float32"))), obs, weights=weight
+    )
     pre_tanh = jnp.arctanh(jnp.clip(actions, -_ACTION_CLIP, _ACTION_CLIP))
     batch = min(config.batch_size, m)
     steps = max(1, m // batch)
@@ -104,8 +110,9 @@ def make_fit(config: DistillConfig, networks: ppo_networks.PPONetworks):
       (policy, opt_state), losses = jax.lax.scan(step, (policy, opt_state), idx)
       return (policy, opt_state), jnp.mean(losses)
 
-    (policy, _), losses = jax.lax.scan(epoch, (params.policy, optimizer.init(params.policy)),
-                                       jax.random.split(key, config.epochs))
+    (policy, _), losses = jax.lax.scan(
+      epoch, (params.policy, optimizer.init(params.policy)), jax.random.split(key, config.epochs)
+    )
     mode = dist.mode(networks.policy_network.apply(normalizer, policy, obs))
     val_w = is_val.astype(jnp.float32)
     val_mse = jnp.sum(jnp.mean(jnp.square(mode - actions), axis=-1) * val_w) / jnp.maximum(jnp.sum(val_w), 1.0)

@@ -18,6 +18,7 @@ checkpoints are written to a temporary directory and renamed, so the committed o
 Only `Watch.__enter__` / `__exit__` touch process-wide state (the signal handlers and wake-up fd),
 and `__exit__` puts back what was there.
 """
+
 from __future__ import annotations
 
 import os
@@ -79,6 +80,7 @@ class Watch:
   def wait(self, future, poll_s: float = 0.2) -> None:
     """Waits for a concurrent.futures.Future, checking for a signal meanwhile."""
     import concurrent.futures
+
     while not future.done():
       self.check()
       concurrent.futures.wait([future], timeout=poll_s)
@@ -96,12 +98,15 @@ class Watch:
       n = self._count
     if count and n == 1:
       again = "; Ctrl-C again to quit at once" if self.exit_on_second else ""
-      self.say(f"\n{signal.Signals(signum).name}: stopping once {self.stage} finishes "
-               f"(committed checkpoints are kept{again})")
+      self.say(
+        f"\n{signal.Signals(signum).name}: stopping once {self.stage} finishes (committed checkpoints are kept{again})"
+      )
     elif count and n >= 2 and self.exit_on_second:
       hint = self.quit_hint()
-      self.say(f"{signal.Signals(signum).name} again: quitting now; the committed checkpoints are intact"
-               + (f"; {hint}" if hint else ""))
+      self.say(
+        f"{signal.Signals(signum).name} again: quitting now; the committed checkpoints are intact"
+        + (f"; {hint}" if hint else "")
+      )
       os._exit(EXIT_CODE)
 
   def _handler(self, signum, frame) -> None:

@@ -9,6 +9,7 @@ metrics JSON); running the command again reuses every finished stage and runs th
 holds every evaluation (return against env steps, the MB steps counted for MB-MF as in the
 paper's figures) and RUN/mbmf/mbmf.png draws them.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import distill as distill_lib
 from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, runner
+from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
 STAGES = MBMF_STAGES  # the order they run in
@@ -73,8 +74,10 @@ class Expert:
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model."""
     c = self.config
     if c.dynamics.kind == "oracle":
-      raise ValueError(f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
-                       "observations do not give; use --dagger-rounds 0")
+      raise ValueError(
+        f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
+        "observations do not give; use --dagger-rounds 0"
+      )
     plan_fn = mbrl.make_model_planner(c, self.mbrl.model)
     low, high = envs.action_bounds(envs.make_env(c.env))
     pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]), low, high)
@@ -83,6 +86,7 @@ class Expert:
     def labels(obs, key):
       keys = jax.random.split(key, obs.shape[0])
       return jax.lax.map(lambda x: plan_fn(params, x[0], x[1], pstate)[0], (obs, keys), batch_size=batch)
+
     return labels
 
 
@@ -93,11 +97,17 @@ def _evaluate(env, networks, episode_length: int, episodes: int):
     reset_key, key = jax.random.split(key)
     out = run(params, envs.reset_batch(env, reset_key, episodes), (), key)
     return rollout.episode_returns(out.transitions), out.transitions.obs
+
   return evaluate
 
 
-def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = print,
-            check: Callable[[], None] = lambda: None, on_row: Callable[[dict], None] = lambda row: None):
+def distill(
+  expert: Expert,
+  config: MBMFConfig,
+  log: Callable[[str], None] = print,
+  check: Callable[[], None] = lambda: None,
+  on_row: Callable[[dict], None] = lambda row: None,
+):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
@@ -116,8 +126,9 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
   T = expert.config.env.episode_length
   evaluate = jax.jit(_evaluate(env, networks, T, dc.eval_episodes))
   # The same program where the batch sizes agree (one compilation instead of two).
-  rollout_fn = evaluate if dc.dagger_episodes == dc.eval_episodes else jax.jit(
-      _evaluate(env, networks, T, dc.dagger_episodes))
+  rollout_fn = (
+    evaluate if dc.dagger_episodes == dc.eval_episodes else jax.jit(_evaluate(env, networks, T, dc.dagger_episodes))
+  )
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
   rows, dagger_steps = [], 0
@@ -127,18 +138,28 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
     fit_key, eval_key, roll_key, label_key, split_key, key = jax.random.split(key, 6)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
     returns = np.asarray(evaluate(params, eval_key)[0])
-    row = {"stage": "distill", "round": round_, "samples": int(obs.shape[0]),
-           "loss_first": float(m.loss[0]), "loss_last": float(m.loss[-1]), "val_mse": float(m.val_mse),
-           "return_mean": float(returns.mean()), "return_min": float(returns.min()),
-           "return_max": float(returns.max()), "env_steps": expert.env_steps + dagger_steps,
-           "time_s": time.perf_counter() - start}
+    row = {
+      "stage": "distill",
+      "round": round_,
+      "samples": int(obs.shape[0]),
+      "loss_first": float(m.loss[0]),
+      "loss_last": float(m.loss[-1]),
+      "val_mse": float(m.val_mse),
+      "return_mean": float(returns.mean()),
+      "return_min": float(returns.min()),
+      "return_max": float(returns.max()),
+      "env_steps": expert.env_steps + dagger_steps,
+      "time_s": time.perf_counter() - start,
+    }
     rows.append(row)
     if best is None or row["return_mean"] > best[0]:
       best = (row["return_mean"], round_, params)
-    log(f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
-        f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
-        f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
-        f"{row['time_s']:.0f}s)")
+    log(
+      f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
+      f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
+      f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
+      f"{row['time_s']:.0f}s)"
+    )
     on_row(row)
     check()
     if round_ == dc.dagger_rounds:
@@ -154,8 +175,10 @@ def distill(expert: Expert, config: MBMFConfig, log: Callable[[str], None] = pri
   for row in rows:
     row["chosen"] = int(row["round"] == best[1])
   if dc.dagger_rounds:
-    log(f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
-        f"{dc.dagger_rounds + 1} rounds")
+    log(
+      f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
+      f"{dc.dagger_rounds + 1} rounds"
+    )
   return best[2], rows, dagger_steps
 
 
@@ -200,12 +223,20 @@ def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
     reset_key, key = jax.random.split(key)
     out = run(params, envs.reset_batch(env, reset_key, 1), (), key)
     return rollout.episode_returns(out.transitions)[0], out.qpos[:, 0]
+
   return episode(params, key)
 
 
-def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional[Path] = None,
-             log: Callable[[str], None] = print, run_index: int = 0, watch: Optional[Any] = None,
-             progress_fn: Optional[Callable[[int, dict], None]] = None) -> list:
+def run_mbmf(
+  run_dir: Path,
+  config: MBMFConfig,
+  stages=STAGES,
+  out_dir: Optional[Path] = None,
+  log: Callable[[str], None] = print,
+  run_index: int = 0,
+  watch: Optional[Any] = None,
+  progress_fn: Optional[Callable[[int, dict], None]] = None,
+) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
@@ -267,9 +298,17 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
   if "mf" in wanted:
     stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check, on_row))
 
-  rows = [{"stage": "mb", "iteration": h["iteration"], "env_steps": configs.real_steps(expert.config, h["iteration"]),
-           "return_mean": h["return_mean"], "return_min": h["return_min"], "return_max": h["return_max"]}
-          for h in expert.history]
+  rows = [
+    {
+      "stage": "mb",
+      "iteration": h["iteration"],
+      "env_steps": configs.real_steps(expert.config, h["iteration"]),
+      "return_mean": h["return_mean"],
+      "return_min": h["return_min"],
+      "return_max": h["return_max"],
+    }
+    for h in expert.history
+  ]
   for name in ("distill", "ppo", "mf"):
     if name in results:
       rows += results[name][1]["rows"]
@@ -279,8 +318,19 @@ def run_mbmf(run_dir: Path, config: MBMFConfig, stages=STAGES, out_dir: Optional
 
 
 def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row):
-  params, rows = finetune.train_ppo(env, config.ppo, config.distill, episode_length, config.seed, init=init,
-                                    env_steps_offset=offset, stage=name, log=log, check=check, on_row=on_row)
+  params, rows = finetune.train_ppo(
+    env,
+    config.ppo,
+    config.distill,
+    episode_length,
+    config.seed,
+    init=init,
+    env_steps_offset=offset,
+    stage=name,
+    log=log,
+    check=check,
+    on_row=on_row,
+  )
   return params, {"rows": rows}
 
 
@@ -309,11 +359,16 @@ def compare(rows_by_seed: dict) -> dict:
       continue
     start = ppo[0]
     reach = first_reach(rows, "mf", start["return_mean"])
-    entry = {"mb_best": max((r["return_mean"] for r in mb), default=float("nan")),
-             "mbmf_start": start["return_mean"], "mbmf_start_steps": int(start["env_steps"]),
-             "mbmf_final": ppo[-1]["return_mean"], "mbmf_best": max(r["return_mean"] for r in ppo),
-             "mf_final": mf[-1]["return_mean"], "mf_best": max(r["return_mean"] for r in mf),
-             "mf_steps_to_start": reach}
+    entry = {
+      "mb_best": max((r["return_mean"] for r in mb), default=float("nan")),
+      "mbmf_start": start["return_mean"],
+      "mbmf_start_steps": int(start["env_steps"]),
+      "mbmf_final": ppo[-1]["return_mean"],
+      "mbmf_best": max(r["return_mean"] for r in ppo),
+      "mf_final": mf[-1]["return_mean"],
+      "mf_best": max(r["return_mean"] for r in mf),
+      "mf_steps_to_start": reach,
+    }
     if reach is not None:
       entry["ratio"] = reach / max(start["env_steps"], 1)
     else:

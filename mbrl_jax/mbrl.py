@@ -7,6 +7,7 @@ state, not constants of the program, so runs that differ only in them (and in th
 compiled program: `program_config(config)` is what decides the program. The run loop (timing,
 progress, checkpoints, packing and sharding runs over devices) is runner.py's.
 """
+
 from __future__ import annotations
 
 import functools
@@ -27,26 +28,28 @@ from mbrl_jax.training import ModelState, TrainMetrics, make_trainer
 
 class RunParams(NamedTuple):
   """A run's settings that its program takes as data: scalars for one run, [R] for R packed runs."""
+
   predict_delta: jax.Array  # bool: the model predicts s' - s (else s')
   aggregate: jax.Array  # bool: keep every iteration's D_RL (else only the latest)
   rl_fraction: jax.Array  # float32: D_RL's share of a minibatch; NaN samples the union uniformly
   learning_rate: jax.Array  # float32: the model's Adam step size
 
 
-
-
 def run_params(config: MBRLConfig) -> RunParams:
   """The config's `RunParams` (NumPy scalars)."""
   fraction = config.data.rl_fraction
-  return RunParams(predict_delta=np.asarray(config.dynamics.predict_delta, bool),
-                   aggregate=np.asarray(config.data.aggregate, bool),
-                   rl_fraction=np.asarray(np.nan if fraction is None else fraction, np.float32),
-                   learning_rate=np.asarray(config.dynamics.learning_rate, np.float32))
+  return RunParams(
+    predict_delta=np.asarray(config.dynamics.predict_delta, bool),
+    aggregate=np.asarray(config.data.aggregate, bool),
+    rl_fraction=np.asarray(np.nan if fraction is None else fraction, np.float32),
+    learning_rate=np.asarray(config.dynamics.learning_rate, np.float32),
+  )
 
 
 @struct.dataclass
 class MBRLState:
   """Everything Algorithm 1 carries between iterations (and what a checkpoint holds)."""
+
   model: ModelState
   d_rand: Dataset
   d_rl: Dataset
@@ -70,6 +73,7 @@ class IterationMetrics(NamedTuple):
 
 class MBRL(NamedTuple):
   """Pure stage functions; jit them at the call site."""
+
   model: DynamicsModel
   init: Callable  # (key, RunParams = the config's) -> (MBRLState, Transitions of D_RAND [T, N])
   train: Callable  # (MBRLState, key) -> (MBRLState, TrainMetrics)
@@ -91,8 +95,7 @@ def d_rl_capacity(config: MBRLConfig) -> int:
   return config.data.mpc_episodes * config.env.episode_length * config.iterations
 
 
-def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons: tuple,
-                    stride: int) -> jax.Array:
+def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons: tuple, stride: int) -> jax.Array:
   """Multi-step prediction error of the model fed the episodes' real actions.
 
   From start states every `stride` steps, the model is rolled open loop; the error at step h is the
@@ -154,11 +157,11 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
   oracle = config.dynamics.kind == "oracle"
 
   plan_fn = make_model_planner(config, model, env)
-  random_rollout = rollout.make_rollout(
-      env, rollout.random_policy(action_dim, low, high), episode_length)
+  random_rollout = rollout.make_rollout(env, rollout.random_policy(action_dim, low, high), episode_length)
   # The oracle plans from the simulator state itself, a learned model from the observation.
-  mpc_rollout = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), episode_length,
-                                     observe=(lambda s: s) if oracle else None)
+  mpc_rollout = rollout.make_rollout(
+    env, rollout.batched_planner_policy(plan_fn), episode_length, observe=(lambda s: s) if oracle else None
+  )
 
   default_hparams = run_params(config)
 
@@ -169,21 +172,29 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     n = config.data.random_episodes
     env_state = envs.reset_batch(env, reset_key, n)
     transitions = random_rollout(None, env_state, (), rollout_key).transitions
-    d_rand = data_lib.add(data_lib.empty(n * episode_length, obs_dim, action_dim),
-                          data_lib.flatten(transitions), split_key, val_fraction)
+    d_rand = data_lib.add(
+      data_lib.empty(n * episode_length, obs_dim, action_dim), data_lib.flatten(transitions), split_key, val_fraction
+    )
     state = MBRLState(
-        model=trainer.init(model_key, hparams.predict_delta), d_rand=d_rand,
-        d_rl=data_lib.empty(d_rl_capacity(config), obs_dim, action_dim),
-        iteration=jnp.zeros((), jnp.int32), hparams=hparams)
+      model=trainer.init(model_key, hparams.predict_delta),
+      d_rand=d_rand,
+      d_rl=data_lib.empty(d_rl_capacity(config), obs_dim, action_dim),
+      iteration=jnp.zeros((), jnp.int32),
+      hparams=hparams,
+    )
     return state, transitions
 
   def train(state: MBRLState, key):
     view = data_lib.training_view(state.d_rand, state.d_rl, state.hparams.rl_fraction)
     if oracle:  # nothing to learn; the metrics' shapes stay those of a trained model
       nan = jnp.full((), jnp.nan, jnp.float32)
-      return state, TrainMetrics(train_loss=nan, val_loss=nan, epoch_loss=jnp.full((config.dynamics.epochs,), jnp.nan),
-                                 steps=jnp.zeros((), jnp.int32),
-                                 member_score=jnp.zeros((config.dynamics.ensemble_size,), jnp.float32))
+      return state, TrainMetrics(
+        train_loss=nan,
+        val_loss=nan,
+        epoch_loss=jnp.full((config.dynamics.epochs,), jnp.nan),
+        steps=jnp.zeros((), jnp.int32),
+        member_score=jnp.zeros((config.dynamics.ensemble_size,), jnp.float32),
+      )
     model_state, metrics = trainer.train(state.model, view, key, state.hparams.learning_rate)
     return state.replace(model=model_state), metrics
 
@@ -192,21 +203,19 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     n = config.data.mpc_episodes
     env_state = envs.reset_batch(env, reset_key, n)
     planner_state = jax.tree.map(
-        lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-        planning.init_planner_state(config.planner, action_dim, low, high))
+      lambda x: jnp.broadcast_to(x, (n,) + x.shape), planning.init_planner_state(config.planner, action_dim, low, high)
+    )
     out = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
     return MPCResult(transitions=out.transitions, plan_info=out.infos, qpos=out.qpos)
 
   def evaluate(state: MBRLState, transitions: Transitions):
     if oracle:
       return jnp.full((len(config.eval_horizons),), jnp.nan, jnp.float32)
-    return open_loop_error(model, state.model.params, transitions, config.eval_horizons,
-                           config.eval_stride)
+    return open_loop_error(model, state.model.params, transitions, config.eval_horizons, config.eval_stride)
 
   def aggregate(state: MBRLState, transitions: Transitions, key):
     # Per run: the kept D_RL, or the cleared one (aggregation is data, mbrl.RunParams).
-    d_rl = jax.tree.map(functools.partial(jnp.where, state.hparams.aggregate), state.d_rl,
-                        data_lib.clear(state.d_rl))
+    d_rl = jax.tree.map(functools.partial(jnp.where, state.hparams.aggregate), state.d_rl, data_lib.clear(state.d_rl))
     d_rl = data_lib.add(d_rl, data_lib.flatten(transitions), key, val_fraction)
     return state.replace(d_rl=d_rl, iteration=state.iteration + 1)
 
@@ -217,13 +226,17 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     pred_error = evaluate(state, mpc.transitions)
     state = aggregate(state, mpc.transitions, aggregate_key)
     metrics = IterationMetrics(
-        returns=rollout.episode_returns(mpc.transitions),
-        pred_return=jnp.mean(mpc.plan_info.best_return),
-        train=train_metrics, pred_error=pred_error, d_rl_size=state.d_rl.size)
+      returns=rollout.episode_returns(mpc.transitions),
+      pred_return=jnp.mean(mpc.plan_info.best_return),
+      train=train_metrics,
+      pred_error=pred_error,
+      d_rl_size=state.d_rl.size,
+    )
     return state, metrics
 
-  return MBRL(model=model, init=init, train=train, collect=collect, evaluate=evaluate,
-              aggregate=aggregate, iteration=iteration)
+  return MBRL(
+    model=model, init=init, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate, iteration=iteration
+  )
 
 
 def root_keys(seeds: Sequence[int]) -> jax.Array:

@@ -3,6 +3,7 @@
 The paper normalizes network inputs and delta targets by their dataset mean and standard deviation;
 dimensions that barely vary get std 1 so that their noise is not blown up.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple, Optional

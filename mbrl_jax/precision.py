@@ -8,6 +8,7 @@ that bfloat16 is taken only where its choice stays close to float32's (mean regr
 initialized: this checks the arithmetic at the run's shapes, not a trained model's sensitivity,
 which docs/BENCHMARKS.md measures separately.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -33,8 +34,10 @@ class Choice(NamedTuple):
 
   def describe(self) -> str:
     quality = "not faster here" if math.isnan(self.regret) else f"regret {self.regret:.3f}"
-    return (f"predict dtype {self.dtype} (auto: plan() {self.float32_ms:.0f} ms float32 vs "
-            f"{self.bfloat16_ms:.0f} ms bfloat16, {quality})")
+    return (
+      f"predict dtype {self.dtype} (auto: plan() {self.float32_ms:.0f} ms float32 vs "
+      f"{self.bfloat16_ms:.0f} ms bfloat16, {quality})"
+    )
 
 
 def _timed(fn, *args, repeats: int) -> float:
@@ -70,9 +73,11 @@ def choose(config: configs.MBRLConfig, repeats: int = 3, states: int = 8) -> Cho
 
   def scores(d):  # [S, K] returns of the same candidates, expectation over the members
     m = model[d]
+
     def one(o, key):
       acts = planning.sample_candidates(rs, key, action_dim, low, high)
       return planning.evaluate_sequences(m.predict, reward_fn, params, o, acts)
+
     return jax.jit(jax.vmap(one))(obs, keys)
 
   r32, r16 = scores("float32"), scores("bfloat16")

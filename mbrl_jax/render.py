@@ -8,6 +8,7 @@ replayed return is printed next to the recorded one so a mismatch would show.
 Rendering needs an OpenGL backend: `MUJOCO_GL=egl` on a GPU machine, `MUJOCO_GL=osmesa` with
 Debian's `libosmesa6` on a CPU (`mbrl_jax._gl` picks one when the package is imported, before MuJoCo).
 """
+
 from __future__ import annotations
 
 import os
@@ -16,16 +17,19 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-
-GL_HINT = "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on a GPU"
+GL_HINT = (
+  "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on a GPU"
+)
 
 
 def check_gl() -> Optional[str]:
   """None if an offscreen context can be made, else a one-line reason with the fix."""
   from mbrl_jax._gl import choose_gl_backend
+
   choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   try:
     import mujoco
+
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
     with mujoco.Renderer(model, 8, 8) as r:
       r.render()
@@ -77,14 +81,19 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   rows = meta["histories"][0]
   if iteration < len(rows):
     recorded = (rows[iteration]["return_mean"], rows[iteration]["return_min"], rows[iteration]["return_max"])
-  return Episode(qpos=np.asarray(result.qpos[0, :, env_index]), replayed_return=replayed,
-                 recorded_return=recorded, iteration=iteration, seed=seeds[0])
+  return Episode(
+    qpos=np.asarray(result.qpos[0, :, env_index]),
+    replayed_return=replayed,
+    recorded_return=recorded,
+    iteration=iteration,
+    seed=seeds[0],
+  )
 
 
-def render_frames(mj_model, qpos: np.ndarray, width: int = 320, height: int = 240,
-                  camera: str = "track") -> list:
+def render_frames(mj_model, qpos: np.ndarray, width: int = 320, height: int = 240, camera: str = "track") -> list:
   """qpos [T, nq] -> T frames [height, width, 3] uint8, each after mj_forward of that position."""
   import mujoco
+
   data = mujoco.MjData(mj_model)
   frames = []
   with mujoco.Renderer(mj_model, height, width) as renderer:
@@ -96,25 +105,31 @@ def render_frames(mj_model, qpos: np.ndarray, width: int = 320, height: int = 24
   return frames
 
 
-def write_videos(frames: list, mp4_path: Path, gif_path: Optional[Path], fps: float,
-                 gif_seconds: float = 6.0, gif_width: int = 200) -> None:
+def write_videos(
+  frames: list, mp4_path: Path, gif_path: Optional[Path], fps: float, gif_seconds: float = 6.0, gif_width: int = 200
+) -> None:
   """MP4 of every frame at `fps`; a small GIF (every 2nd frame, first `gif_seconds`) for READMEs."""
   import imageio.v2 as imageio
   from PIL import Image
 
-  imageio.mimwrite(mp4_path, frames, fps=fps, codec="libx264", macro_block_size=8,
-                   ffmpeg_log_level="error")
+  imageio.mimwrite(mp4_path, frames, fps=fps, codec="libx264", macro_block_size=8, ffmpeg_log_level="error")
   if gif_path is not None:
     n = min(len(frames), int(gif_seconds * fps))
     h, w = frames[0].shape[:2]
     size = (gif_width, int(round(h * gif_width / w)))
     images = [Image.fromarray(f).resize(size, Image.BILINEAR) for f in frames[:n:2]]
-    images[0].save(gif_path, save_all=True, append_images=images[1:], duration=int(2000 / fps), loop=0,
-                   optimize=True)
+    images[0].save(gif_path, save_all=True, append_images=images[1:], duration=int(2000 / fps), loop=0, optimize=True)
 
 
-def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[int] = None,
-               width: int = 320, height: int = 240, log=print, episode: Optional["Episode"] = None) -> tuple:
+def render_run(
+  run_dir: Path,
+  iteration: Optional[int] = None,
+  steps: Optional[int] = None,
+  width: int = 320,
+  height: int = 240,
+  log=print,
+  episode: Optional["Episode"] = None,
+) -> tuple:
   """Writes RUN_DIR/videos/mpc_iterN.mp4 and .gif; returns their paths.
 
   episode: the iteration's `replay_mpc_episode`, where the caller has it already (the replay
@@ -127,10 +142,15 @@ def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[i
   if steps is not None and not 1 <= steps <= config.env.episode_length:
     raise ValueError(f"--steps must be in [1, {config.env.episode_length}] (the run's episode length)")
   episode = replay_mpc_episode(run_dir, iteration) if episode is None else episode
-  recorded = "" if episode.recorded_return is None else (
-      " (recorded for that iteration: mean {:.1f}, min {:.1f}, max {:.1f})".format(*episode.recorded_return))
-  log(f"replayed iteration {episode.iteration} MPC episode of seed {episode.seed}: return "
-      f"{episode.replayed_return:.1f}{recorded}")
+  recorded = (
+    ""
+    if episode.recorded_return is None
+    else (" (recorded for that iteration: mean {:.1f}, min {:.1f}, max {:.1f})".format(*episode.recorded_return))
+  )
+  log(
+    f"replayed iteration {episode.iteration} MPC episode of seed {episode.seed}: return "
+    f"{episode.replayed_return:.1f}{recorded}"
+  )
   qpos = episode.qpos[: (steps + 1) if steps else None]
   env = envs.make_env(config.env)
   frames = render_frames(env.mj_model, qpos, width, height)
@@ -141,8 +161,9 @@ def render_run(run_dir: Path, iteration: Optional[int] = None, steps: Optional[i
   return mp4, gif
 
 
-def render_policy(run_dir: Path, stage: str, steps: Optional[int] = None, width: int = 320,
-                  height: int = 240, seed: int = 0, log=print) -> tuple:
+def render_policy(
+  run_dir: Path, stage: str, steps: Optional[int] = None, width: int = 320, height: int = 240, seed: int = 0, log=print
+) -> tuple:
   """Writes RUN_DIR/mbmf/videos/<stage>.mp4 and .gif: one episode of an MB-MF stage's policy
   (mode actions); returns their paths."""
   import jax

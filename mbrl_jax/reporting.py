@@ -1,4 +1,5 @@
 """What a run leaves for people: metrics.csv, reward.png, progress lines and the closing summary."""
+
 from __future__ import annotations
 
 import csv
@@ -14,12 +15,14 @@ def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
   columns: list = []
   for row in history:
     columns += [k for k in row if k not in columns]
+
   def write(tmp):
     with open(tmp, "w", newline="") as f:
       writer = csv.DictWriter(f, fieldnames=columns, restval="")
       writer.writeheader()
       for row in history:
         writer.writerow({k: _fmt(v) for k, v in row.items()})
+
   rundir.replace_with(Path(path), write)  # a reader never sees a half-written file
 
 
@@ -45,6 +48,7 @@ def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:
   """Per-iteration mean MPC return with a min-max band over the episode batch (the report's figures);
   iteration 0, the random-action data, is drawn as a dashed baseline."""
   import matplotlib
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
@@ -53,8 +57,14 @@ def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:
   if rows:
     its = [r["iteration"] for r in rows]
     ax.plot(its, [r["return_mean"] for r in rows], "o-", color="tab:blue", label="MPC return (mean)")
-    ax.fill_between(its, [r["return_min"] for r in rows], [r["return_max"] for r in rows],
-                    color="tab:blue", alpha=0.25, label="min-max over episodes")
+    ax.fill_between(
+      its,
+      [r["return_min"] for r in rows],
+      [r["return_max"] for r in rows],
+      color="tab:blue",
+      alpha=0.25,
+      label="min-max over episodes",
+    )
   if history and history[0]["iteration"] == 0:
     ax.axhline(history[0]["return_mean"], color="gray", ls="--", label="random actions (D_RAND)")
   _finish(fig, ax, path, "iteration", title)
@@ -62,6 +72,7 @@ def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:
 
 def _finish(fig, ax, path: Path, xlabel: str, title: str) -> None:
   import matplotlib.pyplot as plt
+
   ax.set_xlabel(xlabel)
   ax.set_ylabel("episode return")
   ax.set_title(title)
@@ -84,21 +95,28 @@ def _duration(seconds: float) -> str:
 def progress_line(iteration: int, total: int, r: dict, eta_s: float) -> str:
   """The line printed after an iteration (0 = D_RAND) of `total`, from its metrics row."""
   if iteration == 0:
-    return (f"[iter 0/{total}] D_RAND: {r['d_rand_size']} transitions, random return {r['return_mean']:.1f} "
-            f"({_duration(r.get('time_random_s', 0.0))}, includes compilation)")
+    return (
+      f"[iter 0/{total}] D_RAND: {r['d_rand_size']} transitions, random return {r['return_mean']:.1f} "
+      f"({_duration(r.get('time_random_s', 0.0))}, includes compilation)"
+    )
   width = 20
   filled = int(width * iteration / total)
   bar = "#" * filled + "." * (width - filled)
-  return (f"[{bar}] iter {iteration}/{total}  return {r['return_mean']:8.1f} "
-          f"[{r['return_min']:.1f}, {r['return_max']:.1f}]  loss train {r['train_loss']:.4f} val {r['val_loss']:.4f}  "
-          f"train {_duration(r['time_train_s'])} mpc {_duration(r['time_mpc_s'])}  ETA {_duration(eta_s)}")
+  return (
+    f"[{bar}] iter {iteration}/{total}  return {r['return_mean']:8.1f} "
+    f"[{r['return_min']:.1f}, {r['return_max']:.1f}]  loss train {r['train_loss']:.4f} val {r['val_loss']:.4f}  "
+    f"train {_duration(r['time_train_s'])} mpc {_duration(r['time_mpc_s'])}  ETA {_duration(eta_s)}"
+  )
 
 
 def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:
   """A fixed-width table of every iteration: returns, model losses, prediction error, stage times."""
   err_cols = [f"pred_err_h{h}" for h in horizons]
-  header = (["iter", "ret_mean", "ret_min", "ret_max", "train_loss", "val_loss"]
-            + [f"err@{h}" for h in horizons] + ["t_train", "t_mpc", "t_iter"])
+  header = (
+    ["iter", "ret_mean", "ret_min", "ret_max", "train_loss", "val_loss"]
+    + [f"err@{h}" for h in horizons]
+    + ["t_train", "t_mpc", "t_iter"]
+  )
   lines = ["  ".join(f"{h:>10}" for h in header)]
   for r in history:
     it = r["iteration"]
@@ -117,13 +135,17 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
   """Return against real env steps: the MB iterations, the distilled policy, PPO from it (MB-MF,
   shifted by the MB stage's steps as in the paper's figures) and PPO from scratch (MF)."""
   import matplotlib
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
   fig, ax = plt.subplots(figsize=(6.5, 4), dpi=100)
-  styles = {"mb": ("o-", "tab:blue", "MB (MPC, per iteration)"), "distill": ("s", "tab:purple", "distilled policy"),
-            "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
-            "mf": (".-", "tab:gray", "MF (PPO from scratch)")}
+  styles = {
+    "mb": ("o-", "tab:blue", "MB (MPC, per iteration)"),
+    "distill": ("s", "tab:purple", "distilled policy"),
+    "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
+    "mf": (".-", "tab:gray", "MF (PPO from scratch)"),
+  }
   for stage, (fmt, color, label) in styles.items():
     part = [r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
     if part:
@@ -135,16 +157,22 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
 def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
   """MB, MB-MF and MF against real env steps (log x): the mean over seeds with the min-max band."""
   import matplotlib
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   import numpy as np
 
   fig, ax = plt.subplots(figsize=(6.5, 4), dpi=100)
-  styles = {"mb": ("o-", "tab:blue", "MB (MPC)"), "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
-            "mf": (".-", "tab:gray", "MF (PPO from scratch)")}
+  styles = {
+    "mb": ("o-", "tab:blue", "MB (MPC)"),
+    "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
+    "mf": (".-", "tab:gray", "MF (PPO from scratch)"),
+  }
   for stage, (fmt, color, label) in styles.items():
-    parts = [[r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
-             for rows in rows_by_seed.values()]
+    parts = [
+      [r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
+      for rows in rows_by_seed.values()
+    ]
     parts = [p for p in parts if p]
     if not parts:
       continue

@@ -4,6 +4,7 @@ A policy is any pure function (params, obs [N, O], key, policy_state) -> (action
 policy_state, info); random actions and the MPC planner both fit, so D_RAND and D_RL come from the
 same jitted episode loop with no Python per control step.
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
@@ -47,7 +48,8 @@ def make_rollout(env, policy_fn: PolicyFn, num_steps: int, observe: Callable | N
       return _RolloutCarry(next_state, policy_state, key), (t, info, c.env_state.pipeline_state.qpos)
 
     final, (transitions, infos, qpos) = jax.lax.scan(
-        step, _RolloutCarry(env_state, policy_state, key), None, length=num_steps)
+      step, _RolloutCarry(env_state, policy_state, key), None, length=num_steps
+    )
     qpos = jnp.concatenate([qpos, final.env_state.pipeline_state.qpos[None]], axis=0)
     return Rollout(env_state=final.env_state, transitions=transitions, infos=infos, qpos=qpos)
 
@@ -56,18 +58,22 @@ def make_rollout(env, policy_fn: PolicyFn, num_steps: int, observe: Callable | N
 
 def random_policy(action_dim: int, low: Any = -1.0, high: Any = 1.0) -> PolicyFn:
   """Uniform actions in [low, high] (scalars or [A]); ignores params and state."""
+
   def policy(params, obs, key, state):
     del params
     action = jax.random.uniform(key, obs.shape[:-1] + (action_dim,), minval=low, maxval=high)
     return action, state, ()
+
   return policy
 
 
 def batched_planner_policy(plan_fn) -> PolicyFn:
   """Lifts a single-observation planner (params, obs [O], key, state) to a batch of N envs."""
+
   def policy(params, obs, key, state):
     keys = jax.random.split(key, jax.tree.leaves(obs)[0].shape[0])
     return jax.vmap(plan_fn, in_axes=(None, 0, 0, 0))(params, obs, keys, state)
+
   return policy
 
 

@@ -6,6 +6,7 @@ process gets `Busy`, naming the holder's pid, before it writes anything of its o
 `write_text` / `replace_with` write to a temporary file beside the target and rename it over, so
 a reader (or a crash) never sees half a file.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -37,8 +38,9 @@ def lock(directory: Path) -> Iterator[Path]:
       if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
         raise
       holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-      raise Busy(f"{directory} is in use by another mbrl_jax process (pid {holder}); wait for it or pick "
-                 "another directory") from None
+      raise Busy(
+        f"{directory} is in use by another mbrl_jax process (pid {holder}); wait for it or pick another directory"
+      ) from None
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     for stale in directory.glob(".*.tmp"):  # left by a process killed mid-write; the target is intact
@@ -91,6 +93,7 @@ def remove_uncommitted(directory: Path, remove_dir: bool = False) -> None:
   killed before its first checkpoint); with `remove_dir`, the directory too if nothing else is left.
   Refuses (ValueError) where a committed checkpoint exists."""
   import shutil
+
   directory = Path(directory)
   if committed_steps(directory / "checkpoints"):
     raise ValueError(f"out: {directory} holds committed checkpoints; nothing removed")

@@ -10,6 +10,7 @@ checkpoint after D_RAND and after every iteration (an iteration counts only once
 committed) and resumes from the newest intact one. `time_aggregate_s` covers the open-loop
 evaluation and the aggregation.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -35,7 +36,7 @@ RUN_AXIS = "runs"
 def run_mesh(num_runs: int, devices: Optional[Sequence[Any]] = None) -> Mesh:
   """A 1-D mesh over min(num_runs, len(devices)) devices (default: every device of every process)."""
   devices = list(jax.devices() if devices is None else devices)
-  return Mesh(np.asarray(devices[:max(1, min(num_runs, len(devices)))]), (RUN_AXIS,))
+  return Mesh(np.asarray(devices[: max(1, min(num_runs, len(devices)))]), (RUN_AXIS,))
 
 
 def run_sharding(mesh: Mesh) -> NamedSharding:
@@ -61,8 +62,13 @@ def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
   else:
     sharding = run_sharding(mesh)
     batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
-  return (batched(stages.init), batched(stages.train), batched(stages.collect), batched(stages.evaluate),
-          batched(stages.aggregate))
+  return (
+    batched(stages.init),
+    batched(stages.train),
+    batched(stages.collect),
+    batched(stages.evaluate),
+    batched(stages.aggregate),
+  )
 
 
 @functools.lru_cache(maxsize=8)
@@ -75,24 +81,32 @@ def _key_chain(mesh: Mesh):
 def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
   """One metrics.csv row; model columns are NaN where they do not apply (iteration 0 = D_RAND)."""
   row = {
-      "iteration": iteration,
-      "return_mean": float(np.mean(returns)),
-      "return_min": float(np.min(returns)),
-      "return_max": float(np.max(returns)),
-      "pred_return": float("nan"),
-      "train_loss": float("nan"),
-      "val_loss": float("nan"),
+    "iteration": iteration,
+    "return_mean": float(np.mean(returns)),
+    "return_min": float(np.min(returns)),
+    "return_max": float(np.max(returns)),
+    "pred_return": float("nan"),
+    "train_loss": float("nan"),
+    "val_loss": float("nan"),
   }
   for h in config.eval_horizons:
     row[f"pred_err_h{h}"] = float("nan")
-  row.update({"train_steps": 0, "d_rand_size": 0, "d_rl_size": 0,
-              "time_train_s": 0.0, "time_mpc_s": 0.0, "time_aggregate_s": 0.0, "time_iteration_s": 0.0})
+  row.update(
+    {
+      "train_steps": 0,
+      "d_rand_size": 0,
+      "d_rl_size": 0,
+      "time_train_s": 0.0,
+      "time_mpc_s": 0.0,
+      "time_aggregate_s": 0.0,
+      "time_iteration_s": 0.0,
+    }
+  )
   row.update(extra)
   return row
 
 
-TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s",
-                "wall_s")
+TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s", "wall_s")
 
 
 def _timed(fn, *args):
@@ -121,6 +135,7 @@ def _host(x: jax.Array) -> np.ndarray:
   """A (possibly multi-process) array as one NumPy array on every process."""
   if jax.process_count() > 1:
     from jax.experimental import multihost_utils
+
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
   return np.asarray(x)
 
@@ -129,8 +144,9 @@ def _run_rows(runs: Sequence[MBRLConfig], iteration: int, returns: np.ndarray, p
   """Splits batched [R, ...] metrics into one row per run."""
   rows = []
   for i, config in enumerate(runs):
-    extra = {k: (float(v[i]) if np.issubdtype(np.asarray(v).dtype, np.floating) else int(v[i]))
-             for k, v in per_run.items()}
+    extra = {
+      k: (float(v[i]) if np.issubdtype(np.asarray(v).dtype, np.floating) else int(v[i])) for k, v in per_run.items()
+    }
     rows.append(metrics_row(config, iteration, returns[i], **extra, **shared))
   return rows
 
@@ -156,8 +172,9 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   # would trace and lower its program again (only XLA's compile comes from the cache then).
   # (Keys placed on a mesh carry a NamedSharding; plain arrays are left to the call's default.)
   sharding = getattr(key, "sharding", None)
-  key_abs = jax.ShapeDtypeStruct(key.shape, key.dtype,
-                                 sharding=sharding if isinstance(sharding, NamedSharding) else None)
+  key_abs = jax.ShapeDtypeStruct(
+    key.shape, key.dtype, sharding=sharding if isinstance(sharding, NamedSharding) else None
+  )
   futures = {name: concurrent.futures.Future() for name in ("train", "collect", "evaluate", "aggregate")}
 
   def build(names, make_args):
@@ -174,14 +191,17 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
     transitions = jax.eval_shape(collect_fn, state, key_abs).transitions
     return (state, transitions) if name == "evaluate" else (state, transitions, key_abs)
 
-  for group in ((("train", train_fn),), (("collect", collect_fn), ("evaluate", evaluate_fn),
-                                         ("aggregate", aggregate_fn))):
+  for group in (
+    (("train", train_fn),),
+    (("collect", collect_fn), ("evaluate", evaluate_fn), ("aggregate", aggregate_fn)),
+  ):
     threading.Thread(target=build, args=(group, args), name=f"compile-ahead-{group[0][0]}").start()
   return futures
 
 
 class Program(NamedTuple):
   """R runs that share one compiled program (configs.program_config), laid out for a mesh."""
+
   runs: tuple  # the R real runs' configs
   stages: mbrl.MBRL
   mesh: Mesh
@@ -202,15 +222,23 @@ def make_program(runs: Sequence[MBRLConfig], devices: Optional[Sequence[Any]] = 
   program = configs.program_config(runs[0])
   for c in runs[1:]:
     if configs.program_config(c) != program:
-      raise ValueError("runs: these configs differ in fields that shape the program (only "
-                       f"{', '.join(configs.PACKED_FIELDS)} may differ within one program)")
+      raise ValueError(
+        "runs: these configs differ in fields that shape the program (only "
+        f"{', '.join(configs.PACKED_FIELDS)} may differ within one program)"
+      )
   if program.dynamics.predict_dtype == "auto":
     raise ValueError("dynamics.predict_dtype: 'auto' is decided before the runs are packed (precision.resolve)")
   mesh = run_mesh(len(runs), devices)
   padded = runs + (runs[-1],) * (padded_runs(len(runs), mesh) - len(runs))
   hparams = jax.tree.map(lambda *xs: np.stack(xs), *[mbrl.run_params(c) for c in padded])
-  return Program(runs=runs, stages=mbrl.make_mbrl(program), mesh=mesh, num_padded=len(padded),
-                 keys=mbrl.root_keys([c.seed for c in padded]), hparams=hparams)
+  return Program(
+    runs=runs,
+    stages=mbrl.make_mbrl(program),
+    mesh=mesh,
+    num_padded=len(padded),
+    keys=mbrl.root_keys([c.seed for c in padded]),
+    hparams=hparams,
+  )
 
 
 def _place(program: Program, tree: Any) -> Any:
@@ -220,6 +248,7 @@ def _place(program: Program, tree: Any) -> Any:
   def place(x):
     x = np.asarray(x)  # once, not once per shard
     return jax.make_array_from_callback(x.shape, sharding, lambda i: x[i])
+
   return jax.tree.map(place, tree)
 
 
@@ -246,29 +275,46 @@ def compile_ahead(program: Program) -> concurrent.futures.Future:
   return done
 
 
-def run(config: MBRLConfig, out_dir: Path, resume: bool = False,
-        progress_fn: Optional[Callable[[Progress], None]] = None,
-        log: Callable[[str], None] = print, watch: interrupts.Watch = interrupts.INACTIVE) -> list:
+def run(
+  config: MBRLConfig,
+  out_dir: Path,
+  resume: bool = False,
+  progress_fn: Optional[Callable[[Progress], None]] = None,
+  log: Callable[[str], None] = print,
+  watch: interrupts.Watch = interrupts.INACTIVE,
+) -> list:
   """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_packed`)."""
   return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log, watch=watch)[0]
 
 
-def run_seeds(config: MBRLConfig, seeds: Sequence[int], out_dir: Path, resume: bool = False,
-              progress_fn: Optional[Callable[[Progress], None]] = None,
-              log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None,
-              watch: interrupts.Watch = interrupts.INACTIVE) -> list:
+def run_seeds(
+  config: MBRLConfig,
+  seeds: Sequence[int],
+  out_dir: Path,
+  resume: bool = False,
+  progress_fn: Optional[Callable[[Progress], None]] = None,
+  log: Callable[[str], None] = print,
+  devices: Optional[Sequence[Any]] = None,
+  watch: interrupts.Watch = interrupts.INACTIVE,
+) -> list:
   """`run_packed` of `config` for each of `seeds` (config.seed is ignored)."""
   if config.dynamics.predict_dtype == "auto":
     from mbrl_jax import precision
+
     config = precision.resolve(config, log)
   runs = [configs.replace(config, seed=int(s)) for s in seeds]
   return run_packed(runs, out_dir, resume, progress_fn, log, devices, watch)
 
 
-def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
-               progress_fn: Optional[Callable[[Progress], None]] = None,
-               log: Callable[[str], None] = print, devices: Optional[Sequence[Any]] = None,
-               watch: interrupts.Watch = interrupts.INACTIVE) -> list:
+def run_packed(
+  runs: Sequence[MBRLConfig],
+  out_dir: Path,
+  resume: bool = False,
+  progress_fn: Optional[Callable[[Progress], None]] = None,
+  log: Callable[[str], None] = print,
+  devices: Optional[Sequence[Any]] = None,
+  watch: interrupts.Watch = interrupts.INACTIVE,
+) -> list:
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
 
   Args:
@@ -304,13 +350,23 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
     # Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then.
     watch.stage = f"writing checkpoint {step}"  # no check: the finished work is committed first
     try:
-      ckpt.save(step, (state, key), config, {"seeds": seeds, "runs": run_dicts, "padded": program.num_padded,
-                                             "histories": histories})
+      ckpt.save(
+        step,
+        (state, key),
+        config,
+        {"seeds": seeds, "runs": run_dicts, "padded": program.num_padded, "histories": histories},
+      )
       ckpt.wait()
     except Exception as e:  # Orbax wraps the OS error (disk full, permissions) in its own types
       text = str(e)
-      cause = next((c for c in ("No space left on device", "Permission denied", "Read-only file system",
-                                "Disk quota exceeded") if c in text), text.strip().splitlines()[0][:200] if text else "")
+      cause = next(
+        (
+          c
+          for c in ("No space left on device", "Permission denied", "Read-only file system", "Disk quota exceeded")
+          if c in text
+        ),
+        text.strip().splitlines()[0][:200] if text else "",
+      )
       raise OSError(errno.EIO, f"checkpoint {step} did not commit ({cause})", str(ckpt.directory / str(step))) from e
 
   key, init_key = (_place(program, k) for k in mbrl.split_batch(program.keys))
@@ -319,7 +375,8 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
   state_like = jax.eval_shape(init_fn, init_key, hparams)[0]
   compiled = {}
   start_compile = lambda: compiled.update(
-      _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
+    _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key)
+  )
   try:
     restored = _restore_newest_intact(ckpt, program, out_dir, log) if resume else None
     if resume and restored is None:
@@ -328,8 +385,10 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       latest, (state, key), saved = restored
       saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(runs)
       if saved_runs != list(runs) or saved["seeds"] != seeds:
-        raise ConfigMismatch(f"checkpoint in {ckpt.directory} holds other runs (seeds {saved['seeds']}, "
-                             f"not {seeds}): resume with the same runs")
+        raise ConfigMismatch(
+          f"checkpoint in {ckpt.directory} holds other runs (seeds {saved['seeds']}, "
+          f"not {seeds}): resume with the same runs"
+        )
       histories = saved["histories"]
       log(f"resumed from {ckpt.directory} at iteration {latest}")
       wall_offset = histories[0][-1]["wall_s"]
@@ -340,14 +399,20 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       rundir.write_text(out_dir / "config.json", config.to_json() + "\n")
       start_compile()
       watch.at("collecting D_RAND")
-      log(f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
-          f"x {num_runs} run(s) on {program.mesh.size} device(s) (includes compilation; the iteration's "
-          "programs compile meanwhile)")
+      log(
+        f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
+        f"x {num_runs} run(s) on {program.mesh.size} device(s) (includes compilation; the iteration's "
+        "programs compile meanwhile)"
+      )
       (state, random_t), t_random = _timed(init_fn, init_key, hparams)
       wall_offset = 0.0
-      rows = _run_rows(runs, 0, _host(jnp.sum(random_t.reward, axis=1))[:num_runs],
-                       {"d_rand_size": _host(state.d_rand.size)},
-                       {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start})
+      rows = _run_rows(
+        runs,
+        0,
+        _host(jnp.sum(random_t.reward, axis=1))[:num_runs],
+        {"d_rand_size": _host(state.d_rand.size)},
+        {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start},
+      )
       histories = [[r] for r in rows]
       record(0, state, key, histories)
       progress_fn(Progress(0, config.iterations, rows, float("nan"), histories))
@@ -377,16 +442,33 @@ def run_packed(runs: Sequence[MBRLConfig], out_dir: Path, resume: bool = False,
       returns = real(jnp.sum(mpc.transitions.reward, axis=1))  # [R, N]
       pred_return = real(jnp.mean(mpc.plan_info.best_return, axis=(1, 2)))  # [R]
       if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
-        raise FloatingPointError(f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
-                                 f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})")
-      per_run = {"pred_return": pred_return, "train_loss": real(train_m.train_loss),
-                 "val_loss": real(train_m.val_loss), "train_steps": real(train_m.steps),
-                 "d_rand_size": real(state.d_rand.size), "d_rl_size": real(state.d_rl.size)}
+        raise FloatingPointError(
+          f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
+          f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})"
+        )
+      per_run = {
+        "pred_return": pred_return,
+        "train_loss": real(train_m.train_loss),
+        "val_loss": real(train_m.val_loss),
+        "train_steps": real(train_m.steps),
+        "d_rand_size": real(state.d_rand.size),
+        "d_rl_size": real(state.d_rl.size),
+      }
       errors = real(pred_error)
       per_run.update({f"pred_err_h{h}": errors[:, j] for j, h in enumerate(config.eval_horizons)})
-      rows = _run_rows(runs, it + 1, returns, per_run, {
-          "time_train_s": t_train, "time_mpc_s": t_mpc, "time_aggregate_s": t_agg, "time_iteration_s": t_iter,
-          "wall_s": wall_offset + time.perf_counter() - run_start})
+      rows = _run_rows(
+        runs,
+        it + 1,
+        returns,
+        per_run,
+        {
+          "time_train_s": t_train,
+          "time_mpc_s": t_mpc,
+          "time_aggregate_s": t_agg,
+          "time_iteration_s": t_iter,
+          "wall_s": wall_offset + time.perf_counter() - run_start,
+        },
+      )
       for h, r in zip(histories, rows):
         h.append(r)
       record(it + 1, state, key, histories)
@@ -412,8 +494,10 @@ def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log:
   previous = [h[-1].get("val_loss", float("nan")) for h in histories]
   for seed, (v, p) in enumerate(zip(np.atleast_1d(val_loss), previous)):
     if np.isfinite(v) and (v > 1e3 or (np.isfinite(p) and p > 0 and v > 10 * p)):
-      log(f"warning: iteration {iteration}: validation loss {v:.4g} of run #{seed} is diverging "
-          f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)")
+      log(
+        f"warning: iteration {iteration}: validation loss {v:.4g} of run #{seed} is diverging "
+        f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)"
+      )
 
 
 def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
@@ -443,22 +527,29 @@ def _restore_newest_intact(ckpt, program: Program, out_dir: Path, log: Callable[
       saved_shapes = want
     if saved_shapes != want:
       differ = sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))
-      raise ConfigMismatch(f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
-                           f"({differ} differ): config.json was changed after the run started")
+      raise ConfigMismatch(
+        f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
+        f"({differ} differ): config.json was changed after the run started"
+      )
     try:
       (state, key), saved = restore_runs(ckpt, step, program.stages)
     except Exception as e:  # Orbax raises many types for damaged files
       reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
       if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
-        raise OSError(errno.EIO, f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
-                      str(ckpt.directory)) from e
+        raise OSError(
+          errno.EIO,
+          f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
+          str(ckpt.directory),
+        ) from e
       _set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
       failed = step
       ckpt.reload()
       continue
     if jax.tree.leaves(state)[0].shape[0] != len(program.runs):
-      raise ConfigMismatch(f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
-                           f"runs, not {len(program.runs)}: resume with the same runs")
+      raise ConfigMismatch(
+        f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
+        f"runs, not {len(program.runs)}: resume with the same runs"
+      )
     pad = program.num_padded - len(program.runs)
     tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] + [np.asarray(x[-1:])] * pad), (state, key))
     return step, _place(program, tree), saved
@@ -468,6 +559,7 @@ def _restore_newest_intact(ckpt, program: Program, out_dir: Path, log: Callable[
 def damaged_metrics(directory: Path) -> list:
   """Steps under `directory` whose committed metrics JSON is unreadable (truncated, edited)."""
   import json
+
   bad = []
   for step_dir in sorted(Path(directory).glob("[0-9]*")):
     if not step_dir.name.isdigit():  # Orbax's temporary directories of an unfinished write

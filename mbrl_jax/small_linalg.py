@@ -8,6 +8,7 @@ neighbours. Unrolled over the (static) size, the same algorithm is a few fusable
 `patched()` swaps these in for `jax.scipy.linalg.cho_factor` / `cho_solve` while a function is
 traced (see `envs.core.with_small_linalg`); nothing outside that trace sees the change.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -34,8 +35,8 @@ def cholesky_lower(a: jax.Array) -> jax.Array:
   for j in range(n):
     v = a[..., :, j]
     for k in range(j):
-      v = v - cols[k] * cols[k][..., j:j + 1]
-    d = jnp.sqrt(v[..., j:j + 1])
+      v = v - cols[k] * cols[k][..., j : j + 1]
+    d = jnp.sqrt(v[..., j : j + 1])
     cols.append(jnp.where(rows >= j, v / d, 0.0))
   return jnp.stack(cols, axis=-1)
 
@@ -47,7 +48,7 @@ def _solve_lower(l: jax.Array, b: jax.Array, transpose: bool) -> jax.Array:
   order = range(n - 1, -1, -1) if transpose else range(n)
   for i in order:
     r = b[i]
-    for k in (range(i + 1, n) if transpose else range(i)):
+    for k in range(i + 1, n) if transpose else range(i):
       r = r - (l[k, i] if transpose else l[i, k]) * x[k]
     x[i] = r / l[i, i]
   return jnp.stack(x)

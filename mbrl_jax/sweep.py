@@ -16,6 +16,7 @@ Layout of a sweep directory OUT:
 A sweep cut at any point continues with the same command: finished programs are read back from
 their checkpoints, a cut one resumes from its newest intact checkpoint.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -33,11 +34,11 @@ from mbrl_jax.configs import MBRLConfig
 
 # study -> (dotted field, values, label): the reference report's Sec. 4 ablations.
 STUDIES = {
-    "target": ("dynamics.predict_delta", (True, False), lambda v: "delta s'-s" if v else "next state s'"),
-    "aggregation": ("data.aggregate", (True, False), lambda v: "with aggregation" if v else "without aggregation"),
-    "episode_length": ("env.episode_length", (250, 500, 1000), lambda v: f"T={v}"),
-    "horizon": ("planner.horizon", (1, 5, 10, 15), lambda v: f"H={v}"),
-    "candidates": ("planner.num_candidates", (100, 300, 500, 1000), lambda v: f"K={v}"),
+  "target": ("dynamics.predict_delta", (True, False), lambda v: "delta s'-s" if v else "next state s'"),
+  "aggregation": ("data.aggregate", (True, False), lambda v: "with aggregation" if v else "without aggregation"),
+  "episode_length": ("env.episode_length", (250, 500, 1000), lambda v: f"T={v}"),
+  "horizon": ("planner.horizon", (1, 5, 10, 15), lambda v: f"H={v}"),
+  "candidates": ("planner.num_candidates", (100, 300, 500, 1000), lambda v: f"K={v}"),
 }
 
 MAX_RESULT_FILES = 8
@@ -63,11 +64,19 @@ class Plan(NamedTuple):
   programs: tuple  # ((program name, (index into runs, ...)), ...)
 
   def to_json(self) -> str:
-    return json.dumps({
-        "base": self.base.to_dict(), "seeds": list(self.seeds),
-        "studies": [{"name": s.name, "field": s.field, "variants": [list(v) for v in s.variants]} for s in self.studies],
+    return json.dumps(
+      {
+        "base": self.base.to_dict(),
+        "seeds": list(self.seeds),
+        "studies": [
+          {"name": s.name, "field": s.field, "variants": [list(v) for v in s.variants]} for s in self.studies
+        ],
         "runs": [{"variant": r.variant, "seed": r.seed, "config": r.config.to_dict()} for r in self.runs],
-        "programs": [{"name": n, "runs": list(i)} for n, i in self.programs]}, indent=1, sort_keys=True)
+        "programs": [{"name": n, "runs": list(i)} for n, i in self.programs],
+      },
+      indent=1,
+      sort_keys=True,
+    )
 
 
 def _flat(config: MBRLConfig) -> dict:
@@ -102,8 +111,9 @@ def parse_vary(items: Sequence[str]) -> dict:
   return out
 
 
-def plan_sweep(base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[int] = (0,),
-               vary: Optional[dict] = None) -> Plan:
+def plan_sweep(
+  base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[int] = (0,), vary: Optional[dict] = None
+) -> Plan:
   """The runs of `studies` (names in STUDIES) and `vary` ({field: values}) over `seeds`.
 
   Each study holds the base's own value of its field (added where the study does not list it);
@@ -116,8 +126,9 @@ def plan_sweep(base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[in
   wanted = [(s, *STUDIES[s]) if s in STUDIES else _unknown_study(s) for s in studies]
   for field, values in (vary or {}).items():
     if field == "seed":
-      raise configs.ConfigError("vary", "seed is no study field: every variant runs the seeds of --seeds (seeds=)",
-                                field)
+      raise configs.ConfigError(
+        "vary", "seed is no study field: every variant runs the seeds of --seeds (seeds=)", field
+      )
     for v in values:  # an unknown field or a bad value: a ConfigError naming it, before anything runs
       configs.replace(base, **{field: v})
     wanted.append((field, field, values, lambda v, f=field: f"{f.split('.')[-1]}={v}"))
@@ -166,10 +177,15 @@ class SweepProgress(NamedTuple):
   inner: Any  # runner.Progress of the running program
 
 
-def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices: Optional[Sequence[Any]] = None,
-              log: Callable[[str], None] = print,
-              progress_fn: Optional[Callable[[SweepProgress], None]] = None,
-              watch: Optional[Any] = None) -> dict:
+def run_sweep(
+  plan: Plan,
+  out: Path,
+  time_limit: Optional[float] = None,
+  devices: Optional[Sequence[Any]] = None,
+  log: Callable[[str], None] = print,
+  progress_fn: Optional[Callable[[SweepProgress], None]] = None,
+  watch: Optional[Any] = None,
+) -> dict:
   """Runs (or continues) the plan's programs in `out`; returns {run index: metrics history}.
 
   `time_limit` (seconds): stop after the first iteration that ends past it, its checkpoint
@@ -178,6 +194,7 @@ def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices
   (interrupts.Interrupted), the results so far written; the same call continues it.
   """
   from mbrl_jax import interrupts, precision, runner
+
   watch = watch or interrupts.INACTIVE
 
   out = Path(out)
@@ -201,9 +218,11 @@ def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices
     pdir = out / "programs" / name
     resume = (pdir / "checkpoints").is_dir()
     first = plan.runs[idx[0]].config
-    log(f"[program {p + 1}/{len(programs)}] {name}: {len(idx)} run(s) (variants "
-        f"{', '.join(sorted({plan.runs[i].variant for i in idx}))}), K={first.planner.num_candidates} "
-        f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else ""))
+    log(
+      f"[program {p + 1}/{len(programs)}] {name}: {len(idx)} run(s) (variants "
+      f"{', '.join(sorted({plan.runs[i].variant for i in idx}))}), K={first.planner.num_candidates} "
+      f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else "")
+    )
     if ahead is not None:
       watch.wait(ahead)
     if p + 1 < len(programs):  # the next program compiles while this one runs
@@ -219,8 +238,7 @@ def run_sweep(plan: Plan, out: Path, time_limit: Optional[float] = None, devices
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
-      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices,
-                                 watch=watch)
+      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices, watch=watch)
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit
@@ -241,14 +259,17 @@ def check_plan_dir(plan: Plan, out: Path) -> None:
   saved = out / "sweep.json"
   if saved.is_file():
     if json.loads(saved.read_text()) != json.loads(plan.to_json()):
-      raise ValueError(f"out: {out} holds another sweep (its sweep.json differs); continue it with the command "
-                       "that started it, or pick another directory")
+      raise ValueError(
+        f"out: {out} holds another sweep (its sweep.json differs); continue it with the command "
+        "that started it, or pick another directory"
+      )
   elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
     raise ValueError(f"out: {out} is not empty and holds no sweep.json; pick another directory")
 
 
 def _write_run_csvs(plan: Plan, out: Path, idx: Sequence[int], histories: Sequence[list]) -> None:
   from mbrl_jax import reporting
+
   for i, h in zip(idx, histories):
     run = plan.runs[i]
     d = out / "runs" / run.variant
@@ -276,10 +297,18 @@ def summary(plan: Plan, histories: dict, command: str = "") -> str:
   lines = ["# Sweep results", ""]
   if command:
     lines.append(f"- command: `{command}`")
-  lines += [f"- seeds: {list(plan.seeds)}; {len(plan.runs)} runs in {len(plan.programs)} program(s)",
-            "- cell: mean over seeds of each seed's mean episode return [min, max over seeds]", ""]
-  lines += ["## Runs", "", "| variant | seeds done | iterations | best-iteration mean | last-iteration mean | "
-            "last [min, max] over seeds | wall s |", "| --- | --- | --- | --- | --- | --- | --- |"]
+  lines += [
+    f"- seeds: {list(plan.seeds)}; {len(plan.runs)} runs in {len(plan.programs)} program(s)",
+    "- cell: mean over seeds of each seed's mean episode return [min, max over seeds]",
+    "",
+  ]
+  lines += [
+    "## Runs",
+    "",
+    "| variant | seeds done | iterations | best-iteration mean | last-iteration mean | "
+    "last [min, max] over seeds | wall s |",
+    "| --- | --- | --- | --- | --- | --- | --- |",
+  ]
   for variant in dict.fromkeys(r.variant for r in plan.runs):
     hs = _variant_histories(plan, histories, variant)
     done = [h for h in hs if len(h) > 1]
@@ -287,14 +316,22 @@ def summary(plan: Plan, histories: dict, command: str = "") -> str:
       lines.append(f"| {variant} | 0 | 0 | | | | |")
       continue
     n = min(len(h) for h in done) - 1
-    best = np.mean([max(r["return_mean"] for r in h[1:n + 1]) for h in done])
+    best = np.mean([max(r["return_mean"] for r in h[1 : n + 1]) for h in done])
     last = [h[n]["return_mean"] for h in done]
-    lines.append(f"| {variant} | {len(done)} | {n} | {best:.1f} | {np.mean(last):.1f} | [{min(last):.1f}, "
-                 f"{max(last):.1f}] | {max(h[n]['wall_s'] for h in done):.0f} |")
-  lines += ["", "## Programs", "", "Wall time per stage, the mean over iterations 2.. (iteration 1 also compiles "
-            "where compile-ahead had not finished); all of a program's runs share these times.", "",
-            "| program | runs | iterations | D_RAND s (compiles) | train s | MPC s | iteration s | wall s |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines.append(
+      f"| {variant} | {len(done)} | {n} | {best:.1f} | {np.mean(last):.1f} | [{min(last):.1f}, "
+      f"{max(last):.1f}] | {max(h[n]['wall_s'] for h in done):.0f} |"
+    )
+  lines += [
+    "",
+    "## Programs",
+    "",
+    "Wall time per stage, the mean over iterations 2.. (iteration 1 also compiles "
+    "where compile-ahead had not finished); all of a program's runs share these times.",
+    "",
+    "| program | runs | iterations | D_RAND s (compiles) | train s | MPC s | iteration s | wall s |",
+    "| --- | --- | --- | --- | --- | --- | --- | --- |",
+  ]
   for name, idx in plan.programs:
     h = histories.get(idx[0])
     if not h:
@@ -302,8 +339,10 @@ def summary(plan: Plan, histories: dict, command: str = "") -> str:
       continue
     later = h[2:] or h[1:]
     t = lambda k: np.mean([r[k] for r in later]) if later else float("nan")
-    lines.append(f"| {name} | {len(idx)} | {len(h) - 1} | {h[0].get('time_random_s', float('nan')):.1f} | "
-                 f"{t('time_train_s'):.2f} | {t('time_mpc_s'):.2f} | {t('time_iteration_s'):.2f} | {h[-1]['wall_s']:.0f} |")
+    lines.append(
+      f"| {name} | {len(idx)} | {len(h) - 1} | {h[0].get('time_random_s', float('nan')):.1f} | "
+      f"{t('time_train_s'):.2f} | {t('time_mpc_s'):.2f} | {t('time_iteration_s'):.2f} | {h[-1]['wall_s']:.0f} |"
+    )
   for study in plan.studies:
     lines += ["", f"## {study.name} ({study.field})", ""]
     results = {label: _variant_histories(plan, histories, v) for label, v in study.variants}
@@ -316,20 +355,27 @@ def summary(plan: Plan, histories: dict, command: str = "") -> str:
     n = max(len(c[0]) for c in curves.values())
     lines += ["| iteration | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     for i in range(n):
-      cells = [f"{curves[l][1][i]:.1f} [{curves[l][2][i]:.0f}, {curves[l][3][i]:.0f}]" if i < len(curves[l][0]) else ""
-               for l in labels]
+      cells = [
+        f"{curves[l][1][i]:.1f} [{curves[l][2][i]:.0f}, {curves[l][3][i]:.0f}]" if i < len(curves[l][0]) else ""
+        for l in labels
+      ]
       lines.append(f"| {i + 1} | " + " | ".join(cells) + " |")
     lines.append("| best | " + " | ".join(f"{curves[l][1].max():.1f}" for l in labels) + " |")
-    lines.append("| random (D_RAND) | " + " | ".join(
-        f"{np.mean([h[0]['return_mean'] for h in results[l]]):.1f}" for l in labels) + " |")
+    lines.append(
+      "| random (D_RAND) | "
+      + " | ".join(f"{np.mean([h[0]['return_mean'] for h in results[l]]):.1f}" for l in labels)
+      + " |"
+    )
   return "\n".join(lines) + "\n"
 
 
 def plot_study(path: Path, plan: Plan, study: Study, histories: dict) -> bool:
   """The report's figure: mean return per iteration with the min-max band over seeds, per variant."""
   import matplotlib
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
+
   fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
   drawn = False
   for label, variant in study.variants:
@@ -337,7 +383,7 @@ def plot_study(path: Path, plan: Plan, study: Study, histories: dict) -> bool:
     if not hs:
       continue
     its, mean, low, high = curve(hs)
-    line, = ax.plot(its, mean, "o-", label=f"{label} ({len(hs)} seeds)")
+    (line,) = ax.plot(its, mean, "o-", label=f"{label} ({len(hs)} seeds)")
     ax.fill_between(its, low, high, color=line.get_color(), alpha=0.15)
     drawn = True
   ax.set_xlabel("iteration")
@@ -360,13 +406,19 @@ def write_results(plan: Plan, out: Path, histories: dict, command: str = "") -> 
   res.mkdir(parents=True, exist_ok=True)
   paths = [res / "summary.md"]
   rundir.write_text(paths[0], summary(plan, histories, command))
-  for study in plan.studies[:MAX_RESULT_FILES - 2]:
+  for study in plan.studies[: MAX_RESULT_FILES - 2]:
     if len(study.variants) > 1 and plot_study(res / f"{study.name}.png", plan, study, histories):
       paths.append(res / f"{study.name}.png")
   buf = io.BytesIO()
   with tarfile.open(fileobj=buf, mode="w:gz") as tar:
-    for f in sorted([out / "sweep.json", *(out / "runs").rglob("*.csv"), *(out / "runs").rglob("config.json"),
-                     *(out / "programs").glob("*/config.json")]):
+    for f in sorted(
+      [
+        out / "sweep.json",
+        *(out / "runs").rglob("*.csv"),
+        *(out / "runs").rglob("config.json"),
+        *(out / "programs").glob("*/config.json"),
+      ]
+    ):
       if f.is_file():
         tar.add(f, arcname=str(f.relative_to(out)))
   rundir.replace_with(res / "runs.tgz", lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
@@ -377,6 +429,7 @@ def write_results(plan: Plan, out: Path, histories: dict, command: str = "") -> 
 def read_histories(plan: Plan, out: Path) -> dict:
   """{run index: history} from the per-run CSVs of a sweep directory (what results/ is made of)."""
   from mbrl_jax import reporting
+
   got = {}
   for i, r in enumerate(plan.runs):
     f = out / "runs" / r.variant / f"metrics_seed{r.seed}.csv"
@@ -388,9 +441,27 @@ def read_histories(plan: Plan, out: Path) -> dict:
 def eta_line(p: SweepProgress) -> str:
   """'[program 2/9 horizon-5] <the runner's progress line>'."""
   from mbrl_jax import reporting
-  return f"[program {p.program + 1}/{p.num_programs} {p.name}] " + reporting.progress_line(p.inner.iteration, p.inner.total, p.inner.row, p.inner.eta_s) + (
-      f"; {p.num_programs - p.program - 1} program(s) after this" if p.program + 1 < p.num_programs else "")
+
+  return (
+    f"[program {p.program + 1}/{p.num_programs} {p.name}] "
+    + reporting.progress_line(p.inner.iteration, p.inner.total, p.inner.row, p.inner.eta_s)
+    + (f"; {p.num_programs - p.program - 1} program(s) after this" if p.program + 1 < p.num_programs else "")
+  )
 
 
-__all__ = ["STUDIES", "Plan", "Run", "Study", "TimeUp", "plan_sweep", "parse_vary", "run_sweep", "write_results",
-           "summary", "read_histories", "variant_name", "check_plan_dir", "curve"]
+__all__ = [
+  "STUDIES",
+  "Plan",
+  "Run",
+  "Study",
+  "TimeUp",
+  "plan_sweep",
+  "parse_vary",
+  "run_sweep",
+  "write_results",
+  "summary",
+  "read_histories",
+  "variant_name",
+  "check_plan_dir",
+  "curve",
+]

@@ -8,6 +8,7 @@ decorrelates ensemble members the way bootstrapping does. The number of minibatc
 the current amount of data, so the inner loop is a `fori_loop` with a traced trip count: one
 compilation serves every iteration of Algorithm 1 while the dataset grows.
 """
+
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -64,9 +65,10 @@ def fit_normalizer(model: DynamicsModel, view: TrainingView, eps: float, delta=N
   """Mean / std of inputs and targets over the training slots (delta: as in DynamicsParams)."""
   w = (view.train_weight > 0).astype(jnp.float32)
   return DynamicsNormalizer(
-      obs=normalization.fit(view.obs, w, eps),
-      action=normalization.fit(view.action, w, eps),
-      target=normalization.fit(model.target(view.obs, view.next_obs, delta), w, eps))
+    obs=normalization.fit(view.obs, w, eps),
+    action=normalization.fit(view.action, w, eps),
+    target=normalization.fit(model.target(view.obs, view.next_obs, delta), w, eps),
+  )
 
 
 def make_optimizer(cfg) -> optax.GradientTransformation:
@@ -125,26 +127,31 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       return _StepCarry(net=net, opt_state=opt_state, key=key, loss_sum=c.loss_sum + loss / num_members)
 
     def epoch(c: _EpochCarry, _):
-      out = jax.lax.fori_loop(0, steps_per_epoch, step,
-                              _StepCarry(c.net, c.opt_state, c.key, jnp.zeros((), jnp.float32)))
+      out = jax.lax.fori_loop(
+        0, steps_per_epoch, step, _StepCarry(c.net, c.opt_state, c.key, jnp.zeros((), jnp.float32))
+      )
       mean_loss = out.loss_sum / jnp.maximum(steps_per_epoch, 1)
       return _EpochCarry(out.net, out.opt_state, out.key), mean_loss
 
     final, epoch_loss = jax.lax.scan(
-        epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs)
+      epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs
+    )
 
     new_params, member_score = model.finish_training(
-        state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0)
+      state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0
+    )
     pred = model.apply_members(new_params, x)  # [E, C, O]
     if hasattr(new_params, "elites"):  # the losses of the members the planner uses
       pred = pred[new_params.elites]
     err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
     train_mask = view.train_weight > 0
     metrics = TrainMetrics(
-        train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
-        val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
-        epoch_loss=epoch_loss,
-        steps=steps_per_epoch * cfg.epochs, member_score=member_score)
+      train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
+      val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
+      epoch_loss=epoch_loss,
+      steps=steps_per_epoch * cfg.epochs,
+      member_score=member_score,
+    )
     new_state = ModelState(params=new_params, opt_state=final.opt_state)
     return new_state, metrics
 

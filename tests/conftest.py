@@ -37,8 +37,9 @@ class _CompileCounter(logging.Handler):
 def full_run_with_compiles(tmp_path_factory):
   """tiny_runs.TINY run once per session (test_mbrl checks it; test_mbmf distils its expert):
   (run dir, metrics history, compilations counted at each progress call)."""
-  from mbrl_jax import runner
   from tiny_runs import TINY
+
+  from mbrl_jax import runner
 
   out = tmp_path_factory.mktemp("full")
   counter = _CompileCounter()

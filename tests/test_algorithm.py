@@ -1,4 +1,5 @@
 """Pieces of Algorithm 1 that need no simulator: aggregation on/off and the open-loop model error."""
+
 import types
 from typing import NamedTuple
 
@@ -17,11 +18,24 @@ def _episode(offset):
 
 
 def _aggregate_twice(aggregate: bool):
-  cfg = configs.replace(configs.CPU, **{"dynamics.predict_dtype": "float32", "env.episode_length": T, "data.mpc_episodes": N, "iterations": 3,
-                                        "data.aggregate": aggregate})
+  cfg = configs.replace(
+    configs.CPU,
+    **{
+      "dynamics.predict_dtype": "float32",
+      "env.episode_length": T,
+      "data.mpc_episodes": N,
+      "iterations": 3,
+      "data.aggregate": aggregate,
+    },
+  )
   m = mbrl.make_mbrl(cfg)
-  state = mbrl.MBRLState(model=None, d_rand=None, d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),
-                         iteration=jnp.zeros((), jnp.int32), hparams=mbrl.run_params(cfg))
+  state = mbrl.MBRLState(
+    model=None,
+    d_rand=None,
+    d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),
+    iteration=jnp.zeros((), jnp.int32),
+    hparams=mbrl.run_params(cfg),
+  )
   for offset in (1, 2):
     state = m.aggregate(state, _episode(offset), jnp.array([0, offset], jnp.uint32))
   return state
@@ -69,9 +83,11 @@ class _Collected(NamedTuple):
 def test_compile_ahead_builds_the_programs_the_later_calls_use():
   """The iteration's programs compile on background threads; the ordinary calls then compile nothing."""
   import jax
+
   compiles = []
   jax.monitoring.register_event_duration_secs_listener(
-      lambda event, secs, **kw: compiles.append(event) if event.endswith("backend_compile_duration") else None)
+    lambda event, secs, **kw: compiles.append(event) if event.endswith("backend_compile_duration") else None
+  )
   train = jax.jit(lambda s, k: (s * 2.0, jnp.sum(s)))
   collect = jax.jit(lambda s, k: _Collected(s[:, :3] + k[:, :1].astype(jnp.float32)))
   evaluate = jax.jit(lambda s, t: jnp.mean(t, axis=1) + 0.125)

@@ -1,19 +1,21 @@
 """The Python API a notebook uses: train() with a brax-style progress_fn and TensorBoard files, and
 the same run continued with resume=True."""
+
 import math
 
 import pytest
+from tiny_runs import SMALL, time_free
 
 import mbrl_jax
-from tiny_runs import SMALL, time_free
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
   out = tmp_path_factory.mktemp("api") / "run"
   seen = []
-  result = mbrl_jax.train(SMALL, out, progress_fn=lambda it, m: seen.append((it, m)), tensorboard=True,
-                          log=lambda s: None)
+  result = mbrl_jax.train(
+    SMALL, out, progress_fn=lambda it, m: seen.append((it, m)), tensorboard=True, log=lambda s: None
+  )
   return out, result, seen
 
 
@@ -32,14 +34,16 @@ def _scalars(directory, tag):
   """(step, value) of `tag` in TFRecord event files (length, crc, record, crc), read with
   tensorboardX's own protos (the tensorboard package is not installed)."""
   import struct
+
   from tensorboardX.proto import event_pb2
+
   out = []
   for path in sorted(directory.glob("events.out.tfevents.*")):
     data = path.read_bytes()
     i = 0
     while i < len(data):
-      (n,) = struct.unpack("<Q", data[i:i + 8])
-      event = event_pb2.Event.FromString(data[i + 12:i + 12 + n])
+      (n,) = struct.unpack("<Q", data[i : i + 8])
+      event = event_pb2.Event.FromString(data[i + 12 : i + 12 + n])
       i += 12 + n + 4
       out += [(event.step, v.simple_value) for v in event.summary.value if v.tag == tag]
   return out

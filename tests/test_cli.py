@@ -1,4 +1,5 @@
 """Bad command lines: a one-line error naming the option, exit code 2, nothing written."""
+
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,9 @@ from mbrl_jax import cli
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("argv, option", [
+@pytest.mark.parametrize(
+  "argv, option",
+  [
     (["run", "halfcheetah", "--candidates", "0"], "--candidates"),
     (["run", "halfcheetah", "--candidates", "-3"], "--candidates"),
     (["run", "halfcheetah", "--horizon", "0"], "--horizon"),
@@ -24,7 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
     (["run", "halfcheetah", "--preset", "laptop"], "--preset"),
     (["run", "ant"], "env"),
     (["run", "halfcheetah", "--resume"], "--resume"),
-])
+  ],
+)
 def test_bad_values_fail_with_one_line_and_exit_2(argv, option, tmp_path, capsys, monkeypatch):
   monkeypatch.chdir(tmp_path)
   code = cli.main(argv + ["--out", str(tmp_path / "run")] if "--resume" not in argv else argv)
@@ -57,9 +61,31 @@ def test_existing_run_is_not_overwritten_and_resume_rejects_new_flags(tmp_path, 
 
 def test_overrides_reach_the_config():
   args = cli.build_parser().parse_args(
-      ["run", "halfcheetah", "--preset", "paper", "--horizon", "5", "--candidates", "64", "--hidden", "32,16",
-       "--predict", "next", "--no-aggregation", "--seed", "3", "--ls-iterations", "8", "--unroll", "5",
-       "--solver-tolerance", "1e-5", "--small-linalg"])
+    [
+      "run",
+      "halfcheetah",
+      "--preset",
+      "paper",
+      "--horizon",
+      "5",
+      "--candidates",
+      "64",
+      "--hidden",
+      "32,16",
+      "--predict",
+      "next",
+      "--no-aggregation",
+      "--seed",
+      "3",
+      "--ls-iterations",
+      "8",
+      "--unroll",
+      "5",
+      "--solver-tolerance",
+      "1e-5",
+      "--small-linalg",
+    ]
+  )
   cfg = cli.resolve_config(args)
   assert cfg.planner.horizon == 5 and cfg.planner.num_candidates == 64
   assert cfg.dynamics.hidden_sizes == (32, 16) and cfg.dynamics.predict_delta is False
@@ -71,8 +97,12 @@ def test_overrides_reach_the_config():
 
 
 def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
-  proc = subprocess.run([sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--candidates", "0",
-                         "--out", str(tmp_path / "r")], capture_output=True, text=True, cwd=ROOT)
+  proc = subprocess.run(
+    [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--candidates", "0", "--out", str(tmp_path / "r")],
+    capture_output=True,
+    text=True,
+    cwd=ROOT,
+  )
   assert proc.returncode == 2
   assert proc.stderr.strip().count("\n") == 0 and "--candidates" in proc.stderr
   assert not (tmp_path / "r").exists()
@@ -81,18 +111,32 @@ def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
 def test_missing_gl_backend_gives_a_notice_not_a_crash(tmp_path):
   """Where no offscreen GL works, check_gl explains how to enable it (the run then skips the video)."""
   env = dict(__import__("os").environ, MUJOCO_GL="glfw", DISPLAY="")
-  proc = subprocess.run([sys.executable, "-c", "from mbrl_jax import render; print(render.check_gl())"],
-                        capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+  proc = subprocess.run(
+    [sys.executable, "-c", "from mbrl_jax import render; print(render.check_gl())"],
+    capture_output=True,
+    text=True,
+    cwd=ROOT,
+    env=env,
+    timeout=300,
+  )
   assert proc.returncode == 0, proc.stderr[-1000:]
   line = proc.stdout.strip().splitlines()[-1]
   assert line.startswith("rendering unavailable") and "libosmesa6" in line
 
 
-@pytest.mark.parametrize("libs, nvidia, expected", [
-    ({"EGL", "OSMesa"}, True, "egl"), ({"EGL", "OSMesa"}, False, "osmesa"), ({"OSMesa"}, True, "osmesa"),
-    ({"EGL"}, False, "egl"), (set(), True, "disable")])
+@pytest.mark.parametrize(
+  "libs, nvidia, expected",
+  [
+    ({"EGL", "OSMesa"}, True, "egl"),
+    ({"EGL", "OSMesa"}, False, "osmesa"),
+    ({"OSMesa"}, True, "osmesa"),
+    ({"EGL"}, False, "egl"),
+    (set(), True, "disable"),
+  ],
+)
 def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, expected):
   from mbrl_jax import _gl
+
   monkeypatch.delenv("MUJOCO_GL", raising=False)
   monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
   monkeypatch.setattr(_gl.ctypes.util, "find_library", lambda name: f"lib{name}.so" if name in libs else None)
@@ -108,15 +152,34 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
   crash from the interpreter ending under XLA."""
   import os
   import signal
+
   # SIGINT's handler set explicitly: a child of a shell's background job starts with it ignored.
-  code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))")
-  argv = ["run", "halfcheetah", "--iterations", "2", "--episode-length", "40", "--candidates", "16",
-          "--predict-dtype", "float32",
-          "--horizon", "3", "--hidden", "16,16", "--out", str(tmp_path / "r")]
+  code = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))"
+  )
+  argv = [
+    "run",
+    "halfcheetah",
+    "--iterations",
+    "2",
+    "--episode-length",
+    "40",
+    "--candidates",
+    "16",
+    "--predict-dtype",
+    "float32",
+    "--horizon",
+    "3",
+    "--hidden",
+    "16,16",
+    "--out",
+    str(tmp_path / "r"),
+  ]
   env = dict(os.environ, MBRL_JAX_CACHE="")  # cold: the compile is still running when the signal comes
-  proc = subprocess.Popen([sys.executable, "-c", code, *argv], cwd=ROOT, env=env, text=True,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+  proc = subprocess.Popen(
+    [sys.executable, "-c", code, *argv], cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+  )
   for line in proc.stdout:
     if line.startswith("collecting D_RAND"):
       proc.send_signal(signal.SIGINT)
@@ -129,8 +192,10 @@ def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
 
 def test_importing_the_package_changes_no_process_settings():
   env = {k: v for k, v in __import__("os").environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-  code = ("import os, sys; import mbrl_jax, mbrl_jax.runner, mbrl_jax.sweep; "
-          "print('MUJOCO_GL' in os.environ, 'mujoco' in sys.modules)")
+  code = (
+    "import os, sys; import mbrl_jax, mbrl_jax.runner, mbrl_jax.sweep; "
+    "print('MUJOCO_GL' in os.environ, 'mujoco' in sys.modules)"
+  )
   proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-1000:]
   assert proc.stdout.split() == ["False", "False"] and proc.stderr.strip() == ""

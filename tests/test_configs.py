@@ -16,7 +16,9 @@ def test_unknown_preset_names_the_field():
     configs.get_preset("laptop")
 
 
-@pytest.mark.parametrize("overrides, field", [
+@pytest.mark.parametrize(
+  "overrides, field",
+  [
     ({"planner.horizon": 0}, "horizon"),
     ({"planner.num_candidates": -5}, "num_candidates"),
     ({"env.episode_length": 0}, "episode_length"),
@@ -33,7 +35,8 @@ def test_unknown_preset_names_the_field():
     ({"env.solver_iterations": 1.5}, "solver_iterations"),
     ({"env.solver_tolerance": 0.0}, "solver_tolerance"),
     ({"env.small_linalg": "yes"}, "small_linalg"),
-])
+  ],
+)
 def test_invalid_values_raise_naming_the_field(overrides, field):
   with pytest.raises(ValueError, match=field):
     configs.replace(configs.CPU, **overrides)
@@ -45,8 +48,10 @@ def test_eval_horizon_must_fit_in_episode():
 
 
 def test_json_round_trip_restores_equal_config():
-  cfg = configs.replace(configs.PAPER, **{"planner.horizon": 7, "data.aggregate": False,
-                                         "dynamics.hidden_sizes": (32, 16), "data.rl_fraction": 0.9})
+  cfg = configs.replace(
+    configs.PAPER,
+    **{"planner.horizon": 7, "data.aggregate": False, "dynamics.hidden_sizes": (32, 16), "data.rl_fraction": 0.9},
+  )
   back = configs.MBRLConfig.from_json(cfg.to_json())
   assert back == cfg
   assert isinstance(back.dynamics.hidden_sizes, tuple)
@@ -72,8 +77,15 @@ def test_a_config_json_of_an_earlier_release_is_refused_naming_the_field():
 
 
 def test_config_errors_carry_the_dotted_field_of_every_group():
-  cases = {"planner.horizon": 0, "env.episode_length": 0, "dynamics.epochs": 0, "data.random_episodes": 0,
-           "iterations": 0, "seed": -1, "env.name": "walker"}
+  cases = {
+    "planner.horizon": 0,
+    "env.episode_length": 0,
+    "dynamics.epochs": 0,
+    "data.random_episodes": 0,
+    "iterations": 0,
+    "seed": -1,
+    "env.name": "walker",
+  }
   for field, value in cases.items():
     with pytest.raises(configs.ConfigError) as e:
       configs.replace(configs.CPU, **{field: value})
@@ -88,7 +100,9 @@ def test_config_errors_carry_the_dotted_field_of_every_group():
 
 def test_parse_overrides_reads_json_values_and_names_bad_items():
   assert configs.parse_overrides(["planner.horizon=5", "dynamics.hidden_sizes=[8,8]"]) == {
-      "planner.horizon": 5, "dynamics.hidden_sizes": [8, 8]}
+    "planner.horizon": 5,
+    "dynamics.hidden_sizes": [8, 8],
+  }
   with pytest.raises(ValueError, match="FIELD=VALUE"):
     configs.parse_overrides(["horizon"])
   assert configs.parse_overrides(["dynamics.predict_dtype=bfloat16"]) == {"dynamics.predict_dtype": "bfloat16"}

@@ -7,8 +7,9 @@ from mbrl_jax import data
 
 def _transitions(start, m, o=3, a=2):
   base = jnp.arange(start, start + m, dtype=jnp.float32)[:, None]
-  return data.Transitions(obs=jnp.tile(base, (1, o)), action=jnp.tile(base, (1, a)),
-                          next_obs=jnp.tile(base + 0.5, (1, o)), reward=base[:, 0])
+  return data.Transitions(
+    obs=jnp.tile(base, (1, o)), action=jnp.tile(base, (1, a)), next_obs=jnp.tile(base + 0.5, (1, o)), reward=base[:, 0]
+  )
 
 
 def test_add_fills_then_wraps_without_changing_shapes():
@@ -51,7 +52,8 @@ def test_training_view_uniform_and_mixed_weights():
 
 
 def test_flatten_merges_time_and_env_axes():
-  t = data.Transitions(obs=jnp.zeros((7, 4, 3)), action=jnp.zeros((7, 4, 2)),
-                       next_obs=jnp.zeros((7, 4, 3)), reward=jnp.zeros((7, 4)))
+  t = data.Transitions(
+    obs=jnp.zeros((7, 4, 3)), action=jnp.zeros((7, 4, 2)), next_obs=jnp.zeros((7, 4, 3)), reward=jnp.zeros((7, 4))
+  )
   f = data.flatten(t)
   assert f.obs.shape == (28, 3) and f.reward.shape == (28,)

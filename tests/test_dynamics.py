@@ -2,8 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, normalization
-from mbrl_jax import models
+from mbrl_jax import configs, models, normalization
 
 
 def _model(**kw):
@@ -19,8 +18,9 @@ def test_ensemble_members_are_stacked_and_differ():
   assert not np.allclose(kernel[0], kernel[1])
   obs, act = jnp.ones((11, 5)), jnp.ones((11, 2))
   assert model.predict_members(params, obs, act).shape == (3, 11, 5)
-  np.testing.assert_allclose(model.predict(params, obs, act),
-                             model.predict_members(params, obs, act).mean(0), rtol=1e-6)
+  np.testing.assert_allclose(
+    model.predict(params, obs, act), model.predict_members(params, obs, act).mean(0), rtol=1e-6
+  )
 
 
 def test_delta_model_adds_prediction_to_state_and_next_state_model_does_not():
@@ -30,7 +30,8 @@ def test_delta_model_adds_prediction_to_state_and_next_state_model_does_not():
     params = model.init(jax.random.PRNGKey(1))
     # A zeroed last layer outputs exactly the target mean: 0 with the identity normalizer.
     net = jax.tree_util.tree_map_with_path(
-        lambda p, x: jnp.zeros_like(x) if "Dense_2" in jax.tree_util.keystr(p) else x, params.net)
+      lambda p, x: jnp.zeros_like(x) if "Dense_2" in jax.tree_util.keystr(p) else x, params.net
+    )
     pred = model.predict(params.replace(net=net), obs, act)
     np.testing.assert_allclose(pred, obs if delta else jnp.zeros_like(obs))
     np.testing.assert_allclose(model.target(obs, obs + 1.0), jnp.ones_like(obs) if delta else obs + 1.0)
@@ -39,8 +40,7 @@ def test_delta_model_adds_prediction_to_state_and_next_state_model_does_not():
 def test_normalizer_is_applied_to_inputs_and_outputs():
   model = _model()
   params = model.init(jax.random.PRNGKey(2))
-  norm = params.normalizer._replace(target=normalization.Normalizer(mean=jnp.full((5,), 2.0),
-                                                                    std=jnp.full((5,), 10.0)))
+  norm = params.normalizer._replace(target=normalization.Normalizer(mean=jnp.full((5,), 2.0), std=jnp.full((5,), 10.0)))
   p2 = params.replace(normalizer=norm)
   obs, act = jnp.zeros((1, 5)), jnp.zeros((1, 2))
   raw = model.apply_members(params, model.inputs(params.normalizer, obs, act))[0]
@@ -49,12 +49,14 @@ def test_normalizer_is_applied_to_inputs_and_outputs():
 
 def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
   for hidden, delta in (((16, 16), True), ((8,), False)):
-    model = models.make_model(configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2,
-                                                          predict_delta=delta), obs_dim=5, action_dim=2)
+    model = models.make_model(
+      configs.DynamicsConfig(hidden_sizes=hidden, ensemble_size=2, predict_delta=delta), obs_dim=5, action_dim=2
+    )
     params = model.init(jax.random.PRNGKey(3))
     keys = iter(jax.random.split(jax.random.PRNGKey(4), 6))
-    rnd = lambda d: normalization.Normalizer(mean=jax.random.normal(next(keys), (d,)),
-                                             std=jnp.exp(jax.random.normal(next(keys), (d,))))
+    rnd = lambda d: normalization.Normalizer(
+      mean=jax.random.normal(next(keys), (d,)), std=jnp.exp(jax.random.normal(next(keys), (d,)))
+    )
     params = params.replace(normalizer=models.DynamicsNormalizer(obs=rnd(5), action=rnd(2), target=rnd(5)))
     obs, act = jax.random.normal(jax.random.PRNGKey(5), (9, 5)), jax.random.uniform(jax.random.PRNGKey(6), (9, 2))
     norm = params.normalizer

@@ -2,6 +2,7 @@
 simulator's reward, the env's options, and brax PPO's interface to it; brax's other locomotion tasks
 (swimmer, hopper, walker2d, ant, inverted_pendulum) against brax's envs, with their planner reward
 and termination functions against the env's own on real transitions."""
+
 import subprocess
 import sys
 import warnings
@@ -22,10 +23,12 @@ N, T = 4, 150
 def random_rollout():
   env = envs.make_env(configs.EnvConfig(episode_length=T))
   run = rollout.make_rollout(env, rollout.random_policy(env.action_size), T)
+
   @jax.jit
   def collect(key):
     reset_key, key = jax.random.split(key)
     return run(None, envs.reset_batch(env, reset_key, N), (), key)
+
   out = collect(jax.random.PRNGKey(0))
   return env, out.transitions
 
@@ -83,9 +86,17 @@ def test_options_reach_the_mjx_model():
   assert str(getattr(tol, "impl", "jax")).lower().endswith("jax")  # mujoco's Impl.JAX
 
 
-@pytest.mark.parametrize("field, value", [
-    ("impl", "cuda"), ("name", "humanoid"), ("ls_iterations", 0), ("solver_iterations", 1.5),
-    ("solver_tolerance", 0.0), ("small_linalg", 1)])
+@pytest.mark.parametrize(
+  "field, value",
+  [
+    ("impl", "cuda"),
+    ("name", "humanoid"),
+    ("ls_iterations", 0),
+    ("solver_iterations", 1.5),
+    ("solver_tolerance", 0.0),
+    ("small_linalg", 1),
+  ],
+)
 def test_bad_env_options_name_the_field(field, value):
   with pytest.raises(ValueError, match=field):
     configs.EnvConfig(**{field: value})
@@ -107,6 +118,7 @@ def test_same_steps_as_brax_halfcheetah():
   with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # brax's "not actively being maintained": the reference only
     from brax import envs as brax_envs
+
     ref = brax_envs.get_environment("halfcheetah", backend="mjx")
   ref.sys = ref.sys.replace(opt=ref.sys.opt.replace(ls_iterations=ls))
   mine = envs.make_env(configs.EnvConfig(ls_iterations=ls))
@@ -117,11 +129,14 @@ def test_same_steps_as_brax_halfcheetah():
     @jax.jit
     def run(key, actions):
       state = jax.vmap(env.reset)(jax.random.split(key, n))
+
       def step(s, a):
         s = jax.vmap(env.step)(s, a)
         return s, (s.obs, s.reward)
+
       _, (obs, reward) = jax.lax.scan(step, state, actions)
       return state.obs, obs, reward
+
     return run(reset_key, actions)
 
   want, got = episode(ref), episode(mine)
@@ -137,6 +152,7 @@ def test_brax_training_wrappers_step_the_env():
   shapes of a traced reset and step (traced, not compiled: test_mbmf.py runs brax's PPO on it)."""
   from brax.envs.base import Env as BraxBase
   from brax.envs.wrappers import training
+
   env = envs.make_env(configs.EnvConfig(episode_length=3))
   adapted = brax_env.as_brax_env(env)
   assert isinstance(adapted, BraxBase) and brax_env.as_brax_env(adapted) is adapted
@@ -147,6 +163,7 @@ def test_brax_training_wrappers_step_the_env():
   def reset_and_step(keys):
     state = wrapped.reset(keys)
     return state, wrapped.step(state, jnp.zeros((2, 6)))
+
   state, later = jax.eval_shape(reset_and_step, jax.random.split(jax.random.PRNGKey(0), 2))
   for s in (state, later):
     assert s.obs.shape == (2, 17) and s.reward.shape == (2,) and s.done.shape == (2,)
@@ -156,12 +173,14 @@ def test_brax_training_wrappers_step_the_env():
 
 def test_no_brax_warning_or_mjx_notice_on_a_normal_run():
   """Building and stepping the env, and importing brax's PPO after the CLI's setup, print nothing."""
-  code = ("import warnings; warnings.simplefilter('always')\n"
-          "from mbrl_jax import cli, configs, envs\n"
-          "cli.setup_jax()\n"
-          "import brax.training.agents.ppo.train\n"
-          "from mbrl_jax import finetune, mbmf\n"
-          "envs.make_env(configs.EnvConfig())\n")
+  code = (
+    "import warnings; warnings.simplefilter('always')\n"
+    "from mbrl_jax import cli, configs, envs\n"
+    "cli.setup_jax()\n"
+    "import brax.training.agents.ppo.train\n"
+    "from mbrl_jax import finetune, mbmf\n"
+    "envs.make_env(configs.EnvConfig())\n"
+  )
   env = {"JAX_PLATFORMS": "cpu", "MBRL_JAX_CACHE": "", "PYTHONPATH": ":".join(sys.path)}
   out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
   printed = out.stdout + out.stderr
@@ -178,8 +197,12 @@ def test_small_linalg_matches_jax_cholesky():
     tri = jnp.tril if lower else jnp.triu
     np.testing.assert_allclose(mine, tri(ref), rtol=1e-5, atol=1e-5)  # and the other triangle is zero
     for rhs in (b, b[:, 0]):
-      np.testing.assert_allclose(small_linalg.cho_solve((mine[0], lower), rhs),
-                                 jax.scipy.linalg.cho_solve((ref[0], lower), rhs), rtol=1e-4, atol=1e-4)
+      np.testing.assert_allclose(
+        small_linalg.cho_solve((mine[0], lower), rhs),
+        jax.scipy.linalg.cho_solve((ref[0], lower), rhs),
+        rtol=1e-4,
+        atol=1e-4,
+      )
   assert bool(jnp.isnan(small_linalg.cholesky_lower(-jnp.eye(9))[0, 0]))  # not PD: NaN, as jax's
   with small_linalg.patched():
     with small_linalg.patched():  # nested (or another thread's): the outer block keeps the swap
@@ -194,10 +217,12 @@ def test_small_linalg_env_steps_like_the_library_one(random_rollout):
   fast = envs.make_env(configs.EnvConfig(episode_length=T, small_linalg=True))
   assert fast.mjx_model.opt.ls_iterations == env.mjx_model.opt.ls_iterations
   steps = 15
+
   @jax.jit
   def roll(actions):
     state = envs.reset_batch(fast, jax.random.split(jax.random.PRNGKey(0))[0], N)  # the fixture's reset
     return jax.lax.scan(lambda s, a: (envs.step_batch(fast, s, a),) * 2, state, actions)[1].obs
+
   mine = roll(t.action[:steps])
   scale = np.std(np.asarray(t.next_obs - t.obs), axis=(0, 1))
   assert float(np.max(np.abs(np.asarray(mine - t.next_obs[:steps])) / scale)) < 1e-2
@@ -211,6 +236,7 @@ N_PAIRED, T_PAIRED = 4, 1000
 
 class _Step(NamedTuple):
   """One recorded control step of a batch: obs, next_obs [N, O], action [N, A], reward, done [N]."""
+
   obs: jax.Array
   action: jax.Array
   next_obs: jax.Array
@@ -232,6 +258,7 @@ def _brax_env(name):
     warnings.simplefilter("ignore")  # brax's "not actively being maintained": the reference only
     from brax import envs as brax_envs
     from brax.envs.base import PipelineEnv
+
     if name != "swimmer":
       return brax_envs.get_environment(name, backend="mjx")
     ref = brax_envs.get_environment(name)
@@ -242,6 +269,7 @@ def _brax_env(name):
 def _rollout_with_resets(env, key, actions):
   """actions [T, N, A] -> _Step with [T, N, ...] leaves; an env that is done is reset (from a key of
   the step index) before its next step, so episodes that terminate early are all in the record."""
+
   def body(c, xs):
     t, action = xs
     nxt = jax.vmap(env.step)(c.state, action)
@@ -250,6 +278,7 @@ def _rollout_with_resets(env, key, actions):
     pick = lambda f, s: jnp.where(done.reshape(done.shape + (1,) * (jnp.ndim(s) - 1)), f, s)
     out = _Step(c.state.obs, action, nxt.obs, jnp.broadcast_to(nxt.reward, done.shape), nxt.done)
     return _Carry(jax.tree.map(pick, fresh, nxt)), out
+
   state = jax.vmap(env.reset)(jax.random.split(key, actions.shape[1]))
   return jax.lax.scan(body, _Carry(state), (jnp.arange(actions.shape[0]), actions))[1]
 
@@ -307,8 +336,13 @@ def test_termination_fn_is_the_envs_done(paired):
 
 # bounds on the planner reward's gap to the env's reward on these transitions: (mean, 99th percentile);
 # measured (CPU): swimmer 0.028, 0.14; hopper 0.010, 0.036; walker2d 0.030, 0.10; ant 0.097, 0.66
-_REWARD_GAP = {"swimmer": (0.04, 0.2), "hopper": (0.015, 0.05), "walker2d": (0.045, 0.15), "ant": (0.15, 1.0),
-               "inverted_pendulum": (0.0, 0.0)}
+_REWARD_GAP = {
+  "swimmer": (0.04, 0.2),
+  "hopper": (0.015, 0.05),
+  "walker2d": (0.045, 0.15),
+  "ant": (0.15, 1.0),
+  "inverted_pendulum": (0.0, 0.0),
+}
 
 
 def test_planner_reward_is_close_to_env_reward(paired):

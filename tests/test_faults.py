@@ -3,6 +3,7 @@
 Every case ends with exact resume or a clean refusal (one line, the documented exit code, nothing
 written); docs/RELIABILITY.md is the table of what is tried here and what happens.
 """
+
 import contextlib
 import csv
 import json
@@ -17,14 +18,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_runs import SMALL_SET
 
 from mbrl_jax import cli, configs, mbrl, rundir, runner
 from mbrl_jax.checkpoint import Checkpointer
-from tiny_runs import SMALL_SET
 
 ROOT = Path(__file__).resolve().parents[1]
-T = ["--iterations", "2", "--horizon", "3", "--candidates", "32", "--episode-length", "50", "--random-episodes", "2",
-     "--mpc-episodes", "1", "--epochs", "2", "--hidden", "16,16", "--predict-dtype", "float32", "--no-render"]
+T = [
+  "--iterations",
+  "2",
+  "--horizon",
+  "3",
+  "--candidates",
+  "32",
+  "--episode-length",
+  "50",
+  "--random-episodes",
+  "2",
+  "--mpc-episodes",
+  "1",
+  "--epochs",
+  "2",
+  "--hidden",
+  "16,16",
+  "--predict-dtype",
+  "float32",
+  "--no-render",
+]
 
 
 def _run(out, *extra):
@@ -52,6 +72,7 @@ def _copy(src, dst):
 
 # --- bad inputs: exit 2, one line on stderr, nothing written --------------------------------------
 
+
 def _bad_config_dir(tmp, text):
   d = tmp / "given"
   (d / "checkpoints").mkdir(parents=True)
@@ -60,23 +81,43 @@ def _bad_config_dir(tmp, text):
 
 
 BAD_RUN = [
-    (["--candidates", "0"], "--candidates"), (["--candidates", "-3"], "--candidates"),
-    (["--horizon", "0"], "--horizon"), (["--horizon", "ten"], "--horizon"),
-    (["--iterations", "1.5"], "--iterations"), (["--iterations", "0"], "--iterations"),
-    (["--iterations", "1000000000000"], "--iterations"), (["--episode-length", "x"], "--episode-length"),
-    (["--episode-length", "3"], "--episode-length"), (["--lr", "nan"], "--lr"), (["--lr", "0"], "--lr"),
-    (["--rl-fraction", "2"], "--rl-fraction"), (["--hidden", "500,,5"], "--hidden"), (["--hidden", "0"], "--hidden"),
-    (["--predict", "velocity"], "--predict"), (["--preset", "laptop"], "--preset"), (["--seed", "-1"], "--seed"),
-    (["--seed", str(2**31)], "--seed"), (["--ensemble-size", "0"], "--ensemble-size"),
-    (["--planner", "ga"], "--planner"), (["--model", "gp"], "--model"), (["--particles", "0"], "--particles"),
-    (["--propagation", "ts2"], "--propagation"), (["--predict-dtype", "float16"], "--predict-dtype"),
-    (["--ls-iterations", "0"], "--ls-iterations"), (["--solver-tolerance", "2"], "--solver-tolerance"),
-    (["--set", "foo.bar=1"], "--set"), (["--set", "env=5"], "--set"), (["--set", "planner.horizon=x"], "--set"),
-    (["--set", "planner.iterations=2"], "--set"), (["--set", "novalue"], "--set"),
-    (["--set", "dynamics.hidden_sizes=[0]"], "--set"), (["--set", "planner=cem", "planner.elite_fraction=0"], "--set"),
-    (["--set", "eval_horizons=[1,2000]"], "--set"), (["--preset", "pets", "--particles", "3"], "--particles"),
-    (["--model", "pe", "--set", "dynamics.ensemble_size=2", "dynamics.num_elites=3"], "--set"),
-    (["--bogus"], "unrecognized"),
+  (["--candidates", "0"], "--candidates"),
+  (["--candidates", "-3"], "--candidates"),
+  (["--horizon", "0"], "--horizon"),
+  (["--horizon", "ten"], "--horizon"),
+  (["--iterations", "1.5"], "--iterations"),
+  (["--iterations", "0"], "--iterations"),
+  (["--iterations", "1000000000000"], "--iterations"),
+  (["--episode-length", "x"], "--episode-length"),
+  (["--episode-length", "3"], "--episode-length"),
+  (["--lr", "nan"], "--lr"),
+  (["--lr", "0"], "--lr"),
+  (["--rl-fraction", "2"], "--rl-fraction"),
+  (["--hidden", "500,,5"], "--hidden"),
+  (["--hidden", "0"], "--hidden"),
+  (["--predict", "velocity"], "--predict"),
+  (["--preset", "laptop"], "--preset"),
+  (["--seed", "-1"], "--seed"),
+  (["--seed", str(2**31)], "--seed"),
+  (["--ensemble-size", "0"], "--ensemble-size"),
+  (["--planner", "ga"], "--planner"),
+  (["--model", "gp"], "--model"),
+  (["--particles", "0"], "--particles"),
+  (["--propagation", "ts2"], "--propagation"),
+  (["--predict-dtype", "float16"], "--predict-dtype"),
+  (["--ls-iterations", "0"], "--ls-iterations"),
+  (["--solver-tolerance", "2"], "--solver-tolerance"),
+  (["--set", "foo.bar=1"], "--set"),
+  (["--set", "env=5"], "--set"),
+  (["--set", "planner.horizon=x"], "--set"),
+  (["--set", "planner.iterations=2"], "--set"),
+  (["--set", "novalue"], "--set"),
+  (["--set", "dynamics.hidden_sizes=[0]"], "--set"),
+  (["--set", "planner=cem", "planner.elite_fraction=0"], "--set"),
+  (["--set", "eval_horizons=[1,2000]"], "--set"),
+  (["--preset", "pets", "--particles", "3"], "--particles"),
+  (["--model", "pe", "--set", "dynamics.ensemble_size=2", "dynamics.num_elites=3"], "--set"),
+  (["--bogus"], "unrecognized"),
 ]
 
 
@@ -90,36 +131,57 @@ def test_bad_run_options_are_one_line_errors_that_write_nothing(tmp_path, capsys
 
 
 BAD_PLACES = {
-    "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out"),
-    "out is a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f"))], "is a file"),
-    "out under a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f") / "sub")], "is a file"),
-    "out holds a run": lambda tmp: (["run", "halfcheetah", "--out",
-                                     str(_mkdir(_bad_config_dir(tmp, "{}") / "checkpoints" / "0").parents[1])],
-                                    "already holds"),
-    "out holds part of a run": lambda tmp: (["run", "halfcheetah", "--out",
-                                             str(_mkdir(tmp / "p" / "checkpoints" / "0").parents[1])], "part of a run"),
-    "resume without out": lambda tmp: (["run", "halfcheetah", "--resume"], "--resume"),
-    "resume of nothing": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(tmp / "none")], "no config.json"),
-    "resume with options": lambda tmp: (["run", "halfcheetah", "--resume", "--horizon", "3", "--out",
-                                         str(_bad_config_dir(tmp, "{}"))], "drop --horizon"),
-    "config.json is a list": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "[]"))],
-                                          "not a valid config"),
-    "config.json not JSON": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "{x"))],
-                                         "not a valid config"),
-    "config.json unknown field": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
-                                               str(_bad_config_dir(tmp, '{"foo": 1}'))], "not a config field"),
-    "config.json unknown planner": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
-                                                 str(_bad_config_dir(tmp, '{"planner": {"type": "ga"}}'))], "planner.type"),
-    "config.json bad value": lambda tmp: (["run", "halfcheetah", "--resume", "--out",
-                                           str(_bad_config_dir(tmp, '{"planner": {"type": "rs", "horizon": -1}}'))], "horizon"),
-    "render of nothing": lambda tmp: (["render", str(tmp / "none")], "not a run directory"),
-    "render bad iteration": lambda tmp: (["render", str(tmp), "--iteration", "0"], "--iteration"),
-    "render bad size": lambda tmp: (["render", str(tmp), "--width", "2"], "--width"),
-    "mbmf of nothing": lambda tmp: (["mbmf", str(tmp / "none")], "not a run directory"),
-    "mbmf bad stage": lambda tmp: (["mbmf", str(tmp), "--stages", "rl"], "--stages"),
-    "mbmf bad preset": lambda tmp: (["mbmf", str(tmp), "--preset", "huge"], "--preset"),
-    "mbmf bad timesteps": lambda tmp: (["mbmf", str(tmp), "--timesteps", "-1"], "--timesteps"),
-    "no command": lambda tmp: ([], "required"),
+  "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out"),
+  "out is a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f"))], "is a file"),
+  "out under a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f") / "sub")], "is a file"),
+  "out holds a run": lambda tmp: (
+    ["run", "halfcheetah", "--out", str(_mkdir(_bad_config_dir(tmp, "{}") / "checkpoints" / "0").parents[1])],
+    "already holds",
+  ),
+  "out holds part of a run": lambda tmp: (
+    ["run", "halfcheetah", "--out", str(_mkdir(tmp / "p" / "checkpoints" / "0").parents[1])],
+    "part of a run",
+  ),
+  "resume without out": lambda tmp: (["run", "halfcheetah", "--resume"], "--resume"),
+  "resume of nothing": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(tmp / "none")], "no config.json"),
+  "resume with options": lambda tmp: (
+    ["run", "halfcheetah", "--resume", "--horizon", "3", "--out", str(_bad_config_dir(tmp, "{}"))],
+    "drop --horizon",
+  ),
+  "config.json is a list": lambda tmp: (
+    ["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "[]"))],
+    "not a valid config",
+  ),
+  "config.json not JSON": lambda tmp: (
+    ["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "{x"))],
+    "not a valid config",
+  ),
+  "config.json unknown field": lambda tmp: (
+    ["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, '{"foo": 1}'))],
+    "not a config field",
+  ),
+  "config.json unknown planner": lambda tmp: (
+    ["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, '{"planner": {"type": "ga"}}'))],
+    "planner.type",
+  ),
+  "config.json bad value": lambda tmp: (
+    [
+      "run",
+      "halfcheetah",
+      "--resume",
+      "--out",
+      str(_bad_config_dir(tmp, '{"planner": {"type": "rs", "horizon": -1}}')),
+    ],
+    "horizon",
+  ),
+  "render of nothing": lambda tmp: (["render", str(tmp / "none")], "not a run directory"),
+  "render bad iteration": lambda tmp: (["render", str(tmp), "--iteration", "0"], "--iteration"),
+  "render bad size": lambda tmp: (["render", str(tmp), "--width", "2"], "--width"),
+  "mbmf of nothing": lambda tmp: (["mbmf", str(tmp / "none")], "not a run directory"),
+  "mbmf bad stage": lambda tmp: (["mbmf", str(tmp), "--stages", "rl"], "--stages"),
+  "mbmf bad preset": lambda tmp: (["mbmf", str(tmp), "--preset", "huge"], "--preset"),
+  "mbmf bad timesteps": lambda tmp: (["mbmf", str(tmp), "--timesteps", "-1"], "--timesteps"),
+  "no command": lambda tmp: ([], "required"),
 }
 
 
@@ -162,6 +224,7 @@ def test_a_sweep_stops_at_its_time_limit_and_the_same_command_finishes_it(finish
 
 # --- one owner per run directory ------------------------------------------------------------------
 
+
 def test_a_held_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
   out = tmp_path / "busy"
   with rundir.lock(out):
@@ -176,7 +239,18 @@ def test_a_held_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
 def test_two_processes_on_one_directory_leave_one_run(tmp_path):
   out = tmp_path / "race"
   env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"))
-  cmd = lambda seed: [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--out", str(out), *T, "--seed", str(seed)]
+  cmd = lambda seed: [
+    sys.executable,
+    "-m",
+    "mbrl_jax",
+    "run",
+    "halfcheetah",
+    "--out",
+    str(out),
+    *T,
+    "--seed",
+    str(seed),
+  ]
   procs = [subprocess.Popen(cmd(s), cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True) for s in (0, 1)]
   results = [(p.wait(timeout=600), p.stderr.read()) for p in procs]
   codes = sorted(r[0] for r in results)
@@ -193,6 +267,7 @@ def test_two_processes_on_one_directory_leave_one_run(tmp_path):
 
 
 # --- damaged checkpoints and configs --------------------------------------------------------------
+
 
 def _biggest_file(d):
   return max((p for p in d.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
@@ -274,9 +349,15 @@ def test_a_checkpoint_saved_on_another_platform_restores_here(tmp_path):
 
 # --- numerical faults and internal errors ---------------------------------------------------------
 
+
 def _train_metrics(train, val):
-  return mbrl.TrainMetrics(train_loss=np.array([train]), val_loss=np.array([val]), epoch_loss=np.zeros((1, 2)),
-                           steps=np.array([1]), member_score=np.zeros((1, 1)))
+  return mbrl.TrainMetrics(
+    train_loss=np.array([train]),
+    val_loss=np.array([val]),
+    epoch_loss=np.zeros((1, 2)),
+    steps=np.array([1]),
+    member_score=np.zeros((1, 1)),
+  )
 
 
 def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():
@@ -292,6 +373,7 @@ def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():
 def test_a_floating_point_error_is_one_line_with_exit_1(tmp_path, capsys, monkeypatch):
   def diverge(*a, **k):
     raise FloatingPointError("iteration 1, stage mpc: non-finite return in the MPC episode")
+
   monkeypatch.setattr(runner, "run", diverge)
   assert _run(tmp_path / "nan") == 1
   err = capsys.readouterr().err.strip().splitlines()
@@ -301,6 +383,7 @@ def test_a_floating_point_error_is_one_line_with_exit_1(tmp_path, capsys, monkey
 def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, monkeypatch):
   def broken(*a, **k):
     raise RuntimeError("something inside broke")
+
   monkeypatch.setattr(runner, "run", broken)
   assert _run(tmp_path / "bug") == 1
   err = capsys.readouterr().err.strip().splitlines()
@@ -312,12 +395,21 @@ def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, m
 
 # --- signals ----------------------------------------------------------------------------------------
 
+
 def _start(out, *extra):
-  code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-          "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))")
+  code = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))"
+  )
   env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"), PYTHONUNBUFFERED="1")
-  return subprocess.Popen([sys.executable, "-c", code, "run", "halfcheetah", "--out", str(out), *T, *extra],
-                          cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+  return subprocess.Popen(
+    [sys.executable, "-c", code, "run", "halfcheetah", "--out", str(out), *T, *extra],
+    cwd=ROOT,
+    env=env,
+    text=True,
+    stdout=subprocess.PIPE,
+    stderr=subprocess.PIPE,
+  )
 
 
 # SIGKILL is slow-marked: test_mbrl's in-process interruption already resumes exactly; SIGTERM + SIGINT
@@ -342,13 +434,14 @@ def test_a_signal_after_an_iteration_then_resume_gives_the_uninterrupted_metrics
     assert proc.returncode == 130, err[-2000:]  # an interrupted command never exits 0
     assert f"continue with --resume --out {out}" in err
   rows = _metrics(out)  # whole (a temporary file is renamed over it) and only committed iterations
-  assert 1 <= len(rows) <= 3 and rows == expected[:len(rows)]
+  assert 1 <= len(rows) <= 3 and rows == expected[: len(rows)]
   assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
   assert not list(out.glob(".*.tmp"))  # a temporary file of the killed process is cleared
   assert _metrics(out) == expected
 
 
 # --- full and read-only filesystems ---------------------------------------------------------------
+
 
 @contextlib.contextmanager
 def _tmpfs(path, options):
@@ -372,7 +465,7 @@ def test_a_full_disk_ends_the_run_in_one_line_and_keeps_what_was_committed(finis
       pytest.skip("the tiny run fit in 400 KiB")
     assert code == 1 and len(err) == 1 and ("No space left" in err[0] or "cannot write" in err[0]), err
     committed = [r for r in _metrics(out)] if (out / "metrics.csv").exists() else []
-    assert committed == expected[:len(committed)]  # every row it kept is a committed iteration's
+    assert committed == expected[: len(committed)]  # every row it kept is a committed iteration's
     saved = tmp_path / "moved"
     shutil.copytree(out, saved, ignore=shutil.ignore_patterns(".*.tmp", rundir.LOCK_NAME))
   assert cli.main(["run", "halfcheetah", "--resume", "--out", str(saved), "--no-render"]) == 0
@@ -393,17 +486,20 @@ def test_a_read_only_filesystem_is_one_line(finished, tmp_path, capsys):
 def test_an_interrupt_a_library_rewrapped_is_still_an_interrupt(tmp_path, capsys, monkeypatch):
   """A KeyboardInterrupt that a library turned into its own error (jaxlib's cache did, seen in CI)
   still ends as an interrupt (exit 130), not an internal error."""
+
   def interrupted_inside_jax(*a, **k):
     try:
       raise KeyboardInterrupt
     except KeyboardInterrupt:
       raise ValueError("Cache keys should be comparable using __eq__. The error was: ")
+
   monkeypatch.setattr(runner, "run", interrupted_inside_jax)
   assert _run(tmp_path / "int") == 130
   assert "interrupted; nothing was committed" in capsys.readouterr().err
 
 
 # --- Ctrl-C at each stage, in process: the real handler, the real safe points ------------------------
+
 
 def _signal_self():
   os.kill(os.getpid(), signal.SIGINT)
@@ -422,6 +518,7 @@ def _interrupt_at(monkeypatch, where):
         _signal_self()
         return real(lambda *_: out)
       return real(fn, *args)
+
     monkeypatch.setattr(runner, "_timed", timed)
   elif where == "before D_RAND":
     real_ahead = runner._compile_ahead
@@ -429,6 +526,7 @@ def _interrupt_at(monkeypatch, where):
     def ahead(*a, **k):
       _signal_self()
       return real_ahead(*a, **k)
+
     monkeypatch.setattr(runner, "_compile_ahead", ahead)
   elif where == "checkpoint write":
     real_save = Checkpointer.save
@@ -438,34 +536,50 @@ def _interrupt_at(monkeypatch, where):
       if step == 1:
         _signal_self()
       return out
+
     monkeypatch.setattr(Checkpointer, "save", save)
   elif where == "compile-ahead":
     from mbrl_jax import interrupts
+
     real_wait = interrupts.Watch.wait
 
     def wait(self, future, *a, **k):
       _signal_self()
       return real_wait(self, future, *a, **k)
+
     monkeypatch.setattr(interrupts.Watch, "wait", wait)
   from mbrl_jax import interrupts
+
   runner_stage = [""]
   real_at = interrupts.Watch.at
 
   def at(self, stage):
     real_at(self, stage)
     runner_stage[0] = stage
+
   monkeypatch.setattr(interrupts.Watch, "at", at)
 
 
-@pytest.mark.parametrize("where,committed", [("before D_RAND", []), ("D_RAND", [0]), ("compile-ahead", [0]), ("training", [0]),
-                                             ("MPC episode", [0]), ("checkpoint write", [0, 1])])
-def test_ctrl_c_at_each_stage_exits_130_and_the_advice_resumes_exactly(finished, tmp_path, capsys, monkeypatch,
-                                                                       where, committed):
+@pytest.mark.parametrize(
+  "where,committed",
+  [
+    ("before D_RAND", []),
+    ("D_RAND", [0]),
+    ("compile-ahead", [0]),
+    ("training", [0]),
+    ("MPC episode", [0]),
+    ("checkpoint write", [0, 1]),
+  ],
+)
+def test_ctrl_c_at_each_stage_exits_130_and_the_advice_resumes_exactly(
+  finished, tmp_path, capsys, monkeypatch, where, committed
+):
   """The stage that was running finishes, the run stops at the next safe point (a checkpoint being
   written commits first), exits 130 and prints advice that, followed as printed, gives the
   uninterrupted run's metrics. Nothing committed: the directory is removed and the same command
   starts over."""
   import time
+
   _, expected = finished
   out = tmp_path / "r"
   with monkeypatch.context() as m:
@@ -505,11 +619,19 @@ def test_a_start_killed_before_its_first_checkpoint_is_no_dead_end(finished, tmp
 
 # --- memory: refused before anything is allocated or written ---------------------------------------
 
-@pytest.mark.parametrize("args,option", [
-    (["--candidates", "100000000"], "--candidates"), (["--horizon", "100000000"], "--horizon"),
-    (["--particles", "100000000"], "--particles"), (["--hidden", "100000,100000"], "--hidden"),
-    (["--ensemble-size", "100000"], "--ensemble-size"), (["--batch-size", "100000000"], "--batch-size"),
-    (["--set", "dynamics.batch_size=100000000"], "--set")])
+
+@pytest.mark.parametrize(
+  "args,option",
+  [
+    (["--candidates", "100000000"], "--candidates"),
+    (["--horizon", "100000000"], "--horizon"),
+    (["--particles", "100000000"], "--particles"),
+    (["--hidden", "100000,100000"], "--hidden"),
+    (["--ensemble-size", "100000"], "--ensemble-size"),
+    (["--batch-size", "100000000"], "--batch-size"),
+    (["--set", "dynamics.batch_size=100000000"], "--set"),
+  ],
+)
 def test_sizes_that_cannot_fit_are_refused_before_anything_is_written(tmp_path, capsys, args, option):
   out = tmp_path / "big"
   assert cli.main(["run", "halfcheetah", "--out", str(out), *args]) == 2

@@ -1,21 +1,38 @@
 """MB-MF: behaviour cloning fits an expert, the MB-MF stages hand parameters over exactly, and the
 stage pipeline runs end to end from a finished Algorithm-1 run (tiny sizes)."""
+
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_runs import TINY as TINY_MB
 
 from mbrl_jax import cli, configs, distill, envs, finetune, mbmf
 from mbrl_jax.checkpoint import Checkpointer
-from tiny_runs import TINY as TINY_MB
 
 TINY = configs.MBMFConfig(
-    distill=configs.DistillConfig(hidden_sizes=(16,), value_hidden_sizes=(8,), epochs=20, batch_size=32,
-                                  dagger_rounds=1, dagger_episodes=2, eval_episodes=2),
-    ppo=configs.PPOConfig(num_timesteps=400, num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5,
-                          num_updates_per_batch=1, num_evals=2, num_eval_envs=2))
+  distill=configs.DistillConfig(
+    hidden_sizes=(16,),
+    value_hidden_sizes=(8,),
+    epochs=20,
+    batch_size=32,
+    dagger_rounds=1,
+    dagger_episodes=2,
+    eval_episodes=2,
+  ),
+  ppo=configs.PPOConfig(
+    num_timesteps=400,
+    num_envs=4,
+    batch_size=4,
+    num_minibatches=2,
+    unroll_length=5,
+    num_updates_per_batch=1,
+    num_evals=2,
+    num_eval_envs=2,
+  ),
+)
 
 
 def test_cloning_fits_a_state_dependent_expert():
@@ -130,16 +147,17 @@ def test_render_a_stage_policy_through_the_cli(mbmf_run, mb_run, capsys):
   import os
 
   from mbrl_jax import render
+
   problem = render.check_gl()
   if problem:
     if os.environ.get("CI"):
       pytest.fail(problem)  # CI installs libosmesa6 (.ci/run): rendering must work there
     pytest.skip(problem)
-  assert cli.main(["render", str(mb_run), "--policy", "ppo", "--steps", "6", "--width", "64",
-                   "--height", "48"]) == 0
+  assert cli.main(["render", str(mb_run), "--policy", "ppo", "--steps", "6", "--width", "64", "--height", "48"]) == 0
   out = capsys.readouterr().out
   assert "ppo policy episode" in out
   import imageio.v2 as imageio
+
   frames = [f for f in imageio.get_reader(mb_run / "mbmf" / "videos" / "ppo.mp4")]
   assert len(frames) == 7 and frames[0].shape == (48, 64, 3)
   assert cli.main(["render", str(mb_run), "--policy", "mf", "--iteration", "1"]) == cli.EXIT_USAGE
@@ -154,6 +172,7 @@ def test_seeds_compare_finds_the_steps_mf_needs_to_reach_mbmf(tmp_path):
     ppo = [{"stage": "ppo", "env_steps": 3000 + s, "return_mean": 300.0 + s / 100} for s in (0, 1000, 2000)]
     mf = [{"stage": "mf", "env_steps": s, "return_mean": r} for s, r in zip((0, 6000, 12000), mf_returns)]
     return mb + ppo + mf
+
   table = mbmf.compare({0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))})
   assert table[0]["mbmf_start"] == 300.0 and table[0]["mbmf_start_steps"] == 3000
   assert table[0]["mf_steps_to_start"] == 12000 and table[0]["ratio"] == 4.0

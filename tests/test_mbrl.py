@@ -1,15 +1,17 @@
 """End to end: a tiny Algorithm-1 run learns, checkpoints round-trip, and a killed run resumes
 to exactly the metrics of an uninterrupted one."""
+
 import math
 import os
 
 import jax
 import numpy as np
 import pytest
+from tiny_runs import TINY, time_free
 
 from mbrl_jax import configs, mbrl, runner
 from mbrl_jax.checkpoint import Checkpointer
-from tiny_runs import TINY, time_free
+
 
 def test_stages_compile_once_per_run(full_run_with_compiles):
   _, _, marks, seen = full_run_with_compiles  # compilations seen at D_RAND and after each iteration
@@ -90,6 +92,7 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monk
   """A complete run resumed returns its history at once: no background compile outlives the call
   (a process exiting mid-compile crashes)."""
   import shutil
+
   out, reference = full_run
   shutil.copytree(out, tmp_path / "run")
   started = []
@@ -101,15 +104,26 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monk
 @pytest.mark.slow  # the runner's stage-wise path is what runs (tests/test_sweep.py); this is the composed one
 def test_iteration_is_one_pure_function_vmappable_over_seeds():
   """The composed iteration runs under jit(vmap) over a batch of seeds (the sweep path)."""
-  small = configs.replace(TINY, **{"env.episode_length": 32, "data.random_episodes": 1, "iterations": 1,
-                                   "planner.num_candidates": 16, "planner.horizon": 4, "dynamics.epochs": 1,
-                                   "eval_horizons": (1, 5)})
+  small = configs.replace(
+    TINY,
+    **{
+      "env.episode_length": 32,
+      "data.random_episodes": 1,
+      "iterations": 1,
+      "planner.num_candidates": 16,
+      "planner.horizon": 4,
+      "dynamics.epochs": 1,
+      "eval_horizons": (1, 5),
+    },
+  )
   m = mbrl.make_mbrl(small)
   seeds = jax.random.split(jax.random.PRNGKey(0), 2)
+
   def one_seed(key):
     init_key, it_key = jax.random.split(key)
     state, _ = m.init(init_key)
     return m.iteration(state, it_key)
+
   states, metrics = jax.jit(jax.vmap(one_seed))(seeds)
   assert metrics.returns.shape == (2, 1)
   assert states.iteration.tolist() == [1, 1]
@@ -118,6 +132,7 @@ def test_iteration_is_one_pure_function_vmappable_over_seeds():
 
 def _gl_or_skip():
   from mbrl_jax import render
+
   problem = render.check_gl()
   if problem:
     if os.environ.get("CI"):
@@ -127,6 +142,7 @@ def _gl_or_skip():
 
 def test_render_replays_the_recorded_episode_to_video(full_run):
   from mbrl_jax import render
+
   _gl_or_skip()
   out, history = full_run
   episode = render.replay_mpc_episode(out)
@@ -137,6 +153,7 @@ def test_render_replays_the_recorded_episode_to_video(full_run):
   assert episode.qpos[-1, 0] - episode.qpos[0, 0] > 1.0  # the torso moved forward
   mp4, gif = render.render_run(out, steps=12, width=96, height=64, log=lambda s: None, episode=episode)
   import imageio.v2 as imageio
+
   frames = [f for f in imageio.get_reader(mp4)]
   assert len(frames) == 13 and frames[0].shape == (64, 96, 3)
   assert frames[0].std() > 5  # a picture, not a blank buffer
@@ -145,6 +162,7 @@ def test_render_replays_the_recorded_episode_to_video(full_run):
 
 def test_summary_table_lists_every_iteration(full_run):
   from mbrl_jax import reporting
+
   _, history = full_run
   table = reporting.summary_table(history, TINY.eval_horizons).splitlines()
   assert len(table) == 1 + len(history)
@@ -157,6 +175,7 @@ def test_summary_table_lists_every_iteration(full_run):
 
 def test_metrics_csv_round_trip(full_run, tmp_path):
   from mbrl_jax import reporting
+
   _, history = full_run
   reporting.write_metrics_csv(tmp_path / "m.csv", history)
   back = reporting.read_metrics_csv(tmp_path / "m.csv")

@@ -1,4 +1,5 @@
 """The probabilistic ensemble (PETS) and trajectory sampling."""
+
 import dataclasses
 
 import jax
@@ -9,8 +10,17 @@ import pytest
 from mbrl_jax import configs, data, models, training
 from mbrl_jax.planning import evaluate_sequences
 
-PE = configs.DynamicsConfig(kind="pe", hidden_sizes=(32, 32), activation="silu", ensemble_size=3, num_elites=2,
-                            epochs=40, batch_size=128, learning_rate=3e-3, val_fraction=0.2)
+PE = configs.DynamicsConfig(
+  kind="pe",
+  hidden_sizes=(32, 32),
+  activation="silu",
+  ensemble_size=3,
+  num_elites=2,
+  epochs=40,
+  batch_size=128,
+  learning_rate=3e-3,
+  val_fraction=0.2,
+)
 
 
 def _noise_std(x):
@@ -41,8 +51,8 @@ def test_probabilistic_ensemble_recovers_heteroscedastic_noise(heteroscedastic):
   mean, std = model.member_predictions(state.params, *rows, 2)
   true = np.asarray(_noise_std(obs[:, 0]))
   for e in range(2):
-    np.testing.assert_allclose(np.asarray(std[5 * e:5 * (e + 1), 0]), true, rtol=0.35, atol=0.015)
-    np.testing.assert_allclose(np.asarray(mean[5 * e:5 * (e + 1), 0]), np.asarray(obs[:, 0]), atol=0.06)
+    np.testing.assert_allclose(np.asarray(std[5 * e : 5 * (e + 1), 0]), true, rtol=0.35, atol=0.015)
+    np.testing.assert_allclose(np.asarray(mean[5 * e : 5 * (e + 1), 0]), np.asarray(obs[:, 0]), atol=0.06)
 
 
 def test_elites_are_the_members_with_the_lowest_validation_nll(heteroscedastic):
@@ -79,13 +89,15 @@ def test_ts_inf_scores_are_the_mean_over_each_members_own_rollout():
   actions = jax.random.uniform(jax.random.PRNGKey(1), (5, 4, 2), minval=-1, maxval=1)
   obs = jnp.array([0.1, -0.2, 0.3])
   reward = lambda o, a, n: jnp.sum(n, axis=-1)
-  got = evaluate_sequences(models.make_dynamics_fn(model), reward, params, obs, actions, jax.random.PRNGKey(2),
-                           num_particles=2)
+  got = evaluate_sequences(
+    models.make_dynamics_fn(model), reward, params, obs, actions, jax.random.PRNGKey(2), num_particles=2
+  )
 
   def member_rollout(e):
-    one = jax.tree.map(lambda w: w[e:e + 1], params.net)
+    one = jax.tree.map(lambda w: w[e : e + 1], params.net)
     single = params.replace(net=one)
     return evaluate_sequences(model.predict, reward, single, obs, actions)
+
   np.testing.assert_allclose(got, 0.5 * (member_rollout(0) + member_rollout(1)), rtol=1e-5, atol=1e-5)
   mean_model = evaluate_sequences(model.predict, reward, params, obs, actions)
   assert not np.allclose(got, mean_model)  # expectation is another propagation
@@ -98,8 +110,9 @@ def test_pe_sampling_uses_the_key_and_expectation_does_not(heteroscedastic):
   a, b = ts(state.params, obs, act, jax.random.PRNGKey(0)), ts(state.params, obs, act, jax.random.PRNGKey(1))
   assert not np.allclose(a, b)
   ex = models.make_dynamics_fn(model)  # PE's default propagation: expectation
-  np.testing.assert_array_equal(ex(state.params, obs, act, jax.random.PRNGKey(0)),
-                                ex(state.params, obs, act, jax.random.PRNGKey(1)))
+  np.testing.assert_array_equal(
+    ex(state.params, obs, act, jax.random.PRNGKey(0)), ex(state.params, obs, act, jax.random.PRNGKey(1))
+  )
 
 
 def test_model_configs_validate():
@@ -114,8 +127,10 @@ def test_model_configs_validate():
 def test_auto_predict_dtype_takes_bfloat16_only_where_faster_and_alike(monkeypatch):
   """The rule of precision.choose; test_pets runs the real measurement through the CLI."""
   from mbrl_jax import precision
-  cfg = configs.replace(configs.CPU, **{"planner.num_candidates": 16, "planner.horizon": 3,
-                                        "dynamics.hidden_sizes": (16,)})
+
+  cfg = configs.replace(
+    configs.CPU, **{"planner.num_candidates": 16, "planner.horizon": 3, "dynamics.hidden_sizes": (16,)}
+  )
   times = iter([30.0, 10.0])  # float32 is timed first, then bfloat16
   monkeypatch.setattr(precision, "_timed", lambda fn, *a, repeats: next(times))
   choice = precision.choose(cfg, repeats=1, states=2)
@@ -131,5 +146,12 @@ def test_particles_that_do_not_split_over_the_members_are_refused():
   model = models.make_model(cfg, 3, 2)
   actions = jnp.zeros((4, 2, 2))
   with pytest.raises(ValueError, match="num_particles"):
-    evaluate_sequences(models.make_dynamics_fn(model), lambda o, a, n: n[..., 0], model.init(jax.random.PRNGKey(0)),
-                       jnp.zeros(3), actions, jax.random.PRNGKey(1), num_particles=3)
+    evaluate_sequences(
+      models.make_dynamics_fn(model),
+      lambda o, a, n: n[..., 0],
+      model.init(jax.random.PRNGKey(0)),
+      jnp.zeros(3),
+      actions,
+      jax.random.PRNGKey(1),
+      num_particles=3,
+    )

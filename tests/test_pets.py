@@ -1,4 +1,5 @@
 """PETS-class control end to end: the CLI's planner / model / particle options and the oracle."""
+
 import csv
 import json
 
@@ -9,9 +10,27 @@ import pytest
 
 from mbrl_jax import RandomShootingConfig, cli, configs, envs, init_planner_state, make_oracle, make_planner
 
-TINY = ["--iterations", "1", "--episode-length", "30", "--random-episodes", "2", "--mpc-episodes", "1",
-        "--epochs", "2", "--batch-size", "64", "--hidden", "16,16", "--horizon", "3", "--candidates", "16",
-        "--no-render"]
+TINY = [
+  "--iterations",
+  "1",
+  "--episode-length",
+  "30",
+  "--random-episodes",
+  "2",
+  "--mpc-episodes",
+  "1",
+  "--epochs",
+  "2",
+  "--batch-size",
+  "64",
+  "--hidden",
+  "16,16",
+  "--horizon",
+  "3",
+  "--candidates",
+  "16",
+  "--no-render",
+]
 
 
 @pytest.mark.slow  # ~25 s of MJX compilation for K x P simulator copies; the oracle's CLI run is slow too
@@ -21,7 +40,8 @@ def test_oracle_scores_are_the_simulators_returns():
   cfg = RandomShootingConfig(horizon=3, num_candidates=8)
   dynamics_fn, reward_fn = make_oracle(env)
   action, ps, info = jax.jit(make_planner(cfg, dynamics_fn, reward_fn))(
-      None, state, jax.random.PRNGKey(1), init_planner_state(cfg, env.action_size, *envs.action_bounds(env)))
+    None, state, jax.random.PRNGKey(1), init_planner_state(cfg, env.action_size, *envs.action_bounds(env))
+  )
   best_seq = jnp.concatenate([action[None], ps.mean[:-1]])  # random shooting carries the best tail
   total, s = 0.0, state
   step = jax.jit(env.step)
@@ -38,10 +58,31 @@ def _metrics(out):
 
 def test_pets_options_run_end_to_end(tmp_path, capsys):
   out = tmp_path / "pets"
-  code = cli.main(["run", "halfcheetah", "--out", str(out), *TINY, "--planner", "cem", "--model", "pe",
-                   "--particles", "2", "--propagation", "ts_inf", "--ensemble-size", "3",
-                   "--predict-dtype", "float32",  # 'auto' is measured in test_models; here it would compile twice more
-                   "--set", "dynamics.num_elites=2", "planner.iterations=2", "dynamics.activation=silu"])
+  code = cli.main(
+    [
+      "run",
+      "halfcheetah",
+      "--out",
+      str(out),
+      *TINY,
+      "--planner",
+      "cem",
+      "--model",
+      "pe",
+      "--particles",
+      "2",
+      "--propagation",
+      "ts_inf",
+      "--ensemble-size",
+      "3",
+      "--predict-dtype",
+      "float32",  # 'auto' is measured in test_models; here it would compile twice more
+      "--set",
+      "dynamics.num_elites=2",
+      "planner.iterations=2",
+      "dynamics.activation=silu",
+    ]
+  )
   assert code == 0
   printed = capsys.readouterr().out.splitlines()
   assert "planner cem" in printed[0] and "model pe (ts_inf" in printed[0]
@@ -58,8 +99,24 @@ def test_pets_options_run_end_to_end(tmp_path, capsys):
 def test_oracle_mppi_runs_and_learns_nothing(tmp_path):
   out = tmp_path / "oracle"
   args = [a if a != "16" else "8" for a in TINY]  # K = 8 copies of the simulator
-  assert cli.main(["run", "halfcheetah", "--out", str(out), *args, "--planner", "mppi", "--model", "oracle",
-                   "--set", "planner.iterations=1"]) == 0
+  assert (
+    cli.main(
+      [
+        "run",
+        "halfcheetah",
+        "--out",
+        str(out),
+        *args,
+        "--planner",
+        "mppi",
+        "--model",
+        "oracle",
+        "--set",
+        "planner.iterations=1",
+      ]
+    )
+    == 0
+  )
   row = _metrics(out)[1]
   assert np.isfinite(float(row["return_mean"])) and row["train_loss"] == "nan"
 

@@ -1,4 +1,5 @@
 """CEM, iCEM and MPPI on a toy whose optimum is known, against random shooting at equal samples."""
+
 import dataclasses
 
 import jax
@@ -6,13 +7,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import RandomShootingConfig, CEMConfig, ICEMConfig, MPPIConfig, configs, init_planner_state, make_planner
+from mbrl_jax import CEMConfig, ICEMConfig, MPPIConfig, RandomShootingConfig, configs, init_planner_state, make_planner
 from mbrl_jax.planning import cem, core
 
 H, A = 4, 3
 # The optimal action at time t (obs[0] counts steps); inside the box [-1, 1].
-TARGET = jnp.array([[0.5, -0.4, 0.2], [0.3, 0.6, -0.5], [-0.2, 0.1, 0.7], [0.6, -0.6, 0.0],
-                    [-0.5, 0.4, 0.3], [0.2, 0.2, -0.2]])
+TARGET = jnp.array(
+  [[0.5, -0.4, 0.2], [0.3, 0.6, -0.5], [-0.2, 0.1, 0.7], [0.6, -0.6, 0.0], [-0.5, 0.4, 0.3], [0.2, 0.2, -0.2]]
+)
 
 
 def clock(params, obs, action, key):
@@ -26,9 +28,9 @@ def quadratic(obs, action, next_obs):
 
 
 CONFIGS = {
-    "cem": CEMConfig(horizon=H, num_candidates=200, iterations=8, elite_fraction=0.1, alpha=0.1),
-    "icem": ICEMConfig(horizon=H, num_candidates=200, iterations=8, elite_fraction=0.05, noise_beta=0.0),
-    "mppi": MPPIConfig(horizon=H, num_candidates=200, iterations=8, temperature=0.02, sigma=0.3, beta=1.0),
+  "cem": CEMConfig(horizon=H, num_candidates=200, iterations=8, elite_fraction=0.1, alpha=0.1),
+  "icem": ICEMConfig(horizon=H, num_candidates=200, iterations=8, elite_fraction=0.05, noise_beta=0.0),
+  "mppi": MPPIConfig(horizon=H, num_candidates=200, iterations=8, temperature=0.02, sigma=0.3, beta=1.0),
 }
 # MPPI's noise does not shrink and iCEM's population does: they land less close than CEM.
 TOLERANCE = {"cem": 0.06, "icem": 0.2, "mppi": 0.25}
@@ -98,6 +100,7 @@ def test_colored_noise_has_unit_variance_and_more_low_frequency_power():
 def test_nan_scores_are_reported_not_chosen(name):
   def nan_some(params, obs, action, key):  # candidates with a positive first component diverge
     return obs + jnp.where(action[..., :1] > 0, jnp.nan, 1.0)
+
   reward = lambda o, a, n: quadratic(o, a, n) + 0.0 * n[..., 0]  # NaN states score NaN
   fn = jax.jit(make_planner(CONFIGS[name], nan_some, reward))
   action, _, info = fn(None, jnp.zeros(1), jax.random.PRNGKey(0), init_planner_state(CONFIGS[name], A))

@@ -1,4 +1,5 @@
 """Random shooting: plan() on toy problems whose optimum is known, with a perfect model."""
+
 import pathlib
 
 import jax
@@ -26,7 +27,8 @@ CFG = RandomShootingConfig(horizon=1, num_candidates=4000)
 def test_one_step_optimum_is_found():
   obs = jnp.zeros((2,))
   action, state, info = jax.jit(make_planner(CFG, integrator, goal_reward))(
-      PARAMS, obs, jax.random.PRNGKey(0), init_planner_state(CFG, 2))
+    PARAMS, obs, jax.random.PRNGKey(0), init_planner_state(CFG, 2)
+  )
   np.testing.assert_allclose(action, GOAL, atol=0.05)
   assert float(info.best_return) > -0.005
   assert float(info.best_return) >= float(info.mean_return)
@@ -36,8 +38,7 @@ def test_one_step_optimum_is_found():
 def test_clipped_optimum_lies_on_the_action_bound():
   # Goal beyond reach: the best action is the corner of the action box.
   far = lambda o, a, n: -jnp.sum(jnp.square(n - jnp.array([5.0, -5.0])), axis=-1)
-  action, _, _ = plan(CFG, integrator, far, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(1),
-                      init_planner_state(CFG, 2))
+  action, _, _ = plan(CFG, integrator, far, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(1), init_planner_state(CFG, 2))
   np.testing.assert_allclose(action, [1.0, -1.0], atol=0.05)
 
 
@@ -45,12 +46,16 @@ def test_multi_step_horizon_prefers_delayed_reward():
   # Reward only for the final position after H steps: any first action that can still reach the
   # goal works, but reaching x = 2.4 in 3 steps of |a| <= 1 requires a first action near +1.
   cfg = RandomShootingConfig(horizon=3, num_candidates=4000)
+
   def final_only(obs, action, next_obs):
     return -jnp.square(next_obs[..., 0] - 2.4) * (obs[..., 1] > 1.5)
+
   def counting(params, obs, action):  # obs[1] counts steps
     return jnp.stack([obs[..., 0] + action[..., 0], obs[..., 1] + 1.0], axis=-1)
-  action, _, info = plan(cfg, counting, final_only, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(2),
-                         init_planner_state(cfg, 2))
+
+  action, _, info = plan(
+    cfg, counting, final_only, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(2), init_planner_state(cfg, 2)
+  )
   assert float(action[0]) > 0.4
   assert float(info.best_return) > -0.02
 
@@ -81,21 +86,26 @@ def test_different_keys_give_different_candidates():
 
 def test_nan_returns_are_not_hidden():
   nan_model = lambda p, o, a: o * jnp.nan
-  _, _, info = plan(CFG, nan_model, goal_reward, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(0),
-                    init_planner_state(CFG, 2))
+  _, _, info = plan(
+    CFG, nan_model, goal_reward, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(0), init_planner_state(CFG, 2)
+  )
   assert np.isnan(float(info.best_return))
 
 
 def test_works_inside_scan_as_mpc():
   """Closed loop with the perfect model: the state reaches the goal and stays."""
   fn = make_planner(RandomShootingConfig(horizon=2, num_candidates=500), integrator, goal_reward)
+
   def step(carry, key):
     obs, ps = carry
     a, ps, _ = fn(PARAMS, obs, key, ps)
     return (obs + 0.5 * a, ps), obs
-  (final, _), _ = jax.jit(lambda k: jax.lax.scan(step, (jnp.array([-1.0, 1.0]),
-                                                        init_planner_state(RandomShootingConfig(horizon=2), 2)),
-                                                 jax.random.split(k, 10)))(jax.random.PRNGKey(0))
+
+  (final, _), _ = jax.jit(
+    lambda k: jax.lax.scan(
+      step, (jnp.array([-1.0, 1.0]), init_planner_state(RandomShootingConfig(horizon=2), 2)), jax.random.split(k, 10)
+    )
+  )(jax.random.PRNGKey(0))
   # the planner's model says scale 1 while the plant moves 0.5: MPC still converges by feedback
   np.testing.assert_allclose(final, GOAL, atol=0.1)
 
@@ -104,8 +114,9 @@ def test_unrolled_horizon_loop_plans_the_same():
   cfg = RandomShootingConfig(horizon=6, num_candidates=64)
   args = (PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(3), init_planner_state(cfg, 2))
   rolled = jax.jit(make_planner(cfg, integrator, goal_reward))(*args)
-  unrolled = jax.jit(make_planner(RandomShootingConfig(horizon=6, num_candidates=64, unroll=6), integrator,
-                                  goal_reward))(*args)
+  unrolled = jax.jit(
+    make_planner(RandomShootingConfig(horizon=6, num_candidates=64, unroll=6), integrator, goal_reward)
+  )(*args)
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), rolled, unrolled)
 
 

@@ -1,6 +1,7 @@
 """Sweeps: runs packed into one program equal the runs made one by one, the run axis sharded over two
 (virtual CPU) devices gives the same metrics with half the runs on each, a cut sweep continues with
 the same call, and the results fit in a handful of files."""
+
 import json
 import math
 import os
@@ -10,17 +11,30 @@ import tarfile
 from pathlib import Path
 
 import pytest
+from tiny_runs import SMALL_SET, time_free
 
 from mbrl_jax import cli, configs, runner, sweep
-from tiny_runs import SMALL_SET, time_free
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = configs.replace(configs.CPU, **configs.parse_overrides(SMALL_SET), iterations=2)
 VARY = {"data.rl_fraction": (0.5,), "dynamics.learning_rate": (3e-3,)}
 # baseline, next state, no aggregation, D_RL share 0.5, learning rate 3e-3: data-only variants, one program.
 PLAN = sweep.plan_sweep(SMALL, ["target", "aggregation"], seeds=[0], vary=VARY)
-CLI_ARGS = ["sweep", "--studies", "target", "aggregation", "--vary", "data.rl_fraction=0.5",
-            "dynamics.learning_rate=0.003", "--seeds", "0", "--iterations", "2", "--set", *SMALL_SET]
+CLI_ARGS = [
+  "sweep",
+  "--studies",
+  "target",
+  "aggregation",
+  "--vary",
+  "data.rl_fraction=0.5",
+  "dynamics.learning_rate=0.003",
+  "--seeds",
+  "0",
+  "--iterations",
+  "2",
+  "--set",
+  *SMALL_SET,
+]
 
 
 def _quiet(_):
@@ -47,8 +61,14 @@ def two_devices(tmp_path_factory):
   process runs the one-device tests (XLA compiles on one core), and is collected at the end."""
   out = tmp_path_factory.mktemp("two") / "two"
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-  proc = subprocess.Popen([sys.executable, "-c", CHECK_SHARDS, str(out), *CLI_ARGS], env=env, cwd=ROOT,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+  proc = subprocess.Popen(
+    [sys.executable, "-c", CHECK_SHARDS, str(out), *CLI_ARGS],
+    env=env,
+    cwd=ROOT,
+    stdout=subprocess.PIPE,
+    stderr=subprocess.PIPE,
+    text=True,
+  )
   yield out, proc
   if proc.poll() is None:
     proc.kill()
@@ -70,7 +90,8 @@ def swept(tmp_path_factory, two_devices):
 def test_data_only_variants_pack_into_one_program_and_shapes_get_their_own():
   assert [len(idx) for _, idx in PLAN.programs] == [5]
   assert sorted(r.variant for r in PLAN.runs) == sorted(
-      ["baseline", "predict_delta-False", "aggregate-False", "rl_fraction-0.5", "learning_rate-0.003"])
+    ["baseline", "predict_delta-False", "aggregate-False", "rl_fraction-0.5", "learning_rate-0.003"]
+  )
   horizon = sweep.plan_sweep(SMALL, ["horizon"], seeds=[0, 1])
   assert [s.variants for s in horizon.studies][0][1] == ("H=3 (preset)", "baseline")
   assert [len(idx) for _, idx in horizon.programs] == [2] * 5  # H = 1, 3, 5, 10, 15; both seeds packed
@@ -124,10 +145,15 @@ def test_results_fit_in_at_most_eight_files(swept):
 
 
 def test_cli_sweep_refuses_bad_arguments_in_one_line(tmp_path, capsys):
-  cases = [(["--studies", "colour"], "--studies"), (["--vary", "planner.horizon"], "--vary"),
-           (["--seeds", "0", "0"], "--seeds"), (["--set", "foo.bar=1"], "--set"),
-           (["--preset", "nope"], "--preset"), (["--iterations", "0"], "--iterations"),
-           (["--vary", "planner.horizon=0"], "--vary")]
+  cases = [
+    (["--studies", "colour"], "--studies"),
+    (["--vary", "planner.horizon"], "--vary"),
+    (["--seeds", "0", "0"], "--seeds"),
+    (["--set", "foo.bar=1"], "--set"),
+    (["--preset", "nope"], "--preset"),
+    (["--iterations", "0"], "--iterations"),
+    (["--vary", "planner.horizon=0"], "--vary"),
+  ]
   for extra, option in cases:
     out = tmp_path / "o"
     assert cli.main(["sweep", "--out", str(out), *extra]) == 2
@@ -170,6 +196,7 @@ def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, two
 
 def test_a_sweep_program_is_an_mbmf_expert_per_run(swept):
   from mbrl_jax import mbmf
+
   out, _, histories, _ = swept
   name, idx = PLAN.programs[0]
   expert = mbmf.Expert(out / "programs" / name, index=1)

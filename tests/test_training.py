@@ -3,8 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import configs, data, training
-from mbrl_jax import models
+from mbrl_jax import configs, data, models, training
+
 
 def _linear_view(n=2048, val=0.1, seed=0):
   """s' = s + 0.1 * tanh(W [s, a]): a smooth system an MLP fits quickly."""

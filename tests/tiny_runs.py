@@ -1,29 +1,47 @@
 """The tiny Algorithm-1 run several test modules share (one run per test session, see conftest.py)."""
+
 import math
 
 from mbrl_jax import configs, runner
 
 # 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
 TINY = configs.replace(
-    configs.CPU,
-    **{"env.episode_length": 1000, "data.random_episodes": 20, "data.mpc_episodes": 1, "iterations": 3,
-       "planner.num_candidates": 256, "planner.horizon": 8,
-       "dynamics.hidden_sizes": (128, 128), "dynamics.epochs": 40, "dynamics.batch_size": 256,
-       "dynamics.predict_dtype": "float32"})  # the preset's 'auto' is measured at run time
+  configs.CPU,
+  **{
+    "env.episode_length": 1000,
+    "data.random_episodes": 20,
+    "data.mpc_episodes": 1,
+    "iterations": 3,
+    "planner.num_candidates": 256,
+    "planner.horizon": 8,
+    "dynamics.hidden_sizes": (128, 128),
+    "dynamics.epochs": 40,
+    "dynamics.batch_size": 256,
+    "dynamics.predict_dtype": "float32",
+  },
+)  # the preset's 'auto' is measured at run time
 
 
 def time_free(rows):
   """Rows without wall times, NaN made comparable (NaN != NaN)."""
-  return [{k: "nan" if isinstance(v, float) and math.isnan(v) else v
-           for k, v in r.items() if k not in runner.TIME_COLUMNS} for r in rows]
-
-
+  return [
+    {k: "nan" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items() if k not in runner.TIME_COLUMNS}
+    for r in rows
+  ]
 
 
 # The tiny config of the CLI-level tests (tests/test_faults.py's options), as --set fields, so that
 # tests of the experiments/ scripts run the very programs those tests compiled.
-SMALL_SET = ["planner.horizon=3", "planner.num_candidates=32", "env.episode_length=50", "data.random_episodes=2",
-             "data.mpc_episodes=1", "dynamics.epochs=2", "dynamics.hidden_sizes=[16,16]", "dynamics.predict_dtype=float32"]
+SMALL_SET = [
+  "planner.horizon=3",
+  "planner.num_candidates=32",
+  "env.episode_length=50",
+  "data.random_episodes=2",
+  "data.mpc_episodes=1",
+  "dynamics.epochs=2",
+  "dynamics.hidden_sizes=[16,16]",
+  "dynamics.predict_dtype=float32",
+]
 
 # The same tiny run as a config, for tests of the Python API (equal to what test_faults' options give).
 SMALL = configs.replace(configs.CPU, **configs.parse_overrides(SMALL_SET), iterations=2)

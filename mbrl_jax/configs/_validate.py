@@ -4,6 +4,7 @@ A field is named by its dotted path in `MBRLConfig` / `MBMFConfig` ("planner.hor
 same path `replace`, `--set` and the sweep's `--vary` take, so a caller maps an error to what the
 user typed by `ConfigError.field`, never by parsing the message.
 """
+
 from __future__ import annotations
 
 import math
@@ -54,6 +55,7 @@ def check_bool(obj: Any, field: str) -> None:
 def group(name: str):
   """Class decorator: the sub-config's errors name their fields under `name` ("horizon" ->
   "planner.horizon"), whichever class of the group raised them."""
+
   def wrap(cls):
     post = cls.__dict__.get("__post_init__")
     if post is None:
@@ -66,6 +68,8 @@ def group(name: str):
         if e.field.startswith(name + "."):
           raise
         raise e.within(name) from None
+
     cls.__post_init__ = __post_init__
     return cls
+
   return wrap

@@ -1,14 +1,17 @@
 """The configs of MB-MF: distilling the MPC expert, fine-tuning it with brax's PPO, and their presets."""
+
 from __future__ import annotations
 
 import dataclasses
 
-from mbrl_jax.configs._validate import check as _check, check_float as _check_float, check_int as _check_int, group
+from mbrl_jax.configs._validate import check as _check
+from mbrl_jax.configs._validate import check_float as _check_float
+from mbrl_jax.configs._validate import check_int as _check_int
+from mbrl_jax.configs._validate import group
 from mbrl_jax.configs.overrides import build
 from mbrl_jax.configs.schemas import Json, check_seed
 
 MBMF_STAGES = ("distill", "ppo", "mf")  # distil the expert, fine-tune it with PPO (MB-MF), PPO from scratch (MF)
-
 
 
 @group("distill")
@@ -34,6 +37,7 @@ class DistillConfig:
     dagger_episodes: policy episodes per DAgger round (a batch of envs).
     eval_episodes: episodes that measure the distilled policy (mode actions).
   """
+
   hidden_sizes: tuple = (256, 256)
   value_hidden_sizes: tuple = (256, 256)
   last_iterations: int = 3
@@ -48,8 +52,12 @@ class DistillConfig:
     for field in ("hidden_sizes", "value_hidden_sizes"):
       object.__setattr__(self, field, tuple(getattr(self, field)))
       widths = getattr(self, field)
-      _check(len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths), field,
-             "must be one or more positive integers", widths)
+      _check(
+        len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths),
+        field,
+        "must be one or more positive integers",
+        widths,
+      )
     for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "eval_episodes"):
       _check_int(self, field, 1)
     _check_int(self, "dagger_rounds", 0)
@@ -64,6 +72,7 @@ class PPOConfig:
   Env steps per PPO update: batch_size * num_minibatches * unroll_length; batch_size *
   num_minibatches must be a multiple of num_envs (brax's requirement).
   """
+
   num_timesteps: int = 500_000
   num_envs: int = 32
   batch_size: int = 32
@@ -79,12 +88,23 @@ class PPOConfig:
 
   def __post_init__(self):
     _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
-    for field in ("num_envs", "batch_size", "num_minibatches", "unroll_length", "num_updates_per_batch",
-                  "num_evals", "num_eval_envs"):
+    for field in (
+      "num_envs",
+      "batch_size",
+      "num_minibatches",
+      "unroll_length",
+      "num_updates_per_batch",
+      "num_evals",
+      "num_eval_envs",
+    ):
       _check_int(self, field, 1)
     per_update = self.batch_size * self.num_minibatches
-    _check(per_update % self.num_envs == 0, "num_envs",
-           f"must divide batch_size * num_minibatches = {per_update} (brax PPO)", self.num_envs)
+    _check(
+      per_update % self.num_envs == 0,
+      "num_envs",
+      f"must divide batch_size * num_minibatches = {per_update} (brax PPO)",
+      self.num_envs,
+    )
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
     _check_float(self, "entropy_cost", 0.0, 1.0)
     _check_float(self, "discounting", 0.0, 1.0)
@@ -99,6 +119,7 @@ class PPOConfig:
 class MBMFConfig(Json):
   """Model-based -> model-free: distil the MPC expert of a finished run, fine-tune it with PPO, and
   train the same PPO from scratch (the MF baseline)."""
+
   distill: DistillConfig = DistillConfig()
   ppo: PPOConfig = PPOConfig()
   seed: int = 0
@@ -110,6 +131,7 @@ class MBMFConfig(Json):
   def from_dict(cls, d: dict) -> "MBMFConfig":
     """As MBRLConfig.from_dict: unknown or mistyped fields are ConfigErrors naming them."""
     from mbrl_jax.configs._validate import ConfigError
+
     _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)
     d = dict(d)
     for name in sorted(set(d) - {f.name for f in dataclasses.fields(cls)}):
@@ -122,9 +144,18 @@ class MBMFConfig(Json):
 
 # CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
 MBMF_PRESETS = {
-    "cpu": MBMFConfig(),
-    "paper": MBMFConfig(
-        distill=DistillConfig(dagger_rounds=2, dagger_episodes=10, eval_episodes=10),
-        ppo=PPOConfig(num_timesteps=50_000_000, num_envs=2048, batch_size=512, num_minibatches=32,
-                      unroll_length=20, num_updates_per_batch=8, num_evals=20, num_eval_envs=128)),
+  "cpu": MBMFConfig(),
+  "paper": MBMFConfig(
+    distill=DistillConfig(dagger_rounds=2, dagger_episodes=10, eval_episodes=10),
+    ppo=PPOConfig(
+      num_timesteps=50_000_000,
+      num_envs=2048,
+      batch_size=512,
+      num_minibatches=32,
+      unroll_length=20,
+      num_updates_per_batch=8,
+      num_evals=20,
+      num_eval_envs=128,
+    ),
+  ),
 }

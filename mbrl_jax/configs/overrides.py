@@ -1,12 +1,14 @@
 """Changing a config by dotted field names: `replace(config, **{"planner.horizon": 5})` and the
 `FIELD=VALUE` strings of `--set` / `--vary` (`parse_overrides`)."""
+
 from __future__ import annotations
 
 import dataclasses
 import json
 from typing import Any
 
-from mbrl_jax.configs._validate import ConfigError, check as _check
+from mbrl_jax.configs._validate import ConfigError
+from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs.schemas import with_planner
 
 
@@ -58,13 +60,16 @@ def replace(config, **overrides: Any):
       _check(dataclasses.is_dataclass(getattr(config, group)), key, f"{group} has no sub-fields", value)
       groups.setdefault(group, {})[field] = value
     else:
-      _check(not dataclasses.is_dataclass(getattr(config, group)), key,
-             f"is a group of fields; set {group}.FIELD=VALUE", value)
+      _check(
+        not dataclasses.is_dataclass(getattr(config, group)),
+        key,
+        f"is a group of fields; set {group}.FIELD=VALUE",
+        value,
+      )
       top[key] = value
   for group, fields in groups.items():
     sub = getattr(config, group)
-    top[group] = build(type(sub), {**{f.name: getattr(sub, f.name) for f in dataclasses.fields(sub)}, **fields},
-                        group)
+    top[group] = build(type(sub), {**{f.name: getattr(sub, f.name) for f in dataclasses.fields(sub)}, **fields}, group)
   try:
     return dataclasses.replace(config, **top)
   except TypeError as e:

@@ -1,29 +1,27 @@
 """Named presets of a run (`--preset`) and the packing of runs into programs."""
+
 from __future__ import annotations
 
 from mbrl_jax.configs._validate import ConfigError
 from mbrl_jax.configs.overrides import replace
 from mbrl_jax.configs.schemas import CEMConfig, DataConfig, DynamicsConfig, EnvConfig, MBRLConfig, RandomShootingConfig
 
-
-
-
 # Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
 CPU = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="auto"),
-    planner=RandomShootingConfig(horizon=10, num_candidates=500),
-    data=DataConfig(random_episodes=20, mpc_episodes=2),
-    iterations=8,
+  env=EnvConfig(episode_length=1000),
+  dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="auto"),
+  planner=RandomShootingConfig(horizon=10, num_candidates=500),
+  data=DataConfig(random_episodes=20, mpc_episodes=2),
+  iterations=8,
 )
 
 # The reference report's settings: lr 1e-3, 1000-step episodes, 15 iterations, H = 15, K = 1000.
 PAPER = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(hidden_sizes=(500, 500), epochs=60, batch_size=512, learning_rate=1e-3),
-    planner=RandomShootingConfig(horizon=15, num_candidates=1000),
-    data=DataConfig(random_episodes=20, mpc_episodes=10),
-    iterations=15,
+  env=EnvConfig(episode_length=1000),
+  dynamics=DynamicsConfig(hidden_sizes=(500, 500), epochs=60, batch_size=512, learning_rate=1e-3),
+  planner=RandomShootingConfig(horizon=15, num_candidates=1000),
+  data=DataConfig(random_episodes=20, mpc_episodes=10),
+  iterations=15,
 )
 
 # PETS (Chua et al. 2018) from mbrl-lib's HalfCheetah settings: a 7-member probabilistic ensemble
@@ -31,14 +29,23 @@ PAPER = MBRLConfig(
 # episode per iteration after one random episode, the model retrained every episode: 50 k real steps
 # in 49 iterations. Sized for a GPU.
 PETS = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200, 200), activation="silu", ensemble_size=7,
-                            num_elites=5, propagation="ts_inf", learning_rate=3e-4, weight_decay=5e-5,
-                            batch_size=256, epochs=20, val_fraction=0.1),
-    planner=CEMConfig(horizon=30, num_candidates=400, num_particles=20, iterations=5, elite_fraction=0.16,
-                      alpha=0.1),
-    data=DataConfig(random_episodes=1, mpc_episodes=1),
-    iterations=49,
+  env=EnvConfig(episode_length=1000),
+  dynamics=DynamicsConfig(
+    kind="pe",
+    hidden_sizes=(200, 200, 200, 200),
+    activation="silu",
+    ensemble_size=7,
+    num_elites=5,
+    propagation="ts_inf",
+    learning_rate=3e-4,
+    weight_decay=5e-5,
+    batch_size=256,
+    epochs=20,
+    val_fraction=0.1,
+  ),
+  planner=CEMConfig(horizon=30, num_candidates=400, num_particles=20, iterations=5, elite_fraction=0.16, alpha=0.1),
+  data=DataConfig(random_episodes=1, mpc_episodes=1),
+  iterations=49,
 )
 
 # PETS' ingredients sized for the 2-core CPU's <= 15 minutes (docs/RESULTS.md says what was tried):
@@ -46,14 +53,24 @@ PETS = MBRLConfig(
 # 150 x 3 iterations over H = 15, 20 random episodes first (cheap here, and the model needs them)
 # and 60 epochs per iteration (20 left the model underfit: val loss 0.75 vs 0.25).
 PETS_CPU = MBRLConfig(
-    env=EnvConfig(episode_length=1000),
-    dynamics=DynamicsConfig(kind="pe", hidden_sizes=(200, 200, 200), activation="silu", ensemble_size=3,
-                            num_elites=3, propagation="expectation", learning_rate=1e-3, weight_decay=5e-5,
-                            batch_size=256, epochs=60, val_fraction=0.1, predict_dtype="auto"),
-    planner=CEMConfig(horizon=15, num_candidates=150, num_particles=1, iterations=3, elite_fraction=0.1,
-                      alpha=0.1),
-    data=DataConfig(random_episodes=20, mpc_episodes=1),
-    iterations=12,
+  env=EnvConfig(episode_length=1000),
+  dynamics=DynamicsConfig(
+    kind="pe",
+    hidden_sizes=(200, 200, 200),
+    activation="silu",
+    ensemble_size=3,
+    num_elites=3,
+    propagation="expectation",
+    learning_rate=1e-3,
+    weight_decay=5e-5,
+    batch_size=256,
+    epochs=60,
+    val_fraction=0.1,
+    predict_dtype="auto",
+  ),
+  planner=CEMConfig(horizon=15, num_candidates=150, num_particles=1, iterations=3, elite_fraction=0.1, alpha=0.1),
+  data=DataConfig(random_episodes=20, mpc_episodes=1),
+  iterations=12,
 )
 
 # pets-cpu run on to 50 k real steps (20 random episodes + 30 MPC episodes), PETS' budget, for the
@@ -64,8 +81,13 @@ PRESETS = {"cpu": CPU, "paper": PAPER, "pets": PETS, "pets-cpu": PETS_CPU, "pets
 
 # The fields a run's program takes as data (mbrl.RunParams), with the value `program_config` gives
 # them; the seed packs as well (it only makes the root key). Every other field shapes the program.
-PACKED_FIELDS = {"seed": 0, "dynamics.predict_delta": True, "data.aggregate": True, "data.rl_fraction": None,
-                 "dynamics.learning_rate": 1e-3}
+PACKED_FIELDS = {
+  "seed": 0,
+  "dynamics.predict_delta": True,
+  "data.aggregate": True,
+  "data.rl_fraction": None,
+  "dynamics.learning_rate": 1e-3,
+}
 
 
 def program_config(config: MBRLConfig) -> MBRLConfig:

@@ -5,14 +5,17 @@ H, ensemble size, widths, episode length, epochs) lives here, so that a config c
 `make_*` factory determines one XLA program. Values derived from a config come from functions,
 never written back into it.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 from typing import Any, ClassVar, Optional
 
-from mbrl_jax.configs._validate import ConfigError, check as _check, check_bool, check_float as _check_float
-from mbrl_jax.configs._validate import check_int as _check_int, group
+from mbrl_jax.configs._validate import ConfigError, check_bool, group
+from mbrl_jax.configs._validate import check as _check
+from mbrl_jax.configs._validate import check_float as _check_float
+from mbrl_jax.configs._validate import check_int as _check_int
 
 ENV_IMPLS = ("jax", "warp")  # MJX implementations (mujoco.mjx.put_model's impl)
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
@@ -24,6 +27,7 @@ PROPAGATIONS = ("expectation", "ts_inf", "ts1")
 def env_names() -> tuple:
   """The names of the registered envs (`mbrl_jax.envs.REGISTRY`, which a user may extend)."""
   from mbrl_jax import envs  # at call time: envs imports this package
+
   return tuple(envs.REGISTRY)
 
 
@@ -48,6 +52,7 @@ class EnvConfig:
     small_linalg: run MJX's Cholesky factor/solve of the 9x9 mass matrix and Newton Hessian as
       unrolled element-wise ops (mbrl_jax/small_linalg.py) instead of library calls.
   """
+
   name: str = "halfcheetah"
   episode_length: int = 1000
   impl: str = "jax"
@@ -68,8 +73,7 @@ class EnvConfig:
       _check_float(self, "solver_tolerance", 0.0, 1.0, low_open=True)
     check_bool(self, "small_linalg")
     # the unrolled Cholesky replaces jax.scipy calls that only the JAX implementation makes
-    _check(not (self.small_linalg and self.impl != "jax"), "small_linalg", "needs env.impl 'jax'",
-           self.small_linalg)
+    _check(not (self.small_linalg and self.impl != "jax"), "small_linalg", "needs env.impl 'jax'", self.small_linalg)
 
 
 @group("dynamics")
@@ -102,6 +106,7 @@ class DynamicsConfig:
       (precision.py: bfloat16 where it is faster here and plans alike) and config.json records the
       choice. docs/BENCHMARKS.md measures what bfloat16 changes in the chosen actions.
   """
+
   kind: str = "det"
   hidden_sizes: tuple = (500, 500)
   activation: str = "relu"
@@ -121,16 +126,23 @@ class DynamicsConfig:
   def __post_init__(self):
     object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
     _check(self.kind in MODEL_KINDS, "kind", f"must be one of {MODEL_KINDS}", self.kind)
-    _check(len(self.hidden_sizes) >= 1 and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1
-                                               for h in self.hidden_sizes),
-           "hidden_sizes", "must be one or more positive integers", self.hidden_sizes)
+    _check(
+      len(self.hidden_sizes) >= 1
+      and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden_sizes),
+      "hidden_sizes",
+      "must be one or more positive integers",
+      self.hidden_sizes,
+    )
     _check(self.activation in ACTIVATIONS, "activation", f"must be one of {ACTIVATIONS}", self.activation)
     _check_int(self, "ensemble_size", 1)
     if self.num_elites is not None:
       _check_int(self, "num_elites", 1, self.ensemble_size)
-      _check(self.kind == "pe" or self.num_elites == self.ensemble_size, "num_elites",
-             "is for the probabilistic ensemble (kind 'pe'); the deterministic one uses all members",
-             self.num_elites)
+      _check(
+        self.kind == "pe" or self.num_elites == self.ensemble_size,
+        "num_elites",
+        "is for the probabilistic ensemble (kind 'pe'); the deterministic one uses all members",
+        self.num_elites,
+      )
     _check(self.propagation in PROPAGATIONS, "propagation", f"must be one of {PROPAGATIONS}", self.propagation)
     check_bool(self, "predict_delta")
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
@@ -140,8 +152,9 @@ class DynamicsConfig:
     _check_int(self, "epochs", 1)
     _check_float(self, "val_fraction", 0.0, 0.5)
     _check_float(self, "norm_eps", 0.0, 1.0, low_open=True)
-    _check(self.predict_dtype in PREDICT_DTYPES, "predict_dtype", f"must be one of {PREDICT_DTYPES}",
-           self.predict_dtype)
+    _check(
+      self.predict_dtype in PREDICT_DTYPES, "predict_dtype", f"must be one of {PREDICT_DTYPES}", self.predict_dtype
+    )
 
   @property
   def planning_members(self) -> int:
@@ -165,6 +178,7 @@ class RandomShootingConfig:
     unroll: horizon steps per iteration of the imagined-rollout loop (`lax.scan(unroll=...)`);
       unrolling trades compile time for fewer loop round trips on an accelerator.
   """
+
   NAME: ClassVar[str] = "rs"
   horizon: int = 15
   num_candidates: int = 1000
@@ -197,6 +211,7 @@ class CEMConfig(RandomShootingConfig):
     init_std: initial std, as a fraction of the action box's half-width.
     return_best: execute the best sequence sampled instead of the final mean (PETS: the mean).
   """
+
   NAME: ClassVar[str] = "cem"
   num_candidates: int = 400
   iterations: int = 5
@@ -232,6 +247,7 @@ class ICEMConfig(CEMConfig):
     population_decay: gamma, the population's shrink factor per iteration (>= 1).
     keep_elites_fraction: xi, share of the elites carried to the next iteration and control step.
   """
+
   NAME: ClassVar[str] = "icem"
   iterations: int = 3
   elite_fraction: float = 0.05
@@ -263,6 +279,7 @@ class MPPIConfig(RandomShootingConfig):
     sigma: noise std, in action units.
     beta: smoothing coefficient in (0, 1]; 1 is no smoothing.
   """
+
   NAME: ClassVar[str] = "mppi"
   num_candidates: int = 400
   iterations: int = 5
@@ -307,6 +324,7 @@ class DataConfig:
     rl_fraction: if set, the share of each minibatch drawn from D_RL (once D_RL holds data);
       None samples uniformly from the union.
   """
+
   random_episodes: int = 10
   mpc_episodes: int = 1
   aggregate: bool = True
@@ -331,8 +349,12 @@ class Json:
 
 
 def check_seed(obj: Any) -> None:
-  _check(isinstance(obj.seed, int) and not isinstance(obj.seed, bool) and 0 <= obj.seed < 2**31,
-         "seed", "must be an integer in [0, 2**31)", obj.seed)
+  _check(
+    isinstance(obj.seed, int) and not isinstance(obj.seed, bool) and 0 <= obj.seed < 2**31,
+    "seed",
+    "must be an integer in [0, 2**31)",
+    obj.seed,
+  )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -345,6 +367,7 @@ class MBRLConfig(Json):
     eval_horizons: open-loop prediction-error horizons reported per iteration.
     eval_stride: spacing of the open-loop evaluation start states along each episode.
   """
+
   env: EnvConfig = EnvConfig()
   dynamics: DynamicsConfig = DynamicsConfig()
   planner: RandomShootingConfig = RandomShootingConfig()  # or CEMConfig, ICEMConfig, MPPIConfig
@@ -358,18 +381,33 @@ class MBRLConfig(Json):
     object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))
     _check_int(self, "iterations", 1)
     check_seed(self)
-    _check(len(self.eval_horizons) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.eval_horizons),
-           "eval_horizons", "must be positive integers", self.eval_horizons)
+    _check(
+      len(self.eval_horizons) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.eval_horizons),
+      "eval_horizons",
+      "must be positive integers",
+      self.eval_horizons,
+    )
     _check_int(self, "eval_stride", 1)
-    _check(max(self.eval_horizons) < self.env.episode_length, "eval_horizons",
-           f"must be shorter than env.episode_length={self.env.episode_length}", self.eval_horizons)
-    _check(type(self.planner) in PLANNER_CONFIGS.values(), "planner",
-           f"must be a planner config ({', '.join(c.__name__ for c in PLANNER_CONFIGS.values())})", self.planner)
+    _check(
+      max(self.eval_horizons) < self.env.episode_length,
+      "eval_horizons",
+      f"must be shorter than env.episode_length={self.env.episode_length}",
+      self.eval_horizons,
+    )
+    _check(
+      type(self.planner) in PLANNER_CONFIGS.values(),
+      "planner",
+      f"must be a planner config ({', '.join(c.__name__ for c in PLANNER_CONFIGS.values())})",
+      self.planner,
+    )
     members, particles = self.dynamics.planning_members, self.planner.num_particles
     # Trajectory sampling gives each member an equal block of particles (models/propagation.py).
-    _check(self.dynamics.propagation == "expectation" or self.dynamics.kind == "oracle" or particles % members == 0,
-           "planner.num_particles", f"must be a multiple of the {members} planning member(s) for propagation "
-           f"{self.dynamics.propagation!r}", particles)
+    _check(
+      self.dynamics.propagation == "expectation" or self.dynamics.kind == "oracle" or particles % members == 0,
+      "planner.num_particles",
+      f"must be a multiple of the {members} planning member(s) for propagation {self.dynamics.propagation!r}",
+      particles,
+    )
 
   def to_dict(self) -> dict:
     d = dataclasses.asdict(self)
@@ -381,6 +419,7 @@ class MBRLConfig(Json):
     """The config `to_dict` wrote; unknown or mistyped fields are ConfigErrors naming them (a run
     directory of an older 0.x release may be refused so: start it anew)."""
     from mbrl_jax.configs.overrides import build
+
     _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)
     d = dict(d)
     for name in sorted(set(d) - {f.name for f in dataclasses.fields(cls)}):
@@ -403,5 +442,3 @@ class MBRLConfig(Json):
   @classmethod
   def from_json(cls, text: str) -> "MBRLConfig":
     return cls.from_dict(json.loads(text))
-
-

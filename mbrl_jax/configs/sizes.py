@@ -1,4 +1,5 @@
 """Sizes a config implies, known before anything is allocated (the CLI refuses what cannot fit)."""
+
 from __future__ import annotations
 
 from typing import NamedTuple, Optional
@@ -9,6 +10,7 @@ from mbrl_jax.configs.schemas import MBRLConfig
 def env_dims(name: str) -> tuple:
   """(observation, action) sizes of a registered env, without building it."""
   from mbrl_jax import envs
+
   spec = envs.REGISTRY[name]
   return spec.observation_size, spec.action_size
 
@@ -39,6 +41,7 @@ def _params(config: MBRLConfig) -> int:
 
 class Part(NamedTuple):
   """One buffer of `memory_parts`: what it is, the fields that size it, its bytes."""
+
   what: str
   fields: tuple
   bytes: int
@@ -66,18 +69,35 @@ def memory_parts(config: MBRLConfig, runs: int = 1) -> list:
   else:
     rollout = 4 * envs * p.num_candidates * p.num_particles * (members * max(d.hidden_sizes) * 2 + 4 * obs_dim)
   parts = [
-      Part("the planner's imagined rollouts", ("planner.num_candidates", "planner.num_particles",
-                                               "dynamics.ensemble_size", "dynamics.hidden_sizes",
-                                               "data.mpc_episodes"), rollout),
-      Part("the planner's candidate sequences", ("planner.horizon", "planner.num_candidates", "data.mpc_episodes"),
-           4 * 3 * envs * p.num_candidates * p.horizon * action_dim),
-      Part("the model's weights and Adam state", ("dynamics.hidden_sizes", "dynamics.ensemble_size"),
-           4 * 4 * _params(config)),
-      Part("a training step's activations", ("dynamics.batch_size", "dynamics.hidden_sizes",
-                                             "dynamics.ensemble_size"),
-           4 * 3 * d.ensemble_size * d.batch_size * sum(d.hidden_sizes)),
-      Part("D_RAND + D_RL", ("iterations", "data.random_episodes", "data.mpc_episodes", "env.episode_length"),
-           dataset_bytes(config)),
+    Part(
+      "the planner's imagined rollouts",
+      (
+        "planner.num_candidates",
+        "planner.num_particles",
+        "dynamics.ensemble_size",
+        "dynamics.hidden_sizes",
+        "data.mpc_episodes",
+      ),
+      rollout,
+    ),
+    Part(
+      "the planner's candidate sequences",
+      ("planner.horizon", "planner.num_candidates", "data.mpc_episodes"),
+      4 * 3 * envs * p.num_candidates * p.horizon * action_dim,
+    ),
+    Part(
+      "the model's weights and Adam state", ("dynamics.hidden_sizes", "dynamics.ensemble_size"), 4 * 4 * _params(config)
+    ),
+    Part(
+      "a training step's activations",
+      ("dynamics.batch_size", "dynamics.hidden_sizes", "dynamics.ensemble_size"),
+      4 * 3 * d.ensemble_size * d.batch_size * sum(d.hidden_sizes),
+    ),
+    Part(
+      "D_RAND + D_RL",
+      ("iterations", "data.random_episodes", "data.mpc_episodes", "env.episode_length"),
+      dataset_bytes(config),
+    ),
   ]
   return [q._replace(bytes=runs * q.bytes) for q in parts]
 

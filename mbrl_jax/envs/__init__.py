@@ -8,6 +8,7 @@ The paper's MPC scores imagined trajectories with a reward of (s_t, a_t, s_{t+1}
 learned model predicts observations, not simulator state. brax's PPO gets an env through
 `mbrl_jax.envs.brax_env.BraxEnv`.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Callable, NamedTuple
@@ -37,6 +38,7 @@ class EnvSpec(NamedTuple):
     termination_fn: (obs [..., O], action [..., A], next_obs [..., O]) -> [...] bool, the env's done
       from observations, for the planner (default: never done).
   """
+
   make: Callable[[EnvConfig], Env]
   reward_fn: RewardFn
   observation_size: int
@@ -45,18 +47,38 @@ class EnvSpec(NamedTuple):
 
 
 REGISTRY = {
-    "halfcheetah": EnvSpec(halfcheetah.make_halfcheetah, halfcheetah_reward, halfcheetah.OBSERVATION_SIZE,
-                           halfcheetah.ACTION_SIZE, halfcheetah_termination),
-    "swimmer": EnvSpec(swimmer.make_swimmer, swimmer.swimmer_reward, swimmer.OBSERVATION_SIZE,
-                       swimmer.ACTION_SIZE, swimmer.swimmer_termination),
-    "hopper": EnvSpec(hopper.make_hopper, hopper.hopper_reward, hopper.OBSERVATION_SIZE, hopper.ACTION_SIZE,
-                      hopper.hopper_termination),
-    "walker2d": EnvSpec(walker2d.make_walker2d, walker2d.walker2d_reward, walker2d.OBSERVATION_SIZE,
-                        walker2d.ACTION_SIZE, walker2d.walker2d_termination),
-    "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination),
-    "inverted_pendulum": EnvSpec(inverted_pendulum.make_inverted_pendulum,
-                                 inverted_pendulum.inverted_pendulum_reward, inverted_pendulum.OBSERVATION_SIZE,
-                                 inverted_pendulum.ACTION_SIZE, inverted_pendulum.inverted_pendulum_termination),
+  "halfcheetah": EnvSpec(
+    halfcheetah.make_halfcheetah,
+    halfcheetah_reward,
+    halfcheetah.OBSERVATION_SIZE,
+    halfcheetah.ACTION_SIZE,
+    halfcheetah_termination,
+  ),
+  "swimmer": EnvSpec(
+    swimmer.make_swimmer,
+    swimmer.swimmer_reward,
+    swimmer.OBSERVATION_SIZE,
+    swimmer.ACTION_SIZE,
+    swimmer.swimmer_termination,
+  ),
+  "hopper": EnvSpec(
+    hopper.make_hopper, hopper.hopper_reward, hopper.OBSERVATION_SIZE, hopper.ACTION_SIZE, hopper.hopper_termination
+  ),
+  "walker2d": EnvSpec(
+    walker2d.make_walker2d,
+    walker2d.walker2d_reward,
+    walker2d.OBSERVATION_SIZE,
+    walker2d.ACTION_SIZE,
+    walker2d.walker2d_termination,
+  ),
+  "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination),
+  "inverted_pendulum": EnvSpec(
+    inverted_pendulum.make_inverted_pendulum,
+    inverted_pendulum.inverted_pendulum_reward,
+    inverted_pendulum.OBSERVATION_SIZE,
+    inverted_pendulum.ACTION_SIZE,
+    inverted_pendulum.inverted_pendulum_termination,
+  ),
 }
 
 
@@ -112,6 +134,21 @@ def step_batch(env: Env, state: State, action: jax.Array) -> State:
   return jax.vmap(env.step)(state, action)
 
 
-__all__ = ["Env", "EnvSpec", "State", "REGISTRY", "RewardFn", "TerminationFn", "halfcheetah_reward",
-           "halfcheetah_termination", "make_env", "get_reward_fn", "get_termination_fn", "observation_size",
-           "action_bounds", "reset_batch", "step_batch", "import_mjx"]
+__all__ = [
+  "Env",
+  "EnvSpec",
+  "State",
+  "REGISTRY",
+  "RewardFn",
+  "TerminationFn",
+  "halfcheetah_reward",
+  "halfcheetah_termination",
+  "make_env",
+  "get_reward_fn",
+  "get_termination_fn",
+  "observation_size",
+  "action_bounds",
+  "reset_batch",
+  "step_batch",
+  "import_mjx",
+]

@@ -6,6 +6,7 @@ pose from the XML's `init_qpos`, and the solver options brax sets for the mjx ba
 5 frames (dt 0.05). Reward: torso x velocity + 1 (healthy) - 0.5 |a|^2 (contact cost 0, brax's
 default use_contact_forces=False); done when the torso z leaves [0.2, 1.0].
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -20,9 +21,19 @@ from mbrl_jax.envs.core import Env
 if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
   from mbrl_jax.configs import EnvConfig
 
-TASK = locomotion.ForwardTask(name="ant", xml="ant.xml", n_frames=5, observation_size=27, action_size=8,
-                              reset_noise_scale=0.1, forward_reward_weight=1.0, ctrl_cost_weight=0.5,
-                              healthy_reward=1.0, terminate_when_unhealthy=True, qvel_normal=True)
+TASK = locomotion.ForwardTask(
+  name="ant",
+  xml="ant.xml",
+  n_frames=5,
+  observation_size=27,
+  action_size=8,
+  reset_noise_scale=0.1,
+  forward_reward_weight=1.0,
+  ctrl_cost_weight=0.5,
+  healthy_reward=1.0,
+  terminate_when_unhealthy=True,
+  qvel_normal=True,
+)
 OBSERVATION_SIZE, ACTION_SIZE = TASK.observation_size, TASK.action_size
 HEALTHY_Z_RANGE = (0.2, 1.0)
 TIMESTEP = 0.01  # ant.xml's
@@ -34,6 +45,7 @@ Z, XVEL, ZVEL = 0, 13, 15
 def _adjust(mj_model) -> None:
   """brax's Ant options for the mjx backend."""
   import mujoco
+
   mj_model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
   mj_model.opt.disableflags = mujoco.mjtDisableBit.mjDSBL_EULERDAMP
   mj_model.opt.iterations = 1
@@ -56,8 +68,9 @@ def make_ant(config: EnvConfig) -> Env:
   brax checks the torso's `xpos` z, which MuJoCo computes at the start of the last physics step,
   before that step moves qpos: it is the z of one timestep before the observation's qpos[2].
   """
-  return locomotion.make_forward_env(TASK, config, _observe, lambda data: _healthy(data.xpos[locomotion.TORSO, 2]),
-                                     adjust=_adjust)
+  return locomotion.make_forward_env(
+    TASK, config, _observe, lambda data: _healthy(data.xpos[locomotion.TORSO, 2]), adjust=_adjust
+  )
 
 
 def ant_reward(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -> jax.Array:

@@ -4,6 +4,7 @@ A thin adapter, not a fork: brax's training wrappers (episode, auto-reset, vmap)
 `reset` / `step` and read the sizes, and our `State` has brax's `State` fields. Importing this
 module imports brax (and with it mujoco.mjx), so only the PPO path does.
 """
+
 from __future__ import annotations
 
 import jax

@@ -4,6 +4,7 @@ An env is pure functions over `mujoco.mjx` (MuJoCo Playground's style, no brax p
 and `step` of one env, batched with `vmap` by the caller, plus the static sizes. `State` has brax's
 `State` fields, so brax's training wrappers (`brax_env.BraxEnv`, for PPO) step it unchanged.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -36,6 +37,7 @@ class State:
     metrics: named [] diagnostics of the last step.
     info: what wrappers carry along (brax's episode and auto-reset wrappers use it).
   """
+
   pipeline_state: Any
   obs: jax.Array
   reward: jax.Array
@@ -59,6 +61,7 @@ class Env:
     action_box: (low [A], high [A]) of the actions `step` takes, where they are not the actuators'
       control range (InvertedPendulum rescales [-1, 1] to its ctrlrange); None: that range.
   """
+
   name: str
   reset: Callable[[jax.Array], State]
   step: Callable[[State, jax.Array], State]
@@ -84,6 +87,7 @@ def import_mjx():
   if "mujoco.mjx" in sys.modules:
     return sys.modules["mujoco.mjx"]
   from mbrl_jax._gl import choose_gl_backend
+
   choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
@@ -114,12 +118,15 @@ def put_model(mj_model, config: EnvConfig):
   apply_options(mj_model, config)
   if "impl" not in inspect.signature(mjx.put_model).parameters:
     if config.impl != "jax":
-      raise ValueError(f"env.impl: mujoco {_mujoco_version()}'s MJX has only the JAX implementation "
-                       f"(got {config.impl!r})")
+      raise ValueError(
+        f"env.impl: mujoco {_mujoco_version()}'s MJX has only the JAX implementation (got {config.impl!r})"
+      )
     return mjx.put_model(mj_model)
   if config.impl == "warp" and not warp_available():
-    raise ValueError("env.impl: 'warp' needs NVIDIA Warp (pip install warp-lang) and an NVIDIA GPU; "
-                     "warp is not importable here (got 'warp')")
+    raise ValueError(
+      "env.impl: 'warp' needs NVIDIA Warp (pip install warp-lang) and an NVIDIA GPU; "
+      "warp is not importable here (got 'warp')"
+    )
   return mjx.put_model(mj_model, impl=config.impl)
 
 
@@ -133,12 +140,15 @@ def make_data(mjx_model, impl: str):
 
 def with_small_linalg(fn: Callable) -> Callable:
   """`fn` traced with mbrl_jax.small_linalg's unrolled Cholesky in place of jax.scipy's."""
+
   def wrapped(*args):
     with small_linalg.patched():
       return fn(*args)
+
   return wrapped
 
 
 def _mujoco_version() -> str:
   import mujoco
+
   return mujoco.__version__

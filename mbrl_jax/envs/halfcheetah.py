@@ -6,6 +6,7 @@ the XML sets them (Newton, 4 iterations, line search 50) unless EnvConfig caps t
 reset noise and the frame-skipped step are envs/locomotion.py's (tests/test_envs.py checks the
 dynamics against brax's env step for step).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -66,10 +67,14 @@ def make_halfcheetah(config: EnvConfig) -> Env:
     x_velocity = locomotion.torso_velocity(data0, data, physics.dt)[0]
     forward_reward = FORWARD_REWARD_WEIGHT * x_velocity
     ctrl_cost = locomotion.ctrl_cost(CTRL_COST_WEIGHT, action)
-    metrics = dict(state.metrics, x_position=data.xpos[locomotion.TORSO, 0], x_velocity=x_velocity,
-                   reward_run=forward_reward, reward_ctrl=-ctrl_cost)
-    return state.replace(pipeline_state=data, obs=observe(data), reward=forward_reward - ctrl_cost,
-                         metrics=metrics)
+    metrics = dict(
+      state.metrics,
+      x_position=data.xpos[locomotion.TORSO, 0],
+      x_velocity=x_velocity,
+      reward_run=forward_reward,
+      reward_ctrl=-ctrl_cost,
+    )
+    return state.replace(pipeline_state=data, obs=observe(data), reward=forward_reward - ctrl_cost, metrics=metrics)
 
   return locomotion.make_env("halfcheetah", physics, config, reset, step, OBSERVATION_SIZE, ACTION_SIZE)
 

@@ -4,6 +4,7 @@ Timestep 0.002, 4 frames per control step (dt 0.008), the XML's 4 solver iterati
 x velocity of the torso + 1 (healthy) - 1e-3 |a|^2; the episode ends (done) when unhealthy:
 torso z <= 0.7, |torso angle| >= 0.2, or any of qpos[2:], qvel outside (-100, 100).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -17,9 +18,18 @@ from mbrl_jax.envs.core import Env
 if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
   from mbrl_jax.configs import EnvConfig
 
-TASK = locomotion.ForwardTask(name="hopper", xml="hopper.xml", n_frames=4, observation_size=11, action_size=3,
-                              reset_noise_scale=5e-3, forward_reward_weight=1.0, ctrl_cost_weight=1e-3,
-                              healthy_reward=1.0, terminate_when_unhealthy=True)
+TASK = locomotion.ForwardTask(
+  name="hopper",
+  xml="hopper.xml",
+  n_frames=4,
+  observation_size=11,
+  action_size=3,
+  reset_noise_scale=5e-3,
+  forward_reward_weight=1.0,
+  ctrl_cost_weight=1e-3,
+  healthy_reward=1.0,
+  terminate_when_unhealthy=True,
+)
 OBSERVATION_SIZE, ACTION_SIZE = TASK.observation_size, TASK.action_size
 HEALTHY_STATE_RANGE = (-100.0, 100.0)
 HEALTHY_Z_RANGE = (0.7, float("inf"))
@@ -45,9 +55,11 @@ def _healthy(z: jax.Array, angle: jax.Array, state: jax.Array) -> jax.Array:
 
 def make_hopper(config: EnvConfig) -> Env:
   """The single env; health is checked on the unclipped qvel, as brax does."""
+
   def healthy(data):
     state = jnp.concatenate([data.qpos[2:], data.qvel])
     return _healthy(data.xpos[locomotion.TORSO, 2], data.qpos[2], state)
+
   return locomotion.make_forward_env(TASK, config, planar_observe, healthy)
 
 

@@ -4,6 +4,7 @@ Timestep 0.02, 2 frames per control step (dt 0.04). Actions in [-1, 1] are resca
 motor's control range [-3, 3]; the reward is 1 on every step and the episode ends when the pole
 angle leaves [-0.2, 0.2].
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -49,12 +50,14 @@ def make_inverted_pendulum(config: EnvConfig) -> Env:
     data = physics.step(state.pipeline_state, ctrl)
     obs = observe(data)
     done = _fallen(obs).astype(jnp.float32)
-    return state.replace(pipeline_state=data, obs=obs, reward=jnp.ones(()), done=done,
-                         info={**state.info, "time_out": done})
+    return state.replace(
+      pipeline_state=data, obs=obs, reward=jnp.ones(()), done=done, info={**state.info, "time_out": done}
+    )
 
   box = (np.full(ACTION_SIZE, -1.0, np.float32), np.full(ACTION_SIZE, 1.0, np.float32))
-  return locomotion.make_env("inverted_pendulum", physics, config, reset, step, OBSERVATION_SIZE, ACTION_SIZE,
-                             action_box=box)
+  return locomotion.make_env(
+    "inverted_pendulum", physics, config, reset, step, OBSERVATION_SIZE, ACTION_SIZE, action_box=box
+  )
 
 
 def _fallen(obs: jax.Array) -> jax.Array:

@@ -5,6 +5,7 @@ all load an XML from brax's package, reset to the initial pose plus uniform nois
 physics `n_frames` times per control step with the action held, and check health against open or
 closed ranges. Each env module (one per body) keeps only its observation, reward and health terms.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -64,6 +65,7 @@ def load_mj_model(filename: str):
   """
   core.import_mjx()  # chooses the GL backend before mujoco's first import, which reads MUJOCO_GL
   import mujoco
+
   root = ElementTree.fromstring(xml_path(filename).read_text())
   _fuse_bodies(root)
   total_mass = None
@@ -99,6 +101,7 @@ class Physics:
     init: (qpos [nq], qvel [nv]) -> mjx.Data after `mjx.forward` (brax's `pipeline_init`).
     step: (mjx.Data, ctrl [A]) -> mjx.Data after n_frames physics steps (brax's `pipeline_step`).
   """
+
   mj_model: object
   model: object
   init_q: jax.Array
@@ -115,8 +118,9 @@ class Physics:
     return self.mj_model.nv
 
 
-def make_physics(filename: str, n_frames: int, config: EnvConfig,
-                 adjust: Optional[Callable[[object], None]] = None) -> Physics:
+def make_physics(
+  filename: str, n_frames: int, config: EnvConfig, adjust: Optional[Callable[[object], None]] = None
+) -> Physics:
   """Loads brax's XML and puts it on the config's MJX implementation.
 
   Args:
@@ -140,12 +144,14 @@ def make_physics(filename: str, n_frames: int, config: EnvConfig,
   def step(data, ctrl: jax.Array):
     return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data.replace(ctrl=ctrl), (), n_frames)[0]
 
-  return Physics(mj_model=mj_model, model=model, init_q=jnp.asarray(init_qpos(filename, mj_model)), dt=dt,
-                 init=init, step=step)
+  return Physics(
+    mj_model=mj_model, model=model, init_q=jnp.asarray(init_qpos(filename, mj_model)), dt=dt, init=init, step=step
+  )
 
 
-def reset_noise(key: jax.Array, physics: Physics, scale: float, qvel_normal: bool = False
-                ) -> Tuple[jax.Array, jax.Array]:
+def reset_noise(
+  key: jax.Array, physics: Physics, scale: float, qvel_normal: bool = False
+) -> Tuple[jax.Array, jax.Array]:
   """brax's reset draw: (qpos [nq], qvel [nv]) = init_q + U(-scale, scale), and U(-scale, scale) or
   scale * N(0, 1) (halfcheetah, ant) for the velocity; the same key splitting as brax's tasks."""
   _, key_q, key_qd = jax.random.split(key, 3)
@@ -195,6 +201,7 @@ class ForwardTask:
     reset_noise_scale: half-width of the uniform qpos (and qvel) reset noise.
     qvel_normal: the qvel noise is reset_noise_scale * N(0, 1) (ant) instead of uniform.
   """
+
   name: str
   xml: str
   n_frames: int
@@ -213,9 +220,14 @@ def torso_x(data) -> jax.Array:
   return data.xpos[TORSO, 0]
 
 
-def make_forward_env(task: ForwardTask, config: EnvConfig, observe: Callable,
-                     healthy: Optional[Callable] = None, x_position: Callable = torso_x,
-                     adjust: Optional[Callable[[object], None]] = None) -> Env:
+def make_forward_env(
+  task: ForwardTask,
+  config: EnvConfig,
+  observe: Callable,
+  healthy: Optional[Callable] = None,
+  x_position: Callable = torso_x,
+  adjust: Optional[Callable[[object], None]] = None,
+) -> Env:
   """The single env of a `ForwardTask`: brax's reset and step with the mjx pipeline.
 
   Args:
@@ -252,30 +264,55 @@ def make_forward_env(task: ForwardTask, config: EnvConfig, observe: Callable,
       healthy_reward = task.healthy_reward * is_healthy.astype(jnp.float32)
       done = jnp.zeros(())
     cost = ctrl_cost(task.ctrl_cost_weight, action)
-    metrics = dict(state.metrics, reward_forward=forward_reward, reward_ctrl=-cost, reward_healthy=healthy_reward,
-                   x_position=x_position(data), x_velocity=x_velocity)
-    return state.replace(pipeline_state=data, obs=observe(data), reward=forward_reward + healthy_reward - cost,
-                         done=done, metrics=metrics)
+    metrics = dict(
+      state.metrics,
+      reward_forward=forward_reward,
+      reward_ctrl=-cost,
+      reward_healthy=healthy_reward,
+      x_position=x_position(data),
+      x_velocity=x_velocity,
+    )
+    return state.replace(
+      pipeline_state=data, obs=observe(data), reward=forward_reward + healthy_reward - cost, done=done, metrics=metrics
+    )
 
   return make_env(task.name, physics, config, reset, step, task.observation_size, task.action_size)
 
 
-def forward_reward(task: ForwardTask, obs: jax.Array, action: jax.Array, next_obs: jax.Array,
-                   velocity_index: int) -> jax.Array:
+def forward_reward(
+  task: ForwardTask, obs: jax.Array, action: jax.Array, next_obs: jax.Array, velocity_index: int
+) -> jax.Array:
   """[...] the task's reward from observations (the planner's): `mean_velocity` for the forward
   term; the healthy reward as the env pays it with terminate_when_unhealthy (on every step)."""
   velocity = mean_velocity(obs, next_obs, velocity_index)
   return task.forward_reward_weight * velocity + task.healthy_reward - ctrl_cost(task.ctrl_cost_weight, action)
 
 
-def make_env(name: str, physics: Physics, config: EnvConfig, reset: Callable, step: Callable,
-             observation_size: int, action_size: int, action_box=None) -> Env:
+def make_env(
+  name: str,
+  physics: Physics,
+  config: EnvConfig,
+  reset: Callable,
+  step: Callable,
+  observation_size: int,
+  action_size: int,
+  action_box=None,
+) -> Env:
   """The `core.Env` of a task's reset and step (traced with the unrolled Cholesky if configured)."""
   if config.small_linalg:
     reset, step = core.with_small_linalg(reset), core.with_small_linalg(step)
-  return Env(name=name, reset=reset, step=step, mj_model=physics.mj_model, mjx_model=physics.model,
-             dt=physics.dt, observation_size=observation_size, action_size=action_size, impl=config.impl,
-             action_box=action_box)
+  return Env(
+    name=name,
+    reset=reset,
+    step=step,
+    mj_model=physics.mj_model,
+    mjx_model=physics.model,
+    dt=physics.dt,
+    observation_size=observation_size,
+    action_size=action_size,
+    impl=config.impl,
+    action_box=action_box,
+  )
 
 
 def zeros(keys) -> dict:
@@ -284,6 +321,22 @@ def zeros(keys) -> dict:
   return {k: zero for k in keys}
 
 
-__all__ = ["ForwardTask", "Physics", "TORSO", "ctrl_cost", "forward_reward", "init_qpos", "inside", "load_mj_model",
-           "make_env", "make_forward_env", "make_physics", "mean_velocity", "reset_noise", "torso_velocity",
-           "torso_x", "xml_path", "zeros"]
+__all__ = [
+  "ForwardTask",
+  "Physics",
+  "TORSO",
+  "ctrl_cost",
+  "forward_reward",
+  "init_qpos",
+  "inside",
+  "load_mj_model",
+  "make_env",
+  "make_forward_env",
+  "make_physics",
+  "mean_velocity",
+  "reset_noise",
+  "torso_velocity",
+  "torso_x",
+  "xml_path",
+  "zeros",
+]

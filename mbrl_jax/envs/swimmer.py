@@ -5,6 +5,7 @@ brax's Swimmer refuses every backend but 'generalized'; MJX has the XML's fluid 
 brax's own Swimmer code with brax's mjx pipeline swapped in. Timestep 0.01, 4 frames (dt 0.04), the
 XML's 8 solver iterations; it never terminates.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -20,8 +21,16 @@ if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call t
 
 # Observation: qpos[2:] (the body angle and two joint angles; the root x, y excluded) then qvel
 # (5 values); qvel[0] is the root x velocity.
-TASK = locomotion.ForwardTask(name="swimmer", xml="swimmer.xml", n_frames=4, observation_size=8, action_size=2,
-                              reset_noise_scale=0.1, forward_reward_weight=1.0, ctrl_cost_weight=1e-4)
+TASK = locomotion.ForwardTask(
+  name="swimmer",
+  xml="swimmer.xml",
+  n_frames=4,
+  observation_size=8,
+  action_size=2,
+  reset_noise_scale=0.1,
+  forward_reward_weight=1.0,
+  ctrl_cost_weight=1e-4,
+)
 OBSERVATION_SIZE, ACTION_SIZE = TASK.observation_size, TASK.action_size
 XVEL = 3
 

@@ -4,6 +4,7 @@ Timestep 0.002, 4 frames per control step (dt 0.008), the XML's 4 solver iterati
 x velocity of the torso + 1 (healthy) - 1e-3 |a|^2; done when unhealthy: torso z outside
 (0.8, 2.0) or torso angle outside (-1, 1). The observation is Hopper's (`hopper.planar_observe`).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -17,9 +18,18 @@ from mbrl_jax.envs.hopper import planar_observe
 if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
   from mbrl_jax.configs import EnvConfig
 
-TASK = locomotion.ForwardTask(name="walker2d", xml="walker2d.xml", n_frames=4, observation_size=17,
-                              action_size=6, reset_noise_scale=5e-3, forward_reward_weight=1.0,
-                              ctrl_cost_weight=1e-3, healthy_reward=1.0, terminate_when_unhealthy=True)
+TASK = locomotion.ForwardTask(
+  name="walker2d",
+  xml="walker2d.xml",
+  n_frames=4,
+  observation_size=17,
+  action_size=6,
+  reset_noise_scale=5e-3,
+  forward_reward_weight=1.0,
+  ctrl_cost_weight=1e-3,
+  healthy_reward=1.0,
+  terminate_when_unhealthy=True,
+)
 OBSERVATION_SIZE, ACTION_SIZE = TASK.observation_size, TASK.action_size
 HEALTHY_Z_RANGE = (0.8, 2.0)
 HEALTHY_ANGLE_RANGE = (-1.0, 1.0)

@@ -5,6 +5,7 @@ Both share one interface: `init(key) -> params`, the training hooks `sample_loss
 `member_predictions` for trajectory sampling; `make_dynamics_fn(model)` turns either into the keyed
 dynamics function the planners take.
 """
+
 from __future__ import annotations
 
 from mbrl_jax.configs import DynamicsConfig
@@ -21,6 +22,14 @@ def make_model(config: DynamicsConfig, obs_dim: int, action_dim: int) -> Dynamic
 
 
 __all__ = [
-    "MLP", "DynamicsModel", "DynamicsNormalizer", "DynamicsParams", "GaussianMLP", "ProbabilisticEnsemble",
-    "ProbabilisticParams", "make_dynamics_fn", "make_model", "member_of_rows",
+  "MLP",
+  "DynamicsModel",
+  "DynamicsNormalizer",
+  "DynamicsParams",
+  "GaussianMLP",
+  "ProbabilisticEnsemble",
+  "ProbabilisticParams",
+  "make_dynamics_fn",
+  "make_model",
+  "member_of_rows",
 ]

@@ -4,6 +4,7 @@ Members are stacked on a leading axis (`jax.vmap(mlp.init)`), so an ensemble of 
 set of batched matmuls. Inputs are normalized (s, a); the target is the normalized delta s' - s, or
 the normalized next state s' when `predict_delta=False` (the report's Fig 4.1 ablation).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,7 +18,6 @@ from flax import struct
 from mbrl_jax import normalization
 from mbrl_jax.configs import DynamicsConfig
 from mbrl_jax.normalization import Normalizer
-
 
 ACTIVATIONS = {"relu": nn.relu, "silu": nn.silu}
 
@@ -49,6 +49,7 @@ class DynamicsParams:
   the config, so that runs of both kinds (the report's Fig 4.1) pack into one program; None falls
   back to the config's `predict_delta`.
   """
+
   net: Any
   normalizer: DynamicsNormalizer
   delta: Any = None
@@ -57,6 +58,7 @@ class DynamicsParams:
 @dataclasses.dataclass(frozen=True)
 class DynamicsModel:
   """Hashable description of the ensemble; its methods are pure functions of `DynamicsParams`."""
+
   config: DynamicsConfig
   obs_dim: int
   action_dim: int
@@ -73,9 +75,10 @@ class DynamicsModel:
     dummy = jnp.zeros((self.obs_dim + self.action_dim,), jnp.float32)
     net = jax.vmap(self.net.init, in_axes=(0, None))(keys, dummy)
     norm = DynamicsNormalizer(
-        obs=normalization.identity(self.obs_dim),
-        action=normalization.identity(self.action_dim),
-        target=normalization.identity(self.obs_dim))
+      obs=normalization.identity(self.obs_dim),
+      action=normalization.identity(self.action_dim),
+      target=normalization.identity(self.obs_dim),
+    )
     delta = jnp.asarray(self.config.predict_delta if delta is None else delta, bool)
     return DynamicsParams(net=net, normalizer=norm, delta=delta)
 
@@ -96,7 +99,8 @@ class DynamicsModel:
   def inputs(self, norm: DynamicsNormalizer, obs: jax.Array, action: jax.Array) -> jax.Array:
     """[..., O], [..., A] -> normalized network input [..., O + A]."""
     return jnp.concatenate(
-        [normalization.normalize(norm.obs, obs), normalization.normalize(norm.action, action)], axis=-1)
+      [normalization.normalize(norm.obs, obs), normalization.normalize(norm.action, action)], axis=-1
+    )
 
   def apply_members(self, params: DynamicsParams, x: jax.Array) -> jax.Array:
     """Normalized network outputs of every member: x [..., O + A] -> [E, ..., O]."""
@@ -141,7 +145,6 @@ class DynamicsModel:
     """
     return jnp.mean(self.predict_members(params, obs, action), axis=0)
 
-
   # The training interface shared with the probabilistic ensemble (training.py).
 
   def sample_loss(self, net: Any, x: jax.Array, y: jax.Array) -> jax.Array:
@@ -154,14 +157,14 @@ class DynamicsModel:
 
   penalty = None  # no regularizer beyond the optimizer's weight decay
 
-  def finish_training(self, params: DynamicsParams, x: jax.Array, y: jax.Array, val_mask: jax.Array,
-                      train_mask: jax.Array):
+  def finish_training(
+    self, params: DynamicsParams, x: jax.Array, y: jax.Array, val_mask: jax.Array, train_mask: jax.Array
+  ):
     """Nothing to choose: every member predicts. Returns (params, per-member val score [E])."""
     del x, y, val_mask, train_mask
     return params, jnp.zeros((self.config.ensemble_size,), jnp.float32)
 
-  def member_predictions(self, params: DynamicsParams, obs: jax.Array, action: jax.Array,
-                         members: int) -> tuple:
+  def member_predictions(self, params: DynamicsParams, obs: jax.Array, action: jax.Array, members: int) -> tuple:
     """Block-wise predictions for trajectory sampling: member e predicts rows [e * N/E', ...).
 
     obs: [N, O], action: [N, A] with N a multiple of `members` (= E here) ->
@@ -171,8 +174,9 @@ class DynamicsModel:
     return _blockwise(self, net, params.delta, obs, action, members), None
 
 
-def _blockwise(model: DynamicsModel, net: Any, delta: Any, obs: jax.Array, action: jax.Array,
-               members: int) -> jax.Array:
+def _blockwise(
+  model: DynamicsModel, net: Any, delta: Any, obs: jax.Array, action: jax.Array, members: int
+) -> jax.Array:
   n = obs.shape[0]
   x = jnp.concatenate([obs, action], axis=-1).reshape(members, n // members, -1)
   dtype = jnp.dtype(model.config.predict_dtype)
@@ -180,4 +184,3 @@ def _blockwise(model: DynamicsModel, net: Any, delta: Any, obs: jax.Array, actio
     net, x = jax.tree.map(lambda w: w.astype(dtype), net), x.astype(dtype)
   out = jax.vmap(model.net.apply)(net, x).astype(obs.dtype).reshape(n, -1)
   return model.next_obs(delta, obs, out)
-

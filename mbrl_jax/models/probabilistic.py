@@ -6,6 +6,7 @@ logvar = max - softplus(max - raw), then min + softplus(logvar - min), and the l
 Gaussian NLL plus `logvar_penalty` * (sum(max) - sum(min)), which keeps the bounds tight. After
 training, the `num_elites` members with the lowest validation NLL are the ones the planner uses.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,7 +33,7 @@ class GaussianMLP(nn.Module):
     for width in self.hidden_sizes:
       x = act(nn.Dense(width)(x))
     out = nn.Dense(2 * self.out_dim)(x)
-    mean, logvar = out[..., :self.out_dim], out[..., self.out_dim:]
+    mean, logvar = out[..., : self.out_dim], out[..., self.out_dim :]
     max_logvar = self.param("max_logvar", lambda _, s: jnp.full(s, 0.5, jnp.float32), (self.out_dim,))
     min_logvar = self.param("min_logvar", lambda _, s: jnp.full(s, -10.0, jnp.float32), (self.out_dim,))
     logvar = max_logvar - jax.nn.softplus(max_logvar - logvar)
@@ -43,6 +44,7 @@ class GaussianMLP(nn.Module):
 @struct.dataclass
 class ProbabilisticParams:
   """Stacked member weights (leading axis E), the normalizer and the elite members' indices."""
+
   net: Any
   normalizer: DynamicsNormalizer
   elites: jax.Array  # [num_elites] int32, best validation NLL first
@@ -55,8 +57,7 @@ class ProbabilisticEnsemble(DynamicsModel):
 
   @property
   def net(self) -> GaussianMLP:
-    return GaussianMLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim,
-                       activation=self.config.activation)
+    return GaussianMLP(hidden_sizes=self.config.hidden_sizes, out_dim=self.obs_dim, activation=self.config.activation)
 
   @property
   def num_elites(self) -> int:
@@ -64,8 +65,9 @@ class ProbabilisticEnsemble(DynamicsModel):
 
   def init(self, key: jax.Array, delta: Any = None) -> ProbabilisticParams:
     det = super().init(key, delta)
-    return ProbabilisticParams(net=det.net, normalizer=det.normalizer, delta=det.delta,
-                               elites=jnp.arange(self.num_elites, dtype=jnp.int32))
+    return ProbabilisticParams(
+      net=det.net, normalizer=det.normalizer, delta=det.delta, elites=jnp.arange(self.num_elites, dtype=jnp.int32)
+    )
 
   def apply_members(self, params: ProbabilisticParams, x: jax.Array) -> jax.Array:
     """Normalized mean of every member: x [..., O + A] -> [E, ..., O]."""
@@ -81,8 +83,9 @@ class ProbabilisticEnsemble(DynamicsModel):
     p = net["params"]
     return self.config.logvar_penalty * (jnp.sum(p["max_logvar"], axis=-1) - jnp.sum(p["min_logvar"], axis=-1))
 
-  def finish_training(self, params: ProbabilisticParams, x: jax.Array, y: jax.Array, val_mask: jax.Array,
-                      train_mask: jax.Array):
+  def finish_training(
+    self, params: ProbabilisticParams, x: jax.Array, y: jax.Array, val_mask: jax.Array, train_mask: jax.Array
+  ):
     """Picks the elites on validation NLL (on the training rows if nothing is held out).
 
     x: [C, D], y: [C, O] normalized, val_mask / train_mask: [C] (empty slots are in neither) ->
@@ -115,8 +118,7 @@ class ProbabilisticEnsemble(DynamicsModel):
     mean_n, logvar = jax.vmap(self.net.apply, in_axes=(0, None))(net, x.astype(jax.tree.leaves(net)[0].dtype))
     return self._raw(params, obs, mean_n, logvar)[0]
 
-  def member_predictions(self, params: ProbabilisticParams, obs: jax.Array, action: jax.Array,
-                         members: int) -> tuple:
+  def member_predictions(self, params: ProbabilisticParams, obs: jax.Array, action: jax.Array, members: int) -> tuple:
     """Elite member e predicts the e-th block of N / E' rows (trajectory sampling).
 
     obs: [N, O], action: [N, A] -> (next-obs mean [N, O], its std [N, O]).

@@ -13,6 +13,7 @@
 
 A probabilistic ensemble's TS modes also sample its Gaussian: mean + std * N(0, 1).
 """
+
 from __future__ import annotations
 
 import jax
@@ -35,9 +36,11 @@ def make_dynamics_fn(model):
   probabilistic = hasattr(model, "num_elites")
 
   if propagation == "expectation":
+
     def expectation(params, obs, action, key):
       del key
       return model.predict(params, obs, action)
+
     return expectation
 
   def blocks(params, obs, action, key):

@@ -6,6 +6,7 @@ planner and picks the algorithm by the config's type (`RandomShootingConfig`, `C
 static arguments, the rest are arrays, so a planner is deterministic for a key and composes with
 `jit`, `vmap` (over observations, keys, planner states) and `scan`.
 """
+
 from __future__ import annotations
 
 import functools
@@ -15,23 +16,37 @@ import jax
 
 from mbrl_jax import configs
 from mbrl_jax.planning.cem import colored_noise, plan_cem, plan_icem
-from mbrl_jax.planning.core import (DynamicsFn, PlanInfo, PlannerState, RewardFn, evaluate_sequences,
-                                    init_planner_state, keyed)
+from mbrl_jax.planning.core import (
+  DynamicsFn,
+  PlanInfo,
+  PlannerState,
+  RewardFn,
+  evaluate_sequences,
+  init_planner_state,
+  keyed,
+)
 from mbrl_jax.planning.mppi import plan_mppi
 from mbrl_jax.planning.oracle import make_oracle
 from mbrl_jax.planning.shooting import plan as plan_random_shooting
 from mbrl_jax.planning.shooting import sample_candidates
 
 _PLANNERS = {
-    configs.RandomShootingConfig: plan_random_shooting,
-    configs.CEMConfig: plan_cem,
-    configs.ICEMConfig: plan_icem,
-    configs.MPPIConfig: plan_mppi,
+  configs.RandomShootingConfig: plan_random_shooting,
+  configs.CEMConfig: plan_cem,
+  configs.ICEMConfig: plan_icem,
+  configs.MPPIConfig: plan_mppi,
 }
 
 
-def plan(config: Any, dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any, obs: Any, key: jax.Array,
-         planner_state: PlannerState):
+def plan(
+  config: Any,
+  dynamics_fn: DynamicsFn,
+  reward_fn: RewardFn,
+  params: Any,
+  obs: Any,
+  key: jax.Array,
+  planner_state: PlannerState,
+):
   """One MPC decision.
 
   Args:
@@ -49,8 +64,9 @@ def plan(config: Any, dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any,
   try:
     planner = _PLANNERS[type(config)]
   except KeyError:
-    raise TypeError(f"plan: no planner for config type {type(config).__name__}; one of "
-                    f"{', '.join(c.__name__ for c in _PLANNERS)}") from None
+    raise TypeError(
+      f"plan: no planner for config type {type(config).__name__}; one of {', '.join(c.__name__ for c in _PLANNERS)}"
+    ) from None
   return planner(config, keyed(dynamics_fn), reward_fn, params, obs, key, planner_state)
 
 
@@ -60,7 +76,20 @@ def make_planner(config: Any, dynamics_fn: DynamicsFn, reward_fn: RewardFn):
 
 
 __all__ = [
-    "DynamicsFn", "PlanInfo", "PlannerState", "RewardFn", "colored_noise", "evaluate_sequences",
-    "init_planner_state", "keyed", "make_oracle", "make_planner", "plan", "plan_cem", "plan_icem",
-    "plan_mppi", "plan_random_shooting", "sample_candidates",
+  "DynamicsFn",
+  "PlanInfo",
+  "PlannerState",
+  "RewardFn",
+  "colored_noise",
+  "evaluate_sequences",
+  "init_planner_state",
+  "keyed",
+  "make_oracle",
+  "make_planner",
+  "plan",
+  "plan_cem",
+  "plan_icem",
+  "plan_mppi",
+  "plan_random_shooting",
+  "sample_candidates",
 ]

@@ -8,6 +8,7 @@ batched scoring of all its samples.
 Elites are chosen among finite scores only; a NaN score is reported in `PlanInfo.best_return`
 (which the run checks) instead of being ranked.
 """
+
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -45,7 +46,7 @@ def colored_noise(key: jax.Array, beta: float, shape: tuple) -> jax.Array:
   scale = f ** (-beta / 2.0)
   w = scale[1:].copy()
   w[-1] *= (1 + (h % 2)) / 2.0
-  sigma = 2 * np.sqrt(np.sum(w ** 2)) / h
+  sigma = 2 * np.sqrt(np.sum(w**2)) / h
   kr, ki = jax.random.split(key)
   sr = jax.random.normal(kr, (n, a, f.size)) * scale
   si = jax.random.normal(ki, (n, a, f.size)) * scale
@@ -69,31 +70,40 @@ def _update(c: _Round, elites, top, returns, alpha: float) -> _Round:
   mean = alpha * c.mean + (1 - alpha) * jnp.mean(elites, axis=0)
   var = alpha * c.var + (1 - alpha) * jnp.var(elites, axis=0)
   better = top[0] > c.best_return
-  return _Round(mean=mean, var=var, best_return=jnp.where(better, top[0], c.best_return),
-                best_seq=jnp.where(better, elites[0], c.best_seq),
-                any_nan=c.any_nan | jnp.any(jnp.isnan(returns)), last_returns_mean=jnp.mean(returns))
+  return _Round(
+    mean=mean,
+    var=var,
+    best_return=jnp.where(better, top[0], c.best_return),
+    best_seq=jnp.where(better, elites[0], c.best_seq),
+    any_nan=c.any_nan | jnp.any(jnp.isnan(returns)),
+    last_returns_mean=jnp.mean(returns),
+  )
 
 
 def _start(config: Any, state: PlannerState) -> _Round:
   half = 0.5 * (state.high - state.low)
   mean = jnp.clip(state.mean, state.low, state.high)
-  return _Round(mean=mean, var=jnp.square(config.init_std * half) * jnp.ones_like(mean),
-                best_return=jnp.array(-jnp.inf, jnp.float32), best_seq=mean,
-                any_nan=jnp.array(False), last_returns_mean=jnp.array(jnp.nan, jnp.float32))
+  return _Round(
+    mean=mean,
+    var=jnp.square(config.init_std * half) * jnp.ones_like(mean),
+    best_return=jnp.array(-jnp.inf, jnp.float32),
+    best_seq=mean,
+    any_nan=jnp.array(False),
+    last_returns_mean=jnp.array(jnp.nan, jnp.float32),
+  )
 
 
 def _finish(config: Any, c: _Round, state: PlannerState, kept: jax.Array):
   seq = c.best_seq if config.return_best else c.mean
   centre = 0.5 * (state.low + state.high)
-  new_state = state._replace(mean=core.shift(c.mean, centre), elites=core.shift(kept, centre),
-                             last_action=seq[0])
-  info = core.PlanInfo(best_return=jnp.where(c.any_nan, jnp.nan, c.best_return),
-                       mean_return=c.last_returns_mean)
+  new_state = state._replace(mean=core.shift(c.mean, centre), elites=core.shift(kept, centre), last_action=seq[0])
+  info = core.PlanInfo(best_return=jnp.where(c.any_nan, jnp.nan, c.best_return), mean_return=c.last_returns_mean)
   return seq[0], new_state, info
 
 
-def plan_cem(config: CEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array,
-             planner_state: PlannerState):
+def plan_cem(
+  config: CEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+):
   """One MPC decision by CEM; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
   k, n_elites = config.num_candidates, core.num_elites(config, config.num_candidates)
@@ -104,8 +114,9 @@ def plan_cem(config: CEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, k
     std = jnp.minimum(jnp.sqrt(c.var), 0.5 * jnp.minimum(c.mean - low, high - c.mean))
     z = jax.random.truncated_normal(sample_key, -2.0, 2.0, (k,) + c.mean.shape)
     samples = jnp.clip(c.mean + std * z, low, high)
-    returns = core.evaluate_sequences(dynamics_fn, reward_fn, params, obs, samples, model_key,
-                                      config.num_particles, config.unroll)
+    returns = core.evaluate_sequences(
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+    )
     elites, top = _select(samples, returns, n_elites)
     return _update(c, elites, top, returns, config.alpha), None
 
@@ -119,8 +130,9 @@ def population(config: ICEMConfig, round_index: int) -> int:
   return max(int(config.num_candidates * config.population_decay ** (-round_index)), 2 * n_elites)
 
 
-def plan_icem(config: ICEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array,
-              planner_state: PlannerState):
+def plan_icem(
+  config: ICEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+):
   """One MPC decision by iCEM; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
   n_elites = core.num_elites(config, config.num_candidates)
@@ -134,8 +146,9 @@ def plan_icem(config: ICEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any,
     if i == config.iterations - 1:
       parts.append(c.mean[None])  # iCEM evaluates the mean itself in the last round
     samples = jnp.concatenate(parts, axis=0)
-    returns = core.evaluate_sequences(dynamics_fn, reward_fn, params, obs, samples, model_key,
-                                      config.num_particles, config.unroll)
+    returns = core.evaluate_sequences(
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+    )
     elites, top = _select(samples, returns, n_elites)
     c = _update(c, elites, top, returns, config.alpha)
     kept = elites[:n_keep]

@@ -12,6 +12,7 @@ array for a learned model, a simulator state for the oracle (planning/oracle.py)
 
 A return that is NaN is not hidden: it reaches `PlanInfo.best_return`, which the run checks.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -34,6 +35,7 @@ class PlannerState(NamedTuple):
   `elites` are iCEM's kept elite sequences, shifted likewise ([0, H, A] for the others).
   `low` / `high` are the env's action box.
   """
+
   mean: jax.Array  # [H, A]
   elites: jax.Array  # [M, H, A]
   last_action: jax.Array  # [A] the action executed last (MPPI's smoothing starts from it)
@@ -80,9 +82,12 @@ def init_planner_state(config: Any, action_dim: int, low: Any = -1.0, high: Any 
   high = jnp.broadcast_to(jnp.asarray(high, jnp.float32), (action_dim,))
   h = config.horizon
   return PlannerState(
-      mean=jnp.broadcast_to(0.5 * (low + high), (h, action_dim)),
-      elites=jnp.broadcast_to(0.5 * (low + high), (num_kept_elites(config), h, action_dim)),
-      last_action=0.5 * (low + high), low=low, high=high)
+    mean=jnp.broadcast_to(0.5 * (low + high), (h, action_dim)),
+    elites=jnp.broadcast_to(0.5 * (low + high), (num_kept_elites(config), h, action_dim)),
+    last_action=0.5 * (low + high),
+    low=low,
+    high=high,
+  )
 
 
 def num_elites(config: Any, population: int) -> int:
@@ -102,9 +107,16 @@ def shift(seq: jax.Array, fill: jax.Array) -> jax.Array:
   return jnp.concatenate([seq[..., 1:, :], fill], axis=-2)
 
 
-def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any, obs: Any,
-                       actions: jax.Array, key: jax.Array | None = None, num_particles: int = 1,
-                       unroll: int = 1) -> jax.Array:
+def evaluate_sequences(
+  dynamics_fn: DynamicsFn,
+  reward_fn: RewardFn,
+  params: Any,
+  obs: Any,
+  actions: jax.Array,
+  key: jax.Array | None = None,
+  num_particles: int = 1,
+  unroll: int = 1,
+) -> jax.Array:
   """Predicted return of each sequence from `obs`, averaged over `num_particles` rollouts.
 
   Args:
@@ -120,8 +132,10 @@ def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any
   """
   members = getattr(dynamics_fn, "members", 1)  # trajectory sampling's member blocks
   if num_particles % members:
-    raise ValueError(f"num_particles: {num_particles} particles do not split evenly over {members} members "
-                     "(each candidate would get an uneven mix); use a multiple of the members")
+    raise ValueError(
+      f"num_particles: {num_particles} particles do not split evenly over {members} members "
+      "(each candidate would get an uneven mix); use a multiple of the members"
+    )
   dynamics_fn = keyed(dynamics_fn)
   k, h = actions.shape[0], actions.shape[1]
   n = k * num_particles
@@ -135,8 +149,10 @@ def evaluate_sequences(dynamics_fn: DynamicsFn, reward_fn: RewardFn, params: Any
     return _HorizonCarry(obs=next_obs, ret=c.ret + reward_fn(c.obs, action, next_obs)), None
 
   leaves = jax.tree.leaves(obs)
-  start = _HorizonCarry(obs=jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), obs),
-                        ret=jnp.zeros((n,), jnp.result_type(leaves[0].dtype, jnp.float32)))
+  start = _HorizonCarry(
+    obs=jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), obs),
+    ret=jnp.zeros((n,), jnp.result_type(leaves[0].dtype, jnp.float32)),
+  )
   final, _ = jax.lax.scan(step, start, (jnp.swapaxes(actions, 0, 1), keys), unroll=unroll)
   if num_particles == 1:
     return final.ret

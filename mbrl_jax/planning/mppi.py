@@ -3,6 +3,7 @@
 Rounds are a `lax.scan`; the smoothing along the horizon is a `lax.scan` over steps. Scores that are
 NaN get zero weight and are reported in `PlanInfo.best_return`.
 """
+
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -22,8 +23,9 @@ class _Round(NamedTuple):
   last_returns_mean: jax.Array
 
 
-def plan_mppi(config: MPPIConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array,
-              planner_state: PlannerState):
+def plan_mppi(
+  config: MPPIConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+):
   """One MPC decision by MPPI; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
   k = config.num_candidates
@@ -40,19 +42,29 @@ def plan_mppi(config: MPPIConfig, dynamics_fn, reward_fn, params: Any, obs: Any,
     start = jnp.broadcast_to(planner_state.last_action, (k,) + c.mean.shape[-1:])
     _, seqs = jax.lax.scan(smooth, start, (c.mean[:, None, :] * jnp.ones_like(noise[:1]), noise))
     samples = jnp.clip(jnp.swapaxes(seqs, 0, 1), low, high)  # [K, H, A]
-    returns = core.evaluate_sequences(dynamics_fn, reward_fn, params, obs, samples, model_key,
-                                      config.num_particles, config.unroll)
+    returns = core.evaluate_sequences(
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+    )
     finite = jnp.where(jnp.isnan(returns), -jnp.inf, returns)
     weights = jax.nn.softmax((finite - jnp.max(finite)) / config.temperature)
     mean = jnp.einsum("k,kha->ha", weights, samples)
-    return _Round(mean=mean, best_return=jnp.maximum(c.best_return, jnp.max(finite)),
-                  any_nan=c.any_nan | jnp.any(jnp.isnan(returns)), last_returns_mean=jnp.mean(returns)), None
+    return _Round(
+      mean=mean,
+      best_return=jnp.maximum(c.best_return, jnp.max(finite)),
+      any_nan=c.any_nan | jnp.any(jnp.isnan(returns)),
+      last_returns_mean=jnp.mean(returns),
+    ), None
 
-  start = _Round(mean=jnp.clip(planner_state.mean, low, high), best_return=jnp.array(-jnp.inf, jnp.float32),
-                 any_nan=jnp.array(False), last_returns_mean=jnp.array(jnp.nan, jnp.float32))
+  start = _Round(
+    mean=jnp.clip(planner_state.mean, low, high),
+    best_return=jnp.array(-jnp.inf, jnp.float32),
+    any_nan=jnp.array(False),
+    last_returns_mean=jnp.array(jnp.nan, jnp.float32),
+  )
   final, _ = jax.lax.scan(round_, start, jax.random.split(key, config.iterations))
   action = final.mean[0]
   centre = 0.5 * (low + high)
-  info = core.PlanInfo(best_return=jnp.where(final.any_nan, jnp.nan, final.best_return),
-                       mean_return=final.last_returns_mean)
+  info = core.PlanInfo(
+    best_return=jnp.where(final.any_nan, jnp.nan, final.best_return), mean_return=final.last_returns_mean
+  )
   return action, planner_state._replace(mean=core.shift(final.mean, centre), last_action=action), info

@@ -4,6 +4,7 @@ K action sequences of length H drawn uniformly in the action box are scored (pla
 the best one's first action is executed. Bit-identical to this project's planner before the
 planning package (tests/test_planning.py pins it).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -22,14 +23,22 @@ def sample_candidates(config: Any, key: jax.Array, action_dim: int, low: Any = -
   return jax.random.uniform(key, shape, minval=low, maxval=high)
 
 
-def plan(config: RandomShootingConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array,
-         planner_state: PlannerState):
+def plan(
+  config: RandomShootingConfig,
+  dynamics_fn,
+  reward_fn,
+  params: Any,
+  obs: Any,
+  key: jax.Array,
+  planner_state: PlannerState,
+):
   """One MPC decision by random shooting; see `mbrl_jax.planning.plan`."""
   action_dim = planner_state.mean.shape[-1]
   # The candidates use `key` itself, as before there were model keys: the regression test pins it.
   actions = sample_candidates(config, key, action_dim, planner_state.low, planner_state.high)
-  returns = core.evaluate_sequences(dynamics_fn, reward_fn, params, obs, actions, jax.random.fold_in(key, 1),
-                                    config.num_particles, config.unroll)
+  returns = core.evaluate_sequences(
+    dynamics_fn, reward_fn, params, obs, actions, jax.random.fold_in(key, 1), config.num_particles, config.unroll
+  )
   best = jnp.argmax(returns)
   best_seq = actions[best]  # [H, A]
   tail = jnp.concatenate([best_seq[1:], jnp.zeros_like(best_seq[:1])], axis=0)
