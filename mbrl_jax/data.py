@@ -20,6 +20,7 @@ class Transitions(NamedTuple):
   action: jax.Array  # [..., A]
   next_obs: jax.Array  # [..., O]
   reward: jax.Array  # [...], the simulator's reward
+  alive: Any = None  # [...] bool, the episode had not ended before this step (None: it never ends)
 
 
 @struct.dataclass
@@ -67,7 +68,8 @@ def flatten(t: Transitions) -> Transitions:
 
 
 def add(ds: Dataset, t: Transitions, key: jax.Array, val_fraction: float) -> Dataset:
-  """Writes M flat transitions at the cursor (wrapping), marking a random `val_fraction` as held out.
+  """Writes M flat transitions at the cursor (wrapping), marking a random `val_fraction` as held out;
+  with `t.alive`, only the live ones count (the steps after an episode ended are dropped).
 
   Args:
     ds: dataset with capacity C >= M.
@@ -80,13 +82,21 @@ def add(ds: Dataset, t: Transitions, key: jax.Array, val_fraction: float) -> Dat
     raise ValueError(f"cannot add {m} transitions to a dataset of capacity {ds.capacity}")
   idx = (ds.cursor + jnp.arange(m)) % ds.capacity
   is_val = jax.random.uniform(key, (m,)) < val_fraction
+  count = m
+  if t.alive is not None:
+    # The live transitions first, in their order; the slots after them are written but not counted
+    # (size and cursor advance by the live ones), so they are never sampled and the next add
+    # overwrites them.
+    count = jnp.sum(t.alive.astype(jnp.int32))
+    order = jnp.argsort(~t.alive, stable=True)
+    t = jax.tree.map(lambda x: x[order], t._replace(alive=None))
   return ds.replace(
     obs=ds.obs.at[idx].set(t.obs),
     action=ds.action.at[idx].set(t.action),
     next_obs=ds.next_obs.at[idx].set(t.next_obs),
     is_val=ds.is_val.at[idx].set(is_val),
-    size=jnp.minimum(ds.size + m, ds.capacity).astype(jnp.int32),
-    cursor=((ds.cursor + m) % ds.capacity).astype(jnp.int32),
+    size=jnp.minimum(ds.size + count, ds.capacity).astype(jnp.int32),
+    cursor=((ds.cursor + count) % ds.capacity).astype(jnp.int32),
   )
 
 

@@ -102,10 +102,10 @@ def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons:
   mean squared difference to the real observation, per dimension, in units of the data's std.
 
   Args:
-    t: Transitions [T, N].
+    t: Transitions [T, N]; with `t.alive`, a window counts only if its episode lasted through it.
     horizons: static tuple of steps h >= 1 to report.
   Returns:
-    [len(horizons)] errors.
+    [len(horizons)] errors (NaN where no window lies inside an episode).
   """
   h_max = max(horizons)
   num_steps = t.obs.shape[0]
@@ -115,12 +115,24 @@ def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons:
   truth = jnp.swapaxes(t.next_obs[window], 0, 1)  # [h_max, S, N, O]
   std = params.normalizer.obs.std
 
-  def step(obs, xs):
-    action, true_next = xs
-    pred = model.predict(params, obs, action)
-    return pred, jnp.mean(jnp.square((pred - true_next) / std))
+  if t.alive is None:
 
-  _, err = jax.lax.scan(step, t.obs[starts], (actions, truth))  # [h_max]
+    def step(obs, xs):
+      action, true_next = xs
+      pred = model.predict(params, obs, action)
+      return pred, jnp.mean(jnp.square((pred - true_next) / std))
+
+    _, err = jax.lax.scan(step, t.obs[starts], (actions, truth))  # [h_max]
+    return err[np.asarray(horizons) - 1]
+  alive = jnp.swapaxes(t.alive[window], 0, 1)  # [h_max, S, N]: the window's step h is a real one
+
+  def masked_step(obs, xs):
+    action, true_next, live = xs
+    pred = model.predict(params, obs, action)
+    sq = jnp.mean(jnp.square((pred - true_next) / std), axis=-1)  # [S, N]
+    return pred, jnp.sum(jnp.where(live, sq, 0.0)) / jnp.sum(live)
+
+  _, err = jax.lax.scan(masked_step, t.obs[starts], (actions, truth, alive))
   return err[np.asarray(horizons) - 1]
 
 
@@ -130,13 +142,16 @@ def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
   The config's planner over the model's keyed dynamics (its propagation), or, for the oracle
   (`dynamics.kind == 'oracle'`), over copies of `env`: then `obs` is the env's state.
   """
+  termination_fn = envs.get_termination_fn(config.env)  # None where the env never terminates
   if config.dynamics.kind == "oracle":
     if env is None:
       raise ValueError("dynamics.kind: the oracle plans on the simulator; pass the env")
     dynamics_fn, reward_fn = planning.make_oracle(env)
+    if termination_fn is not None:  # the simulator's own done
+      termination_fn = lambda state, action, next_state: next_state.done > 0
   else:
     dynamics_fn, reward_fn = models.make_dynamics_fn(model), envs.get_reward_fn(config.env)
-  return planning.make_planner(config.planner, dynamics_fn, reward_fn)
+  return planning.make_planner(config.planner, dynamics_fn, reward_fn, termination_fn)
 
 
 @functools.lru_cache(maxsize=16)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from mbrl_jax import configs, interrupts, mbrl, rundir
+from mbrl_jax import configs, interrupts, mbrl, rollout, rundir
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.training import TrainMetrics
 
@@ -138,6 +138,15 @@ def _host(x: jax.Array) -> np.ndarray:
 
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
   return np.asarray(x)
+
+
+def _length_columns(lengths: np.ndarray, steps_before: np.ndarray) -> dict:
+  """[R, N] episode lengths -> per-run columns: mean and shortest length, real steps counted so far."""
+  return {
+    "episode_length_mean": lengths.mean(axis=1),
+    "episode_length_min": lengths.min(axis=1),
+    "real_steps": steps_before + lengths.sum(axis=1),
+  }
 
 
 def _run_rows(runs: Sequence[MBRLConfig], iteration: int, returns: np.ndarray, per_run: dict, shared: dict) -> list:
@@ -406,11 +415,12 @@ def run_packed(
       )
       (state, random_t), t_random = _timed(init_fn, init_key, hparams)
       wall_offset = 0.0
+      lengths = _host(jax.vmap(rollout.episode_lengths)(random_t))[:num_runs]  # [R, N]
       rows = _run_rows(
         runs,
         0,
-        _host(jnp.sum(random_t.reward, axis=1))[:num_runs],
-        {"d_rand_size": _host(state.d_rand.size)},
+        _host(jax.vmap(rollout.episode_returns)(random_t))[:num_runs],
+        {"d_rand_size": _host(state.d_rand.size), **_length_columns(lengths, np.zeros(num_runs, np.int64))},
         {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start},
       )
       histories = [[r] for r in rows]
@@ -439,8 +449,14 @@ def run_packed(
       t_iter = time.perf_counter() - it_start
 
       real = lambda x: _host(x)[:num_runs]
-      returns = real(jnp.sum(mpc.transitions.reward, axis=1))  # [R, N]
-      pred_return = real(jnp.mean(mpc.plan_info.best_return, axis=(1, 2)))  # [R]
+      returns = real(jax.vmap(rollout.episode_returns)(mpc.transitions))  # [R, N]
+      lengths = real(jax.vmap(rollout.episode_lengths)(mpc.transitions))  # [R, N]
+      best = mpc.plan_info.best_return  # [R, T, N]
+      if mpc.transitions.alive is None:
+        pred_return = real(jnp.mean(best, axis=(1, 2)))  # [R]
+      else:  # the planner's steps while the episode was alive
+        live = mpc.transitions.alive
+        pred_return = real(jnp.sum(jnp.where(live, best, 0.0), axis=(1, 2)) / jnp.sum(live, axis=(1, 2)))
       if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
         raise FloatingPointError(
           f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
@@ -451,6 +467,7 @@ def run_packed(
         "train_loss": real(train_m.train_loss),
         "val_loss": real(train_m.val_loss),
         "train_steps": real(train_m.steps),
+        **_length_columns(lengths, np.array([h[-1].get("real_steps", 0) for h in histories])),
         "d_rand_size": real(state.d_rand.size),
         "d_rl_size": real(state.d_rl.size),
       }

@@ -37,6 +37,8 @@ class EnvSpec(NamedTuple):
     observation_size, action_size: O and A, known without building the env.
     termination_fn: (obs [..., O], action [..., A], next_obs [..., O]) -> [...] bool, the env's done
       from observations, for the planner (default: never done).
+    terminates: whether the env's episodes can end early (its `done`): then real episodes carry a
+      done mask and the planner's imagined trajectories stop earning at a predicted termination.
   """
 
   make: Callable[[EnvConfig], Env]
@@ -44,6 +46,7 @@ class EnvSpec(NamedTuple):
   observation_size: int
   action_size: int
   termination_fn: TerminationFn = halfcheetah_termination
+  terminates: bool = False
 
 
 REGISTRY = {
@@ -62,7 +65,12 @@ REGISTRY = {
     swimmer.swimmer_termination,
   ),
   "hopper": EnvSpec(
-    hopper.make_hopper, hopper.hopper_reward, hopper.OBSERVATION_SIZE, hopper.ACTION_SIZE, hopper.hopper_termination
+    hopper.make_hopper,
+    hopper.hopper_reward,
+    hopper.OBSERVATION_SIZE,
+    hopper.ACTION_SIZE,
+    hopper.hopper_termination,
+    True,
   ),
   "walker2d": EnvSpec(
     walker2d.make_walker2d,
@@ -70,14 +78,16 @@ REGISTRY = {
     walker2d.OBSERVATION_SIZE,
     walker2d.ACTION_SIZE,
     walker2d.walker2d_termination,
+    True,
   ),
-  "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination),
+  "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination, True),
   "inverted_pendulum": EnvSpec(
     inverted_pendulum.make_inverted_pendulum,
     inverted_pendulum.inverted_pendulum_reward,
     inverted_pendulum.OBSERVATION_SIZE,
     inverted_pendulum.ACTION_SIZE,
     inverted_pendulum.inverted_pendulum_termination,
+    True,
   ),
 }
 
@@ -97,8 +107,25 @@ def get_reward_fn(config: EnvConfig) -> RewardFn:
   return _spec(config.name).reward_fn
 
 
-def get_termination_fn(config: EnvConfig) -> TerminationFn:
-  return _spec(config.name).termination_fn
+def get_termination_fn(config: EnvConfig) -> TerminationFn | None:
+  """The planner's termination from observations; None for an env that never terminates."""
+  spec = _spec(config.name)
+  return spec.termination_fn if spec.terminates else None
+
+
+def terminates(env_or_name) -> bool:
+  """Whether an env's (a registered name's, or an `Env`'s) episodes can end early."""
+  name = env_or_name if isinstance(env_or_name, str) else env_or_name.name
+  return _spec(name).terminates
+
+
+def register(name: str, spec: EnvSpec) -> None:
+  """Adds an env to REGISTRY (every command, preset and config check then knows `name`)."""
+  if not isinstance(spec, EnvSpec):
+    raise TypeError(f"register: spec must be an EnvSpec (got {type(spec).__name__})")
+  if not name or not isinstance(name, str):
+    raise ValueError(f"register: name must be a non-empty string (got {name!r})")
+  REGISTRY[name] = spec
 
 
 def observation_size(env) -> int:
@@ -146,6 +173,8 @@ __all__ = [
   "make_env",
   "get_reward_fn",
   "get_termination_fn",
+  "terminates",
+  "register",
   "observation_size",
   "action_bounds",
   "reset_batch",

@@ -21,6 +21,7 @@ from mbrl_jax.planning.core import (
   PlanInfo,
   PlannerState,
   RewardFn,
+  TerminationFn,
   evaluate_sequences,
   init_planner_state,
   keyed,
@@ -46,6 +47,7 @@ def plan(
   obs: Any,
   key: jax.Array,
   planner_state: PlannerState,
+  termination_fn: TerminationFn | None = None,
 ):
   """One MPC decision.
 
@@ -58,6 +60,9 @@ def plan(
     obs: [O] current observation (or the env state, for the oracle).
     key: PRNG key of the candidates and the model's sampling.
     planner_state: `PlannerState` from `init_planner_state` or the previous step.
+    termination_fn: static; (obs, action, next_obs) -> [N] bool, the env's done from observations
+      (`envs.get_termination_fn`): imagined trajectories earn nothing after they are predicted to
+      end. None for an env that never terminates.
   Returns:
     (action [A], new PlannerState, PlanInfo).
   """
@@ -67,12 +72,14 @@ def plan(
     raise TypeError(
       f"plan: no planner for config type {type(config).__name__}; one of {', '.join(c.__name__ for c in _PLANNERS)}"
     ) from None
-  return planner(config, keyed(dynamics_fn), reward_fn, params, obs, key, planner_state)
+  return planner(config, keyed(dynamics_fn), reward_fn, params, obs, key, planner_state, termination_fn=termination_fn)
 
 
-def make_planner(config: Any, dynamics_fn: DynamicsFn, reward_fn: RewardFn):
+def make_planner(
+  config: Any, dynamics_fn: DynamicsFn, reward_fn: RewardFn, termination_fn: TerminationFn | None = None
+):
   """`plan` with its static arguments bound: (params, obs, key, planner_state) -> (action, state, info)."""
-  return functools.partial(plan, config, dynamics_fn, reward_fn)
+  return functools.partial(plan, config, dynamics_fn, reward_fn, termination_fn=termination_fn)
 
 
 __all__ = [

@@ -102,7 +102,14 @@ def _finish(config: Any, c: _Round, state: PlannerState, kept: jax.Array):
 
 
 def plan_cem(
-  config: CEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+  config: CEMConfig,
+  dynamics_fn,
+  reward_fn,
+  params: Any,
+  obs: Any,
+  key: jax.Array,
+  planner_state: PlannerState,
+  termination_fn=None,
 ):
   """One MPC decision by CEM; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
@@ -115,7 +122,7 @@ def plan_cem(
     z = jax.random.truncated_normal(sample_key, -2.0, 2.0, (k,) + c.mean.shape)
     samples = jnp.clip(c.mean + std * z, low, high)
     returns = core.evaluate_sequences(
-      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll, termination_fn
     )
     elites, top = _select(samples, returns, n_elites)
     return _update(c, elites, top, returns, config.alpha), None
@@ -131,7 +138,14 @@ def population(config: ICEMConfig, round_index: int) -> int:
 
 
 def plan_icem(
-  config: ICEMConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+  config: ICEMConfig,
+  dynamics_fn,
+  reward_fn,
+  params: Any,
+  obs: Any,
+  key: jax.Array,
+  planner_state: PlannerState,
+  termination_fn=None,
 ):
   """One MPC decision by iCEM; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
@@ -147,7 +161,7 @@ def plan_icem(
       parts.append(c.mean[None])  # iCEM evaluates the mean itself in the last round
     samples = jnp.concatenate(parts, axis=0)
     returns = core.evaluate_sequences(
-      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll, termination_fn
     )
     elites, top = _select(samples, returns, n_elites)
     c = _update(c, elites, top, returns, config.alpha)

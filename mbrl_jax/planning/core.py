@@ -48,9 +48,13 @@ class PlanInfo(NamedTuple):
   mean_return: jax.Array  # scalar: mean predicted return over the last round's candidates
 
 
+TerminationFn = Callable[[Any, jax.Array, Any], jax.Array]
+
+
 class _HorizonCarry(NamedTuple):
   obs: Any  # [N, ...] pytree
   ret: jax.Array  # [N]
+  alive: Any = None  # [N] bool: not predicted to have terminated yet (None: the env never terminates)
 
 
 def keyed(dynamics_fn: DynamicsFn) -> DynamicsFn:
@@ -116,6 +120,7 @@ def evaluate_sequences(
   key: jax.Array | None = None,
   num_particles: int = 1,
   unroll: int = 1,
+  termination_fn: TerminationFn | None = None,
 ) -> jax.Array:
   """Predicted return of each sequence from `obs`, averaged over `num_particles` rollouts.
 
@@ -127,6 +132,8 @@ def evaluate_sequences(
       deterministic model.
     num_particles: P, rollouts per sequence (rows p * K + k).
     unroll: horizon steps per loop iteration (`lax.scan`'s unroll); the result does not depend on it.
+    termination_fn: (obs, action, next_obs) -> [N] bool, the env's done; a trajectory predicted to
+      terminate earns nothing after the step that ends it (mbrl-lib's convention). None: never.
   Returns:
     [K] mean over particles of the sum of rewards along each imagined trajectory.
   """
@@ -146,12 +153,18 @@ def evaluate_sequences(
   def step(c: _HorizonCarry, xs):
     action, step_key = xs
     next_obs = dynamics_fn(params, c.obs, action, step_key)
-    return _HorizonCarry(obs=next_obs, ret=c.ret + reward_fn(c.obs, action, next_obs)), None
+    reward = reward_fn(c.obs, action, next_obs)
+    if termination_fn is None:
+      return _HorizonCarry(obs=next_obs, ret=c.ret + reward), None
+    # where, not a product: a diverged model's reward after the end may be inf or NaN
+    ret = c.ret + jnp.where(c.alive, reward, 0.0)
+    return _HorizonCarry(next_obs, ret, c.alive & ~termination_fn(c.obs, action, next_obs)), None
 
   leaves = jax.tree.leaves(obs)
   start = _HorizonCarry(
     obs=jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), obs),
     ret=jnp.zeros((n,), jnp.result_type(leaves[0].dtype, jnp.float32)),
+    alive=None if termination_fn is None else jnp.ones((n,), bool),
   )
   final, _ = jax.lax.scan(step, start, (jnp.swapaxes(actions, 0, 1), keys), unroll=unroll)
   if num_particles == 1:

@@ -24,7 +24,14 @@ class _Round(NamedTuple):
 
 
 def plan_mppi(
-  config: MPPIConfig, dynamics_fn, reward_fn, params: Any, obs: Any, key: jax.Array, planner_state: PlannerState
+  config: MPPIConfig,
+  dynamics_fn,
+  reward_fn,
+  params: Any,
+  obs: Any,
+  key: jax.Array,
+  planner_state: PlannerState,
+  termination_fn=None,
 ):
   """One MPC decision by MPPI; see `mbrl_jax.planning.plan`."""
   low, high = planner_state.low, planner_state.high
@@ -43,7 +50,7 @@ def plan_mppi(
     _, seqs = jax.lax.scan(smooth, start, (c.mean[:, None, :] * jnp.ones_like(noise[:1]), noise))
     samples = jnp.clip(jnp.swapaxes(seqs, 0, 1), low, high)  # [K, H, A]
     returns = core.evaluate_sequences(
-      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll
+      dynamics_fn, reward_fn, params, obs, samples, model_key, config.num_particles, config.unroll, termination_fn
     )
     finite = jnp.where(jnp.isnan(returns), -jnp.inf, returns)
     weights = jax.nn.softmax((finite - jnp.max(finite)) / config.temperature)

@@ -31,13 +31,22 @@ def plan(
   obs: Any,
   key: jax.Array,
   planner_state: PlannerState,
+  termination_fn=None,
 ):
   """One MPC decision by random shooting; see `mbrl_jax.planning.plan`."""
   action_dim = planner_state.mean.shape[-1]
   # The candidates use `key` itself, as before there were model keys: the regression test pins it.
   actions = sample_candidates(config, key, action_dim, planner_state.low, planner_state.high)
   returns = core.evaluate_sequences(
-    dynamics_fn, reward_fn, params, obs, actions, jax.random.fold_in(key, 1), config.num_particles, config.unroll
+    dynamics_fn,
+    reward_fn,
+    params,
+    obs,
+    actions,
+    jax.random.fold_in(key, 1),
+    config.num_particles,
+    config.unroll,
+    termination_fn,
   )
   best = jnp.argmax(returns)
   best_seq = actions[best]  # [H, A]
