@@ -28,7 +28,11 @@ TORSO = 1  # body id of every task's root body (0 is the world): brax's `x.pos[0
 
 
 def xml_path(filename: str) -> pathlib.Path:
-  """brax's `envs/assets/<filename>` inside the installed brax package (found without importing brax)."""
+  """The MJCF file: `filename` itself where it names a file (a user's own body), else brax's
+  `envs/assets/<filename>` inside the installed brax package (found without importing brax)."""
+  own = pathlib.Path(filename)
+  if own.is_file():
+    return own
   spec = importlib.util.find_spec("brax")
   if spec is None or not spec.submodule_search_locations:
     raise FileNotFoundError(f"envs: the brax package (which ships {filename}) is not installed")

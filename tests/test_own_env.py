@@ -1,0 +1,77 @@
+"""A body the user brings: an env defined in this file (a 1-D sled on a rail), registered with
+`envs.register`, then one tiny iteration of run, sweep and MB-MF's distillation on it (the README's
+"Your own env" section follows the same steps)."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+from tiny_runs import SMALL
+
+import mbrl_jax
+from mbrl_jax import envs
+from mbrl_jax.envs import locomotion
+
+SLED_XML = """
+<mujoco model="sled">
+  <option timestep="0.02"/>
+  <worldbody>
+    <body name="sled">
+      <joint name="x" type="slide" axis="1 0 0" damping="1"/>
+      <geom type="box" size="0.2 0.1 0.05" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="x" ctrlrange="-1 1" ctrllimited="true" gear="5"/></actuator>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def sled(tmp_path_factory):
+  xml = tmp_path_factory.mktemp("sled") / "sled.xml"
+  xml.write_text(SLED_XML)
+  task = locomotion.ForwardTask(
+    name="sled",
+    xml=str(xml),
+    n_frames=2,
+    observation_size=2,
+    action_size=1,
+    reset_noise_scale=0.05,
+    forward_reward_weight=1.0,
+    ctrl_cost_weight=0.1,
+  )
+
+  def make(config):  # observation: position and velocity; reward: forward velocity - 0.1 |a|^2
+    return locomotion.make_forward_env(
+      task, config, lambda d: jnp.concatenate([d.qpos, d.qvel]), x_position=lambda d: d.qpos[0]
+    )
+
+  def reward(obs, action, next_obs):
+    return 0.5 * (obs[..., 1] + next_obs[..., 1]) - 0.1 * jnp.sum(jnp.square(action), axis=-1)
+
+  envs.register("sled", envs.EnvSpec(make, reward, 2, 1))
+  yield mbrl_jax.replace(SMALL, **{"env.name": "sled", "iterations": 1})
+  del envs.REGISTRY["sled"]
+
+
+def test_an_own_env_runs_trains_sweeps_and_distils(sled, tmp_path):
+  config = sled
+  env = envs.make_env(config.env)
+  state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  assert state.obs.shape == (2,) and envs.action_bounds(env)[0].tolist() == [-1.0]
+  result = mbrl_jax.train(config, tmp_path / "run", log=lambda s: None)
+  assert [r["iteration"] for r in result.history] == [0, 1]
+  assert all(r["episode_length_min"] == config.env.episode_length for r in result.history)
+  histories = mbrl_jax.run_sweep(
+    config, tmp_path / "sweep", vary={"dynamics.learning_rate": [1e-3, 3e-4]}, log=lambda s: None
+  )
+  assert len(histories) == 2 and all(len(h) == 2 for h in histories.values())
+  mbmf = mbrl_jax.replace(mbrl_jax.configs.MBMF_PRESETS["cpu"], **{"distill.epochs": 2, "distill.last_iterations": 1})
+  rows = mbrl_jax.run_mbmf(tmp_path / "run", mbmf, stages=("distill",), log=lambda s: None)
+  assert [r["stage"] for r in rows] == ["mb", "mb", "distill"]
+
+
+def test_register_refuses_what_is_not_an_env_spec():
+  with pytest.raises(TypeError, match="EnvSpec"):
+    envs.register("x", object())
+  with pytest.raises(mbrl_jax.ConfigError, match="env.name"):
+    mbrl_jax.replace(SMALL, **{"env.name": "not-registered"})
