@@ -146,6 +146,9 @@ def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, exp
   assert _gl.choose_gl_backend() == "glfw"
 
 
+# A minute of cold compilation: slow. test_faults' in-process cases cover every safe point with the
+# real handler; experiments/interrupt_loop.py repeats this one (docs/RELIABILITY.md: 20 of 20).
+@pytest.mark.slow
 def test_interrupt_during_the_background_compile_exits_cleanly(tmp_path):
   """Ctrl-C while D_RAND runs and the iteration's programs compile on other threads: exit code 130
   (never 0: a Ctrl-C landing in jaxlib's garbage-collector callback was once lost), the advice, no

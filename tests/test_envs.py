@@ -283,7 +283,12 @@ def _rollout_with_resets(env, key, actions):
   return jax.lax.scan(body, _Carry(state), (jnp.arange(actions.shape[0]), actions))[1]
 
 
-@pytest.fixture(scope="module", params=LOCOMOTION)
+# Each comparison compiles two MJX programs (ours and brax's: 10-47 s each with a cold cache on the
+# 2-core CPU); the default suite keeps the one that terminates fastest, `make test-slow` runs all.
+@pytest.fixture(
+  scope="module",
+  params=[n if n == "inverted_pendulum" else pytest.param(n, marks=pytest.mark.slow) for n in LOCOMOTION],
+)
 def paired(request):
   """(name, ours, brax's): the same random actions and reset keys through our env and brax's."""
   name = request.param

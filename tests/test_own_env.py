@@ -1,6 +1,7 @@
-"""A body the user brings: an env defined in this file (a 1-D sled on a rail), registered with
-`envs.register`, then one tiny iteration of run, sweep and MB-MF's distillation on it (the README's
-"Your own env" section follows the same steps)."""
+"""A body the user brings: an env defined in this file (a 1-D sled on a rail whose episode ends
+when it leaves [-0.3, 0.3]), registered with `envs.register`, then one tiny iteration of run, sweep
+and MB-MF's distillation on it (the README's "Your own env" section follows the same steps); the
+run also checks what terminations do to a real pipeline: lengths, real steps, datasets."""
 
 import jax
 import jax.numpy as jnp
@@ -38,17 +39,26 @@ def sled(tmp_path_factory):
     reset_noise_scale=0.05,
     forward_reward_weight=1.0,
     ctrl_cost_weight=0.1,
+    healthy_reward=1.0,
+    terminate_when_unhealthy=True,
   )
 
-  def make(config):  # observation: position and velocity; reward: forward velocity - 0.1 |a|^2
+  def make(config):  # observation: position and velocity; reward: forward velocity + 1 - 0.1 |a|^2
     return locomotion.make_forward_env(
-      task, config, lambda d: jnp.concatenate([d.qpos, d.qvel]), x_position=lambda d: d.qpos[0]
+      task,
+      config,
+      lambda d: jnp.concatenate([d.qpos, d.qvel]),
+      healthy=lambda d: jnp.abs(d.qpos[0]) < 0.3,
+      x_position=lambda d: d.qpos[0],
     )
 
   def reward(obs, action, next_obs):
-    return 0.5 * (obs[..., 1] + next_obs[..., 1]) - 0.1 * jnp.sum(jnp.square(action), axis=-1)
+    return 0.5 * (obs[..., 1] + next_obs[..., 1]) + 1.0 - 0.1 * jnp.sum(jnp.square(action), axis=-1)
 
-  envs.register("sled", envs.EnvSpec(make, reward, 2, 1))
+  def termination(obs, action, next_obs):
+    return jnp.abs(next_obs[..., 0]) >= 0.3
+
+  envs.register("sled", envs.EnvSpec(make, reward, 2, 1, termination, terminates=True))
   yield mbrl_jax.replace(SMALL, **{"env.name": "sled", "iterations": 1})
   del envs.REGISTRY["sled"]
 
@@ -59,8 +69,13 @@ def test_an_own_env_runs_trains_sweeps_and_distils(sled, tmp_path):
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   assert state.obs.shape == (2,) and envs.action_bounds(env)[0].tolist() == [-1.0]
   result = mbrl_jax.train(config, tmp_path / "run", log=lambda s: None)
-  assert [r["iteration"] for r in result.history] == [0, 1]
-  assert all(r["episode_length_min"] == config.env.episode_length for r in result.history)
+  rows = result.history
+  assert [r["iteration"] for r in rows] == [0, 1]
+  # terminations: random pushes leave the rail within the 50 steps; only real steps are counted
+  assert rows[0]["episode_length_min"] < config.env.episode_length
+  assert rows[0]["real_steps"] == rows[0]["d_rand_size"]
+  steps = rows[1]["episode_length_mean"] * config.data.mpc_episodes
+  assert rows[1]["real_steps"] == rows[0]["real_steps"] + steps and rows[1]["d_rl_size"] == steps
   histories = mbrl_jax.run_sweep(
     config, tmp_path / "sweep", vary={"dynamics.learning_rate": [1e-3, 3e-4]}, log=lambda s: None
   )

@@ -1,13 +1,13 @@
 """Episodes that end early: the done mask through real episodes, datasets, returns and the planner's
-imagined rollouts (issue: terminations), on InvertedPendulum (it falls within a few random steps)."""
+imagined rollouts, on InvertedPendulum (it falls within a few random steps). A whole run with
+terminations: tests/test_own_env.py."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from tiny_runs import SMALL
 
-from mbrl_jax import data, envs, planning, rollout, runner
+from mbrl_jax import data, envs, planning, rollout
 from mbrl_jax.configs import RandomShootingConfig
 
 PENDULUM = SMALL.__class__.from_dict(
@@ -46,25 +46,6 @@ def test_only_live_transitions_enter_a_dataset():
   assert np.asarray(ds.obs[:3, 0]).tolist() == [0.0, 1.0, 3.0]
   ds = data.add(ds, t._replace(alive=None), jax.random.PRNGKey(1), 0.0)  # no mask: all of them
   assert int(ds.size) == 9 and np.asarray(ds.obs[3:9, 0]).tolist() == [0, 1, 2, 3, 4, 5]
-
-
-@pytest.fixture(scope="module")
-def pendulum_run(tmp_path_factory):
-  out = tmp_path_factory.mktemp("pendulum")
-  return runner.run(PENDULUM, out, log=lambda s: None)
-
-
-def test_real_episodes_end_at_their_termination_and_count_only_their_steps(pendulum_run):
-  rows = pendulum_run
-  T = PENDULUM.env.episode_length
-  assert rows[0]["episode_length_min"] < T  # random actions drop the pole within 50 steps
-  assert rows[0]["real_steps"] == rows[0]["d_rand_size"]  # D_RAND holds exactly the real steps
-  for before, row in zip(rows, rows[1:]):
-    steps = row["episode_length_mean"] * PENDULUM.data.mpc_episodes
-    assert row["real_steps"] == before["real_steps"] + steps
-    assert row["d_rl_size"] == before["d_rl_size"] + steps  # aggregated: every live step, no more
-    # InvertedPendulum earns 1 per live step: the return is the episode's length
-    assert row["return_mean"] == pytest.approx(row["episode_length_mean"])
 
 
 def test_a_random_rollout_stops_counting_after_done():
