@@ -3,7 +3,7 @@
     python experiments/compile_ahead.py --preset cpu --repeats 2
 
 Each run is the preset cut to one iteration in a fresh process-level state (no persistent
-compilation cache), alternating with (`on`) and without (`off`) `runner._compile_ahead`; prints the
+compilation cache), alternating with (`on`) and without (`off`) `runner.run(compile_ahead=...)`; prints the
 whole time, the D_RAND stage and the first iteration, and the first iteration's return (equal in
 both modes: compiling ahead changes no result).
 """
@@ -21,22 +21,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(mode: str, preset: str) -> None:
-  import concurrent.futures
-
   from mbrl_jax import configs, runner
 
-  if mode == "off":
-
-    def done(*args, **kwargs):
-      f = concurrent.futures.Future()
-      f.set_result(None)
-      return {n: f for n in ("train", "collect", "evaluate", "aggregate")}
-
-    runner._compile_ahead = done
   cfg = configs.replace(configs.get_preset(preset), iterations=1)
   start = time.perf_counter()
   with tempfile.TemporaryDirectory() as d:
-    h = runner.run(cfg, Path(d) / "run", log=lambda s: None)
+    h = runner.run(cfg, Path(d) / "run", log=lambda s: None, compile_ahead=mode == "on")
   print(
     f"{mode:3s} whole {time.perf_counter() - start:6.1f} s  D_RAND {h[0]['time_random_s']:5.1f} s  "
     f"iteration 1 {h[1]['time_iteration_s']:5.1f} s  return {h[1]['return_mean']:.2f}",

@@ -291,9 +291,12 @@ def run(
   progress_fn: Optional[Callable[[Progress], None]] = None,
   log: Callable[[str], None] = print,
   watch: interrupts.Watch = interrupts.INACTIVE,
+  compile_ahead: bool = True,
 ) -> list:
   """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_packed`)."""
-  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log, watch=watch)[0]
+  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log, watch=watch, compile_ahead=compile_ahead)[
+    0
+  ]
 
 
 def run_seeds(
@@ -305,6 +308,7 @@ def run_seeds(
   log: Callable[[str], None] = print,
   devices: Optional[Sequence[Any]] = None,
   watch: interrupts.Watch = interrupts.INACTIVE,
+  compile_ahead: bool = True,
 ) -> list:
   """`run_packed` of `config` for each of `seeds` (config.seed is ignored)."""
   if config.dynamics.predict_dtype == "auto":
@@ -312,7 +316,7 @@ def run_seeds(
 
     config = precision.resolve(config, log)
   runs = [configs.replace(config, seed=int(s)) for s in seeds]
-  return run_packed(runs, out_dir, resume, progress_fn, log, devices, watch)
+  return run_packed(runs, out_dir, resume, progress_fn, log, devices, watch, compile_ahead)
 
 
 def run_packed(
@@ -323,6 +327,7 @@ def run_packed(
   log: Callable[[str], None] = print,
   devices: Optional[Sequence[Any]] = None,
   watch: interrupts.Watch = interrupts.INACTIVE,
+  compile_ahead: bool = True,
 ) -> list:
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
 
@@ -337,6 +342,8 @@ def run_packed(
     devices: the devices to shard the runs over (default: all).
     watch: a signal raises `interrupts.Interrupted` at the next safe point: after a stage or a
       checkpoint's commit, or while waiting for compilation (never in the middle of a write).
+    compile_ahead: compile the iteration's programs on background threads while D_RAND runs
+      (False: each compiles at its first call; the metrics are the same either way).
   Returns:
     One metrics history per run, one dict per iteration (iteration 0 = the random-data episodes).
   """
@@ -383,8 +390,9 @@ def run_packed(
   # Traced here once; the init call below reuses the trace.
   state_like = jax.eval_shape(init_fn, init_key, hparams)[0]
   compiled = {}
-  start_compile = lambda: compiled.update(
-    _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key)
+  start_compile = lambda: (
+    compile_ahead
+    and compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
   )
   try:
     restored = _restore_newest_intact(ckpt, program, out_dir, log) if resume else None

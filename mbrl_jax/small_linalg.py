@@ -5,8 +5,13 @@ which on a GPU is a cuSOLVER/cuBLAS library call per factor and per triangular s
 of tiny matrices each call is a launch-bound kernel sequence that XLA cannot fuse with its
 neighbours. Unrolled over the (static) size, the same algorithm is a few fusable element-wise ops.
 
-`patched()` swaps these in for `jax.scipy.linalg.cho_factor` / `cho_solve` while a function is
-traced (see `envs.core.with_small_linalg`); nothing outside that trace sees the change.
+`patched()` makes `jax.scipy.linalg.cho_factor` / `cho_solve` the unrolled versions for the thread
+that traces inside it (see `envs.core.with_small_linalg`). mujoco.mjx offers no hook for its linear
+algebra (its solver calls `jax.scipy.linalg` by attribute), so this is the one place where a
+library attribute is replaced: while any block is open, the attributes are dispatchers that give
+the unrolled version only to a thread inside a block and the library's own to every other thread
+(compile-ahead traces other programs concurrently); the library's functions are put back when the
+last block closes.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ import jax.scipy.linalg as jsl
 
 _ORIGINAL = (jsl.cho_factor, jsl.cho_solve)
 _LOCK = threading.Lock()
-_USERS = 0  # blocks open across threads (run_seeds traces stages concurrently): restore after the last
+_USERS = 0  # blocks open across threads: the dispatchers stay installed until the last one closes
+_LOCAL = threading.local()  # .depth: blocks open in this thread
 
 
 def cholesky_lower(a: jax.Array) -> jax.Array:
@@ -73,19 +79,32 @@ def cho_solve(c_and_lower, b, overwrite_b: bool = False, check_finite: bool = Tr
   return x[:, 0] if b.ndim == 1 else x
 
 
+def _inside() -> bool:
+  return getattr(_LOCAL, "depth", 0) > 0
+
+
+def _dispatch_cho_factor(*args, **kwargs):
+  return (cho_factor if _inside() else _ORIGINAL[0])(*args, **kwargs)
+
+
+def _dispatch_cho_solve(*args, **kwargs):
+  return (cho_solve if _inside() else _ORIGINAL[1])(*args, **kwargs)
+
+
 @contextlib.contextmanager
 def patched():
-  """Within the block, `jax.scipy.linalg.cho_factor` / `cho_solve` are the unrolled versions.
-
-  Re-entrant and thread-safe: the library versions come back when the last open block closes.
-  """
+  """Within the block, this thread's `jax.scipy.linalg.cho_factor` / `cho_solve` are the unrolled
+  versions; other threads keep the library's. Re-entrant; the library's attributes come back when
+  the last open block (of any thread) closes."""
   global _USERS
   with _LOCK:
     _USERS += 1
-    jsl.cho_factor, jsl.cho_solve = cho_factor, cho_solve
+    jsl.cho_factor, jsl.cho_solve = _dispatch_cho_factor, _dispatch_cho_solve
+  _LOCAL.depth = getattr(_LOCAL, "depth", 0) + 1
   try:
     yield
   finally:
+    _LOCAL.depth -= 1
     with _LOCK:
       _USERS -= 1
       if not _USERS:

@@ -207,8 +207,8 @@ def test_small_linalg_matches_jax_cholesky():
   with small_linalg.patched():
     with small_linalg.patched():  # nested (or another thread's): the outer block keeps the swap
       pass
-    assert jax.scipy.linalg.cho_factor is small_linalg.cho_factor
-  assert jax.scipy.linalg.cho_factor is not small_linalg.cho_factor  # restored outside the block
+    assert small_linalg._inside() and jax.scipy.linalg.cho_factor is small_linalg._dispatch_cho_factor
+  assert jax.scipy.linalg.cho_factor is small_linalg._ORIGINAL[0]  # restored outside the block
 
 
 def test_small_linalg_env_steps_like_the_library_one(random_rollout):
@@ -358,3 +358,28 @@ def test_planner_reward_is_close_to_env_reward(paired):
   assert gap.mean() <= mean_bound and np.percentile(gap, 99) <= p99_bound
   if name != "inverted_pendulum":  # the pendulum's reward is a constant; the others' must rank alike
     assert np.corrcoef(mine.ravel(), got.reward.ravel())[0, 1] > 0.9
+
+
+def test_small_linalg_reaches_only_the_thread_tracing_inside_it():
+  """The unrolled Cholesky is given to the thread inside `patched()`; another thread tracing at the
+  same time (compile-ahead) keeps jax.scipy's own, and the library's attributes come back after."""
+  import threading
+
+  import jax.scipy.linalg as jsl
+
+  from mbrl_jax import small_linalg
+
+  inside, seen = threading.Event(), {}
+
+  def other():
+    inside.wait()
+    seen["other"] = small_linalg._inside()
+
+  t = threading.Thread(target=other)
+  t.start()
+  with small_linalg.patched():
+    seen["mine"] = small_linalg._inside()
+    inside.set()
+    t.join()
+  assert seen == {"mine": True, "other": False}
+  assert jsl.cho_factor is small_linalg._ORIGINAL[0] and jsl.cho_solve is small_linalg._ORIGINAL[1]
