@@ -1,0 +1,131 @@
+#!/usr/bin/env bash
+# The project's GPU entry point: `bash experiments/gpu.sh TASK [ARGS...]`, one device call per run
+# (<= ~9 minutes; $LIMIT seconds of sweep time, default 480), at most 8 files under $OUT, refreshed
+# while it runs. Every sweep task keeps its directory in /tmp/mbrl-TAG on the device and stops at a
+# committed checkpoint, so the same command in the next call (the machine still warm) continues it.
+# On the device, first: the line ../shared/device/fetch-wheels.sh prints (mujoco, mjx, brax wheels).
+#
+# Tasks (docs/RESULTS.md and docs/BENCHMARKS.md say what each produced, with card and date):
+#   sweep TAG ARGS   any `python -m mbrl_jax sweep ARGS` (results/ and TAG_log.txt to $OUT)
+#   pets             the pets preset, 5 seeds in one program; then the CEM bench rows if time is left
+#   pets-table       the planner table at equal real steps (RS, CEM + det, iCEM + PE, MPPI + PE, oracle CEM)
+#   paper            the paper preset over $SEEDS (default 0 1 2)
+#   ablations        the report's five ablations at the paper preset over 5 seeds (55 runs, packed)
+#   envs             every registered body at the paper and pets presets, 3 seeds each (env table)
+#   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M)
+#   env-options      MJX defaults against line search 4 + tolerance 1e-5 + unrolled Cholesky, 3 seeds
+#   solver           MJX step traces per solver setting, then a paper run with the faster
+#   bench            make bench's GPU grid (and the training profile) into $OUT/bench.txt
+#   profile          where an MPC control step goes (MJX step / planner) at 1, 30, 1024 envs
+#   scaling          the sweep over 1, 2, 4, 8 GPUs (multi-GPU kinds)
+set -u
+here=$(dirname "$0")
+task=${1:?usage: gpu.sh TASK [ARGS...] (see the list at the top of this file)}; shift
+export PYTHONUNBUFFERED=1
+quiet() { grep -vE "Warning|warn|settotalmass"; }
+
+sweep() {  # sweep TAG SWEEP-ARGS...: one call's worth of a resumable sweep
+  local tag=$1; shift
+  local run=/tmp/mbrl-$tag
+  copy() { cp -f "$run"/results/* "$OUT"/ 2>/dev/null; }
+  ( while sleep 20; do copy; done ) &
+  local pid=$!
+  python -m mbrl_jax sweep "$@" --out "$run" --time-limit "${LIMIT:-480}" 2>&1 | quiet | tee -a "$OUT/${tag}_log.txt"
+  kill "$pid"; copy
+  [ -f "$run/finished" ] && echo "sweep $tag: finished" || echo "sweep $tag: not finished; run the same command again"
+}
+
+case "$task" in
+  sweep) sweep "$@" ;;
+  paper) sweep "${TAG:-paper}" --preset paper --seeds ${SEEDS:-0 1 2} "$@" ;;
+  ablations) sweep ablations --preset paper --studies all --seeds ${SEEDS:-0 1 2 3 4} "$@" ;;
+  pets)
+    start=$(date +%s)
+    LIMIT=${LIMIT:-430} sweep pets --preset pets --seeds ${SEEDS:-0 1 2 3 4} "$@"
+    left=$(( ${CALL_S:-560} - ($(date +%s) - start) ))
+    if [ "$left" -gt 40 ] && [ ! -s "$OUT/cem_bench.txt" ]; then
+      timeout "$left" python "$here/bench.py" --only cem 2>&1 | quiet > "$OUT/cem_bench.txt"
+    fi ;;
+  pets-table)
+    limit=${LIMIT:-480}; start=$(date +%s)
+    declare -A variants=(
+      [rs-det]="planner=rs planner.num_candidates=1000 planner.horizon=15 dynamics.kind=det dynamics.hidden_sizes=[500,500] dynamics.ensemble_size=1 dynamics.num_elites=null dynamics.propagation=expectation dynamics.activation=relu dynamics.learning_rate=0.001 dynamics.weight_decay=0 planner.num_particles=1"
+      [cem-det]="dynamics.kind=det dynamics.num_elites=null dynamics.propagation=expectation planner.num_particles=1"
+      [icem-pe]="planner=icem planner.num_candidates=400 planner.iterations=3"
+      [mppi-pe]="planner=mppi planner.iterations=5"
+      [oracle-cem]="dynamics.kind=oracle planner.num_particles=1 dynamics.propagation=expectation planner.num_candidates=200 planner.iterations=3"
+    )
+    pack() { tar czf "$OUT/table.tgz" --ignore-failed-read -C /tmp $(cd /tmp && ls -d mbrl-table-*/results/summary.md mbrl-table-*/runs 2>/dev/null) 2>/dev/null; }
+    for name in rs-det cem-det icem-pe mppi-pe oracle-cem; do
+      run=/tmp/mbrl-table-$name
+      left=$(( limit - ($(date +%s) - start) ))
+      [ "$left" -lt 60 ] && { echo "time limit: call again to continue with $name"; break; }
+      [ -f "$run/finished" ] && continue
+      python -m mbrl_jax sweep --preset pets --seeds ${SEEDS:-0 1 2} --out "$run" --time-limit "$left" \
+        --set ${variants[$name]} 2>&1 | quiet | sed "s/^/[$name] /" | tee -a "$OUT/table_log.txt"
+      pack
+    done ;;
+  envs)
+    limit=${LIMIT:-480}; start=$(date +%s)
+    pack() { tar czf "$OUT/envs.tgz" --ignore-failed-read -C /tmp $(cd /tmp && ls -d mbrl-env-*/results 2>/dev/null) 2>/dev/null; }
+    names=$(python -c "import mbrl_jax.envs as e; print(' '.join(e.REGISTRY))")
+    for preset in ${PRESETS:-paper pets}; do
+      for env in $names; do
+        run=/tmp/mbrl-env-$env-$preset
+        left=$(( limit - ($(date +%s) - start) ))
+        [ "$left" -lt 60 ] && { echo "time limit: call again to continue with $env ($preset)"; break 2; }
+        [ -f "$run/finished" ] && continue
+        python -m mbrl_jax sweep "$env" --preset "$preset" --seeds ${SEEDS:-0 1 2} --out "$run" --time-limit "$left" \
+          "$@" 2>&1 | quiet | sed "s/^/[$env $preset] /" | tee -a "$OUT/envs_log.txt"
+        pack
+      done
+    done ;;
+  mbmf)
+    mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf; mkdir -p "$out"
+    pack() { tar czf "$OUT/mbmf.tgz" --ignore-failed-read -C /tmp mbrl-mbmf mbrl-mb/results 2>/dev/null; }
+    ( while sleep 30; do pack; done ) &
+    pid=$!
+    { python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" &&
+      [ -f "$mb/finished" ] &&
+      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset paper \
+        --timesteps "${STEPS:-20000000}" --out "$out"; } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
+    kill "$pid"; pack ;;
+  env-options)
+    for name in default options; do
+      set_args=(); [ "$name" = options ] && set_args=(--set env.ls_iterations=4 env.solver_tolerance=1e-5 env.small_linalg=true)
+      python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-3 4 5} --out "/tmp/mbrl-env-options-$name" "${set_args[@]}" \
+        --time-limit "${LIMIT:-250}" 2>&1 | quiet | sed "s/^/[$name] /" | tee -a "$OUT/env_options_log.txt"
+      cp -f "/tmp/mbrl-env-options-$name/results/summary.md" "$OUT/${name}_summary.md" 2>/dev/null
+    done ;;
+  solver)
+    timeout 200 python "$here/trace_mjx.py" --batch 30 --steps 100 --trace --top 12 --variants \
+      default ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg ${EXTRA_VARIANTS:-} 2>&1 | quiet | grep -v "^$" | tee "$OUT/trace.txt"
+    ms() { awk -v v="$1" '$1 == v {print $3}' "$OUT/trace.txt"; }
+    a=$(ms ls=4,tol=1e-5); b=$(ms ls=4,tol=1e-5,small-linalg)
+    set -- env.ls_iterations=4 env.solver_tolerance=1e-5
+    if [ -n "$b" ] && awk -v a="${a:-1e9}" -v b="$b" 'BEGIN {exit !(b < a)}'; then set -- "$@" env.small_linalg=true; fi
+    echo "paper run with: $*" | tee -a "$OUT/trace.txt"
+    sweep "${TAG:-solver}" --preset paper --seeds ${SEEDS:-0 1 2} --set planner.unroll=15 "$@" ;;
+  bench)
+    timeout 80 python "$here/profile_mpc.py" --only train 2>&1 | grep "^train" | tee "$OUT/train_profile.txt"
+    timeout 300 python "$here/bench.py" --sizes gpu --skip-start --write 2>&1 | grep -E "^\||^###|^jax" | tee "$OUT/bench.txt"
+    cp docs/BENCHMARKS.md "$OUT/"
+    [ -n "${PAPER_S:-}" ] && LIMIT=$PAPER_S sweep paper --preset paper --seeds 0 1 2 --set planner.unroll=15 ;;
+  profile)
+    P="python $here/profile_mpc.py --steps 100"
+    t() { timeout "$1" "${@:2}" 2>&1 | grep -E "^(env|plan|mpc) |Error|error:"; }
+    t 100 $P --batches 1 --only env mpc --ls-iterations 50
+    t 100 $P --batches 1 30 --ls-iterations 8 --unroll 15 --only env mpc
+    t 60 $P --batches 30 --only mpc --ls-iterations 50
+    XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL t 60 $P --batches 1 --ls-iterations 8 --only env
+    t 120 $P --batches 1 1024 --steps 20 --unroll 15 --only mpc
+    t 120 $P --batches 1 1024 --steps 20 --unroll 15 --only mpc --predict-dtype bfloat16 ;;
+  scaling)
+    export NCCL_NVLS_ENABLE=0
+    n=$(nvidia-smi -L | wc -l); gpus=(1); for g in 2 4 8; do [ "$g" -le "$n" ] && gpus+=("$g"); done
+    weak=(); [ "${WEAK:-0}" = 1 ] && weak=(--weak)
+    python "$here/scaling.py" --gpus "${gpus[@]}" "${weak[@]}" --out /tmp/mbrl-scaling -- --preset paper \
+      --studies horizon --seeds 0 1 2 3 4 5 6 7 --iterations "${ITERATIONS:-5}" 2>&1 | quiet | tee -a "$OUT/scaling_log.txt"
+    cp -f /tmp/mbrl-scaling/scaling.md "$OUT/" 2>/dev/null ;;
+  *) echo "gpu.sh: unknown task $task (see the list at the top of this file)" >&2; exit 2 ;;
+esac
