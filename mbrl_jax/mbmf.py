@@ -111,8 +111,8 @@ def distill(
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
-  DAgger round can make the policy worse (on an H100 at the paper preset, cloning gave 554, round 1
-  0.6 and round 2 264), and fine-tuning the last round's policy then starts far below the best one.
+  DAgger round can make the policy worse (docs/RESULTS.md has a GPU run where it did), and
+  fine-tuning the last round's policy then starts far below the best one.
   The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
   `check()` is called (it raises to stop, e.g. interrupts.Watch.check)."""
   dc = config.distill

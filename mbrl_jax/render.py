@@ -6,7 +6,8 @@ step is replayed into `sys.mj_model` with `mujoco.Renderer` (camera tracking the
 replayed return is printed next to the recorded one so a mismatch would show.
 
 Rendering needs an OpenGL backend: `MUJOCO_GL=egl` on a GPU machine, `MUJOCO_GL=osmesa` with
-Debian's `libosmesa6` on a CPU (`mbrl_jax._gl` picks one when the package is imported, before MuJoCo).
+Debian's `libosmesa6` on a CPU (`mbrl_jax._gl.choose_gl_backend` picks one when a command or
+`render_*` starts, before MuJoCo's first import; importing the package changes nothing).
 """
 
 from __future__ import annotations

@@ -163,8 +163,8 @@ def _run_rows(runs: Sequence[MBRLConfig], iteration: int, returns: np.ndarray, p
 def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, key: jax.Array) -> dict:
   """Compiles the iteration's programs on background threads while D_RAND is collected.
 
-  XLA compiles outside the GIL, so on a multi-core host the training and MPC programs (~30 s of
-  compilation for the paper preset on the GPU) build while the device runs the random episodes. A
+  XLA compiles outside the GIL, so on a multi-core host the training and MPC programs (tens of
+  seconds of compilation for the paper preset) build while the device runs the random episodes. A
   compiled program lands in jit's own cache, so the later ordinary call finds it; where the
   arguments' types differ after all (or compiling fails), that call compiles (or fails) as usual.
   Not daemon threads: a process that ends while XLA is still compiling (an interrupted run, a

@@ -23,9 +23,8 @@ class DistillConfig:
   PPO stage fine-tunes exactly these parameters.
 
   Attributes:
-    hidden_sizes: policy MLP widths. MPC actions are noisy (random shooting's best first action);
-      on the CPU preset's run a 2x256 policy cloned for 200 epochs outscored its expert (516-598
-      vs 426) where a 2x64 one stayed near 0 (docs/RESULTS.md).
+    hidden_sizes: policy MLP widths. MPC actions are noisy (random shooting's best first action),
+      and a small policy fits their noise poorly (docs/RESULTS.md compares 2x256 with 2x64).
     value_hidden_sizes: value MLP widths (initialized here, trained by PPO).
     last_iterations: imitate the MPC episodes of the run's last this-many iterations (earlier
       iterations are a weaker expert).

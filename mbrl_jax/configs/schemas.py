@@ -41,13 +41,12 @@ class EnvConfig:
     episode_length: control steps per episode; episodes never reset mid-way.
     impl: MJX implementation: 'jax' (any device) or 'warp' (NVIDIA GPUs, needs the warp package).
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
-      Fewer are faster on a GPU but change the dynamics (experiments/solver_fidelity.py), and 1
-      gave NaN states in MPC episodes on an H100 (docs/BENCHMARKS.md).
+      Fewer are faster on a GPU but change the dynamics (experiments/solver_fidelity.py; what 1 did
+      on a GPU is in docs/BENCHMARKS.md).
     ls_iterations: cap on MJX line-search iterations per solver iteration, default 8; None keeps
       the model's own (50). Batched MJX runs every line-search step as a sequential step even
-      after the search has converged, so the cap sets the simulator's latency: 8 makes an MPC step ~3x faster on an H100 and leaves 12 of
-      16 random 1000-step episodes bit-identical to 50 (the others first differ after 193-759
-      steps; docs/BENCHMARKS.md). MuJoCo Playground caps it likewise.
+      after the search has converged, so the cap sets the simulator's latency (docs/BENCHMARKS.md
+      measures its speed and how far it moves the episodes). MuJoCo Playground caps it likewise.
     solver_tolerance: MJX solver's early-exit tolerance; None keeps MuJoCo's 1e-8.
     small_linalg: run MJX's Cholesky factor/solve of the 9x9 mass matrix and Newton Hessian as
       unrolled element-wise ops (mbrl_jax/small_linalg.py) instead of library calls.
