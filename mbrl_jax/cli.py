@@ -576,8 +576,9 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
         run_index=args.run_index,
         watch=_SESSION.watch,
       )
-    except ValueError as e:
-      raise UsageError(str(e))
+    except configs.ConfigError as e:  # the field is the argument: run_dir, --stages, --out, --run-index
+      name = e.field if e.field == "run_dir" else "--" + e.field.replace("_", "-")
+      raise UsageError(f"argument {name}: {e.message}")
   print()
   for stage in ("mb", "distill", "ppo", "mf"):
     part = [r for r in rows if r["stage"] == stage]

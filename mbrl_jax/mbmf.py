@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, runner
+from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, rundir, runner
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
@@ -37,20 +37,22 @@ class Expert:
 
     self.run_dir = Path(run_dir)
     if not (self.run_dir / "config.json").is_file():
-      raise ValueError(f"{self.run_dir} is not a run directory (no config.json)")
+      raise configs.ConfigError("run_dir", f"{self.run_dir} is not a run directory (no config.json)")
     self.config = MBRLConfig.from_json((self.run_dir / "config.json").read_text())
     ckpt = Checkpointer(self.run_dir / "checkpoints")
     try:
       step = ckpt.latest_step()
       if step is None or step < 1:
-        raise ValueError(f"{self.run_dir} has no completed MPC iteration to distil (checkpoint {step})")
+        raise configs.ConfigError(
+          "run_dir", f"{self.run_dir} has no completed MPC iteration to distil (checkpoint {step})"
+        )
       self.iteration = step
       self.mbrl = mbrl.make_mbrl(configs.program_config(self.config))
       (state, _), meta = runner.restore_runs(ckpt, step, self.mbrl)
     finally:
       ckpt.close()
     if not 0 <= index < len(meta["seeds"]):
-      raise ValueError(f"run index {index}: {self.run_dir} holds {len(meta['seeds'])} run(s)")
+      raise configs.ConfigError("run_index", f"{index}: {self.run_dir} holds {len(meta['seeds'])} run(s)")
     if "runs" in meta:  # a sweep program: the chosen run's own config (its seed and packed fields)
       self.config = MBRLConfig.from_dict(meta["runs"][index])
     self.seed = meta["seeds"][index]
@@ -59,8 +61,10 @@ class Expert:
 
   @property
   def env_steps(self) -> int:
-    """Real transitions the MB stage used (D_RAND and every MPC episode)."""
-    return configs.real_steps(self.config, self.iteration)
+    """Real transitions the MB stage used (D_RAND and every MPC episode; an env that terminates
+    counts the steps its episodes lasted, as metrics.csv's real_steps)."""
+    row = self.history[self.iteration] if self.iteration < len(self.history) else {}
+    return int(row.get("real_steps", configs.real_steps(self.config, self.iteration)))
 
   def latest_mpc_data(self, iterations: int):
     """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes."""
@@ -253,16 +257,34 @@ def run_mbmf(
 
   unknown = [s for s in stages if s not in STAGES]
   if unknown:
-    raise ValueError(f"stages: must be among {STAGES} (got {unknown})")
+    raise configs.ConfigError("stages", f"must be among {STAGES}", unknown)
   expert = Expert(run_dir, run_index)
   out = Path(out_dir) if out_dir is not None else expert.run_dir / "mbmf"
-  saved_config = out / "config.json"
+  # Everything is checked before anything is written: the stages asked, the config and the expert
+  # an existing output directory was made with.
+  if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():
+    raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
+  saved_config, saved_expert = out / "config.json", out / "expert.json"
+  expert_id = {"run": expert.config.to_dict(), "run_index": run_index, "iteration": int(expert.iteration)}
   if saved_config.is_file():
-    if MBMFConfig.from_dict(json.loads(saved_config.read_text())) != config:
-      raise ValueError(f"{out} holds another MB-MF config ({saved_config}); use another --out")
+    try:
+      saved = MBMFConfig.from_dict(json.loads(saved_config.read_text()))
+    except (ValueError, TypeError) as e:  # ConfigError and JSON errors are ValueErrors
+      raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
+    if saved != config:
+      raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); use another --out")
+    if not saved_expert.is_file() or json.loads(saved_expert.read_text()) != expert_id:
+      raise configs.ConfigError(
+        "out",
+        f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at iteration "
+        f"{expert.iteration}); use another --out",
+      )
+  elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
+    raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")
   else:
     out.mkdir(parents=True, exist_ok=True)
-    saved_config.write_text(config.to_json() + "\n")
+    rundir.write_text(saved_expert, json.dumps(expert_id, sort_keys=True) + "\n")
+    rundir.write_text(saved_config, config.to_json() + "\n")
   env = envs.make_env(expert.config.env)
   T = expert.config.env.episode_length
   like = abstract_params(expert.config.env, config)
@@ -287,8 +309,6 @@ def run_mbmf(
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
-  if "ppo" in wanted and "distill" not in wanted and not (out / "distill").exists():
-    raise ValueError("stage ppo fine-tunes the distilled policy: run stage distill first")
   if "distill" in wanted or "ppo" in wanted:
     stage("distill", run_distill)
   if "ppo" in wanted:
@@ -302,7 +322,7 @@ def run_mbmf(
     {
       "stage": "mb",
       "iteration": h["iteration"],
-      "env_steps": configs.real_steps(expert.config, h["iteration"]),
+      "env_steps": int(h.get("real_steps", configs.real_steps(expert.config, h["iteration"]))),
       "return_mean": h["return_mean"],
       "return_min": h["return_min"],
       "return_max": h["return_max"],

@@ -36,7 +36,8 @@ class Choice(NamedTuple):
     quality = "not faster here" if math.isnan(self.regret) else f"regret {self.regret:.3f}"
     return (
       f"predict dtype {self.dtype} (auto: plan() {self.float32_ms:.0f} ms float32 vs "
-      f"{self.bfloat16_ms:.0f} ms bfloat16, {quality})"
+      f"{self.bfloat16_ms:.0f} ms bfloat16, {quality}; a timing, so it may differ between runs: "
+      f"--predict-dtype {self.dtype} repeats this run's choice)"
     )
 
 

@@ -645,3 +645,42 @@ def test_a_sweep_whose_programs_cannot_fit_is_refused_before_it_starts(tmp_path,
   assert cli.main(["sweep", "--vary", "planner.num_candidates=100000000,200000000", "--out", str(out)]) == 2
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "GiB" in err[0] and not out.exists(), err
+
+
+def test_mbmf_checks_everything_before_writing_and_knows_its_own_expert(finished, tmp_path, capsys):
+  src, _ = finished
+  run = _copy(src, tmp_path / "run")
+  assert cli.main(["mbmf", str(run), "--stages", "ppo"]) == 2  # no distilled policy to fine-tune
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "argument --stages:" in err[0] and not (run / "mbmf").exists(), err
+  other = _copy(src, tmp_path / "other")
+  (other / "mbmf").mkdir()
+  shutil.copy(src / "config.json", other / "mbmf" / "config.json")  # not an MB-MF config at all
+  assert cli.main(["mbmf", str(run), "--out", str(other / "mbmf"), "--stages", "distill"]) == 2
+  assert "argument --out:" in capsys.readouterr().err
+  foreign = tmp_path / "foreign"
+  foreign.mkdir()
+  (foreign / "config.json").write_text(cli.configs.MBMF_PRESETS["cpu"].to_json())
+  (foreign / "expert.json").write_text('{"run": {}, "run_index": 0, "iteration": 1}\n')  # another expert's
+  assert cli.main(["mbmf", str(run), "--out", str(foreign), "--stages", "distill"]) == 2
+  assert "another expert" in capsys.readouterr().err
+
+
+def test_a_seed_gives_the_same_metrics_with_a_cold_and_a_warm_compilation_cache(finished, tmp_path):
+  """Two processes, the first compiling everything into an empty cache, the second loading it all,
+  and this process's run (its own cache): metrics.csv equal, wall times aside."""
+  _, expected = finished
+  cache = tmp_path / "cache"
+  for name in ("cold", "warm"):
+    env = dict(os.environ, MBRL_JAX_CACHE=str(cache), PYTHONUNBUFFERED="1")
+    done = subprocess.run(
+      [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--out", str(tmp_path / name), *T],
+      cwd=ROOT,
+      env=env,
+      capture_output=True,
+      text=True,
+      timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert _metrics(tmp_path / name) == expected, name
+  assert any(cache.iterdir())  # the second run had a cache to load

@@ -19,7 +19,7 @@ TINY = configs.replace(
     "dynamics.batch_size": 256,
     "dynamics.predict_dtype": "float32",
   },
-)  # the preset's 'auto' is measured at run time
+)
 
 
 def time_free(rows):

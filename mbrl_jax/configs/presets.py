@@ -7,9 +7,11 @@ from mbrl_jax.configs.overrides import replace
 from mbrl_jax.configs.schemas import CEMConfig, DataConfig, DynamicsConfig, EnvConfig, MBRLConfig, RandomShootingConfig
 
 # Sized so `make run-halfcheetah` finishes within ~15 minutes on a 2-core CPU (docs/RESULTS.md).
+# float32, not 'auto': 'auto' times one plan() per dtype, so on a busy host its choice (and with it
+# every metric after D_RAND) could differ between two runs of the same command.
 CPU = MBRLConfig(
   env=EnvConfig(episode_length=1000),
-  dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="auto"),
+  dynamics=DynamicsConfig(hidden_sizes=(256, 256), epochs=60, batch_size=256, predict_dtype="float32"),
   planner=RandomShootingConfig(horizon=10, num_candidates=500),
   data=DataConfig(random_episodes=20, mpc_episodes=2),
   iterations=8,
@@ -66,7 +68,7 @@ PETS_CPU = MBRLConfig(
     batch_size=256,
     epochs=60,
     val_fraction=0.1,
-    predict_dtype="auto",
+    predict_dtype="float32",
   ),
   planner=CEMConfig(horizon=15, num_candidates=150, num_particles=1, iterations=3, elite_fraction=0.1, alpha=0.1),
   data=DataConfig(random_episodes=20, mpc_episodes=1),

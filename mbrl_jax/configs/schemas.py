@@ -103,7 +103,10 @@ class DynamicsConfig:
     predict_dtype: 'float32', 'bfloat16' or 'auto': the matmul dtype of predictions (the planner's
       imagined rollouts); training is always float32. 'auto' is decided when a run starts
       (precision.py: bfloat16 where it is faster here and plans alike) and config.json records the
-      choice. docs/BENCHMARKS.md measures what bfloat16 changes in the chosen actions.
+      choice. The choice is a timing, so two runs of one config may choose differently (and then
+      differ in every metric after D_RAND): the presets plan in float32, and a run is repeated
+      exactly with the dtype its config.json records. docs/BENCHMARKS.md measures what bfloat16
+      changes in the chosen actions.
   """
 
   kind: str = "det"
