@@ -7,12 +7,16 @@ never returns a half-written checkpoint of a killed run.
 
 from __future__ import annotations
 
+import errno
+import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
+from mbrl_jax import layout, mbrl
 from mbrl_jax.configs import MBRLConfig
 
 
@@ -87,3 +91,91 @@ class Checkpointer:
   def close(self) -> None:
     self._manager.wait_until_finished()
     self._manager.close()
+
+
+# --- resuming a run directory: the newest intact step, damaged ones set aside ---------------------
+
+
+class ConfigMismatch(ValueError):
+  """The run directory's checkpoints were written with another config."""
+
+
+def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
+  """((state, key) of the step's real runs, its metrics JSON), on this process's first device.
+
+  The checkpoint may hold padding runs (a program sharded over more devices); they are dropped.
+  """
+  meta = ckpt.restore_metrics(step)
+  num_runs = len(meta["seeds"])
+  (state, key), saved = ckpt.restore(step, mbrl.checkpoint_like(stages, meta.get("padded", num_runs)))
+  return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
+
+
+def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, log: Callable[[str], None]):
+  """(step, (state, key) laid out for `program`, metrics) of the newest checkpoint that restores, or None.
+
+  A step that fails to restore (truncated or missing files) is reported with its step and moved to
+  out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it. A checkpoint
+  written on another number of devices (other padding) restores too.
+  """
+  want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(program.stages, 1)))
+  failed = None  # the step set aside before this one
+  for step in sorted(ckpt.all_steps(), reverse=True):
+    try:
+      saved_shapes = sorted((shape[1:], dtype) for shape, dtype in ckpt.array_shapes(step))
+    except Exception:  # unreadable metadata: the restore below reports the damage
+      saved_shapes = want
+    if saved_shapes != want:
+      differ = sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))
+      raise ConfigMismatch(
+        f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
+        f"({differ} differ): config.json was changed after the run started"
+      )
+    try:
+      (state, key), saved = restore_runs(ckpt, step, program.stages)
+    except Exception as e:  # Orbax raises many types for damaged files
+      reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
+      if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
+        raise OSError(
+          errno.EIO,
+          f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
+          str(ckpt.directory),
+        ) from e
+      set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
+      failed = step
+      ckpt.reload()
+      continue
+    if jax.tree.leaves(state)[0].shape[0] != len(program.runs):
+      raise ConfigMismatch(
+        f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
+        f"runs, not {len(program.runs)}: resume with the same runs"
+      )
+    pad = program.num_padded - len(program.runs)
+    tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] + [np.asarray(x[-1:])] * pad), (state, key))
+    return step, layout.place(program, tree), saved
+  return None
+
+
+def damaged_metrics(directory: Path) -> list:
+  """Steps under `directory` whose committed metrics JSON is unreadable (truncated, edited)."""
+  import json
+
+  bad = []
+  for step_dir in sorted(Path(directory).glob("[0-9]*")):
+    if not step_dir.name.isdigit():  # Orbax's temporary directories of an unfinished write
+      continue
+    f = step_dir / "metrics" / "metrics"
+    if f.is_file():
+      try:
+        json.loads(f.read_text())
+      except (ValueError, UnicodeDecodeError):
+        bad.append(int(step_dir.name))
+  return bad
+
+
+def set_aside(out_dir: Path, step_dir: Path, step: int, reason: str, log: Callable[[str], None]) -> None:
+  """Moves a damaged checkpoint step to out_dir/corrupt/ (nothing is deleted) and says so."""
+  aside = out_dir / "corrupt" / f"{step}-{int(time.time())}"
+  aside.parent.mkdir(parents=True, exist_ok=True)
+  step_dir.rename(aside)
+  log(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")

@@ -620,7 +620,7 @@ def cmd_run(args: argparse.Namespace) -> int:
   setup_jax()
   import jax
 
-  from mbrl_jax import api, reporting, runner
+  from mbrl_jax import api, checkpoint, reporting
 
   print(
     f"mbrl-jax: {args.env}, {'resuming' if args.resume else 'preset ' + args.preset}, "
@@ -645,7 +645,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
   except api.NotFresh as e:  # another process started a run there meanwhile
     raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
-  except runner.ConfigMismatch as e:
+  except checkpoint.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   outputs = [out / name for name in ("config.json", "metrics.csv", "reward.png", "checkpoints")]
   if args.tensorboard:

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, envs, finetune, mbrl, planning, rollout, rundir, runner
+from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, rollout, rundir
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
@@ -48,7 +48,7 @@ class Expert:
         )
       self.iteration = step
       self.mbrl = mbrl.make_mbrl(configs.program_config(self.config))
-      (state, _), meta = runner.restore_runs(ckpt, step, self.mbrl)
+      (state, _), meta = checkpoint.restore_runs(ckpt, step, self.mbrl)
     finally:
       ckpt.close()
     if not 0 <= index < len(meta["seeds"]):

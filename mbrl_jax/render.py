@@ -51,7 +51,7 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   """Re-simulates iteration N's MPC episode of the run's first seed (N = last iteration by default)."""
   import jax.numpy as jnp
 
-  from mbrl_jax import configs, mbrl, runner
+  from mbrl_jax import checkpoint, configs, layout, mbrl
   from mbrl_jax.checkpoint import Checkpointer
   from mbrl_jax.configs import MBRLConfig
 
@@ -67,14 +67,14 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     if iteration not in done:
       raise ValueError(f"--iteration must be one of {done} (iteration 0 is random data)")
     m = mbrl.make_mbrl(configs.program_config(config))
-    (state, _), meta = runner.restore_runs(ckpt, iteration, m)
+    (state, _), meta = checkpoint.restore_runs(ckpt, iteration, m)
     seeds = meta["seeds"]
-    (_, key_before), _ = runner.restore_runs(ckpt, iteration - 1, m)
+    (_, key_before), _ = checkpoint.restore_runs(ckpt, iteration - 1, m)
   finally:
     ckpt.close()
   _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
   # The very program (and jit) the run's MPC stage ran, so a render in the run's process compiles nothing.
-  result = runner.batched_stages(m, runner.run_mesh(len(seeds)))[2](state, collect_key)
+  result = layout.batched_stages(m, layout.run_mesh(len(seeds)))[2](state, collect_key)
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))

@@ -8,14 +8,15 @@ same time. R is padded to a multiple of the devices used (the padding repeats th
 dropped from every output). Around the stages it times them, prints progress with an ETA, writes a
 checkpoint after D_RAND and after every iteration (an iteration counts only once its checkpoint has
 committed) and resumes from the newest intact one. `time_aggregate_s` covers the open-loop
-evaluation and the aggregation.
+evaluation and the aggregation. The program's layout (mesh, padding, batched stages, placement)
+is layout.py's; finding the newest intact checkpoint and setting damaged ones aside is
+checkpoint.py's.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import errno
-import functools
 import threading
 import time
 from pathlib import Path
@@ -24,58 +25,12 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import NamedSharding
 
-from mbrl_jax import configs, interrupts, mbrl, rollout, rundir
+from mbrl_jax import configs, interrupts, layout, mbrl, rollout, rundir
 from mbrl_jax.configs import MBRLConfig
+from mbrl_jax.layout import Program, make_program, run_sharding
 from mbrl_jax.training import TrainMetrics
-
-RUN_AXIS = "runs"
-
-
-def run_mesh(num_runs: int, devices: Optional[Sequence[Any]] = None) -> Mesh:
-  """A 1-D mesh over min(num_runs, len(devices)) devices (default: every device of every process)."""
-  devices = list(jax.devices() if devices is None else devices)
-  return Mesh(np.asarray(devices[: max(1, min(num_runs, len(devices)))]), (RUN_AXIS,))
-
-
-def run_sharding(mesh: Mesh) -> NamedSharding:
-  """Arrays split along their leading (run) axis over the mesh."""
-  return NamedSharding(mesh, PartitionSpec(RUN_AXIS))
-
-
-def padded_runs(num_runs: int, mesh: Mesh) -> int:
-  """Runs in the program: num_runs rounded up to a multiple of the mesh's devices."""
-  return -(-num_runs // mesh.size) * mesh.size
-
-
-@functools.lru_cache(maxsize=32)
-def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
-  """`jit(vmap(stage))` over a leading run axis for init, train, collect, evaluate, aggregate.
-
-  With a mesh, every argument and result is sharded on its leading (run) axis. Cached per set of
-  stages and mesh, so a run resumed (or repeated) in the same process, and a program compiled
-  ahead by `compile_ahead`, reuse the compiled programs instead of tracing and compiling again.
-  """
-  if mesh is None:
-    batched = lambda f: jax.jit(jax.vmap(f))
-  else:
-    sharding = run_sharding(mesh)
-    batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
-  return (
-    batched(stages.init),
-    batched(stages.train),
-    batched(stages.collect),
-    batched(stages.evaluate),
-    batched(stages.aggregate),
-  )
-
-
-@functools.lru_cache(maxsize=8)
-def _key_chain(mesh: Mesh):
-  """`mbrl.next_iteration_keys` with its keys kept on the mesh's run axis."""
-  sharding = run_sharding(mesh)
-  return jax.jit(mbrl.next_iteration_keys, in_shardings=sharding, out_shardings=sharding)
 
 
 def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
@@ -208,59 +163,6 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   return futures
 
 
-class Program(NamedTuple):
-  """R runs that share one compiled program (configs.program_config), laid out for a mesh."""
-
-  runs: tuple  # the R real runs' configs
-  stages: mbrl.MBRL
-  mesh: Mesh
-  num_padded: int  # R rounded up to the mesh's devices
-  keys: jax.Array  # [R_pad, 2] root keys
-  hparams: mbrl.RunParams  # [R_pad] each field
-
-  @property
-  def batched(self) -> tuple:
-    return batched_stages(self.stages, self.mesh)
-
-
-def make_program(runs: Sequence[MBRLConfig], devices: Optional[Sequence[Any]] = None) -> Program:
-  """Lays out runs with equal program configs (and decided predict dtypes) for a mesh of devices."""
-  runs = tuple(runs)
-  if not runs:
-    raise ValueError("runs: a program needs at least one run")
-  program = configs.program_config(runs[0])
-  for c in runs[1:]:
-    if configs.program_config(c) != program:
-      raise ValueError(
-        "runs: these configs differ in fields that shape the program (only "
-        f"{', '.join(configs.PACKED_FIELDS)} may differ within one program)"
-      )
-  if program.dynamics.predict_dtype == "auto":
-    raise ValueError("dynamics.predict_dtype: 'auto' is decided before the runs are packed (precision.resolve)")
-  mesh = run_mesh(len(runs), devices)
-  padded = runs + (runs[-1],) * (padded_runs(len(runs), mesh) - len(runs))
-  hparams = jax.tree.map(lambda *xs: np.stack(xs), *[mbrl.run_params(c) for c in padded])
-  return Program(
-    runs=runs,
-    stages=mbrl.make_mbrl(program),
-    mesh=mesh,
-    num_padded=len(padded),
-    keys=mbrl.root_keys([c.seed for c in padded]),
-    hparams=hparams,
-  )
-
-
-def _place(program: Program, tree: Any) -> Any:
-  """Puts [R_pad, ...] arrays on the program's mesh, split along the run axis."""
-  sharding = run_sharding(program.mesh)
-
-  def place(x):
-    x = np.asarray(x)  # once, not once per shard
-    return jax.make_array_from_callback(x.shape, sharding, lambda i: x[i])
-
-  return jax.tree.map(place, tree)
-
-
 def compile_ahead(program: Program) -> concurrent.futures.Future:
   """Compiles all five of the program's stages on background threads (for the next program of a
   sweep while the current one runs); the Future is done when they are."""
@@ -347,15 +249,16 @@ def run_packed(
   Returns:
     One metrics history per run, one dict per iteration (iteration 0 = the random-data episodes).
   """
-  from mbrl_jax.checkpoint import Checkpointer  # orbax is heavy; import where needed
+  from mbrl_jax import checkpoint  # orbax is heavy; import where needed
+  from mbrl_jax.checkpoint import Checkpointer
 
   out_dir = Path(out_dir)
   program = make_program(runs, devices)
   runs, num_runs, config = program.runs, len(program.runs), program.runs[0]
   init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
   if resume:  # Orbax reads every step's metrics JSON when it opens the directory
-    for step in damaged_metrics(out_dir / "checkpoints"):
-      _set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
+    for step in checkpoint.damaged_metrics(out_dir / "checkpoints"):
+      checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
   ckpt = Checkpointer(out_dir / "checkpoints")
   progress_fn = progress_fn or (lambda p: None)
   run_start = time.perf_counter()
@@ -385,8 +288,8 @@ def run_packed(
       )
       raise OSError(errno.EIO, f"checkpoint {step} did not commit ({cause})", str(ckpt.directory / str(step))) from e
 
-  key, init_key = (_place(program, k) for k in mbrl.split_batch(program.keys))
-  hparams = _place(program, program.hparams)
+  key, init_key = (layout.place(program, k) for k in mbrl.split_batch(program.keys))
+  hparams = layout.place(program, program.hparams)
   # Traced here once; the init call below reuses the trace.
   state_like = jax.eval_shape(init_fn, init_key, hparams)[0]
   compiled = {}
@@ -395,14 +298,14 @@ def run_packed(
     and compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
   )
   try:
-    restored = _restore_newest_intact(ckpt, program, out_dir, log) if resume else None
+    restored = checkpoint.restore_newest_intact(ckpt, program, out_dir, log) if resume else None
     if resume and restored is None:
       log(f"no committed checkpoint in {ckpt.directory}: starting the run from the beginning")
     if restored is not None:
       latest, (state, key), saved = restored
       saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(runs)
       if saved_runs != list(runs) or saved["seeds"] != seeds:
-        raise ConfigMismatch(
+        raise checkpoint.ConfigMismatch(
           f"checkpoint in {ckpt.directory} holds other runs (seeds {saved['seeds']}, "
           f"not {seeds}): resume with the same runs"
         )
@@ -438,7 +341,7 @@ def run_packed(
 
     start_iteration = int(_host(state.iteration)[0])
     for it in range(start_iteration, config.iterations):
-      key, (train_key, collect_key, aggregate_key) = _key_chain(program.mesh)(key)
+      key, (train_key, collect_key, aggregate_key) = layout.key_chain(program.mesh)(key)
       watch.at(f"compiling iteration {it + 1}'s programs")
       for future in compiled.values():  # a no-op after the first iteration
         watch.wait(future)
@@ -507,10 +410,6 @@ def run_packed(
   return histories
 
 
-class ConfigMismatch(ValueError):
-  """The run directory's checkpoints were written with another config."""
-
-
 def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log: Callable[[str], None]) -> None:
   """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
   train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
@@ -523,84 +422,3 @@ def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log:
         f"warning: iteration {iteration}: validation loss {v:.4g} of run #{seed} is diverging "
         f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)"
       )
-
-
-def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
-  """((state, key) of the step's real runs, its metrics JSON), on this process's first device.
-
-  The checkpoint may hold padding runs (a program sharded over more devices); they are dropped.
-  """
-  meta = ckpt.restore_metrics(step)
-  num_runs = len(meta["seeds"])
-  (state, key), saved = ckpt.restore(step, mbrl.checkpoint_like(stages, meta.get("padded", num_runs)))
-  return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
-
-
-def _restore_newest_intact(ckpt, program: Program, out_dir: Path, log: Callable[[str], None]):
-  """(step, (state, key) laid out for `program`, metrics) of the newest checkpoint that restores, or None.
-
-  A step that fails to restore (truncated or missing files) is reported with its step and moved to
-  out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it. A checkpoint
-  written on another number of devices (other padding) restores too.
-  """
-  want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(program.stages, 1)))
-  failed = None  # the step set aside before this one
-  for step in sorted(ckpt.all_steps(), reverse=True):
-    try:
-      saved_shapes = sorted((shape[1:], dtype) for shape, dtype in ckpt.array_shapes(step))
-    except Exception:  # unreadable metadata: the restore below reports the damage
-      saved_shapes = want
-    if saved_shapes != want:
-      differ = sum(a != b for a, b in zip(saved_shapes, want)) + abs(len(saved_shapes) - len(want))
-      raise ConfigMismatch(
-        f"the arrays in {ckpt.directory}/{step} do not have the shapes config.json gives "
-        f"({differ} differ): config.json was changed after the run started"
-      )
-    try:
-      (state, key), saved = restore_runs(ckpt, step, program.stages)
-    except Exception as e:  # Orbax raises many types for damaged files
-      reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
-      if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
-        raise OSError(
-          errno.EIO,
-          f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
-          str(ckpt.directory),
-        ) from e
-      _set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
-      failed = step
-      ckpt.reload()
-      continue
-    if jax.tree.leaves(state)[0].shape[0] != len(program.runs):
-      raise ConfigMismatch(
-        f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
-        f"runs, not {len(program.runs)}: resume with the same runs"
-      )
-    pad = program.num_padded - len(program.runs)
-    tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] + [np.asarray(x[-1:])] * pad), (state, key))
-    return step, _place(program, tree), saved
-  return None
-
-
-def damaged_metrics(directory: Path) -> list:
-  """Steps under `directory` whose committed metrics JSON is unreadable (truncated, edited)."""
-  import json
-
-  bad = []
-  for step_dir in sorted(Path(directory).glob("[0-9]*")):
-    if not step_dir.name.isdigit():  # Orbax's temporary directories of an unfinished write
-      continue
-    f = step_dir / "metrics" / "metrics"
-    if f.is_file():
-      try:
-        json.loads(f.read_text())
-      except (ValueError, UnicodeDecodeError):
-        bad.append(int(step_dir.name))
-  return bad
-
-
-def _set_aside(out_dir: Path, step_dir: Path, step: int, reason: str, log: Callable[[str], None]) -> None:
-  """Moves a damaged checkpoint step to out_dir/corrupt/ (nothing is deleted) and says so."""
-  aside = out_dir / "corrupt" / f"{step}-{int(time.time())}"
-  aside.parent.mkdir(parents=True, exist_ok=True)
-  step_dir.rename(aside)
-  log(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")

@@ -193,7 +193,7 @@ def run_sweep(
   `watch` (interrupts.Watch): a signal stops the sweep at the next safe point
   (interrupts.Interrupted), the results so far written; the same call continues it.
   """
-  from mbrl_jax import interrupts, precision, runner
+  from mbrl_jax import interrupts, layout, precision, runner
 
   watch = watch or interrupts.INACTIVE
 
@@ -226,7 +226,7 @@ def run_sweep(
     if ahead is not None:
       watch.wait(ahead)
     if p + 1 < len(programs):  # the next program compiles while this one runs
-      ahead = runner.compile_ahead(runner.make_program(programs[p + 1][2], devices))
+      ahead = runner.compile_ahead(layout.make_program(programs[p + 1][2], devices))
 
     def progress(pr, p=p, name=name, idx=idx):
       for i, h in zip(idx, pr.histories):

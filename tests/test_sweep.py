@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from tiny_runs import SMALL_SET, time_free
 
-from mbrl_jax import cli, configs, runner, sweep
+from mbrl_jax import cli, configs, layout, runner, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = configs.replace(configs.CPU, **configs.parse_overrides(SMALL_SET), iterations=2)
@@ -98,7 +98,7 @@ def test_data_only_variants_pack_into_one_program_and_shapes_get_their_own():
   with pytest.raises(ValueError, match="unknown study"):
     sweep.plan_sweep(SMALL, ["colour"])
   with pytest.raises(ValueError, match="differ in fields that shape"):
-    runner.make_program([SMALL, configs.replace(SMALL, **{"planner.horizon": 4})])
+    layout.make_program([SMALL, configs.replace(SMALL, **{"planner.horizon": 4})])
 
 
 def test_packed_runs_equal_the_same_runs_made_one_by_one(swept, tmp_path):
@@ -169,7 +169,7 @@ from mbrl_jax import cli, configs, runner
 out = sys.argv[1]
 assert cli.main(sys.argv[2:] + ["--out", out]) == 0
 runs = [configs.MBRLConfig.from_dict(r["config"]) for r in json.load(open(out + "/sweep.json"))["runs"]]
-program = runner.make_program(runs)
+program = layout.make_program(runs)
 init = program.batched[0]
 keys = jax.device_put(program.keys, jax.sharding.NamedSharding(program.mesh, jax.sharding.PartitionSpec("runs")))
 state, _ = init(keys, program.hparams)
