@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
     (["run", "halfcheetah", "--hidden", "500,,5"], "--hidden"),
     (["run", "halfcheetah", "--predict", "velocity"], "--predict"),
     (["run", "halfcheetah", "--preset", "laptop"], "--preset"),
-    (["run", "ant"], "env"),
+    (["run", "humanoid"], "env"),
     (["run", "halfcheetah", "--resume"], "--resume"),
   ],
 )

@@ -22,7 +22,7 @@ def test_unknown_preset_names_the_field():
     ({"planner.horizon": 0}, "horizon"),
     ({"planner.num_candidates": -5}, "num_candidates"),
     ({"env.episode_length": 0}, "episode_length"),
-    ({"env.name": "ant"}, "env.name"),
+    ({"env.name": "humanoid"}, "env.name"),
     ({"dynamics.hidden_sizes": ()}, "hidden_sizes"),
     ({"dynamics.learning_rate": 0.0}, "learning_rate"),
     ({"dynamics.val_fraction": 0.9}, "val_fraction"),
@@ -84,7 +84,7 @@ def test_config_errors_carry_the_dotted_field_of_every_group():
     "data.random_episodes": 0,
     "iterations": 0,
     "seed": -1,
-    "env.name": "walker",
+    "env.name": "humanoid",
   }
   for field, value in cases.items():
     with pytest.raises(configs.ConfigError) as e:
