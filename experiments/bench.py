@@ -238,11 +238,12 @@ def bench_cem(cases, repeats):
       fn = jax.jit(planning.make_planner(pc, models.make_dynamics_fn(model), envs.halfcheetah_reward))
       first, med = timed(fn, params, obs, jax.random.PRNGKey(2), planning.init_planner_state(pc, 6), repeats=repeats)
       widths = [17 + 6, *hidden, 2 * 17]  # a particle-step is one member's pass: mean and log-variance heads
-      macs = k * p * h * iters * sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+      per_eval = sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+      macs = k * p * h * iters * per_eval
       rows.append(
         (
           f"CEM action ({label}): K={k} x P={p} x H={h} x {iters} iterations, {e}x({'x'.join(map(str, hidden))}) "
-          f"PE, {elites} elites, TS-inf, {dtype}",
+          f"PE ({per_eval / 1e3:.1f} k multiply-adds per evaluation), {elites} elites, TS-inf, {dtype}",
           f"{med * 1e3:.1f} ms",
           f"{2 * macs / med / 1e9:.0f} GFLOP/s; compile {first:.1f} s",
         )
@@ -291,7 +292,10 @@ def main():
     [("tiny", 16, 2, 3, 2, 2, 2, (16, 16))]
     if args.tiny
     else [
-      ("mbrl-lib's measured case", 1000, 20, 15, 5, 5, 5, pets_hidden),
+      # mbrl-lib's own figure was measured with its 2x500 network (24 -> 500 -> 500 -> 36: 280 k
+      # multiply-adds per evaluation; ours is 23 -> 500 -> 500 -> 34, 278.5 k): the equal-work row.
+      ("mbrl-lib's measured case, its 2x500 network", 1000, 20, 15, 5, 5, 5, paper_mlp),
+      ("mbrl-lib's case with 4x200 members", 1000, 20, 15, 5, 5, 5, pets_hidden),
       ("the pets preset", 400, 20, 30, 5, 7, 5, pets_hidden),
     ]
   )
