@@ -11,7 +11,7 @@ ARGS ?=
 # suite is mostly XLA compilation, which is single-threaded, so 2 workers use both of CI's 2 cores.
 JOBS ?= 2
 
-.PHONY: venv lint test test-slow run-halfcheetah run-halfcheetah-paper run-pets-cpu run-pets mbmf bench ablations clean
+.PHONY: venv lint test test-slow run-halfcheetah run-halfcheetah-paper run-pets-cpu run-pets-cpu-50k run-pets mbmf bench ablations clean
 
 venv: $(STAMP)
 
@@ -43,6 +43,9 @@ run-halfcheetah-paper: $(STAMP)
 
 run-pets-cpu: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets-cpu $(ARGS)
+
+run-pets-cpu-50k: $(STAMP)
+	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets-cpu-50k $(ARGS)
 
 run-pets: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets $(ARGS)

@@ -1,7 +1,9 @@
 """Algorithm 1 of the paper: D_RAND -> train model -> MPC rollouts -> aggregate D_RL -> retrain.
 
-`make_mbrl(config)` returns the stages as pure functions of (state, key). `MBRL.iteration` composes
-them into one function of (state, key), which `jit(vmap(...))` can run over a leading run axis.
+`make_mbrl(config)` returns the stages as pure functions of (state, key), each run by
+`jit(vmap(...))` over a leading run axis. The order of an iteration's stages (train, collect,
+evaluate, aggregate, with `iteration_keys` splitting the key) lives in one place, runner.py's loop,
+which times and checks each stage and stops between them on an interrupt.
 The settings in `RunParams` (target, aggregation, D_RL share, learning rate) are arrays in the
 state, not constants of the program, so runs that differ only in them (and in the seed) share one
 compiled program: `program_config(config)` is what decides the program. The run loop (timing,
@@ -18,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mbrl_jax import configs, envs, models, planning, rollout
 from mbrl_jax import data as data_lib
-from mbrl_jax import envs, models, planning, rollout
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.data import Dataset, Transitions
 from mbrl_jax.models import DynamicsModel
@@ -63,14 +65,6 @@ class MPCResult(NamedTuple):
   qpos: jax.Array  # [T + 1, N, nq], what `render` replays
 
 
-class IterationMetrics(NamedTuple):
-  returns: jax.Array  # [N] simulator return of each MPC episode
-  pred_return: jax.Array  # scalar: mean over steps and envs of the planner's best predicted H-step return
-  train: TrainMetrics
-  pred_error: jax.Array  # [len(eval_horizons)] open-loop normalized MSE on this iteration's MPC episodes
-  d_rl_size: jax.Array  # scalar
-
-
 class MBRL(NamedTuple):
   """Pure stage functions; jit them at the call site."""
 
@@ -80,11 +74,10 @@ class MBRL(NamedTuple):
   collect: Callable  # (MBRLState, key) -> MPCResult
   evaluate: Callable  # (MBRLState, Transitions [T, N]) -> pred_error [len(eval_horizons)]
   aggregate: Callable  # (MBRLState, Transitions [T, N], key) -> MBRLState
-  iteration: Callable  # (MBRLState, key) -> (MBRLState, IterationMetrics)
 
 
 def iteration_keys(key: jax.Array):
-  """The per-stage keys of one iteration; `run()` and `MBRL.iteration` share this split."""
+  """The per-stage keys (train, collect, aggregate) of one iteration; runner.py and render.py share it."""
   train_key, collect_key, aggregate_key = jax.random.split(key, 3)
   return train_key, collect_key, aggregate_key
 
@@ -92,7 +85,7 @@ def iteration_keys(key: jax.Array):
 def d_rl_capacity(config: MBRLConfig) -> int:
   """Room for every iteration's MPC episodes, with or without aggregation: the capacity is a shape,
   and aggregation is per-run data (`RunParams`); without it D_RL is cleared each iteration."""
-  return config.data.mpc_episodes * config.env.episode_length * config.iterations
+  return configs.real_steps(config, config.iterations) - configs.real_steps(config, 0)
 
 
 def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons: tuple, stride: int) -> jax.Array:
@@ -234,24 +227,7 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     d_rl = data_lib.add(d_rl, data_lib.flatten(transitions), key, val_fraction)
     return state.replace(d_rl=d_rl, iteration=state.iteration + 1)
 
-  def iteration(state: MBRLState, key):
-    train_key, collect_key, aggregate_key = iteration_keys(key)
-    state, train_metrics = train(state, train_key)
-    mpc = collect(state, collect_key)
-    pred_error = evaluate(state, mpc.transitions)
-    state = aggregate(state, mpc.transitions, aggregate_key)
-    metrics = IterationMetrics(
-      returns=rollout.episode_returns(mpc.transitions),
-      pred_return=jnp.mean(mpc.plan_info.best_return),
-      train=train_metrics,
-      pred_error=pred_error,
-      d_rl_size=state.d_rl.size,
-    )
-    return state, metrics
-
-  return MBRL(
-    model=model, init=init, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate, iteration=iteration
-  )
+  return MBRL(model=model, init=init, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate)
 
 
 def root_keys(seeds: Sequence[int]) -> jax.Array:

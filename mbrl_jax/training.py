@@ -141,7 +141,7 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0
     )
     pred = model.apply_members(new_params, x)  # [E, C, O]
-    if hasattr(new_params, "elites"):  # the losses of the members the planner uses
+    if model.config.kind == "pe":  # the losses of the members the planner uses (its elites)
       pred = pred[new_params.elites]
     err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
     train_mask = view.train_weight > 0

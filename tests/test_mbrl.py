@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from tiny_runs import TINY, time_free
 
-from mbrl_jax import configs, mbrl, runner
+from mbrl_jax import mbrl, runner
 from mbrl_jax.checkpoint import Checkpointer
 
 
@@ -102,34 +102,6 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(full_run, tmp_path, monk
 
 
 @pytest.mark.slow  # the runner's stage-wise path is what runs (tests/test_sweep.py); this is the composed one
-def test_iteration_is_one_pure_function_vmappable_over_seeds():
-  """The composed iteration runs under jit(vmap) over a batch of seeds (the sweep path)."""
-  small = configs.replace(
-    TINY,
-    **{
-      "env.episode_length": 32,
-      "data.random_episodes": 1,
-      "iterations": 1,
-      "planner.num_candidates": 16,
-      "planner.horizon": 4,
-      "dynamics.epochs": 1,
-      "eval_horizons": (1, 5),
-    },
-  )
-  m = mbrl.make_mbrl(small)
-  seeds = jax.random.split(jax.random.PRNGKey(0), 2)
-
-  def one_seed(key):
-    init_key, it_key = jax.random.split(key)
-    state, _ = m.init(init_key)
-    return m.iteration(state, it_key)
-
-  states, metrics = jax.jit(jax.vmap(one_seed))(seeds)
-  assert metrics.returns.shape == (2, 1)
-  assert states.iteration.tolist() == [1, 1]
-  assert not np.allclose(metrics.returns[0], metrics.returns[1])
-
-
 def _gl_or_skip():
   from mbrl_jax import render
 

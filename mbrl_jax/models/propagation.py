@@ -33,7 +33,7 @@ def make_dynamics_fn(model):
   """The planners' keyed dynamics function for `model` (deterministic or probabilistic)."""
   propagation = model.config.propagation
   members = model.config.planning_members
-  probabilistic = hasattr(model, "num_elites")
+  probabilistic = model.config.kind == "pe"  # Gaussian heads: TS modes also sample them
 
   if propagation == "expectation":
 
