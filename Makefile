@@ -26,7 +26,7 @@ $(STAMP): requirements.lock pyproject.toml
 
 # `make test` checks the formatting and lint first (ruff, configured in pyproject.toml).
 test: lint
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile --durations=15 $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -266,6 +266,7 @@ def run_mbmf(
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
   expert_id = {"run": expert.config.to_dict(), "run_index": run_index, "iteration": int(expert.iteration)}
+  expert_id = json.loads(json.dumps(expert_id, sort_keys=True))  # as read back (tuples become lists)
   if saved_config.is_file():
     try:
       saved = MBMFConfig.from_dict(json.loads(saved_config.read_text()))

@@ -1,4 +1,5 @@
-"""Fault injection: bad inputs, concurrent owners, damaged checkpoints, signals, full and read-only disks.
+"""Fault injection: bad inputs, concurrent owners, damaged checkpoints, full and read-only disks,
+memory, MB-MF's checks (signals: tests/test_signals.py).
 
 Every case ends with exact resume or a clean refusal (one line, the documented exit code, nothing
 written); docs/RELIABILITY.md is the table of what is tried here and what happens.
@@ -9,7 +10,6 @@ import csv
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -18,56 +18,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from faults_common import ROOT, T, _copy, _metrics, _run, finished_run
 from tiny_runs import SMALL_SET
 
 from mbrl_jax import cli, configs, mbrl, rundir, runner
 from mbrl_jax.checkpoint import Checkpointer
 
-ROOT = Path(__file__).resolve().parents[1]
-T = [
-  "--iterations",
-  "2",
-  "--horizon",
-  "3",
-  "--candidates",
-  "32",
-  "--episode-length",
-  "50",
-  "--random-episodes",
-  "2",
-  "--mpc-episodes",
-  "1",
-  "--epochs",
-  "2",
-  "--hidden",
-  "16,16",
-  "--predict-dtype",
-  "float32",
-  "--no-render",
-]
-
-
-def _run(out, *extra):
-  return cli.main(["run", "halfcheetah", "--out", str(out), *T, *extra])
-
-
-def _metrics(out):
-  with open(out / "metrics.csv") as f:
-    return [{k: v for k, v in r.items() if not k.startswith("time") and k != "wall_s"} for r in csv.DictReader(f)]
-
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
-  """A finished tiny run (2 iterations): its directory and metrics."""
-  out = tmp_path_factory.mktemp("faults") / "run"
-  assert _run(out) == 0
-  return out, _metrics(out)
-
-
-def _copy(src, dst):
-  shutil.copytree(src, dst)
-  (dst / rundir.LOCK_NAME).unlink(missing_ok=True)
-  return dst
+  return finished_run(tmp_path_factory)
 
 
 # --- bad inputs: exit 2, one line on stderr, nothing written --------------------------------------
@@ -236,6 +196,7 @@ def test_a_held_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
     pass
 
 
+@pytest.mark.slow  # two processes compiling at once; the held-lock test covers the refusal
 def test_two_processes_on_one_directory_leave_one_run(tmp_path):
   out = tmp_path / "race"
   env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"))
@@ -393,53 +354,6 @@ def test_an_internal_error_is_one_line_and_a_saved_traceback(tmp_path, capsys, m
   path.unlink()
 
 
-# --- signals ----------------------------------------------------------------------------------------
-
-
-def _start(out, *extra):
-  code = (
-    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-    "from mbrl_jax.cli import main; sys.exit(main(sys.argv[1:], exiting=True))"
-  )
-  env = dict(os.environ, MBRL_JAX_CACHE=str(ROOT / ".jax_cache"), PYTHONUNBUFFERED="1")
-  return subprocess.Popen(
-    [sys.executable, "-c", code, "run", "halfcheetah", "--out", str(out), *T, *extra],
-    cwd=ROOT,
-    env=env,
-    text=True,
-    stdout=subprocess.PIPE,
-    stderr=subprocess.PIPE,
-  )
-
-
-# SIGKILL is slow-marked: test_mbrl's in-process interruption already resumes exactly; SIGTERM + SIGINT
-# exercise the signal handling itself.
-@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", pytest.param("SIGKILL", marks=pytest.mark.slow)])
-def test_a_signal_after_an_iteration_then_resume_gives_the_uninterrupted_metrics(finished, tmp_path, sig):
-  _, expected = finished
-  out = tmp_path / "sig"
-  proc = _start(out)
-  for line in proc.stdout:
-    if "iter 1/2" in line:  # iteration 1's checkpoint has committed
-      if sig == "SIGKILL":
-        proc.kill()
-      else:
-        proc.send_signal(signal.SIGTERM)
-        proc.send_signal(signal.SIGINT)  # a second signal: quits at once, the committed checkpoints intact
-      break
-  _, err = proc.communicate(timeout=300)
-  if sig == "SIGKILL":
-    assert proc.returncode == -signal.SIGKILL
-  else:
-    assert proc.returncode == 130, err[-2000:]  # an interrupted command never exits 0
-    assert f"continue with --resume --out {out}" in err
-  rows = _metrics(out)  # whole (a temporary file is renamed over it) and only committed iterations
-  assert 1 <= len(rows) <= 3 and rows == expected[: len(rows)]
-  assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
-  assert not list(out.glob(".*.tmp"))  # a temporary file of the killed process is cleared
-  assert _metrics(out) == expected
-
-
 # --- full and read-only filesystems ---------------------------------------------------------------
 
 
@@ -481,140 +395,6 @@ def test_a_read_only_filesystem_is_one_line(finished, tmp_path, capsys):
     assert cli.main(["mbmf", str(src), "--out", str(disk / "mbmf")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not writable" in err[0], err
-
-
-def test_an_interrupt_a_library_rewrapped_is_still_an_interrupt(tmp_path, capsys, monkeypatch):
-  """A KeyboardInterrupt that a library turned into its own error (jaxlib's cache did, seen in CI)
-  still ends as an interrupt (exit 130), not an internal error."""
-
-  def interrupted_inside_jax(*a, **k):
-    try:
-      raise KeyboardInterrupt
-    except KeyboardInterrupt:
-      raise ValueError("Cache keys should be comparable using __eq__. The error was: ")
-
-  monkeypatch.setattr(runner, "run", interrupted_inside_jax)
-  assert _run(tmp_path / "int") == 130
-  assert "interrupted; nothing was committed" in capsys.readouterr().err
-
-
-# --- Ctrl-C at each stage, in process: the real handler, the real safe points ------------------------
-
-
-def _signal_self():
-  os.kill(os.getpid(), signal.SIGINT)
-
-
-def _interrupt_at(monkeypatch, where):
-  """Sends SIGINT to this process at `where`: while a stage's program runs (it was dispatched and
-  has not been waited for), while a checkpoint is being written, or while compile-ahead is waited for."""
-  if where in ("D_RAND", "training", "MPC episode"):
-    names = {"D_RAND": "collecting D_RAND", "training": "model training", "MPC episode": "MPC episodes"}
-    real = runner._timed
-
-    def timed(fn, *args):
-      if names[where] in runner_stage[0]:
-        out = fn(*args)  # dispatched, running
-        _signal_self()
-        return real(lambda *_: out)
-      return real(fn, *args)
-
-    monkeypatch.setattr(runner, "_timed", timed)
-  elif where == "before D_RAND":
-    real_ahead = runner._compile_ahead
-
-    def ahead(*a, **k):
-      _signal_self()
-      return real_ahead(*a, **k)
-
-    monkeypatch.setattr(runner, "_compile_ahead", ahead)
-  elif where == "checkpoint write":
-    real_save = Checkpointer.save
-
-    def save(self, step, *a, **k):
-      out = real_save(self, step, *a, **k)  # Orbax's write is under way
-      if step == 1:
-        _signal_self()
-      return out
-
-    monkeypatch.setattr(Checkpointer, "save", save)
-  elif where == "compile-ahead":
-    from mbrl_jax import interrupts
-
-    real_wait = interrupts.Watch.wait
-
-    def wait(self, future, *a, **k):
-      _signal_self()
-      return real_wait(self, future, *a, **k)
-
-    monkeypatch.setattr(interrupts.Watch, "wait", wait)
-  from mbrl_jax import interrupts
-
-  runner_stage = [""]
-  real_at = interrupts.Watch.at
-
-  def at(self, stage):
-    real_at(self, stage)
-    runner_stage[0] = stage
-
-  monkeypatch.setattr(interrupts.Watch, "at", at)
-
-
-@pytest.mark.parametrize(
-  "where,committed",
-  [
-    ("before D_RAND", []),
-    ("D_RAND", [0]),
-    ("compile-ahead", [0]),
-    ("training", [0]),
-    ("MPC episode", [0]),
-    ("checkpoint write", [0, 1]),
-  ],
-)
-def test_ctrl_c_at_each_stage_exits_130_and_the_advice_resumes_exactly(
-  finished, tmp_path, capsys, monkeypatch, where, committed
-):
-  """The stage that was running finishes, the run stops at the next safe point (a checkpoint being
-  written commits first), exits 130 and prints advice that, followed as printed, gives the
-  uninterrupted run's metrics. Nothing committed: the directory is removed and the same command
-  starts over."""
-  import time
-
-  _, expected = finished
-  out = tmp_path / "r"
-  with monkeypatch.context() as m:
-    _interrupt_at(m, where)
-    start = time.perf_counter()
-    assert _run(out) == 130
-    assert time.perf_counter() - start < 120  # prompt: no wait on a stuck write
-  err = capsys.readouterr().err
-  assert rundir.committed_steps(out / "checkpoints") == committed, err
-  if committed:
-    assert f"interrupted; continue with --resume --out {out}" in err
-    assert len(_metrics(out)) == len(committed)  # metrics.csv holds every committed iteration
-    assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
-  else:
-    assert "nothing was committed and" in err and not out.exists()
-    assert _run(out) == 0  # "run the command again"
-  assert _metrics(out) == expected
-
-
-def test_a_start_killed_before_its_first_checkpoint_is_no_dead_end(finished, tmp_path, capsys):
-  """What a SIGKILL in the first seconds leaves (config.json, an empty checkpoints/, .lock) is
-  accepted by the same command, which starts over; another config there is refused."""
-  _, expected = finished
-  out = tmp_path / "k"
-  (out / "checkpoints" / "0.orbax-checkpoint-tmp-1").mkdir(parents=True)
-  (out / rundir.LOCK_NAME).write_text("12345\n")
-  assert _run(out, "--seed", "3") == 0 and (out / "config.json").is_file()
-  other = tmp_path / "k2"
-  (other / "checkpoints").mkdir(parents=True)
-  shutil.copy(out / "config.json", other / "config.json")
-  capsys.readouterr()
-  assert _run(other) == 2  # seed 0 here, seed 3 there
-  assert "another run's config.json" in capsys.readouterr().err
-  (other / "config.json").unlink()
-  assert _run(other) == 0 and _metrics(other) == expected
 
 
 # --- memory: refused before anything is allocated or written ---------------------------------------
@@ -664,23 +444,3 @@ def test_mbmf_checks_everything_before_writing_and_knows_its_own_expert(finished
   (foreign / "expert.json").write_text('{"run": {}, "run_index": 0, "iteration": 1}\n')  # another expert's
   assert cli.main(["mbmf", str(run), "--out", str(foreign), "--stages", "distill"]) == 2
   assert "another expert" in capsys.readouterr().err
-
-
-def test_a_seed_gives_the_same_metrics_with_a_cold_and_a_warm_compilation_cache(finished, tmp_path):
-  """Two processes, the first compiling everything into an empty cache, the second loading it all,
-  and this process's run (its own cache): metrics.csv equal, wall times aside."""
-  _, expected = finished
-  cache = tmp_path / "cache"
-  for name in ("cold", "warm"):
-    env = dict(os.environ, MBRL_JAX_CACHE=str(cache), PYTHONUNBUFFERED="1")
-    done = subprocess.run(
-      [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--out", str(tmp_path / name), *T],
-      cwd=ROOT,
-      env=env,
-      capture_output=True,
-      text=True,
-      timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert _metrics(tmp_path / name) == expected, name
-  assert any(cache.iterdir())  # the second run had a cache to load

@@ -6,11 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from tiny_runs import SMALL_SET
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # a sweep in a fresh process
 def test_gpu_sh_sweep_task_writes_at_most_8_files_and_finishes(tmp_path):
   out = tmp_path / "out"
   out.mkdir()

@@ -63,7 +63,7 @@ def sled(tmp_path_factory):
   del envs.REGISTRY["sled"]
 
 
-def test_an_own_env_runs_trains_sweeps_and_distils(sled, tmp_path):
+def test_an_own_env_runs_trains_and_distils(sled, tmp_path):
   config = sled
   env = envs.make_env(config.env)
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
@@ -76,13 +76,17 @@ def test_an_own_env_runs_trains_sweeps_and_distils(sled, tmp_path):
   assert rows[0]["real_steps"] == rows[0]["d_rand_size"]
   steps = rows[1]["episode_length_mean"] * config.data.mpc_episodes
   assert rows[1]["real_steps"] == rows[0]["real_steps"] + steps and rows[1]["d_rl_size"] == steps
-  histories = mbrl_jax.run_sweep(
-    config, tmp_path / "sweep", vary={"dynamics.learning_rate": [1e-3, 3e-4]}, log=lambda s: None
-  )
-  assert len(histories) == 2 and all(len(h) == 2 for h in histories.values())
   mbmf = mbrl_jax.replace(mbrl_jax.configs.MBMF_PRESETS["cpu"], **{"distill.epochs": 2, "distill.last_iterations": 1})
   rows = mbrl_jax.run_mbmf(tmp_path / "run", mbmf, stages=("distill",), log=lambda s: None)
   assert [r["stage"] for r in rows] == ["mb", "mb", "distill"]
+
+
+@pytest.mark.slow  # a two-run program of its own
+def test_an_own_env_sweeps(sled, tmp_path):
+  histories = mbrl_jax.run_sweep(
+    sled, tmp_path / "sweep", vary={"dynamics.learning_rate": [1e-3, 3e-4]}, log=lambda s: None
+  )
+  assert len(histories) == 2 and all(len(h) == 2 for h in histories.values())
 
 
 def test_register_refuses_what_is_not_an_env_spec():

@@ -165,7 +165,7 @@ def test_cli_sweep_refuses_bad_arguments_in_one_line(tmp_path, capsys):
 CHECK_SHARDS = """
 import json, sys
 import jax
-from mbrl_jax import cli, configs, runner
+from mbrl_jax import cli, configs, layout, runner
 out = sys.argv[1]
 assert cli.main(sys.argv[2:] + ["--out", out]) == 0
 runs = [configs.MBRLConfig.from_dict(r["config"]) for r in json.load(open(out + "/sweep.json"))["runs"]]
@@ -179,6 +179,7 @@ print(json.dumps({"devices": len(jax.devices()), "mesh": program.mesh.size, "pad
 """
 
 
+@pytest.mark.slow  # a process of 2 virtual devices compiles every stage again
 def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, two_devices):
   _, _, histories, _ = swept
   out, proc = two_devices
