@@ -35,8 +35,11 @@ class Result(NamedTuple):
   history: list  # metrics rows, one per iteration (0 = D_RAND), as in metrics.csv
 
 
-class NotFresh(ValueError):
-  """`out` holds (part of) another run; the message names what is there."""
+class NotFresh(configs.ConfigError):
+  """`out` holds (part of) another run; the message names what is there (field 'out')."""
+
+  def __init__(self, message: str):
+    super().__init__("out", message)
 
 
 def default_run_dir(config: MBRLConfig, preset: str = "custom") -> Path:
@@ -57,9 +60,9 @@ def check_fresh(out: Path, config: MBRLConfig) -> bool:
     return False
   if rundir.committed_steps(out / "checkpoints"):
     if "config.json" in present:
-      raise NotFresh(f"out: {out} already holds a run; resume it or pick another directory")
+      raise NotFresh(f"{out} already holds a run; resume it or pick another directory")
     raise NotFresh(
-      f"out: {out} holds part of a run ({', '.join(present)}) but no config.json, so it cannot be "
+      f"{out} holds part of a run ({', '.join(present)}) but no config.json, so it cannot be "
       "resumed; remove it or pick another directory"
     )
   if "config.json" in present:
@@ -71,9 +74,7 @@ def check_fresh(out: Path, config: MBRLConfig) -> bool:
     except (ValueError, TypeError, OSError):
       same = False
     if not same:
-      raise NotFresh(
-        f"out: {out} holds another run's config.json (nothing committed); remove it or pick another directory"
-      )
+      raise NotFresh(f"{out} holds another run's config.json (nothing committed); remove it or pick another directory")
   return True
 
 

@@ -391,7 +391,7 @@ def _check_fresh(out: Path, config: configs.MBRLConfig) -> None:
   try:
     api.check_fresh(out, config)
   except api.NotFresh as e:
-    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
+    raise UsageError(f"argument --out: {e.message}")
 
 
 def read_run_config(run_dir: Path, option: str) -> configs.MBRLConfig:
@@ -490,8 +490,8 @@ def prepare_sweep(args: argparse.Namespace):
   _check_out(args.out)
   try:
     sweep.check_plan_dir(plan, args.out)
-  except ValueError as e:
-    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
+  except configs.ConfigError as e:
+    raise UsageError(f"argument --out: {e.message}")
   _check_impl(base)
   for _, idx in plan.programs:
     typed = {
@@ -644,7 +644,7 @@ def cmd_run(args: argparse.Namespace) -> int:
       watch=_SESSION.watch,
     )
   except api.NotFresh as e:  # another process started a run there meanwhile
-    raise UsageError(f"argument --out: {str(e).split(': ', 1)[-1]}")
+    raise UsageError(f"argument --out: {e.message}")
   except checkpoint.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   outputs = [out / name for name in ("config.json", "metrics.csv", "reward.png", "checkpoints")]

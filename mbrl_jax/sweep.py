@@ -253,18 +253,19 @@ def run_sweep(
 
 
 def check_plan_dir(plan: Plan, out: Path) -> None:
-  """Refuses a directory that holds another sweep, or something that is not a sweep (ValueError)."""
+  """Refuses a directory that holds another sweep, or something that is not a sweep (ConfigError 'out')."""
   if out.exists() and not out.is_dir():
-    raise ValueError(f"out: {out} is a file")
+    raise configs.ConfigError("out", f"{out} is a file")
   saved = out / "sweep.json"
   if saved.is_file():
     if json.loads(saved.read_text()) != json.loads(plan.to_json()):
-      raise ValueError(
-        f"out: {out} holds another sweep (its sweep.json differs); continue it with the command "
-        "that started it, or pick another directory"
+      raise configs.ConfigError(
+        "out",
+        f"{out} holds another sweep (its sweep.json differs); continue it with the command that started it, "
+        "or pick another directory",
       )
   elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
-    raise ValueError(f"out: {out} is not empty and holds no sweep.json; pick another directory")
+    raise configs.ConfigError("out", f"{out} is not empty and holds no sweep.json; pick another directory")
 
 
 def _write_run_csvs(plan: Plan, out: Path, idx: Sequence[int], histories: Sequence[list]) -> None:
