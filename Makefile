@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 PYTHON ?= $(shell for p in python3.12 $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 python3; do \
   "$$p" -c 'import sys; assert sys.version_info >= (3, 11)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
 ARGS ?=
-# Test workers (pytest-xdist; one test file per worker, so a module's fixtures compile once): the
+# Test workers (pytest-xdist, files grouped by the programs they compile: tests/conftest.py): the
 # suite is mostly XLA compilation, which is single-threaded, so 2 workers use both of CI's 2 cores.
 JOBS ?= 2
 
@@ -26,14 +26,14 @@ $(STAMP): requirements.lock pyproject.toml
 
 # `make test` checks the formatting and lint first (ruff, configured in pyproject.toml).
 test: lint
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile --durations=15 $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup --durations=15 $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile -m slow $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m slow $(ARGS)
 
 run-halfcheetah: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset cpu $(ARGS)

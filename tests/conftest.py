@@ -59,3 +59,14 @@ def full_run_with_compiles(tmp_path_factory):
 def full_run(full_run_with_compiles):
   out, history, _, _ = full_run_with_compiles
   return out, history
+
+
+# Files whose session or module fixtures compile the same programs run on the same xdist worker
+# (`--dist loadgroup`), so each program compiles once per suite, not once per worker.
+_GROUPS = {"test_signals": "test_faults", "test_api": "test_faults", "test_mbmf": "test_mbrl"}
+
+
+def pytest_collection_modifyitems(config, items):
+  for item in items:
+    module = item.module.__name__.rsplit(".", 1)[-1]
+    item.add_marker(pytest.mark.xdist_group(_GROUPS.get(module, module)))

@@ -74,6 +74,7 @@ class _Killed(Exception):
   pass
 
 
+@pytest.mark.slow  # tests/test_signals.py resumes exactly after interrupts at the tiny size
 def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path):
   _, reference = full_run
 

@@ -5,11 +5,12 @@ run also checks what terminations do to a real pipeline: lengths, real steps, da
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from tiny_runs import SMALL
 
 import mbrl_jax
-from mbrl_jax import envs
+from mbrl_jax import envs, rollout
 from mbrl_jax.envs import locomotion
 
 SLED_XML = """
@@ -94,3 +95,16 @@ def test_register_refuses_what_is_not_an_env_spec():
     envs.register("x", object())
   with pytest.raises(mbrl_jax.ConfigError, match="env.name"):
     mbrl_jax.replace(SMALL, **{"env.name": "not-registered"})
+
+
+def test_a_random_rollout_stops_counting_after_done(sled):
+  env = envs.make_env(sled.env)
+  low, high = envs.action_bounds(env)
+  roll = jax.jit(rollout.make_rollout(env, rollout.random_policy(env.action_size, low, high), 60))
+  out = roll(None, envs.reset_batch(env, jax.random.PRNGKey(0), 3), (), jax.random.PRNGKey(1))
+  alive = np.asarray(out.transitions.alive)  # [T, N]
+  lengths = np.asarray(rollout.episode_lengths(out.transitions))
+  assert (lengths < 60).all() and (alive.sum(0) == lengths).all()
+  assert all(not alive[n:, i].any() for i, n in enumerate(lengths))  # dead from the end on, never alive again
+  reward = np.asarray(out.transitions.reward)
+  np.testing.assert_allclose(rollout.episode_returns(out.transitions), np.where(alive, reward, 0.0).sum(0), rtol=1e-6)

@@ -203,8 +203,27 @@ def test_a_start_killed_before_its_first_checkpoint_is_no_dead_end(finished, tmp
 
 
 def test_a_seed_gives_the_same_metrics_with_a_cold_and_a_warm_compilation_cache(finished, tmp_path):
-  """Two processes, the first compiling everything into an empty cache, the second loading it all,
-  and this process's run (its own cache): metrics.csv equal, wall times aside."""
+  """A process compiling everything into an empty cache ends with the metrics of this process's run,
+  whose programs came from the suite's cache or its own compile-ahead threads: metrics.csv equal,
+  wall times aside (a cold- and a warm-cache process: the slow test below)."""
+  _, expected = finished
+  cache = tmp_path / "cache"
+  env = dict(os.environ, MBRL_JAX_CACHE=str(cache), PYTHONUNBUFFERED="1")
+  done = subprocess.run(
+    [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--out", str(tmp_path / "cold"), *T],
+    cwd=ROOT,
+    env=env,
+    capture_output=True,
+    text=True,
+    timeout=600,
+  )
+  assert done.returncode == 0, done.stderr[-2000:]
+  assert any(cache.iterdir())  # it compiled into the empty cache
+  assert _metrics(tmp_path / "cold") == expected
+
+
+@pytest.mark.slow  # two fresh processes, one compiling everything
+def test_a_cold_and_a_warm_cache_process_give_the_same_metrics(finished, tmp_path):
   _, expected = finished
   cache = tmp_path / "cache"
   for name in ("cold", "warm"):
@@ -219,4 +238,3 @@ def test_a_seed_gives_the_same_metrics_with_a_cold_and_a_warm_compilation_cache(
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert _metrics(tmp_path / name) == expected, name
-  assert any(cache.iterdir())  # the second run had a cache to load

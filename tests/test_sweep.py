@@ -106,8 +106,8 @@ def test_packed_runs_equal_the_same_runs_made_one_by_one(swept, tmp_path):
   kernels, whose rounding MJX's contacts amplify; docs/SWEEPS.md) ends as it does packed with the others."""
   _, _, histories, _ = swept
   for i, run in enumerate(PLAN.runs):
-    if run.variant not in ("baseline", "predict_delta-False", "learning_rate-0.003"):
-      continue  # the other two only change data the baseline's program already shares
+    if run.variant != "predict_delta-False":
+      continue  # one variant alone (a program each costs a run): the others change data as this one does
     alone = runner.run_packed([run.config, run.config], tmp_path / str(i), log=_quiet)
     _close(time_free(histories[i]), time_free(alone[0]))
     _close(time_free(alone[1]), time_free(alone[0]))

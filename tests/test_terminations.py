@@ -1,18 +1,13 @@
-"""Episodes that end early: the done mask through real episodes, datasets, returns and the planner's
-imagined rollouts, on InvertedPendulum (it falls within a few random steps). A whole run with
-terminations: tests/test_own_env.py."""
+"""Episodes that end early: what the done mask does to datasets and to the planner's imagined
+rollouts. Real episodes and a whole run with terminations: tests/test_own_env.py (a sled that
+leaves its rail)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tiny_runs import SMALL
 
-from mbrl_jax import data, envs, planning, rollout
+from mbrl_jax import data, planning
 from mbrl_jax.configs import RandomShootingConfig
-
-PENDULUM = SMALL.__class__.from_dict(
-  {**SMALL.to_dict(), "env": {**SMALL.to_dict()["env"], "name": "inverted_pendulum"}}
-)
 
 
 def test_an_imagined_trajectory_earns_nothing_after_its_predicted_termination():
@@ -46,15 +41,3 @@ def test_only_live_transitions_enter_a_dataset():
   assert np.asarray(ds.obs[:3, 0]).tolist() == [0.0, 1.0, 3.0]
   ds = data.add(ds, t._replace(alive=None), jax.random.PRNGKey(1), 0.0)  # no mask: all of them
   assert int(ds.size) == 9 and np.asarray(ds.obs[3:9, 0]).tolist() == [0, 1, 2, 3, 4, 5]
-
-
-def test_a_random_rollout_stops_counting_after_done():
-  env = envs.make_env(PENDULUM.env)
-  low, high = envs.action_bounds(env)
-  roll = jax.jit(rollout.make_rollout(env, rollout.random_policy(env.action_size, low, high), 60))
-  out = roll(None, envs.reset_batch(env, jax.random.PRNGKey(0), 3), (), jax.random.PRNGKey(1))
-  alive = np.asarray(out.transitions.alive)  # [T, N]
-  lengths = np.asarray(rollout.episode_lengths(out.transitions))
-  assert (lengths < 60).all() and (alive.sum(0) == lengths).all()
-  assert all(not alive[n:, i].any() for i, n in enumerate(lengths))  # dead from the end on, never alive again
-  assert np.asarray(rollout.episode_returns(out.transitions)).tolist() == lengths.astype(float).tolist()
