@@ -101,6 +101,7 @@ def test_data_only_variants_pack_into_one_program_and_shapes_get_their_own():
     layout.make_program([SMALL, configs.replace(SMALL, **{"planner.horizon": 4})])
 
 
+@pytest.mark.slow  # a program of its own (R = 2); the packed sweep itself runs by default
 def test_packed_runs_equal_the_same_runs_made_one_by_one(swept, tmp_path):
   """Each run made alone (beside a copy of itself: XLA compiles a run axis of size 1 into other
   kernels, whose rounding MJX's contacts amplify; docs/SWEEPS.md) ends as it does packed with the others."""
