@@ -202,6 +202,7 @@ def test_a_start_killed_before_its_first_checkpoint_is_no_dead_end(finished, tmp
   assert _run(other) == 0 and _metrics(other) == expected
 
 
+@pytest.mark.slow  # a process compiling everything (40 s); the presets' float32 is what makes runs repeat
 def test_a_seed_gives_the_same_metrics_with_a_cold_and_a_warm_compilation_cache(finished, tmp_path):
   """A process compiling everything into an empty cache ends with the metrics of this process's run,
   whose programs came from the suite's cache or its own compile-ahead threads: metrics.csv equal,
