@@ -132,7 +132,7 @@ def train(
   Returns:
     Result(out, config, history).
   """
-  from mbrl_jax import precision, runner
+  from mbrl_jax import interrupts, precision, runner
 
   if out is None:
     if resume:
@@ -169,8 +169,9 @@ def train(
         progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s})
 
     try:
-      kwargs = {} if watch is None else {"watch": watch}
-      history = runner.run(config, out, resume=resume, progress_fn=on_progress, log=log, **kwargs)
+      history = runner.run(
+        config, out, resume=resume, progress_fn=on_progress, log=log, watch=watch or interrupts.INACTIVE
+      )
     finally:
       close()
     on_rows(history, new_row=False)  # a resumed finished run has had no progress call

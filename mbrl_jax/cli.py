@@ -779,7 +779,6 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   with contextlib.ExitStack() as stack:
     stack.enter_context(watch)
     return _dispatch(parser, argv, exiting, stack)
-  return 0
 
 
 def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:

@@ -293,10 +293,11 @@ def run_packed(
   # Traced here once; the init call below reuses the trace.
   state_like = jax.eval_shape(init_fn, init_key, hparams)[0]
   compiled = {}
-  start_compile = lambda: (
-    compile_ahead
-    and compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
-  )
+
+  def start_compile():
+    if compile_ahead:
+      compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
+
   try:
     restored = checkpoint.restore_newest_intact(ckpt, program, out_dir, log) if resume else None
     if resume and restored is None:
