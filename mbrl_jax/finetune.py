@@ -17,6 +17,7 @@ import numpy as np
 from brax.training.agents.ppo import train as ppo
 
 from mbrl_jax import distill as distill_lib
+from mbrl_jax import reporting
 from mbrl_jax.configs import DistillConfig, PPOConfig
 from mbrl_jax.envs import brax_env
 
@@ -49,6 +50,7 @@ def train_ppo(
   networks_config: DistillConfig,
   episode_length: int,
   seed: int,
+  evaluate: Callable[[distill_lib.PolicyParams], np.ndarray],
   init: Optional[distill_lib.PolicyParams] = None,
   env_steps_offset: int = 0,
   stage: str = "ppo",
@@ -61,6 +63,9 @@ def train_ppo(
   Args:
     env: the unwrapped env (`envs.make_env`; PPO gets it through `brax_env.BraxEnv` and adds its
       episode, auto-reset and vmap wrappers).
+    evaluate: PolicyParams -> returns [E]; scores the initial parameters and the policy after each
+      of PPO's `num_evals - 1` training epochs (mbmf.make_evaluator, the evaluator of every MB-MF
+      stage; brax's own evaluator is switched off so that no stage is scored differently).
     init: start from these parameters (the value network too unless None is passed there); None
       starts from brax's initialization.
     env_steps_offset: real env steps spent before this stage (the MB stage for MB-MF), added to
@@ -71,23 +76,25 @@ def train_ppo(
   rows = []
   start = time.perf_counter()
 
-  def progress(num_steps, metrics):
-    reward = float(metrics["eval/episode_reward"])
+  def on_params(num_steps, make_policy, params):
+    del make_policy
+    returns = evaluate(distill_lib.PolicyParams(*params))
     rows.append(
       {
         "stage": stage,
         "ppo_steps": int(num_steps),
         "env_steps": env_steps_offset + int(num_steps),
-        "return_mean": reward,
-        "return_std": float(metrics.get("eval/episode_reward_std", np.nan)),
+        **reporting.return_columns(returns),
         "time_s": time.perf_counter() - start,
       }
     )
+    r = rows[-1]
     log(
-      f"[{stage}] {int(num_steps):>10d} PPO steps  eval return {reward:8.1f}  "
-      f"({rows[-1]['time_s']:.0f}s{', includes compilation' if len(rows) <= 2 else ''})"
+      f"[{stage}] {int(num_steps):>10d} PPO steps  eval return {r['return_mean']:8.1f} "
+      f"[{r['return_min']:.1f}, {r['return_max']:.1f}] ({r['time_s']:.0f}s"
+      f"{', includes compilation' if len(rows) <= 2 else ''})"
     )
-    on_row(rows[-1])
+    on_row(r)
     check()
 
   restore = None
@@ -111,11 +118,10 @@ def train_ppo(
       network_factory=distill_lib.network_factory(networks_config),
       seed=seed,
       num_evals=config.num_evals,
-      num_eval_envs=config.num_eval_envs,
-      deterministic_eval=True,
+      run_evals=False,
       restore_params=restore,
       restore_value_fn=init is not None and init.value is not None,
-      progress_fn=progress,
+      policy_params_fn=on_params,
     )
   params = jax.device_get(params)
   return distill_lib.PolicyParams(normalizer=params[0], policy=params[1], value=params[2]), rows

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, rollout, rundir
+from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, reporting, rollout, rundir
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
@@ -94,7 +94,13 @@ class Expert:
     return labels
 
 
-def _evaluate(env, networks, episode_length: int, episodes: int):
+def make_evaluator(env, networks, episode_length: int, episodes: int):
+  """Returns evaluate(params: PolicyParams, key) -> (returns [E], obs [T, E, O]): E = `episodes`
+  episodes of the policy's mode actions from resets drawn with `key`.
+
+  Every MB-MF stage (each distillation round, each PPO and MF evaluation) is scored by this one
+  function with the same key (`eval_key`), so two stages' figures differ only by their policies,
+  never by the evaluator or the start states it drew."""
   run = rollout.make_rollout(env, distill_lib.mode_policy(networks), episode_length)
 
   def evaluate(params, key):
@@ -103,6 +109,11 @@ def _evaluate(env, networks, episode_length: int, episodes: int):
     return rollout.episode_returns(out.transitions), out.transitions.obs
 
   return evaluate
+
+
+def eval_key(config: MBMFConfig) -> jax.Array:
+  """The evaluator's key: fixed by the seed, shared by every stage and every evaluation."""
+  return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5E)
 
 
 def distill(
@@ -128,10 +139,12 @@ def distill(
   params = distill_lib.init_params(networks, obs_dim, init_key)
   fit = jax.jit(distill_lib.make_fit(dc, networks))
   T = expert.config.env.episode_length
-  evaluate = jax.jit(_evaluate(env, networks, T, dc.eval_episodes))
+  evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
   # The same program where the batch sizes agree (one compilation instead of two).
   rollout_fn = (
-    evaluate if dc.dagger_episodes == dc.eval_episodes else jax.jit(_evaluate(env, networks, T, dc.dagger_episodes))
+    evaluate
+    if dc.dagger_episodes == config.eval_episodes
+    else jax.jit(make_evaluator(env, networks, T, dc.dagger_episodes))
   )
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
@@ -139,9 +152,9 @@ def distill(
   best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
-    fit_key, eval_key, roll_key, label_key, split_key, key = jax.random.split(key, 6)
+    fit_key, roll_key, label_key, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
-    returns = np.asarray(evaluate(params, eval_key)[0])
+    returns = evaluate(params, eval_key(config))[0]
     row = {
       "stage": "distill",
       "round": round_,
@@ -149,9 +162,7 @@ def distill(
       "loss_first": float(m.loss[0]),
       "loss_last": float(m.loss[-1]),
       "val_mse": float(m.val_mse),
-      "return_mean": float(returns.mean()),
-      "return_min": float(returns.min()),
-      "return_max": float(returns.max()),
+      **reporting.return_columns(returns),
       "env_steps": expert.env_steps + dagger_steps,
       "time_s": time.perf_counter() - start,
     }
@@ -249,7 +260,7 @@ def run_mbmf(
   (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps, row)` after each
   distillation round and PPO evaluation.
   """
-  from mbrl_jax import interrupts, reporting
+  from mbrl_jax import interrupts
   from mbrl_jax.checkpoint import Checkpointer
 
   check = (watch or interrupts.INACTIVE).check
@@ -339,12 +350,15 @@ def run_mbmf(
 
 
 def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row):
+  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  evaluate = jax.jit(make_evaluator(env, networks, episode_length, config.eval_episodes))
   params, rows = finetune.train_ppo(
     env,
     config.ppo,
     config.distill,
     episode_length,
     config.seed,
+    lambda params: evaluate(params, eval_key(config))[0],
     init=init,
     env_steps_offset=offset,
     stage=name,

@@ -26,6 +26,20 @@ def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
   rundir.replace_with(Path(path), write)  # a reader never sees a half-written file
 
 
+def return_columns(returns) -> dict:
+  """An evaluation's return columns (mean, std, min, max, episodes) from E episodes' returns [E]."""
+  import numpy as np
+
+  returns = np.asarray(returns, dtype=np.float64)
+  return {
+    "return_mean": float(returns.mean()),
+    "return_std": float(returns.std()),
+    "return_min": float(returns.min()),
+    "return_max": float(returns.max()),
+    "eval_episodes": int(returns.size),
+  }
+
+
 def read_metrics_csv(path: Path) -> list:
   with open(path, newline="") as f:
     return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
@@ -133,7 +147,8 @@ def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:
 
 def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
   """Return against real env steps: the MB iterations, the distilled policy, PPO from it (MB-MF,
-  shifted by the MB stage's steps as in the paper's figures) and PPO from scratch (MF)."""
+  shifted by the MB stage's steps as in the paper's figures) and PPO from scratch (MF); bars span
+  each evaluation's episodes (min to max)."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -149,7 +164,13 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
   for stage, (fmt, color, label) in styles.items():
     part = [r for r in rows if r["stage"] == stage and not (stage == "mb" and r["iteration"] == 0)]
     if part:
-      ax.plot([r["env_steps"] for r in part], [r["return_mean"] for r in part], fmt, color=color, label=label)
+      x, y = [r["env_steps"] for r in part], [r["return_mean"] for r in part]
+      # The episodes' min-max spread of each evaluation (every stage's rows carry it).
+      low = [r["return_mean"] - r.get("return_min", r["return_mean"]) for r in part]
+      high = [r.get("return_max", r["return_mean"]) - r["return_mean"] for r in part]
+      episodes = part[-1].get("eval_episodes")
+      label += f", {episodes} episodes" if stage != "mb" and episodes else ""
+      ax.errorbar(x, y, yerr=[low, high], fmt=fmt, color=color, label=label, capsize=2, elinewidth=0.8)
   ax.set_xscale("symlog", linthresh=1e4)
   _finish(fig, ax, path, "real env steps", title)
 

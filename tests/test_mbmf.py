@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from tiny_runs import TINY as TINY_MB
 
-from mbrl_jax import cli, configs, distill, envs, finetune, mbmf
+from mbrl_jax import cli, configs, distill, envs, finetune, mbmf, reporting
 from mbrl_jax.checkpoint import Checkpointer
 
 TINY = configs.MBMFConfig(
@@ -20,7 +20,6 @@ TINY = configs.MBMFConfig(
     batch_size=32,
     dagger_rounds=1,
     dagger_episodes=2,
-    eval_episodes=2,
   ),
   ppo=configs.PPOConfig(
     num_timesteps=400,
@@ -30,8 +29,8 @@ TINY = configs.MBMFConfig(
     unroll_length=5,
     num_updates_per_batch=1,
     num_evals=2,
-    num_eval_envs=2,
   ),
+  eval_episodes=2,
 )
 
 
@@ -56,7 +55,7 @@ def test_ppo_starts_from_the_given_parameters():
   nets = distill.make_networks(TINY.distill, 17, 6)
   init = distill.init_params(nets, 17, jax.random.PRNGKey(3))
   zero = configs.replace(TINY, **{"ppo.num_timesteps": 0}).ppo  # brax hands the restored parameters back
-  out, rows = finetune.train_ppo(env, zero, TINY.distill, 40, 0, init=init)
+  out, rows = finetune.train_ppo(env, zero, TINY.distill, 40, 0, lambda p: np.zeros(2), init=init)
   for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(init)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   assert rows == []
@@ -102,6 +101,12 @@ def test_mbmf_writes_every_stage(mbmf_run):
   ppo_rows = [r for r in rows if r["stage"] == "ppo"]
   assert ppo_rows[0]["env_steps"] == mb_steps + 2 * T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
   assert all(np.isfinite(r["return_mean"]) for r in rows)
+  # One evaluator: PPO's first evaluation (before any update) scores the distilled policy it starts
+  # from exactly as distillation did, episode for episode.
+  (chosen,) = [r for r in distill_rows if r["chosen"]]
+  columns = ("return_mean", "return_std", "return_min", "return_max", "eval_episodes")
+  assert {k: ppo_rows[0][k] for k in columns} == {k: chosen[k] for k in columns}
+  assert all(r["eval_episodes"] == TINY.eval_episodes for r in rows if r["stage"] != "mb")
 
 
 def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run, mb_run):
@@ -118,6 +123,12 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run, mb_run)
   # PPO starts from the best round's policy, not the last one's.
   chosen = [r for r in meta["rows"] if r["chosen"]]
   assert len(chosen) == 1 and chosen[0]["return_mean"] == max(r["return_mean"] for r in meta["rows"])
+  # The stages' evaluator, run again on the chosen policy, gives the row's figures (same start states).
+  env = envs.make_env(TINY_MB.env)
+  nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
+  evaluate = jax.jit(mbmf.make_evaluator(env, nets, TINY_MB.env.episode_length, TINY.eval_episodes))
+  again = reporting.return_columns(evaluate(params, mbmf.eval_key(TINY))[0])
+  assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
 
 
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run, mb_run):

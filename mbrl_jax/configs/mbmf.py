@@ -34,7 +34,6 @@ class DistillConfig:
     dagger_rounds: DAgger rounds after behaviour cloning: run the policy, label the states it
       visits with the MPC expert (`plan()` with the run's final model), add them, refit.
     dagger_episodes: policy episodes per DAgger round (a batch of envs).
-    eval_episodes: episodes that measure the distilled policy (mode actions).
   """
 
   hidden_sizes: tuple = (256, 256)
@@ -45,7 +44,6 @@ class DistillConfig:
   learning_rate: float = 1e-3
   dagger_rounds: int = 0
   dagger_episodes: int = 2
-  eval_episodes: int = 4
 
   def __post_init__(self):
     for field in ("hidden_sizes", "value_hidden_sizes"):
@@ -57,7 +55,7 @@ class DistillConfig:
         "must be one or more positive integers",
         widths,
       )
-    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "eval_episodes"):
+    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes"):
       _check_int(self, field, 1)
     _check_int(self, "dagger_rounds", 0)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
@@ -83,7 +81,6 @@ class PPOConfig:
   discounting: float = 0.95
   reward_scaling: float = 1.0
   num_evals: int = 6
-  num_eval_envs: int = 4
 
   def __post_init__(self):
     _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
@@ -94,7 +91,6 @@ class PPOConfig:
       "unroll_length",
       "num_updates_per_batch",
       "num_evals",
-      "num_eval_envs",
     ):
       _check_int(self, field, 1)
     per_update = self.batch_size * self.num_minibatches
@@ -117,14 +113,22 @@ class PPOConfig:
 @dataclasses.dataclass(frozen=True)
 class MBMFConfig(Json):
   """Model-based -> model-free: distil the MPC expert of a finished run, fine-tune it with PPO, and
-  train the same PPO from scratch (the MF baseline)."""
+  train the same PPO from scratch (the MF baseline).
+
+  Attributes:
+    eval_episodes: episodes (mode actions) behind every evaluation of every stage: each
+      distillation round, each PPO and MF evaluation (brax's own evaluator is not used), all from
+      the same start states, so one policy gets one figure whichever stage reports it.
+  """
 
   distill: DistillConfig = DistillConfig()
   ppo: PPOConfig = PPOConfig()
   seed: int = 0
+  eval_episodes: int = 8
 
   def __post_init__(self):
     check_seed(self)
+    _check_int(self, "eval_episodes", 1)
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBMFConfig":
@@ -145,7 +149,7 @@ class MBMFConfig(Json):
 MBMF_PRESETS = {
   "cpu": MBMFConfig(),
   "paper": MBMFConfig(
-    distill=DistillConfig(dagger_rounds=2, dagger_episodes=10, eval_episodes=10),
+    distill=DistillConfig(dagger_rounds=2, dagger_episodes=10),
     ppo=PPOConfig(
       num_timesteps=50_000_000,
       num_envs=2048,
@@ -154,7 +158,7 @@ MBMF_PRESETS = {
       unroll_length=20,
       num_updates_per_batch=8,
       num_evals=20,
-      num_eval_envs=128,
     ),
+    eval_episodes=32,
   ),
 }
