@@ -136,7 +136,9 @@ MBMF_OPTIONS = (
   Option("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)", _INT),
   Option("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning", _INT),
   Option("--epochs", "distill.epochs", "behaviour-cloning epochs", _INT),
-  Option("--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts for all)", _INT),
+  Option(
+    "--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts for all)", _INT
+  ),
   Option("--seed", "seed", "PRNG seed of the MB-MF stages", _INT),
 )
 
