@@ -7,7 +7,10 @@ never returns a half-written checkpoint of a killed run.
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -18,6 +21,47 @@ import orbax.checkpoint as ocp
 
 from mbrl_jax import layout, mbrl
 from mbrl_jax.configs import MBRLConfig
+
+
+def _is_late_callback(unraisable) -> bool:
+  return isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"
+
+
+@contextlib.contextmanager
+def _drained_on_failure():
+  """Keeps a failed Orbax read or write to its one exception.
+
+  When one TensorStore operation of a step fails (a truncated file, a full disk), Orbax raises and
+  closes its event loop while the step's other operations are still in flight; each of those, as
+  it completes, calls back into the closed loop, and every callback's RuntimeError('Event loop is
+  closed') reaches `sys.unraisablehook`: hundreds of tracebacks on the terminal after the one
+  line that says what failed. While an operation runs, and after a failure until its stragglers
+  have come in (milliseconds for local files; at most 2 s), those errors, and only those, are
+  dropped; anything else goes to the hook that was there, which is put back afterwards."""
+  previous = sys.unraisablehook
+  last = [0.0]
+
+  def hook(unraisable):
+    if _is_late_callback(unraisable):
+      last[0] = time.monotonic()
+      return
+    previous(unraisable)
+
+  # Only the main thread swaps the hook: a save or restore on a helper thread leaves it alone.
+  swap = threading.current_thread() is threading.main_thread()
+  if swap:
+    sys.unraisablehook = hook
+  try:
+    yield
+  except BaseException:
+    if swap:
+      start = last[0] = time.monotonic()
+      while time.monotonic() - last[0] < 0.2 and time.monotonic() - start < 2.0:
+        time.sleep(0.02)
+    raise
+  finally:
+    if swap:
+      sys.unraisablehook = previous
 
 
 class Checkpointer:
@@ -36,6 +80,10 @@ class Checkpointer:
     )
 
   def save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
+    with _drained_on_failure():
+      self._save(step, state, config, metrics)
+
+  def _save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
     self._manager.save(
       step,
       args=ocp.args.Composite(
@@ -60,25 +108,29 @@ class Checkpointer:
     would otherwise refuse the other platform's topology)."""
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), like)
-    out = self._manager.restore(
-      step,
-      args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore(), metrics=ocp.args.JsonRestore()
-      ),
-    )
+    with _drained_on_failure():
+      out = self._manager.restore(
+        step,
+        args=ocp.args.Composite(
+          state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore(), metrics=ocp.args.JsonRestore()
+        ),
+      )
     return out.state, out.metrics
 
   def array_shapes(self, step: int) -> list:
     """Sorted (shape, dtype) of every array saved in `step`'s state (from its metadata alone)."""
-    tree = self._manager.item_metadata(step)["state"]
+    with _drained_on_failure():
+      tree = self._manager.item_metadata(step)["state"]
     return sorted((tuple(m.shape), str(m.dtype)) for m in jax.tree.leaves(tree))
 
   def restore_config(self, step: int) -> MBRLConfig:
-    out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
+    with _drained_on_failure():
+      out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
     return MBRLConfig.from_dict(out.config)
 
   def restore_metrics(self, step: int) -> Any:
-    out = self._manager.restore(step, args=ocp.args.Composite(metrics=ocp.args.JsonRestore()))
+    with _drained_on_failure():
+      out = self._manager.restore(step, args=ocp.args.Composite(metrics=ocp.args.JsonRestore()))
     return out.metrics
 
   def reload(self) -> None:
@@ -86,11 +138,13 @@ class Checkpointer:
     self._manager.reload()
 
   def wait(self) -> None:
-    self._manager.wait_until_finished()
+    with _drained_on_failure():
+      self._manager.wait_until_finished()
 
   def close(self) -> None:
-    self._manager.wait_until_finished()
-    self._manager.close()
+    with _drained_on_failure():
+      self._manager.wait_until_finished()
+      self._manager.close()
 
 
 # --- resuming a run directory: the newest intact step, damaged ones set aside ---------------------

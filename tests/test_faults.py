@@ -234,6 +234,12 @@ def _biggest_file(d):
   return max((p for p in d.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
 
 
+# Orbax's late callbacks after a failed read or write ("Event loop is closed") would surface here as
+# unraisable-exception warnings: as errors, they fail the test (on the terminal they were a flood).
+NO_LATE_CALLBACKS = pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+
+
+@NO_LATE_CALLBACKS
 @pytest.mark.parametrize("damage", ["truncated array file", "missing state", "truncated metrics"])
 def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_path, capsys, damage):
   src, expected = finished
@@ -252,6 +258,35 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_
   assert "checkpoint 2 is damaged" in printed and "resumed from" in printed and "iteration 1" in printed
   assert any((out / "corrupt").iterdir())  # moved aside, not deleted
   assert _metrics(out) == expected  # exact resume from iteration 1
+
+
+def test_a_failed_orbax_operation_keeps_to_its_one_exception():
+  """A failed restore or save leaves TensorStore operations in flight whose callbacks, arriving after
+  Orbax closed its event loop, raise RuntimeError('Event loop is closed') into sys.unraisablehook
+  (342 tracebacks on the terminal for one truncated manifest.ocdbt, measured by hand): those are
+  dropped while the operation runs and until its stragglers are in; anything else passes on."""
+  import threading
+  import types
+
+  from mbrl_jax import checkpoint
+
+  def unraisable(e):
+    return types.SimpleNamespace(exc_type=type(e), exc_value=e, exc_traceback=None, err_msg=None, object=None)
+
+  seen, previous = [], sys.unraisablehook
+  sys.unraisablehook = seen.append
+  try:
+    late = threading.Thread(target=lambda: [sys.unraisablehook(unraisable(RuntimeError("Event loop is closed")))])
+    with pytest.raises(ValueError, match="bad read"):
+      with checkpoint._drained_on_failure():
+        sys.unraisablehook(unraisable(KeyError("another problem")))  # not Orbax's: passed on
+        late.start()  # a straggler arriving after the failure
+        raise ValueError("bad read")
+    late.join()
+    assert sys.unraisablehook == seen.append  # the hook that was there is back
+  finally:
+    sys.unraisablehook = previous
+  assert [type(u.exc_value) for u in seen] == [KeyError]
 
 
 def test_a_checkpoint_write_cut_by_sigkill_is_not_counted(finished, tmp_path, capsys):
@@ -369,6 +404,7 @@ def _tmpfs(path, options):
     subprocess.run(["umount", "-l", str(path)], capture_output=True)
 
 
+@NO_LATE_CALLBACKS
 def test_a_full_disk_ends_the_run_in_one_line_and_keeps_what_was_committed(finished, tmp_path, capsys):
   _, expected = finished
   with _tmpfs(tmp_path / "small", "size=400k") as disk:
