@@ -333,10 +333,11 @@ def _sets(items: Sequence[str]) -> dict:
 def resolve_config(args: argparse.Namespace) -> configs.MBRLConfig:
   """Preset + explicit options -> a validated config; raises UsageError naming the option."""
   _check_env(args.env)
-  base = _preset(args.preset, configs.PRESETS)
+  _preset(args.preset, configs.PRESETS)
+  base = configs.get_preset(args.preset, args.env)  # with the env's row of configs.ENV_OVERRIDES
   given, sets = _given(args, RUN_OPTIONS), _sets(args.set)
   try:  # one replace, so that options and --set fields are validated together
-    return configs.replace(base, **{"env.name": args.env, **given, **sets})
+    return configs.replace(base, **{**given, **sets})
   except configs.ConfigError as e:
     raise _config_usage(e, RUN_OPTIONS, given, sets, f"--preset {args.preset}")
 
@@ -471,7 +472,8 @@ def prepare_sweep(args: argparse.Namespace):
   from mbrl_jax import sweep
 
   _check_env(args.env)
-  preset = _preset(args.preset, configs.PRESETS)
+  _preset(args.preset, configs.PRESETS)
+  preset = configs.get_preset(args.preset, args.env)
   studies = list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
   bad = [s for s in studies if s not in sweep.STUDIES]
   if bad:
@@ -482,7 +484,7 @@ def prepare_sweep(args: argparse.Namespace):
   given = {"iterations": args.iterations} if args.iterations is not None else {}
   options = (Option("--iterations", "iterations", ""),)
   try:
-    base = configs.replace(preset, **{"env.name": args.env, **given, **sets})
+    base = configs.replace(preset, **{**given, **sets})
   except configs.ConfigError as e:
     raise _config_usage(e, options, given, sets, f"--preset {args.preset}")
   try:

@@ -110,3 +110,32 @@ def test_parse_overrides_reads_json_values_and_names_bad_items():
     configs.parse_overrides(["planner.horizon=[5"])
   with pytest.raises(ValueError, match="horizon"):  # a word where a number belongs: the config says so
     configs.replace(configs.CPU, **configs.parse_overrides(["planner.horizon=x"]))
+
+
+def _field(config, dotted):
+  if dotted == "planner":
+    return configs.planner_name(config.planner)
+  for part in dotted.split("."):
+    config = getattr(config, part)
+  return config
+
+
+def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options(monkeypatch):
+  from mbrl_jax import cli
+
+  assert configs.ENV_OVERRIDES, "the table has rows"
+  for env, row in configs.ENV_OVERRIDES.items():
+    assert env in configs.env_names()
+    for name in configs.PRESETS:
+      config = configs.get_preset(name, env)
+      assert config.env.name == env
+      assert all(_field(config, f) == v for f, v in row.items()), (env, name)
+  assert "halfcheetah" not in configs.ENV_OVERRIDES  # the presets are HalfCheetah's as they stand
+  assert configs.get_preset("cpu", "halfcheetah") == configs.replace(configs.CPU, **{"env.name": "halfcheetah"})
+  parse = lambda argv: cli.resolve_config(cli.build_parser().parse_args(argv))
+  env, row = next(iter(configs.ENV_OVERRIDES.items()))
+  assert parse(["run", env]) == configs.get_preset("cpu", env)
+  assert parse(["run", env, "--horizon", "7"]).planner.horizon == 7  # the user's option wins
+  monkeypatch.setitem(configs.ENV_OVERRIDES, "swimmer", {"planner.horizon": 12})  # a user's own row
+  assert parse(["run", "swimmer"]).planner.horizon == 12
+  assert parse(["run", "swimmer", "--preset", "pets-cpu"]).planner.horizon == 12

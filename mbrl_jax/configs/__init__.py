@@ -10,6 +10,7 @@ from mbrl_jax.configs.mbmf import MBMF_PRESETS, MBMF_STAGES, DistillConfig, MBMF
 from mbrl_jax.configs.overrides import build, parse_overrides, replace
 from mbrl_jax.configs.presets import (
   CPU,
+  ENV_OVERRIDES,
   PACKED_FIELDS,
   PAPER,
   PETS,
@@ -52,6 +53,7 @@ __all__ = [
   "parse_overrides",
   "replace",
   "CPU",
+  "ENV_OVERRIDES",
   "PACKED_FIELDS",
   "PAPER",
   "PETS",

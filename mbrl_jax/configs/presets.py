@@ -98,7 +98,23 @@ def program_config(config: MBRLConfig) -> MBRLConfig:
   return replace(config, **PACKED_FIELDS)
 
 
-def get_preset(name: str) -> MBRLConfig:
+# What an env changes in every preset, where it needs it (mbrl-lib keeps such rows as per-env
+# override files): applied by `get_preset(name, env)` before the user's own options, so a flag or
+# `--set` still wins. An env without a row runs the presets as they are. A user's registered env
+# may add its row: `configs.ENV_OVERRIDES["sled"] = {"planner.horizon": 20}`.
+ENV_OVERRIDES: dict = {
+  # The pole falls within a few random steps, so D_RAND needs more (short) episodes, and a short
+  # horizon cannot tell a recoverable state from a lost one, even with the simulator as the model
+  # (docs/RESULTS.md has the measurements; mbrl-lib plans 45 steps ahead here).
+  "inverted_pendulum": {"planner.horizon": 30, "data.random_episodes": 200},
+}
+
+
+def get_preset(name: str, env: str | None = None) -> MBRLConfig:
+  """The preset `name`; with `env`, for that env: `env.name` set and the env's ENV_OVERRIDES row
+  applied."""
   if name not in PRESETS:
     raise ConfigError("preset", f"must be one of {sorted(PRESETS)}", name)
-  return PRESETS[name]
+  if env is None:
+    return PRESETS[name]
+  return replace(PRESETS[name], **{"env.name": env, **ENV_OVERRIDES.get(env, {})})
