@@ -139,3 +139,36 @@ def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options(monk
   monkeypatch.setitem(configs.ENV_OVERRIDES, "swimmer", {"planner.horizon": 12})  # a user's own row
   assert parse(["run", "swimmer"]).planner.horizon == 12
   assert parse(["run", "swimmer", "--preset", "pets-cpu"]).planner.horizon == 12
+
+
+@pytest.mark.parametrize("propagation", ["ts_inf", "ts1", "expectation"])
+def test_the_particle_split_rule_holds_on_every_path(propagation):
+  """5 planning members, 3 particles: refused alike by the config, the CLI (naming the option typed)
+  and plan() under both trajectory-sampling modes; accepted alike under expectation."""
+  import jax.numpy as jnp
+
+  from mbrl_jax import cli, planning
+
+  fields = {"dynamics.kind": "pe", "dynamics.ensemble_size": 5, "dynamics.num_elites": 5}
+  fields |= {"dynamics.propagation": propagation, "planner.num_particles": 3}
+  argv = ["run", "halfcheetah", "--model", "pe", "--ensemble-size", "5", "--set", "dynamics.num_elites=5"]
+  argv += ["--propagation", propagation, "--particles", "3"]
+
+  dynamics = lambda params, obs, action, key: obs
+  if propagation != "expectation":
+    dynamics.members = 5  # what models.propagation gives a trajectory-sampling planner
+  evaluate = lambda: planning.evaluate_sequences(
+    dynamics, lambda o, a, n: jnp.zeros(o.shape[0]), None, jnp.zeros(2), jnp.zeros((4, 2, 1)), num_particles=3
+  )
+  if propagation == "expectation":
+    assert configs.replace(configs.CPU, **fields).planner.num_particles == 3
+    assert cli.resolve_config(cli.build_parser().parse_args(argv)).planner.num_particles == 3
+    assert evaluate().shape == (4,)
+    return
+  with pytest.raises(configs.ConfigError) as e:
+    configs.replace(configs.CPU, **fields)
+  assert e.value.field == "planner.num_particles"
+  with pytest.raises(cli.UsageError, match="--particles"):
+    cli.resolve_config(cli.build_parser().parse_args(argv))
+  with pytest.raises(ValueError, match="num_particles"):
+    evaluate()
