@@ -40,7 +40,7 @@ def check_gl() -> Optional[str]:
 
 
 class Episode(NamedTuple):
-  qpos: np.ndarray  # [T + 1, nq]
+  qpos: np.ndarray  # [L + 1, nq]: the episode's L steps (T where it did not end early)
   replayed_return: float
   recorded_return: Optional[tuple]  # (mean, min, max) over the iteration's episodes, from the checkpoint
   iteration: int
@@ -49,9 +49,9 @@ class Episode(NamedTuple):
 
 def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index: int = 0) -> Episode:
   """Re-simulates iteration N's MPC episode of the run's first seed (N = last iteration by default)."""
-  import jax.numpy as jnp
+  import jax
 
-  from mbrl_jax import checkpoint, configs, layout, mbrl
+  from mbrl_jax import checkpoint, configs, layout, mbrl, rollout
   from mbrl_jax.checkpoint import Checkpointer
   from mbrl_jax.configs import MBRLConfig
 
@@ -77,13 +77,16 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
   result = layout.batched_stages(m, layout.run_mesh(len(seeds)))[2](state, collect_key)
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
-  replayed = float(jnp.sum(result.transitions.reward[0, :, env_index]))
+  # One run's episodes [T, N]; an episode that ended early counts and shows its own steps only.
+  transitions = jax.tree.map(lambda x: x[0], result.transitions)
+  replayed = float(rollout.episode_returns(transitions)[env_index])
+  length = int(rollout.episode_lengths(transitions)[env_index])
   recorded = None
   rows = meta["histories"][0]
   if iteration < len(rows):
     recorded = (rows[iteration]["return_mean"], rows[iteration]["return_min"], rows[iteration]["return_max"])
   return Episode(
-    qpos=np.asarray(result.qpos[0, :, env_index]),
+    qpos=np.asarray(result.qpos[0, : length + 1, env_index]),
     replayed_return=replayed,
     recorded_return=recorded,
     iteration=iteration,

@@ -77,6 +77,12 @@ def test_an_own_env_runs_trains_and_distils(sled, tmp_path):
   assert rows[0]["real_steps"] == rows[0]["d_rand_size"]
   steps = rows[1]["episode_length_mean"] * config.data.mpc_episodes
   assert rows[1]["real_steps"] == rows[0]["real_steps"] + steps and rows[1]["d_rl_size"] == steps
+  # render's replay of that episode: its own steps only, and the return the run recorded
+  from mbrl_jax import render
+
+  episode = render.replay_mpc_episode(tmp_path / "run")
+  assert episode.qpos.shape[0] == rows[1]["episode_length_mean"] + 1
+  np.testing.assert_allclose(episode.replayed_return, rows[1]["return_mean"], rtol=1e-5, atol=1e-4)
   mbmf = mbrl_jax.replace(mbrl_jax.configs.MBMF_PRESETS["cpu"], **{"distill.epochs": 2, "distill.last_iterations": 1})
   rows = mbrl_jax.run_mbmf(tmp_path / "run", mbmf, stages=("distill",), log=lambda s: None)
   assert [r["stage"] for r in rows] == ["mb", "mb", "distill"]
