@@ -816,7 +816,8 @@ def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:
     )
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
-    where = f" {e.filename}" if getattr(e, "filename", None) else ""
+    # The file where the error names one, else the directory the command was writing.
+    where = f" {e.filename}" if getattr(e, "filename", None) else (f" under {_SESSION.out}" if _SESSION.out else "")
     print(f"mbrl_jax: error: cannot write or read{where}: {e.strerror or e}; {_SESSION.hint()}", file=sys.stderr)
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file

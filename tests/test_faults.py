@@ -422,6 +422,16 @@ def test_a_full_disk_ends_the_run_in_one_line_and_keeps_what_was_committed(finis
   assert _metrics(saved) == expected
 
 
+@NO_LATE_CALLBACKS
+def test_a_disk_full_from_the_start_names_where_it_was_writing(tmp_path, capsys):
+  with _tmpfs(tmp_path / "tiny", "size=8k") as disk:
+    out = disk / "run"
+    assert _run(out) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left" in err[0] and str(out) in err[0], err
+    assert not out.exists()  # nothing was committed: the directory it began is gone
+
+
 def test_a_read_only_filesystem_is_one_line(finished, tmp_path, capsys):
   src, _ = finished
   with _tmpfs(tmp_path / "ro", "ro,size=1m") as disk:
