@@ -114,3 +114,15 @@ def test_a_random_rollout_stops_counting_after_done(sled):
   assert all(not alive[n:, i].any() for i, n in enumerate(lengths))  # dead from the end on, never alive again
   reward = np.asarray(out.transitions.reward)
   np.testing.assert_allclose(rollout.episode_returns(out.transitions), np.where(alive, reward, 0.0).sum(0), rtol=1e-6)
+  # The loop stopped with the last living episode; the full scan of 60 steps gives the same steps.
+  full = jax.jit(
+    rollout.make_rollout(env, rollout.random_policy(env.action_size, low, high), 60, stop_when_all_ended=False)
+  )
+  full = full(None, envs.reset_batch(env, jax.random.PRNGKey(0), 3), (), jax.random.PRNGKey(1))
+  np.testing.assert_array_equal(np.asarray(full.transitions.alive), alive)
+  for field in ("obs", "action", "next_obs", "reward"):
+    a, b = np.asarray(getattr(out.transitions, field)), np.asarray(getattr(full.transitions, field))
+    np.testing.assert_array_equal(a[alive], b[alive])
+  ran = int(lengths.max())
+  assert out.qpos.shape == full.qpos.shape
+  np.testing.assert_array_equal(np.asarray(out.qpos[ran + 1 :]), np.asarray(out.qpos[ran:-1]))  # stood still

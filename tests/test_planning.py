@@ -132,8 +132,10 @@ def test_random_shooting_is_bit_identical_to_before_the_planning_package():
   action, state, info = fn(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))
   np.testing.assert_array_equal(action, ref["action"])
   np.testing.assert_array_equal(state.mean, ref["tail"])
-  np.testing.assert_array_equal(info.best_return, ref["best_return"])
-  np.testing.assert_array_equal(info.mean_return, ref["mean_return"])
+  # The chosen sequence is exact; its float32 return sums may differ in the last bit between CPUs
+  # (the file was written on another instruction set than some machines this suite runs on).
+  np.testing.assert_allclose(info.best_return, ref["best_return"], rtol=1e-6, atol=0)
+  np.testing.assert_allclose(info.mean_return, ref["mean_return"], rtol=1e-6, atol=0)
   # The keyed form of the same model, through make_dynamics_fn, plans the same.
   keyed = jax.jit(make_planner(cfg, models.make_dynamics_fn(model), envs.halfcheetah_reward))
   np.testing.assert_array_equal(keyed(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))[0], action)
