@@ -81,17 +81,14 @@ class Checkpointer:
 
   def save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
     with _drained_on_failure():
-      self._save(step, state, config, metrics)
-
-  def _save(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
-    self._manager.save(
-      step,
-      args=ocp.args.Composite(
-        state=ocp.args.StandardSave(state),
-        config=ocp.args.JsonSave(config.to_dict()),
-        metrics=ocp.args.JsonSave(metrics),
-      ),
-    )
+      self._manager.save(
+        step,
+        args=ocp.args.Composite(
+          state=ocp.args.StandardSave(state),
+          config=ocp.args.JsonSave(config.to_dict()),
+          metrics=ocp.args.JsonSave(metrics),
+        ),
+      )
 
   def latest_step(self) -> Optional[int]:
     return self._manager.latest_step()

@@ -122,8 +122,12 @@ def distill(
   log: Callable[[str], None] = print,
   check: Callable[[], None] = lambda: None,
   on_row: Callable[[dict], None] = lambda row: None,
+  evaluate: Optional[Callable] = None,
 ):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
+
+  `evaluate`: the jitted `make_evaluator` of the stages (run_mbmf passes its one, so that every
+  stage shares one compiled evaluator); None builds it here.
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (docs/RESULTS.md has a GPU run where it did), and
@@ -139,7 +143,7 @@ def distill(
   params = distill_lib.init_params(networks, obs_dim, init_key)
   fit = jax.jit(distill_lib.make_fit(dc, networks))
   T = expert.config.env.episode_length
-  evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
+  evaluate = evaluate or jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
   # The same program where the batch sizes agree (one compilation instead of two).
   rollout_fn = (
     evaluate
@@ -300,6 +304,9 @@ def run_mbmf(
   env = envs.make_env(expert.config.env)
   T = expert.config.env.episode_length
   like = abstract_params(expert.config.env, config)
+  # One compiled evaluator scores every stage (make_evaluator).
+  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
   results: dict = {}
 
   def stage(name, fn):
@@ -317,7 +324,7 @@ def run_mbmf(
     results[name] = (params, metrics)
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, log, check, on_row)
+    params, rows, dagger_steps = distill(expert, config, log, check, on_row, evaluate)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
@@ -326,9 +333,9 @@ def run_mbmf(
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check, on_row))
+    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check, on_row, evaluate))
   if "mf" in wanted:
-    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check, on_row))
+    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check, on_row, evaluate))
 
   rows = [
     {
@@ -349,9 +356,7 @@ def run_mbmf(
   return rows
 
 
-def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row):
-  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(make_evaluator(env, networks, episode_length, config.eval_episodes))
+def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
   params, rows = finetune.train_ppo(
     env,
     config.ppo,
