@@ -201,8 +201,9 @@ def run_sweep(
     seeds: the seeds of every variant.
     vary: {dotted field: [values]}, more studies of any config field.
     time_limit: stop (sweep.TimeUp) after the first iteration ending past these seconds.
-    progress_fn: progress_fn(iteration, row + {'program', 'variant', 'seed'}) for each run of a
-      program after each of its iterations.
+    progress_fn: progress_fn(iteration, row + {'program', 'variant', 'seed', 'eta_s',
+      'program_index', 'num_programs', 'iterations', 'run_in_program'}) for each run of a program
+      after each of its iterations ('eta_s': the running program's; 'program_index' 0-based).
   Returns:
     {run index: metrics history}, the runs in `sweep.plan_sweep`'s order.
   """
@@ -214,10 +215,10 @@ def run_sweep(
     if progress_fn is None:
       return
     idx = plan.programs[p.program][1]
-    for i, row in zip(idx, p.inner.rows):
-      progress_fn(
-        p.inner.iteration, {"program": p.name, "variant": plan.runs[i].variant, "seed": plan.runs[i].seed, **row}
-      )
+    where = {"program_index": p.program, "num_programs": p.num_programs, "iterations": p.inner.total}
+    for k, (i, row) in enumerate(zip(idx, p.inner.rows)):
+      run = {"program": p.name, "variant": plan.runs[i].variant, "seed": plan.runs[i].seed}
+      progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
   with rundir.lock(out):
     histories = sweep_lib.run_sweep(plan, out, time_limit, devices, log=log, progress_fn=progress, watch=watch)

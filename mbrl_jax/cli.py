@@ -467,6 +467,12 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
   return config
 
 
+def _studies(args: argparse.Namespace) -> list:
+  from mbrl_jax import sweep
+
+  return list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
+
+
 def prepare_sweep(args: argparse.Namespace):
   """The sweep's plan from the arguments, checked against --out and memory; writes nothing."""
   from mbrl_jax import sweep
@@ -474,7 +480,7 @@ def prepare_sweep(args: argparse.Namespace):
   _check_env(args.env)
   _preset(args.preset, configs.PRESETS)
   preset = configs.get_preset(args.preset, args.env)
-  studies = list(sweep.STUDIES) if "all" in args.studies else list(args.studies)
+  studies = _studies(args)
   bad = [s for s in studies if s not in sweep.STUDIES]
   if bad:
     raise UsageError(f"argument --studies: unknown study {bad[0]!r} (choose from {', '.join(sweep.STUDIES)}, all)")
@@ -511,44 +517,51 @@ def prepare_sweep(args: argparse.Namespace):
 def cmd_sweep(args: argparse.Namespace) -> int:
   plan = prepare_sweep(args)
   _SESSION.kind, _SESSION.out, _SESSION.created = "sweep", args.out, not args.out.exists()
-  with rundir.lock(args.out):
-    setup_jax()
-    import jax
+  setup_jax()
+  import jax
 
-    from mbrl_jax import sweep
+  from mbrl_jax import api, reporting, sweep
 
-    devices = None
-    if args.devices is not None:
-      if args.devices > len(jax.devices()):
-        raise UsageError(f"argument --devices: {args.devices} asked, {len(jax.devices())} present")
-      devices = jax.devices()[: args.devices]
-    n_dev = len(devices or jax.devices())
-    print(
-      f"mbrl-jax sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x "
-      f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
-      f"{jax.devices()[0].platform} device(s)"
+  devices = None
+  if args.devices is not None:
+    if args.devices > len(jax.devices()):
+      raise UsageError(f"argument --devices: {args.devices} asked, {len(jax.devices())} present")
+    devices = jax.devices()[: args.devices]
+  n_dev = len(devices or jax.devices())
+  print(
+    f"mbrl-jax sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x "
+    f"{len(plan.seeds)} seeds) in {len(plan.programs)} program(s), preset {args.preset}, on {n_dev} "
+    f"{jax.devices()[0].platform} device(s)"
+  )
+  print(f"sweep directory: {args.out}")
+
+  def on_progress(iteration: int, row: dict) -> None:
+    if row["run_in_program"] == 0:  # one line per program iteration, from its first run's row
+      print(reporting.sweep_progress_line(iteration, row), flush=True)
+
+  try:
+    api.run_sweep(
+      plan.base,
+      args.out,
+      studies=_studies(args),
+      seeds=plan.seeds,
+      vary=sweep.parse_vary(args.vary),
+      time_limit=args.time_limit,
+      devices=devices,
+      progress_fn=on_progress,
+      log=lambda s: print(s, flush=True),
+      command="python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else "",
+      watch=_SESSION.watch,
     )
-    print(f"sweep directory: {args.out}")
-    command = "python -m mbrl_jax " + " ".join(sys.argv[1:]) if sys.argv else ""
-    try:
-      histories = sweep.run_sweep(
-        plan,
-        args.out,
-        args.time_limit,
-        devices,
-        log=lambda s: print(s, flush=True),
-        progress_fn=lambda p: print(sweep.eta_line(p), flush=True),
-        watch=_SESSION.watch,
-      )
-    except sweep.TimeUp as e:
-      print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
-      return 0
-    paths = sweep.write_results(plan, args.out, histories, command)
-  head, runs_table = (args.out / "results" / "summary.md").read_text().split("\n## ")[:2]
+  except sweep.TimeUp as e:
+    print(f"{e}; stopped at a committed checkpoint: the same command continues the sweep", flush=True)
+    return 0
+  results = args.out / "results"
+  head, runs_table = (results / "summary.md").read_text().split("\n## ")[:2]
   print()
   print(f"{head}\n## {runs_table}")  # the header and the per-variant table; the rest is in the file
   print("outputs:")
-  for p in paths:
+  for p in sorted(results.iterdir()):
     print(f"  {p}")
   return 0
 

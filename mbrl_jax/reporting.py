@@ -123,6 +123,16 @@ def progress_line(iteration: int, total: int, r: dict, eta_s: float) -> str:
   )
 
 
+def sweep_progress_line(iteration: int, row: dict) -> str:
+  """'[program 2/9 horizon-5] <progress_line>' from a row of `api.run_sweep`'s progress_fn."""
+  k, n = row["program_index"], row["num_programs"]
+  return (
+    f"[program {k + 1}/{n} {row['program']}] "
+    + progress_line(iteration, row["iterations"], row, row["eta_s"])
+    + (f"; {n - k - 1} program(s) after this" if k + 1 < n else "")
+  )
+
+
 def summary_table(history: Sequence[dict], horizons: Sequence[int]) -> str:
   """A fixed-width table of every iteration: returns, model losses, prediction error, stage times."""
   err_cols = [f"pred_err_h{h}" for h in horizons]

@@ -439,17 +439,6 @@ def read_histories(plan: Plan, out: Path) -> dict:
   return got
 
 
-def eta_line(p: SweepProgress) -> str:
-  """'[program 2/9 horizon-5] <the runner's progress line>'."""
-  from mbrl_jax import reporting
-
-  return (
-    f"[program {p.program + 1}/{p.num_programs} {p.name}] "
-    + reporting.progress_line(p.inner.iteration, p.inner.total, p.inner.row, p.inner.eta_s)
-    + (f"; {p.num_programs - p.program - 1} program(s) after this" if p.program + 1 < p.num_programs else "")
-  )
-
-
 __all__ = [
   "STUDIES",
   "Plan",
