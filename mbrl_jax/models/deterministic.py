@@ -73,7 +73,8 @@ class DynamicsModel:
     delta: scalar bool (array or Python), whether targets are s' - s; None takes the config's."""
     keys = jax.random.split(key, self.config.ensemble_size)
     dummy = jnp.zeros((self.obs_dim + self.action_dim,), jnp.float32)
-    net = jax.vmap(self.net.init, in_axes=(0, None))(keys, dummy)
+    # jitted: called eagerly, flax's init would dispatch (and compile) every op of every layer
+    net = jax.jit(jax.vmap(self.net.init, in_axes=(0, None)))(keys, dummy)
     norm = DynamicsNormalizer(
       obs=normalization.identity(self.obs_dim),
       action=normalization.identity(self.action_dim),
