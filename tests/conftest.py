@@ -61,6 +61,23 @@ def full_run(full_run_with_compiles):
   return out, history
 
 
+@pytest.fixture(scope="session")
+def small_trained(tmp_path_factory):
+  """tiny_runs.SMALL trained once per session through the Python API (progress_fn, TensorBoard):
+  test_api checks it; test_faults and test_signals copy it or compare their CLI runs with it (the
+  CLI's options there give the same config). (run dir, api.Result, progress_fn calls)."""
+  from tiny_runs import SMALL
+
+  import mbrl_jax
+
+  out = tmp_path_factory.mktemp("small") / "run"
+  seen = []
+  result = mbrl_jax.train(
+    SMALL, out, progress_fn=lambda it, m: seen.append((it, m)), tensorboard=True, log=lambda s: None
+  )
+  return out, result, seen
+
+
 # Files whose session or module fixtures compile the same programs run on the same xdist worker
 # (`--dist loadgroup`), so each program compiles once per suite, not once per worker.
 _GROUPS = {"test_signals": "test_faults", "test_api": "test_faults", "test_mbmf": "test_mbrl"}

@@ -39,10 +39,9 @@ def _metrics(out):
     return [{k: v for k, v in r.items() if not k.startswith("time") and k != "wall_s"} for r in csv.DictReader(f)]
 
 
-def finished_run(tmp_path_factory):
-  """A finished tiny run (2 iterations): its directory and metrics."""
-  out = tmp_path_factory.mktemp("faults") / "run"
-  assert _run(out) == 0
+def finished_run(small_trained):
+  """The session's finished tiny run (2 iterations, the config T gives): its directory and metrics."""
+  out, _, _ = small_trained
   return out, _metrics(out)
 
 

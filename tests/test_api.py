@@ -10,13 +10,8 @@ import mbrl_jax
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-  out = tmp_path_factory.mktemp("api") / "run"
-  seen = []
-  result = mbrl_jax.train(
-    SMALL, out, progress_fn=lambda it, m: seen.append((it, m)), tensorboard=True, log=lambda s: None
-  )
-  return out, result, seen
+def trained(small_trained):
+  return small_trained  # conftest.py: SMALL through mbrl_jax.train with progress_fn and TensorBoard
 
 
 def test_train_calls_progress_fn_per_iteration_and_writes_the_run_directory(trained):

@@ -59,10 +59,15 @@ def test_folded_normalizer_predicts_what_normalize_apply_denormalize_does():
     )
     params = params.replace(normalizer=models.DynamicsNormalizer(obs=rnd(5), action=rnd(2), target=rnd(5)))
     obs, act = jax.random.normal(jax.random.PRNGKey(5), (9, 5)), jax.random.uniform(jax.random.PRNGKey(6), (9, 2))
-    norm = params.normalizer
-    out = normalization.denormalize(norm.target, model.apply_members(params, model.inputs(norm, obs, act)))
-    expected = obs + out if delta else out
-    np.testing.assert_allclose(model.predict_members(params, obs, act), expected, rtol=1e-4, atol=1e-4)
+
+    @jax.jit  # one program each, not a compilation per eager op
+    def unfolded(params, obs, act):
+      norm = params.normalizer
+      out = normalization.denormalize(norm.target, model.apply_members(params, model.inputs(norm, obs, act)))
+      return obs + out if delta else out
+
+    got = jax.jit(model.predict_members)(params, obs, act)
+    np.testing.assert_allclose(got, unfolded(params, obs, act), rtol=1e-4, atol=1e-4)
 
 
 def test_bfloat16_predictions_stay_close_to_float32():

@@ -211,6 +211,7 @@ def test_small_linalg_matches_jax_cholesky():
   assert jax.scipy.linalg.cho_factor is small_linalg._ORIGINAL[0]  # restored outside the block
 
 
+@pytest.mark.slow  # another MJX program; test_small_linalg_matches_jax_cholesky checks the factorization
 def test_small_linalg_env_steps_like_the_library_one(random_rollout):
   """The unrolled Cholesky is a float-rounding change: the fixture's actions give its states."""
   env, t = random_rollout

@@ -26,8 +26,8 @@ from mbrl_jax.checkpoint import Checkpointer
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-  return finished_run(tmp_path_factory)
+def finished(small_trained):
+  return finished_run(small_trained)
 
 
 # --- bad inputs: exit 2, one line on stderr, nothing written --------------------------------------
@@ -240,7 +240,10 @@ NO_LATE_CALLBACKS = pytest.mark.filterwarnings("error::pytest.PytestUnraisableEx
 
 
 @NO_LATE_CALLBACKS
-@pytest.mark.parametrize("damage", ["truncated array file", "missing state", "truncated metrics"])
+# A missing state directory fails the same restore as a truncated array (slow-marked: one more resume).
+@pytest.mark.parametrize(
+  "damage", ["truncated array file", pytest.param("missing state", marks=pytest.mark.slow), "truncated metrics"]
+)
 def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_path, capsys, damage):
   src, expected = finished
   out = _copy(src, tmp_path / "run")

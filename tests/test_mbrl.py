@@ -54,10 +54,15 @@ def test_checkpoint_per_iteration_with_config(full_run):
   ckpt.close()
 
 
-def test_checkpoint_round_trip_preserves_every_array_and_type(tmp_path):
-  m = mbrl.make_mbrl(TINY)
-  state, _ = jax.jit(m.init)(jax.random.PRNGKey(7))
-  key = jax.random.PRNGKey(11)
+def test_checkpoint_round_trip_preserves_every_array_and_type(full_run, tmp_path):
+  """The run's newest checkpoint, restored as a resume does, saved again and restored again."""
+  from mbrl_jax import checkpoint, layout
+
+  out, _ = full_run
+  ckpt = Checkpointer(out / "checkpoints")
+  _, (state, key), _ = checkpoint.restore_newest_intact(ckpt, layout.make_program([TINY]), out, log=lambda s: None)
+  ckpt.close()
+  assert type(state) is mbrl.MBRLState
   ckpt = Checkpointer(tmp_path / "ck")
   ckpt.save(0, (state, key), TINY, [{"iteration": 0}])
   ckpt.wait()

@@ -16,8 +16,8 @@ from mbrl_jax.checkpoint import Checkpointer
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-  return finished_run(tmp_path_factory)
+def finished(small_trained):
+  return finished_run(small_trained)
 
 
 # --- signals ----------------------------------------------------------------------------------------
@@ -62,6 +62,8 @@ def test_a_signal_after_an_iteration_then_resume_gives_the_uninterrupted_metrics
     assert f"continue with --resume --out {out}" in err
   rows = _metrics(out)  # whole (a temporary file is renamed over it) and only committed iterations
   assert 1 <= len(rows) <= 3 and rows == expected[: len(rows)]
+  if sig != "SIGKILL":
+    return  # resuming after a handled signal: test_ctrl_c_at_each_stage_... (the same committed state)
   assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
   assert not list(out.glob(".*.tmp"))  # a temporary file of the killed process is cleared
   assert _metrics(out) == expected

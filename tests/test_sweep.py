@@ -57,8 +57,8 @@ def _close(a, b):
 
 @pytest.fixture(scope="module")
 def two_devices(tmp_path_factory):
-  """The same sweep on 2 virtual CPU devices, in a subprocess started first: it compiles while this
-  process runs the one-device tests (XLA compiles on one core), and is collected at the end."""
+  """The same sweep on 2 virtual CPU devices, in a subprocess started before `swept` (the slow test
+  asks for this fixture first): it compiles while this process runs the sweep."""
   out = tmp_path_factory.mktemp("two") / "two"
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
   proc = subprocess.Popen(
@@ -76,7 +76,7 @@ def two_devices(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def swept(tmp_path_factory, two_devices):
+def swept(tmp_path_factory):
   """PLAN run once, cut by a time limit after D_RAND and continued by the same call."""
   out = tmp_path_factory.mktemp("sweep") / "s"
   with pytest.raises(sweep.TimeUp):
@@ -181,7 +181,7 @@ print(json.dumps({"devices": len(jax.devices()), "mesh": program.mesh.size, "pad
 
 
 @pytest.mark.slow  # a process of 2 virtual devices compiles every stage again
-def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(swept, two_devices):
+def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(two_devices, swept):
   _, _, histories, _ = swept
   out, proc = two_devices
   stdout, stderr = proc.communicate(timeout=600)
