@@ -8,7 +8,8 @@ the normalized next state s' when `predict_delta=False` (the report's Fig 4.1 ab
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple, Sequence
+import functools
+from typing import Any, Callable, NamedTuple, Sequence
 
 import flax.linen as nn
 import jax
@@ -55,6 +56,13 @@ class DynamicsParams:
   delta: Any = None
 
 
+@functools.lru_cache(maxsize=64)
+def _member_init(net: MLP) -> Callable:
+  # One jitted init per network shape (linen modules hash by their fields): called eagerly,
+  # flax's init would dispatch (and compile) every op of every layer.
+  return jax.jit(jax.vmap(net.init, in_axes=(0, None)))
+
+
 @dataclasses.dataclass(frozen=True)
 class DynamicsModel:
   """Hashable description of the ensemble; its methods are pure functions of `DynamicsParams`."""
@@ -73,8 +81,7 @@ class DynamicsModel:
     delta: scalar bool (array or Python), whether targets are s' - s; None takes the config's."""
     keys = jax.random.split(key, self.config.ensemble_size)
     dummy = jnp.zeros((self.obs_dim + self.action_dim,), jnp.float32)
-    # jitted: called eagerly, flax's init would dispatch (and compile) every op of every layer
-    net = jax.jit(jax.vmap(self.net.init, in_axes=(0, None)))(keys, dummy)
+    net = _member_init(self.net)(keys, dummy)
     norm = DynamicsNormalizer(
       obs=normalization.identity(self.obs_dim),
       action=normalization.identity(self.action_dim),
