@@ -270,6 +270,13 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--out", type=Path, default=None, help="output directory (default RUN_DIR/mbmf)")
   _add_options(mbmf, MBMF_OPTIONS)
   mbmf.add_argument(
+    "--set",
+    nargs="+",
+    default=[],
+    metavar="FIELD=VALUE",
+    help="any MB-MF config field, e.g. critic.rounds=0 ppo.learning_rate_schedule=adaptive_kl (after the options)",
+  )
+  mbmf.add_argument(
     "--run-index",
     type=_at_least(0),
     default=0,
@@ -456,11 +463,11 @@ def resolve_mbmf_config(args: argparse.Namespace) -> configs.MBMFConfig:
   bad = [s for s in args.stages if s not in configs.MBMF_STAGES]
   if bad:
     raise UsageError(f"argument --stages: unknown stage {bad[0]!r} (choose from {', '.join(configs.MBMF_STAGES)})")
-  given = _given(args, MBMF_OPTIONS)
+  given, sets = _given(args, MBMF_OPTIONS), _sets(args.set)
   try:
-    config = configs.replace(base, **given)
+    config = configs.replace(base, **{**given, **sets})
   except configs.ConfigError as e:
-    raise _config_usage(e, MBMF_OPTIONS, given, {}, f"--preset {args.preset}")
+    raise _config_usage(e, MBMF_OPTIONS, given, sets, f"--preset {args.preset}")
   if not (args.run_dir / "config.json").is_file() or not (args.run_dir / "checkpoints").is_dir():
     raise UsageError(f"argument run_dir: {args.run_dir} is not a run directory (needs config.json and checkpoints/)")
   _check_out(args.out if args.out is not None else args.run_dir / "mbmf")

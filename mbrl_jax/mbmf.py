@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, reporting, rollout, rundir
+from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
 
@@ -356,7 +357,42 @@ def run_mbmf(
   return rows
 
 
+def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable[[str], None] = print):
+  """PPO's value network fitted to the distilled policy's λ-returns (`mbrl_jax.critic`).
+
+  Returns (PolicyParams with the fitted value, its row, the real env steps its rollouts took)."""
+  start = time.perf_counter()
+  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  fit = jax.jit(critic_lib.make_fit(config.critic, config.ppo, networks, env, episode_length))
+  key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xC1)
+  params, m = jax.block_until_ready(fit(init, key))
+  steps = int(np.sum(m.lengths))
+  row = {
+    "stage": "critic",
+    "rounds": config.critic.rounds,
+    "samples": steps,
+    "loss_first": float(m.loss[0]),
+    "loss_last": float(m.loss[-1]),
+    "explained_variance": float(m.explained_variance[-1]),
+    "sampled_return_mean": float(np.mean(m.returns)),
+    "time_s": time.perf_counter() - start,
+  }
+  log(
+    f"[critic] value fitted to {steps} steps of the policy's own sampled episodes (return "
+    f"{row['sampled_return_mean']:.1f}): {config.critic.rounds} rounds, MSE {row['loss_first']:.3f} -> "
+    f"{row['loss_last']:.3f}, explained variance on held-out episodes {row['explained_variance']:.3f} "
+    f"({row['time_s']:.0f}s)"
+  )
+  return params, row, steps
+
+
 def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
+  critic_rows = []
+  if init is not None and config.critic.rounds:
+    init, row, steps = fit_critic(env, config, episode_length, init, log)
+    offset += steps
+    row["env_steps"] = offset
+    critic_rows.append(row)
   params, rows = finetune.train_ppo(
     env,
     config.ppo,
@@ -371,7 +407,7 @@ def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check
     check=check,
     on_row=on_row,
   )
-  return params, {"rows": rows}
+  return params, {"rows": critic_rows + rows}
 
 
 def first_reach(rows: list, stage: str, target: float) -> Optional[int]:

@@ -10,7 +10,7 @@ import pytest
 from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 
-from mbrl_jax import cli, configs, distill, envs, finetune, mbmf, reporting
+from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, reporting
 from mbrl_jax.checkpoint import Checkpointer
 
 TINY = MBMF  # one DAgger round of two episodes, a PPO of a few hundred steps
@@ -41,6 +41,25 @@ def test_ppo_starts_from_the_given_parameters(sled):
   for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(init)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   assert rows == []
+
+
+def test_critic_fits_the_policys_own_lambda_returns(sled):
+  """The value network PPO starts from predicts the sampled policy's λ-returns on held-out episodes
+  (the sled ends when it leaves its rail, so the targets depend on the state); the policy and the
+  normalizer are left as they were."""
+  env = envs.make_env(sled.env)
+  nets = distill.make_networks(TINY.distill, 2, 1)
+  init = distill.init_params(nets, 2, jax.random.PRNGKey(4))
+  cfg = configs.CriticConfig(rounds=3, episodes=16, epochs=30, batch_size=64, learning_rate=3e-3)
+  fit = jax.jit(critic.make_fit(cfg, TINY.ppo, nets, env, sled.env.episode_length))
+  params, m = fit(init, jax.random.PRNGKey(5))
+  assert m.loss.shape == m.explained_variance.shape == (3,)
+  assert float(m.explained_variance[-1]) > 0.5, m.explained_variance
+  lengths = np.asarray(m.lengths)
+  assert lengths.shape == (16,) and np.all((lengths >= 1) & (lengths <= sled.env.episode_length))
+  assert np.any(lengths < sled.env.episode_length)  # some episodes left the rail: terminations count
+  for a, b in zip(jax.tree.leaves((params.normalizer, params.policy)), jax.tree.leaves((init.normalizer, init.policy))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 @pytest.fixture(scope="module")

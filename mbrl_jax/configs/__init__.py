@@ -6,7 +6,15 @@ Everything is re-exported here: `from mbrl_jax import configs; configs.replace(c
 """
 
 from mbrl_jax.configs._validate import ConfigError
-from mbrl_jax.configs.mbmf import MBMF_PRESETS, MBMF_STAGES, DistillConfig, MBMFConfig, PPOConfig
+from mbrl_jax.configs.mbmf import (
+  LR_SCHEDULES,
+  MBMF_PRESETS,
+  MBMF_STAGES,
+  CriticConfig,
+  DistillConfig,
+  MBMFConfig,
+  PPOConfig,
+)
 from mbrl_jax.configs.overrides import build, parse_overrides, replace
 from mbrl_jax.configs.presets import (
   CPU,
@@ -47,6 +55,8 @@ __all__ = [
   "ConfigError",
   "MBMF_PRESETS",
   "MBMF_STAGES",
+  "LR_SCHEDULES",
+  "CriticConfig",
   "DistillConfig",
   "MBMFConfig",
   "PPOConfig",

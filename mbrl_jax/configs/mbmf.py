@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_float as _check_float
@@ -61,13 +62,51 @@ class DistillConfig:
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
 
+@group("critic")
+@dataclasses.dataclass(frozen=True)
+class CriticConfig:
+  """Fitting PPO's value network to the distilled policy's own λ-returns before PPO starts
+  (`mbrl_jax.critic`): rollouts of the policy (sampled actions, as PPO collects them) in the batched
+  env, brax PPO's value targets on them, and regression rounds that recompute the targets.
+
+  Attributes:
+    rounds: target recomputations; 0 keeps the value network distillation initialized (random), as
+      brax PPO would start from scratch.
+    episodes: policy episodes of rollouts (a batch of envs); a quarter of them is held out to
+      measure the fit (explained variance). Their real env steps count as MB-MF's.
+    epochs: passes over the training episodes' states per round.
+    batch_size: minibatch size.
+    learning_rate: Adam step size.
+  """
+
+  rounds: int = 4
+  episodes: int = 8
+  epochs: int = 8
+  batch_size: int = 256
+  learning_rate: float = 1e-3
+
+  def __post_init__(self):
+    _check_int(self, "rounds", 0)
+    for field in ("epochs", "batch_size"):
+      _check_int(self, field, 1)
+    _check_int(self, "episodes", 2)  # one held out, one to train on
+    _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
+
+
+LR_SCHEDULES = ("none", "adaptive_kl")
+
+
 @group("ppo")
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
   """brax PPO's settings for the model-free stage (arguments of `brax.training.agents.ppo.train`).
 
   Env steps per PPO update: batch_size * num_minibatches * unroll_length; batch_size *
-  num_minibatches must be a multiple of num_envs (brax's requirement).
+  num_minibatches must be a multiple of num_envs (brax's requirement). The fields after num_evals
+  are brax's too, named as there: `learning_rate_schedule` "adaptive_kl" scales the learning rate
+  after every minibatch to keep the policy's KL step near `desired_kl` (a fine-tuned policy then
+  moves at most that far per step, whatever `learning_rate` says); `max_grad_norm` clips the
+  gradient's global norm (None: no clipping). docs/RESULTS.md gives their measured effect on MB-MF.
   """
 
   num_timesteps: int = 500_000
@@ -81,6 +120,11 @@ class PPOConfig:
   discounting: float = 0.95
   reward_scaling: float = 1.0
   num_evals: int = 6
+  gae_lambda: float = 0.95
+  clipping_epsilon: float = 0.3
+  learning_rate_schedule: str = "none"
+  desired_kl: float = 0.01
+  max_grad_norm: Optional[float] = None
 
   def __post_init__(self):
     _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
@@ -104,6 +148,17 @@ class PPOConfig:
     _check_float(self, "entropy_cost", 0.0, 1.0)
     _check_float(self, "discounting", 0.0, 1.0)
     _check_float(self, "reward_scaling", 0.0, 1e6, low_open=True)
+    _check_float(self, "gae_lambda", 0.0, 1.0)
+    _check_float(self, "clipping_epsilon", 0.0, 10.0, low_open=True)
+    _check(
+      self.learning_rate_schedule in LR_SCHEDULES,
+      "learning_rate_schedule",
+      f"must be one of {', '.join(LR_SCHEDULES)}",
+      self.learning_rate_schedule,
+    )
+    _check_float(self, "desired_kl", 0.0, 10.0, low_open=True)
+    if self.max_grad_norm is not None:
+      _check_float(self, "max_grad_norm", 0.0, 1e9, low_open=True)
 
   @property
   def steps_per_update(self) -> int:
@@ -122,6 +177,7 @@ class MBMFConfig(Json):
   """
 
   distill: DistillConfig = DistillConfig()
+  critic: CriticConfig = CriticConfig()
   ppo: PPOConfig = PPOConfig()
   seed: int = 0
   eval_episodes: int = 8
@@ -139,7 +195,7 @@ class MBMFConfig(Json):
     d = dict(d)
     for name in sorted(set(d) - {f.name for f in dataclasses.fields(cls)}):
       raise ConfigError(name, "is not a config field", d[name])
-    for name, klass in (("distill", DistillConfig), ("ppo", PPOConfig)):
+    for name, klass in (("distill", DistillConfig), ("critic", CriticConfig), ("ppo", PPOConfig)):
       if name in d:
         d[name] = build(klass, d[name], name)
     return cls(**d)
