@@ -282,6 +282,14 @@ def build_parser() -> argparse.ArgumentParser:
     default=0,
     help="which of the directory's runs is the expert (a sweep program holds several; default 0)",
   )
+  cmp = sub.add_parser(
+    "mbmf-compare",
+    help="(also `mbmf compare`) the real steps MF needs to reach MB-MF's return at each of its "
+    "evaluations, over the seeds' MB-MF directories",
+  )
+  cmp.add_argument(
+    "dirs", type=Path, nargs="+", metavar="MBMF_DIR", help="MB-MF directories (metrics.csv), one per seed"
+  )
   sw = sub.add_parser(
     "sweep",
     help="run many variants x seeds, packed into few programs and sharded over "
@@ -619,6 +627,22 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
   return 0
 
 
+def cmd_mbmf_compare(args: argparse.Namespace) -> int:
+  from mbrl_jax import mbmf, reporting
+
+  rows_by_seed = {}
+  for d in args.dirs:
+    if not (d / "metrics.csv").is_file():
+      raise UsageError(f"argument MBMF_DIR: {d} holds no metrics.csv (an output directory of `mbmf`)")
+    rows = reporting.read_metrics_csv(d / "metrics.csv")
+    for stage in ("ppo", "mf"):
+      if not any(r["stage"] == stage for r in rows):
+        raise UsageError(f"argument MBMF_DIR: {d} has no {stage} evaluations (run its stage {stage} first)")
+    rows_by_seed[str(d)] = rows
+  print(mbmf.format_comparison(mbmf.compare_curves(rows_by_seed)))
+  return 0
+
+
 def setup_jax() -> None:
   """The process-wide settings of a command: JAX's persistent compilation cache, Orbax's absl log
   lines kept off the terminal (their errors reach the user as this CLI's one-line messages), and
@@ -808,6 +832,9 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
 
 def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:
   try:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["mbmf", "compare"]:  # `mbmf compare DIR...` (a run directory named compare: ./compare)
+      argv = ["mbmf-compare", *argv[2:]]
     args = parser.parse_args(argv)
     if args.command == "run":
       return cmd_run(args)
@@ -817,6 +844,8 @@ def _dispatch(parser, argv, exiting: bool, stack: contextlib.ExitStack) -> int:
       return cmd_mbmf(args)
     if args.command == "sweep":
       return cmd_sweep(args)
+    if args.command == "mbmf-compare":
+      return cmd_mbmf_compare(args)
   except UsageError as e:
     print(f"mbrl_jax: error: {e}", file=sys.stderr)
     return EXIT_USAGE

@@ -52,10 +52,12 @@ def _fmt(v):
 def _parse(v: str):
   if v == "":
     return float("nan")
-  try:
-    return int(v)
-  except ValueError:
-    return float(v)
+  for kind in (int, float):
+    try:
+      return kind(v)
+    except ValueError:
+      pass
+  return v  # a text column (MB-MF's stage)
 
 
 def plot_rewards(path: Path, history: Sequence[dict], title: str) -> None:

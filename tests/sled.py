@@ -23,7 +23,8 @@ XML = """
 </mujoco>
 """
 
-# The MB-MF config of the tests: one DAgger round of two episodes, a PPO of a few hundred steps.
+# The MB-MF config of the tests: one DAgger round of two episodes, a critic fit on two episodes, a PPO
+# of a few hundred steps.
 MBMF = configs.MBMFConfig(
   distill=configs.DistillConfig(
     hidden_sizes=(16,),
@@ -33,6 +34,7 @@ MBMF = configs.MBMFConfig(
     dagger_rounds=1,
     dagger_episodes=2,
   ),
+  critic=configs.CriticConfig(rounds=1, episodes=2, epochs=1, batch_size=32),
   ppo=configs.PPOConfig(
     num_timesteps=400,
     num_envs=4,

@@ -100,7 +100,11 @@ def test_mbmf_writes_every_stage(mbmf_run):
   assert distill_rows[0]["samples"] == 3 * TINY_MB.data.mpc_episodes * T
   assert distill_rows[1]["samples"] == distill_rows[0]["samples"] + 2 * T
   ppo_rows = [r for r in rows if r["stage"] == "ppo"]
-  assert ppo_rows[0]["env_steps"] == mb_steps + 2 * T and ppo_rows[0]["ppo_steps"] == 0  # MB + DAgger steps first
+  (critic_row,) = [r for r in rows if r["stage"] == "critic"]  # the value fitted on 2 episodes of the policy
+  assert critic_row["samples"] == 2 * T and np.isfinite(critic_row["explained_variance"])
+  # MB + DAgger + the critic's episodes first
+  assert ppo_rows[0]["env_steps"] == critic_row["env_steps"] == mb_steps + 2 * T + 2 * T
+  assert ppo_rows[0]["ppo_steps"] == 0
   assert all(np.isfinite(r["return_mean"]) for r in rows)
   # One evaluator: PPO's first evaluation (before any update) scores the distilled policy it starts
   # from exactly as distillation did, episode for episode.
@@ -194,3 +198,32 @@ def test_seeds_compare_finds_the_steps_mf_needs_to_reach_mbmf(tmp_path):
   assert table[1]["mf_steps_to_start"] is None and table[1]["ratio_at_least"] == 4.0
   reporting.plot_mbmf_seeds(tmp_path / "f.png", {0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))}, "t")
   assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path, capsys):
+  def rows(ppo_returns):
+    mb = [{"stage": "mb", "iteration": 1, "env_steps": 36_000, "return_mean": 300.0}]
+    ppo = [{"stage": "ppo", "env_steps": 36_000 + k * 100_000, "return_mean": r} for k, r in enumerate(ppo_returns)]
+    mf = [
+      {"stage": "mf", "env_steps": k * 100_000, "return_mean": r} for k, r in enumerate([-300.0, 100.0, 500.0, 700.0])
+    ]
+    return mb + ppo + mf
+
+  by_seed = {0: rows([400.0, 500.0, 600.0]), 1: rows([400.0, 500.0, 800.0])}  # MB-MF mean: 400, 500, 700
+  c = mbmf.compare_curves(by_seed)
+  reach = [p["mf_steps_to_reach"] for p in c["points"]]
+  np.testing.assert_allclose(reach, [175_000, 200_000, 300_000])  # 400 lies 3/4 of the way from 100 to 500
+  np.testing.assert_allclose([p["ratio"] for p in c["points"]], [175 / 36, 200 / 136, 300 / 236])
+  assert c["mf_final"] == 700.0 and c["mbmf_steps_to_mf_final"] == 236_000
+  np.testing.assert_allclose(c["fraction_of_mf_steps"], 236 / 300)
+  assert c["clone"] == 400.0 and c["lowest_after_clone"] == 500.0
+  dirs = []
+  for seed, r in by_seed.items():
+    (tmp_path / f"s{seed}").mkdir()
+    reporting.write_metrics_csv(tmp_path / f"s{seed}" / "metrics.csv", r)
+    dirs.append(str(tmp_path / f"s{seed}"))
+  assert cli.main(["mbmf", "compare", *dirs]) == 0
+  out = capsys.readouterr().out
+  assert "| 36000 | 400.0 | 175000 | 4.86 |" in out and "0.79 of MF's 300000" in out
+  assert cli.main(["mbmf", "compare", str(tmp_path)]) == 2  # no metrics.csv there: one line, exit 2
+  assert "holds no metrics.csv" in capsys.readouterr().err
