@@ -17,7 +17,6 @@ import numpy as np
 from brax.training.agents.ppo import train as ppo
 
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import reporting
 from mbrl_jax.configs import DistillConfig, PPOConfig
 from mbrl_jax.envs import brax_env
 
@@ -50,7 +49,7 @@ def train_ppo(
   networks_config: DistillConfig,
   episode_length: int,
   seed: int,
-  evaluate: Callable[[distill_lib.PolicyParams], np.ndarray],
+  evaluate: Callable[[distill_lib.PolicyParams], dict],
   init: Optional[distill_lib.PolicyParams] = None,
   env_steps_offset: int = 0,
   stage: str = "ppo",
@@ -63,7 +62,7 @@ def train_ppo(
   Args:
     env: the unwrapped env (`envs.make_env`; PPO gets it through `brax_env.BraxEnv` and adds its
       episode, auto-reset and vmap wrappers).
-    evaluate: PolicyParams -> returns [E]; scores the initial parameters and the policy after each
+    evaluate: PolicyParams -> the row's evaluation columns (return_mean, ...); scores the initial parameters and the policy after each
       of PPO's `num_evals - 1` training epochs (mbmf.make_evaluator, the evaluator of every MB-MF
       stage; brax's own evaluator is switched off so that no stage is scored differently).
     init: start from these parameters (the value network too unless None is passed there); None
@@ -78,13 +77,13 @@ def train_ppo(
 
   def on_params(num_steps, make_policy, params):
     del make_policy
-    returns = evaluate(distill_lib.PolicyParams(*params))
+    columns = evaluate(distill_lib.PolicyParams(*params))
     rows.append(
       {
         "stage": stage,
         "ppo_steps": int(num_steps),
         "env_steps": env_steps_offset + int(num_steps),
-        **reporting.return_columns(returns),
+        **columns,
         "time_s": time.perf_counter() - start,
       }
     )

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -95,9 +95,20 @@ class Expert:
     return labels
 
 
+class Evaluation(NamedTuple):
+  returns: jax.Array  # [E] undiscounted returns
+  obs: jax.Array  # [T, E, O] the states visited (DAgger labels them)
+  alive: jax.Array  # [T, E] the step counts (False after a terminating body's episode ended)
+
+
+def evaluation_columns(ev: Evaluation) -> dict:
+  """An evaluation's row columns: the return's (reporting.return_columns) and the mean episode length."""
+  return {**reporting.return_columns(ev.returns), "length_mean": float(np.mean(np.sum(np.asarray(ev.alive), axis=0)))}
+
+
 def make_evaluator(env, networks, episode_length: int, episodes: int):
-  """Returns evaluate(params: PolicyParams, key) -> (returns [E], obs [T, E, O]): E = `episodes`
-  episodes of the policy's mode actions from resets drawn with `key`.
+  """Returns evaluate(params: PolicyParams, key) -> Evaluation: E = `episodes` episodes of the
+  policy's mode actions from resets drawn with `key`.
 
   Every MB-MF stage (each distillation round, each PPO and MF evaluation) is scored by this one
   function with the same key (`eval_key`), so two stages' figures differ only by their policies,
@@ -107,7 +118,9 @@ def make_evaluator(env, networks, episode_length: int, episodes: int):
   def evaluate(params, key):
     reset_key, key = jax.random.split(key)
     out = run(params, envs.reset_batch(env, reset_key, episodes), (), key)
-    return rollout.episode_returns(out.transitions), out.transitions.obs
+    t = out.transitions
+    alive = jnp.ones(t.reward.shape, bool) if t.alive is None else t.alive
+    return Evaluation(rollout.episode_returns(t), t.obs, alive)
 
   return evaluate
 
@@ -159,7 +172,7 @@ def distill(
     start = time.perf_counter()
     fit_key, roll_key, label_key, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
-    returns = evaluate(params, eval_key(config))[0]
+    ev = evaluate(params, eval_key(config))
     row = {
       "stage": "distill",
       "round": round_,
@@ -167,7 +180,7 @@ def distill(
       "loss_first": float(m.loss[0]),
       "loss_last": float(m.loss[-1]),
       "val_mse": float(m.val_mse),
-      **reporting.return_columns(returns),
+      **evaluation_columns(ev),
       "env_steps": expert.env_steps + dagger_steps,
       "time_s": time.perf_counter() - start,
     }
@@ -184,9 +197,9 @@ def distill(
     check()
     if round_ == dc.dagger_rounds:
       break
-    # DAgger: the expert labels the states the policy visits.
-    _, visited = rollout_fn(params, roll_key)
-    visited = visited.reshape(-1, obs_dim)
+    # DAgger: the expert labels the states the policy visits (those of living episodes only).
+    ev = rollout_fn(params, roll_key)
+    visited = jnp.asarray(np.asarray(ev.obs)[np.asarray(ev.alive)])
     new_actions = labeler(visited, label_key)
     dagger_steps += int(visited.shape[0])
     new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
@@ -399,7 +412,7 @@ def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check
     config.distill,
     episode_length,
     config.seed,
-    lambda params: evaluate(params, eval_key(config))[0],
+    lambda params: evaluation_columns(evaluate(params, eval_key(config))),
     init=init,
     env_steps_offset=offset,
     stage=name,
