@@ -75,8 +75,10 @@ class Expert:
     idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
     return d.obs[idx], d.action[idx], d.is_val[idx]
 
-  def make_labeler(self, batch: int = 64):
-    """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model."""
+  def make_labeler(self, samples: int = 1, batch: int = 64):
+    """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model, each the mean of
+    `samples` plans with independent keys (random shooting's chosen first action is noisy: two plans
+    of one state differ by about as much as the expert's actions vary, docs/RESULTS.md)."""
     c = self.config
     if c.dynamics.kind == "oracle":
       raise ValueError(
@@ -88,9 +90,13 @@ class Expert:
     pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]), low, high)
     params = self.state.model.params
 
+    def label(x):
+      obs, keys = x  # [O], [samples, 2]
+      return jnp.mean(jax.vmap(lambda k: plan_fn(params, obs, k, pstate)[0])(keys), axis=0)
+
     def labels(obs, key):
-      keys = jax.random.split(key, obs.shape[0])
-      return jax.lax.map(lambda x: plan_fn(params, x[0], x[1], pstate)[0], (obs, keys), batch_size=batch)
+      keys = jax.random.split(key, (obs.shape[0], samples))
+      return jax.lax.map(label, (obs, keys), batch_size=batch)
 
     return labels
 
@@ -165,7 +171,10 @@ def distill(
     else jax.jit(make_evaluator(env, networks, T, dc.dagger_episodes))
   )
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
-  labeler = jax.jit(expert.make_labeler()) if dc.dagger_rounds else None
+  labeler = jax.jit(expert.make_labeler(dc.label_samples)) if dc.dagger_rounds or dc.relabel else None
+  if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
+    relabel_key, key = jax.random.split(key)
+    actions = labeler(obs, relabel_key)
   rows, dagger_steps = [], 0
   best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):

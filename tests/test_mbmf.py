@@ -137,6 +137,20 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
   assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
 
 
+def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
+  """label_samples plans per label: two labellings of the same states (other keys) differ less."""
+  _, _, run, _ = distill_run
+  expert = mbmf.Expert(run)
+  obs = expert.latest_mpc_data(1)[0][:32]
+  gap = {}
+  for samples in (1, 8):
+    labels = jax.jit(expert.make_labeler(samples))
+    a, b = labels(obs, jax.random.PRNGKey(0)), labels(obs, jax.random.PRNGKey(1))
+    assert a.shape == (32, 1) and np.all(np.abs(np.asarray(a)) <= 1.0)
+    gap[samples] = float(jnp.mean(jnp.square(a - b)))
+  assert gap[8] <= 0.5 * gap[1] + 1e-9, gap  # the mean of 8 draws: 1/8 of one draw's variance
+
+
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
   out, rows, run, _ = distill_run
   logs = []

@@ -6,6 +6,7 @@ import dataclasses
 from typing import Optional
 
 from mbrl_jax.configs._validate import check as _check
+from mbrl_jax.configs._validate import check_bool as _check_bool
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
 from mbrl_jax.configs._validate import group
@@ -35,6 +36,10 @@ class DistillConfig:
     dagger_rounds: DAgger rounds after behaviour cloning: run the policy, label the states it
       visits with the MPC expert (`plan()` with the run's final model), add them, refit.
     dagger_episodes: policy episodes per DAgger round (a batch of envs).
+    label_samples: plans averaged into each expert label (DAgger's and `relabel`'s): the mean of
+      random shooting's noisy choices, which is what cloning would fit from endless data.
+    relabel: label the expert's recorded states afresh (label_samples plans each) instead of
+      cloning the single noisy action the expert took there.
   """
 
   hidden_sizes: tuple = (256, 256)
@@ -45,6 +50,8 @@ class DistillConfig:
   learning_rate: float = 1e-3
   dagger_rounds: int = 0
   dagger_episodes: int = 2
+  label_samples: int = 1
+  relabel: bool = False
 
   def __post_init__(self):
     for field in ("hidden_sizes", "value_hidden_sizes"):
@@ -56,8 +63,9 @@ class DistillConfig:
         "must be one or more positive integers",
         widths,
       )
-    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes"):
+    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples"):
       _check_int(self, field, 1)
+    _check_bool(self, "relabel")
     _check_int(self, "dagger_rounds", 0)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
