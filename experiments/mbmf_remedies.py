@@ -16,6 +16,8 @@ spread of the actions.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -25,6 +27,7 @@ import numpy as np
 
 from mbrl_jax import configs, envs, mbmf, reporting
 from mbrl_jax import distill as distill_lib
+from mbrl_jax.checkpoint import Checkpointer
 from mbrl_jax.cli import ScriptParser
 
 
@@ -55,6 +58,13 @@ def main() -> None:
   p.add_argument("--num-evals", type=int, default=4)
   p.add_argument("--variant", nargs="+", action="append", required=True, metavar="NAME [FIELD=VALUE ...]")
   p.add_argument("--label-noise", type=int, default=0, metavar="STATES", help="probe the labels of this many states")
+  p.add_argument(
+    "--distilled",
+    type=Path,
+    default=None,
+    metavar="MBMF_DIR",
+    help="start from this MB-MF directory's distilled policy",
+  )
   args = p.parse_args()
   base = configs.replace(
     configs.MBMF_PRESETS[args.preset],
@@ -76,7 +86,18 @@ def main() -> None:
     noise = label_noise(expert, args.label_noise, jax.random.PRNGKey(args.seed))
     lines.append(f"- label noise: {noise}")
     print(lines[-1])
-  init, distill_rows, dagger_steps = mbmf.distill(expert, first, evaluate=evaluate)
+  if args.distilled is not None:  # its config's distill fields, its DAgger steps
+    saved = configs.MBMFConfig.from_dict(json.loads((args.distilled / "config.json").read_text()))
+    ckpt = Checkpointer(args.distilled / "distill")
+    try:
+      init, _ = ckpt.restore(ckpt.latest_step(), mbmf.abstract_params(expert.config.env, saved))
+    finally:
+      ckpt.close()
+    distill_rows = [r for r in reporting.read_metrics_csv(args.distilled / "metrics.csv") if r["stage"] == "distill"]
+    dagger_steps = int(distill_rows[-1]["env_steps"]) - expert.env_steps
+    variants = {name: dataclasses.replace(c, distill=saved.distill) for name, c in variants.items()}
+  else:
+    init, distill_rows, dagger_steps = mbmf.distill(expert, first, evaluate=evaluate)
   lines.append(f"- distilled policy: {max(r['return_mean'] for r in distill_rows):.1f} ({len(distill_rows)} rounds)")
   rows = []
   for name, config in variants.items():

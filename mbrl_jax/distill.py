@@ -119,3 +119,20 @@ def make_fit(config: DistillConfig, networks: ppo_networks.PPONetworks):
     return params._replace(normalizer=normalizer, policy=policy), DistillMetrics(loss=losses, val_mse=val_mse)
 
   return fit
+
+
+def with_std(params: PolicyParams, std: float, min_std: float = 0.001) -> PolicyParams:
+  """The same policy mean with a state-independent pre-tanh std of `std` (brax's tanh-Gaussian:
+  std = softplus(raw) + min_std, raw the second half of the last layer's outputs).
+
+  Cloned from random shooting's noisy choices, the policy's std is about the labels' noise, so its
+  sampled actions score far below its mode (docs/RESULTS.md) and PPO, which improves the sampled
+  policy, moves the mode away from where the clone was. A smaller std at PPO's start keeps the
+  policy PPO runs close to the one that was evaluated."""
+  layers = params.policy["params"]
+  last = max(layers, key=lambda name: int(name.rsplit("_", 1)[1]))
+  kernel, bias = layers[last]["kernel"], layers[last]["bias"]
+  a = kernel.shape[-1] // 2
+  raw = jnp.log(jnp.expm1(jnp.asarray(std - min_std, kernel.dtype)))  # softplus^-1
+  new = {"kernel": kernel.at[:, a:].set(0.0), "bias": bias.at[a:].set(raw)}
+  return params._replace(policy={"params": {**layers, last: new}})

@@ -410,6 +410,8 @@ def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable
 
 def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
   critic_rows = []
+  if init is not None and config.ppo.init_std is not None:
+    init = distill_lib.with_std(init, config.ppo.init_std)
   if init is not None and config.critic.rounds:
     init, row, steps = fit_critic(env, config, episode_length, init, log)
     offset += steps

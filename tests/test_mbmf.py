@@ -32,6 +32,17 @@ def test_cloning_fits_a_state_dependent_expert():
   np.testing.assert_allclose(params.normalizer.mean, jnp.mean(obs[~is_val], axis=0), rtol=1e-4, atol=1e-4)
 
 
+def test_with_std_keeps_the_mean_and_sets_one_std_everywhere():
+  nets = distill.make_networks(configs.DistillConfig(hidden_sizes=(8, 8)), 3, 2)
+  params = distill.init_params(nets, 3, jax.random.PRNGKey(0))
+  obs = jax.random.normal(jax.random.PRNGKey(1), (5, 3))
+  logits = lambda p: nets.policy_network.apply(p.normalizer, p.policy, obs)
+  narrow = distill.with_std(params, 0.2)
+  np.testing.assert_array_equal(logits(narrow)[:, :2], logits(params)[:, :2])  # the mean (and the mode)
+  std = nets.parametric_action_distribution.create_dist(logits(narrow)).scale
+  np.testing.assert_allclose(std, np.full((5, 2), 0.2), rtol=1e-5)
+
+
 def test_ppo_starts_from_the_given_parameters(sled):
   env = envs.make_env(sled.env)  # the sled of tests/sled.py: PPO's compile is mostly the env's
   nets = distill.make_networks(TINY.distill, 2, 1)

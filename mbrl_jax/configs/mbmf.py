@@ -114,7 +114,9 @@ class PPOConfig:
   are brax's too, named as there: `learning_rate_schedule` "adaptive_kl" scales the learning rate
   after every minibatch to keep the policy's KL step near `desired_kl` (a fine-tuned policy then
   moves at most that far per step, whatever `learning_rate` says); `max_grad_norm` clips the
-  gradient's global norm (None: no clipping). docs/RESULTS.md gives their measured effect on MB-MF.
+  gradient's global norm (None: no clipping). `init_std` (MB-MF only; not brax's): PPO starts from
+  the distilled mean with this state-independent pre-tanh std instead of the clone's own (None),
+  see `distill.with_std`. docs/RESULTS.md gives their measured effect on MB-MF.
   """
 
   num_timesteps: int = 500_000
@@ -133,6 +135,7 @@ class PPOConfig:
   learning_rate_schedule: str = "none"
   desired_kl: float = 0.01
   max_grad_norm: Optional[float] = None
+  init_std: Optional[float] = None
 
   def __post_init__(self):
     _check_int(self, "num_timesteps", 0)  # 0: no training, the initial parameters come back
@@ -167,6 +170,8 @@ class PPOConfig:
     _check_float(self, "desired_kl", 0.0, 10.0, low_open=True)
     if self.max_grad_norm is not None:
       _check_float(self, "max_grad_norm", 0.0, 1e9, low_open=True)
+    if self.init_std is not None:
+      _check_float(self, "init_std", 0.002, 10.0)
 
   @property
   def steps_per_update(self) -> int:
@@ -211,9 +216,12 @@ class MBMFConfig(Json):
 
 # CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
 MBMF_PRESETS = {
-  "cpu": MBMFConfig(),
+  # DAgger: cloning alone scored 90.6 from a 393.2 expert (its episodes from -169 to 530), its first
+  # DAgger round 458.4 (docs/RESULTS.md); PPO starts from the best round.
+  "cpu": MBMFConfig(distill=DistillConfig(dagger_rounds=2, dagger_episodes=4)),
   "paper": MBMFConfig(
     distill=DistillConfig(dagger_rounds=2, dagger_episodes=10),
+    critic=CriticConfig(episodes=64),
     ppo=PPOConfig(
       num_timesteps=50_000_000,
       num_envs=2048,
