@@ -182,6 +182,17 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
   assert "--preset" in capsys.readouterr().err
   assert cli.main(["mbmf", str(run), "--num-envs", "3"]) == cli.EXIT_USAGE  # 32*8 not a multiple of 3
   assert "--num-envs" in capsys.readouterr().err
+  for bad, said in (
+    ("ppo.init_std=0", "argument --set: ppo.init_std: must be a number in [0.002, 10.0]"),
+    (
+      "ppo.learning_rate_schedule=cosine",
+      "argument --set: ppo.learning_rate_schedule: must be one of none, adaptive_kl",
+    ),
+    ("critic.episodes=1", "argument --set: critic.episodes"),
+    ("critic.bogus=1", "argument --set: critic.bogus: is not a field of critic"),
+  ):
+    assert cli.main(["mbmf", str(run), "--set", bad]) == cli.EXIT_USAGE
+    assert said in capsys.readouterr().err, bad
   assert not (run / "mbmf-cli").exists()
 
 

@@ -217,12 +217,14 @@ class MBMFConfig(Json):
 # CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
 MBMF_PRESETS = {
   # DAgger: cloning alone scored 90.6 from a 393.2 expert (its episodes from -169 to 530), its first
-  # DAgger round 458.4 (docs/RESULTS.md); PPO starts from the best round.
-  "cpu": MBMFConfig(distill=DistillConfig(dagger_rounds=2, dagger_episodes=4)),
+  # DAgger round 458.4; PPO starts from the best round, with a fitted critic and std 0.2: with the
+  # clone's own std PPO fell to 83 after 154 k steps, with 0.2 it rose to 960 (docs/RESULTS.md).
+  "cpu": MBMFConfig(distill=DistillConfig(dagger_rounds=2, dagger_episodes=4), ppo=PPOConfig(init_std=0.2)),
   "paper": MBMFConfig(
     distill=DistillConfig(dagger_rounds=2, dagger_episodes=10),
     critic=CriticConfig(episodes=64),
     ppo=PPOConfig(
+      init_std=0.2,
       num_timesteps=50_000_000,
       num_envs=2048,
       batch_size=512,
