@@ -6,9 +6,9 @@ from scratch with the same settings, and the seeds are compared.
     python experiments/mbmf_seeds.py runs/mb/programs/baseline --runs 0 1 2 --preset paper \
         --timesteps 20000000 --out runs/mbmf
 
-Writes OUT/seed<S>/ (the `mbmf` command's directory per run), OUT/summary.md (per seed: the MPC
+Writes OUT/run<I>/ (the `mbmf` command's directory per run), OUT/summary.md (per seed: the MPC
 expert, MB-MF's return at its first PPO evaluation and at the end, MF's, the real steps MF needs to
-reach MB-MF's start and their ratio) and OUT/mbmf_seeds.png (return against real env steps, log x,
+reach MB-MF's start and their ratio; then `mbmf compare` of the seeds' mean curves) and OUT/mbmf_seeds.png (return against real env steps, log x,
 mean with the min-max band over seeds). Finished stages are reused, so the same command continues.
 """
 
@@ -83,7 +83,8 @@ def main() -> None:
       raise SystemExit(code)
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
     table = mbmf.compare(rows_by_seed)
-    (args.out / "summary.md").write_text(summary(table, command))
+    curves = mbmf.format_comparison(mbmf.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds
+    (args.out / "summary.md").write_text(summary(table, command) + "\n" + curves + "\n")
     reporting.plot_mbmf_seeds(args.out / "mbmf_seeds.png", rows_by_seed, "MB, MB-MF and MF")
   print((args.out / "summary.md").read_text())
 
