@@ -180,7 +180,7 @@ def train(
 
 def run_sweep(
   base: MBRLConfig,
-  out: Path,
+  out: "Path | str",
   *,
   studies: Sequence[str] = (),
   seeds: Sequence[int] = (0,),
@@ -209,6 +209,7 @@ def run_sweep(
   """
   from mbrl_jax import sweep as sweep_lib
 
+  out = Path(out)  # the README's example passes a str
   plan = sweep_lib.plan_sweep(base, studies, seeds, vary or {})
 
   def progress(p):
