@@ -10,7 +10,7 @@ import pytest
 from tiny_runs import SMALL
 
 import mbrl_jax
-from mbrl_jax import envs, rollout
+from mbrl_jax import configs, envs, rollout
 
 
 def test_an_own_env_runs_trains_and_distils(sled, sled_trained):
@@ -48,6 +48,14 @@ def test_an_own_env_sweeps(sled, tmp_path):
 def test_register_refuses_what_is_not_an_env_spec():
   with pytest.raises(TypeError, match="EnvSpec"):
     envs.register("x", object())
+  hopper = envs.REGISTRY["hopper"]
+  with pytest.raises(ValueError, match="'hopper' is already registered; pass replace=True"):
+    envs.register("hopper", hopper._replace(observation_size=3))
+  assert envs.REGISTRY["hopper"] is hopper
+  envs.register("hopper", hopper, replace=True)  # the same spec back: nothing changes for the other tests
+  # a name works where an EnvConfig does
+  assert envs.get_reward_fn("hopper") is envs.get_reward_fn(configs.EnvConfig(name="hopper"))
+  assert envs.get_termination_fn("halfcheetah") is None and envs.get_objective_fn("hopper") is hopper.reward_fn
   with pytest.raises(mbrl_jax.ConfigError, match="env.name"):
     mbrl_jax.replace(SMALL, **{"env.name": "not-registered"})
 

@@ -108,20 +108,25 @@ def make_env(config: EnvConfig) -> Env:
   return _spec(config.name).make(config)
 
 
-def get_reward_fn(config: EnvConfig) -> RewardFn:
-  """The env's reward from observations (equal to its own, or within a tested bound)."""
-  return _spec(config.name).reward_fn
+def _name(config: EnvConfig | str) -> str:
+  return config if isinstance(config, str) else config.name
 
 
-def get_objective_fn(config: EnvConfig) -> RewardFn:
+def get_reward_fn(config: EnvConfig | str) -> RewardFn:
+  """The env's (an EnvConfig's or a registered name's) reward from observations (equal to its
+  own, or within a tested bound)."""
+  return _spec(_name(config)).reward_fn
+
+
+def get_objective_fn(config: EnvConfig | str) -> RewardFn:
   """What the run's planner maximises: the env's `objective_fn` where it has one, else its reward."""
-  spec = _spec(config.name)
+  spec = _spec(_name(config))
   return spec.reward_fn if spec.objective_fn is None else spec.objective_fn
 
 
-def get_termination_fn(config: EnvConfig) -> TerminationFn | None:
+def get_termination_fn(config: EnvConfig | str) -> TerminationFn | None:
   """The planner's termination from observations; None for an env that never terminates."""
-  spec = _spec(config.name)
+  spec = _spec(_name(config))
   return spec.termination_fn if spec.terminates else None
 
 
@@ -131,12 +136,15 @@ def terminates(env_or_name) -> bool:
   return _spec(name).terminates
 
 
-def register(name: str, spec: EnvSpec) -> None:
-  """Adds an env to REGISTRY (every command, preset and config check then knows `name`)."""
+def register(name: str, spec: EnvSpec, replace: bool = False) -> None:
+  """Adds an env to REGISTRY (every command, preset and config check then knows `name`). A name
+  already registered (a built-in body's too) is refused unless `replace=True`, as gymnasium does."""
   if not isinstance(spec, EnvSpec):
     raise TypeError(f"register: spec must be an EnvSpec (got {type(spec).__name__})")
   if not name or not isinstance(name, str):
     raise ValueError(f"register: name must be a non-empty string (got {name!r})")
+  if name in REGISTRY and not replace:
+    raise ValueError(f"register: {name!r} is already registered; pass replace=True to replace it")
   REGISTRY[name] = spec
 
 
