@@ -188,7 +188,7 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
 
 
 def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
-  """MB, MB-MF and MF against real env steps (log x): the mean over seeds with the min-max band."""
+  """MB, MB-MF and MF against real env steps (log x past 10 k): the mean over seeds with the min-max band."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -214,5 +214,5 @@ def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
     ret = np.array([[p[i]["return_mean"] for i in range(n)] for p in parts])
     ax.plot(steps, ret.mean(axis=0), fmt, color=color, label=f"{label}, {len(parts)} seeds")
     ax.fill_between(steps, ret.min(axis=0), ret.max(axis=0), color=color, alpha=0.15)
-  ax.set_xscale("log")
+  ax.set_xscale("symlog", linthresh=1e4)  # MF's first evaluation is at 0 steps
   _finish(fig, ax, path, "real env steps", title)
