@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mbrl_jax import cli, mbmf, reporting
+from mbrl_jax import cli, mbmf_compare, reporting
 from mbrl_jax.cli import ScriptParser
 
 
@@ -82,8 +82,8 @@ def main() -> None:
     if code != 0:
       raise SystemExit(code)
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
-    table = mbmf.compare(rows_by_seed)
-    curves = mbmf.format_comparison(mbmf.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds
+    table = mbmf_compare.compare(rows_by_seed)
+    curves = mbmf_compare.format_comparison(mbmf_compare.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds
     (args.out / "summary.md").write_text(summary(table, command) + "\n" + curves + "\n")
     reporting.plot_mbmf_seeds(args.out / "mbmf_seeds.png", rows_by_seed, "MB, MB-MF and MF")
   print((args.out / "summary.md").read_text())

@@ -628,7 +628,7 @@ def cmd_mbmf(args: argparse.Namespace) -> int:
 
 
 def cmd_mbmf_compare(args: argparse.Namespace) -> int:
-  from mbrl_jax import mbmf, reporting
+  from mbrl_jax import mbmf_compare, reporting
 
   rows_by_seed = {}
   for d in args.dirs:
@@ -639,7 +639,7 @@ def cmd_mbmf_compare(args: argparse.Namespace) -> int:
       if not any(r["stage"] == stage for r in rows):
         raise UsageError(f"argument MBMF_DIR: {d} has no {stage} evaluations (run its stage {stage} first)")
     rows_by_seed[str(d)] = rows
-  print(mbmf.format_comparison(mbmf.compare_curves(rows_by_seed)))
+  print(mbmf_compare.format_comparison(mbmf_compare.compare_curves(rows_by_seed)))
   return 0
 
 

@@ -10,7 +10,7 @@ import pytest
 from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 
-from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, reporting
+from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
 from mbrl_jax.checkpoint import Checkpointer
 
 TINY = MBMF  # one DAgger round of two episodes, a PPO of a few hundred steps
@@ -227,7 +227,7 @@ def test_seeds_compare_finds_the_steps_mf_needs_to_reach_mbmf(tmp_path):
     mf = [{"stage": "mf", "env_steps": s, "return_mean": r} for s, r in zip((0, 6000, 12000), mf_returns)]
     return mb + ppo + mf
 
-  table = mbmf.compare({0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))})
+  table = mbmf_compare.compare({0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))})
   assert table[0]["mbmf_start"] == 300.0 and table[0]["mbmf_start_steps"] == 3000
   assert table[0]["mf_steps_to_start"] == 12000 and table[0]["ratio"] == 4.0
   assert table[0]["mbmf_final"] == 320.0 and table[0]["mf_final"] == 310.0 and table[0]["mb_best"] == 200.0
@@ -246,7 +246,7 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
     return mb + ppo + mf
 
   by_seed = {0: rows([400.0, 500.0, 600.0]), 1: rows([400.0, 500.0, 800.0])}  # MB-MF mean: 400, 500, 700
-  c = mbmf.compare_curves(by_seed)
+  c = mbmf_compare.compare_curves(by_seed)
   reach = [p["mf_steps_to_reach"] for p in c["points"]]
   np.testing.assert_allclose(reach, [175_000, 200_000, 300_000])  # 400 lies 3/4 of the way from 100 to 500
   np.testing.assert_allclose([p["ratio"] for p in c["points"]], [175 / 36, 200 / 136, 300 / 236])
