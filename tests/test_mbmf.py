@@ -116,13 +116,13 @@ def test_mbmf_writes_every_stage(mbmf_run):
   # MB + DAgger + the critic's episodes first
   assert ppo_rows[0]["env_steps"] == critic_row["env_steps"] == mb_steps + 2 * T + 2 * T
   assert ppo_rows[0]["ppo_steps"] == 0
-  assert all(np.isfinite(r["return_mean"]) for r in rows)
+  assert all(np.isfinite(r["return_mean"]) for r in rows if r["stage"] != "critic")  # the critic row: its fit
   # One evaluator: PPO's first evaluation (before any update) scores the distilled policy it starts
   # from exactly as distillation did, episode for episode.
   (chosen,) = [r for r in distill_rows if r["chosen"]]
   columns = ("return_mean", "return_std", "return_min", "return_max", "eval_episodes")
   assert {k: ppo_rows[0][k] for k in columns} == {k: chosen[k] for k in columns}
-  assert all(r["eval_episodes"] == TINY.eval_episodes for r in rows if r["stage"] != "mb")
+  assert all(r["eval_episodes"] == TINY.eval_episodes for r in rows if r["stage"] not in ("mb", "critic"))
 
 
 def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
