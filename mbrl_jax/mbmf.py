@@ -356,9 +356,9 @@ def run_mbmf(
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: _ppo(env, config, T, init, offset, "ppo", log, check, on_row, evaluate))
+    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", log, check, on_row, evaluate))
   if "mf" in wanted:
-    stage("mf", lambda: _ppo(env, config, T, None, 0, "mf", log, check, on_row, evaluate))
+    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", log, check, on_row, evaluate))
 
   rows = [
     {
@@ -408,7 +408,9 @@ def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable
   return params, row, steps
 
 
-def _ppo(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
+def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
+  """One PPO stage: from `init` (MB-MF: its std set to `ppo.init_std`, then its critic fitted) or
+  from scratch (None, MF). Returns (PolicyParams, {"rows": the critic's row, if any, then PPO's})."""
   critic_rows = []
   if init is not None and config.ppo.init_std is not None:
     init = distill_lib.with_std(init, config.ppo.init_std)
