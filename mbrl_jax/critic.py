@@ -57,7 +57,7 @@ def make_fit(config: CriticConfig, ppo: PPOConfig, networks: ppo_networks.PPONet
     reset_key, roll_key, key = jax.random.split(key, 3)
     out = run(params, envs.reset_batch(env, reset_key, config.episodes), (), roll_key)
     t = out.transitions
-    alive = jnp.ones(t.reward.shape, bool) if t.alive is None else t.alive  # [T, E]
+    alive = rollout.alive_mask(t)  # [T, E]
     final_alive = alive[-1] & (out.env_state.done <= 0)
     # An episode terminates at its last living step; the steps after it count nowhere.
     termination = (alive & ~jnp.concatenate([alive[1:], final_alive[None]])).astype(jnp.float32)

@@ -125,8 +125,7 @@ def make_evaluator(env, networks, episode_length: int, episodes: int):
     reset_key, key = jax.random.split(key)
     out = run(params, envs.reset_batch(env, reset_key, episodes), (), key)
     t = out.transitions
-    alive = jnp.ones(t.reward.shape, bool) if t.alive is None else t.alive
-    return Evaluation(rollout.episode_returns(t), t.obs, alive)
+    return Evaluation(rollout.episode_returns(t), t.obs, rollout.alive_mask(t))
 
   return evaluate
 

@@ -117,6 +117,11 @@ def batched_planner_policy(plan_fn) -> PolicyFn:
   return policy
 
 
+def alive_mask(t: Transitions) -> jax.Array:
+  """[T, N] bool: the steps that count (all of them for an env that never terminates)."""
+  return jnp.ones(t.reward.shape, bool) if t.alive is None else t.alive
+
+
 def episode_returns(t: Transitions) -> jax.Array:
   """[T, N] rewards -> [N] undiscounted returns (the steps of an episode that had ended excluded)."""
   if t.alive is None:
