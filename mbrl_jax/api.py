@@ -10,18 +10,21 @@
 committed (a run's iteration after its checkpoint), and writes the same run directory as the CLI:
 config.json, metrics.csv (rewritten atomically at every step), reward.png, checkpoints/, and with
 `tensorboard=True` TensorBoard event files in OUT/tensorboard/ (tensorboardX).
-A run directory is held by one process at a time (rundir.lock); a bad value raises ValueError
-naming the config field.
+A run directory is held by one process at a time (rundir.lock). Everything is checked before
+anything is written, and a bad value raises `ConfigError` naming its field ('out', 'seeds', a
+config field...). A call that fails before its first commit leaves nothing of its own behind, so
+that the same call starts afresh.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
-from mbrl_jax import configs, rundir
+from mbrl_jax import configs, preflight, rundir
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
 
 ProgressFn = Callable[[int, dict], None]
@@ -40,6 +43,30 @@ class NotFresh(configs.ConfigError):
 
   def __init__(self, message: str):
     super().__init__("out", message)
+
+
+def _config(config, presets: dict, kind: type):
+  """A config, or the name of one of `presets`."""
+  if isinstance(config, str):
+    if config not in presets:
+      raise configs.ConfigError("config", f"not a config nor a preset name (presets: {', '.join(presets)})", config)
+    return presets[config]
+  if not isinstance(config, kind):
+    raise TypeError(f"config: must be a {kind.__name__} or a preset name (got {type(config).__name__})")
+  return config
+
+
+@contextlib.contextmanager
+def _no_leftovers(out: Path):
+  """On any exception before the first commit, removes what the block wrote in `out` (the
+  directory too where the block created it), so that the same call is accepted again."""
+  existed = out.exists()
+  try:
+    yield
+  except BaseException:
+    if out.is_dir() and not rundir.committed_steps(out / "checkpoints"):
+      rundir.remove_uncommitted(out, remove_dir=not existed)
+    raise
 
 
 def default_run_dir(config: MBRLConfig, preset: str = "custom") -> Path:
@@ -107,8 +134,8 @@ def _writers(out: Path, title: str, tensorboard: bool):
 
 
 def train(
-  config: Optional[MBRLConfig],
-  out: Optional[Path] = None,
+  config: "MBRLConfig | str | None",
+  out: "Path | str | None" = None,
   *,
   resume: bool = False,
   progress_fn: Optional[ProgressFn] = None,
@@ -119,13 +146,14 @@ def train(
   """Runs Algorithm 1 (D_RAND, then train / MPC / aggregate per iteration) for `config`.
 
   Args:
-    config: the run's config (presets: `get_preset`; changes: `replace`). With `resume`, None
-      takes the one saved in `out`.
+    config: the run's config (presets: `get_preset`; changes: `replace`) or a preset's name. With
+      `resume`, None takes the one saved in `out`.
     out: the run directory (default: a new temporary directory). It must not hold another run.
     resume: continue the run in `out` from its newest intact checkpoint; its metrics end equal to
       an uninterrupted run's.
     progress_fn: progress_fn(iteration, metrics) after each iteration's checkpoint (0 = D_RAND):
-      the iteration's metrics.csv row, plus `eta_s`, the estimated seconds left.
+      the iteration's metrics.csv row, plus `eta_s` (the estimated seconds left) and `iterations`
+      (the run's total).
     tensorboard: also write TensorBoard event files to out/tensorboard.
     log: where stage messages go.
     watch: an entered `interrupts.Watch` (the CLI's): a signal stops the run at its next safe point.
@@ -134,24 +162,16 @@ def train(
   """
   from mbrl_jax import interrupts, precision, runner
 
-  if out is None:
-    if resume:
-      raise ValueError("out: resume needs the run directory")
-    out = Path(tempfile.mkdtemp(prefix="mbrl_jax-run-"))
-  out = Path(out)
   if resume:
-    if not (out / "config.json").is_file():
-      raise ValueError(f"out: {out} holds no run to resume (no config.json)")
-    saved = MBRLConfig.from_json((out / "config.json").read_text())
-    if (
-      config is not None
-      and configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved
-    ):
-      raise ValueError(f"config: differs from the one saved in {out}/config.json; resume with that one (config=None)")
-    config = saved
-  elif config is None:
-    raise ValueError("config: needed for a new run")
-  with rundir.lock(out):
+    out, config = _resume_config(config, out)
+  else:
+    if config is None:
+      raise configs.ConfigError("config", "needed for a new run")
+    config = _config(config, configs.PRESETS, MBRLConfig)
+    preflight.check_run(config)
+    out = Path(tempfile.mkdtemp(prefix="mbrl_jax-run-")) if out is None else preflight.check_out(out)
+    check_fresh(out, config)
+  with _no_leftovers(out), rundir.lock(out):
     if not resume and check_fresh(out, config):
       log(f"starting over in {out}: it holds nothing committed")
       rundir.remove_uncommitted(out)
@@ -166,7 +186,7 @@ def train(
     def on_progress(p) -> None:
       on_rows(p.history)
       if progress_fn is not None:
-        progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s})
+        progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s, "iterations": config.iterations})
 
     try:
       history = runner.run(
@@ -178,15 +198,37 @@ def train(
   return Result(out, config, history)
 
 
+def _resume_config(config, out) -> tuple:
+  """(out, config) of a run to continue: the config saved in `out`, which `config` (if given) must equal."""
+  if out is None:
+    raise configs.ConfigError("out", "resume needs the run directory")
+  out = preflight.check_out(out)
+  if not (out / "config.json").is_file():
+    hint = "; start it without resume" if rundir.run_files(out) else ""
+    raise configs.ConfigError("out", f"{out} holds no run (no config.json){hint}")
+  try:
+    saved = MBRLConfig.from_json((out / "config.json").read_text())
+  except (ValueError, TypeError, OSError) as e:  # ConfigError is a ValueError
+    raise configs.ConfigError(
+      "out", f"{out}/config.json is not a valid config of this release ({e}); start the run anew"
+    ) from None
+  if config is not None:
+    config = _config(config, configs.PRESETS, MBRLConfig)
+    if configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved:
+      raise configs.ConfigError("config", f"differs from the one saved in {out}/config.json; resume with config=None")
+  preflight.check_run(saved)
+  return out, saved
+
+
 def run_sweep(
-  base: MBRLConfig,
+  base: "MBRLConfig | str",
   out: "Path | str",
   *,
   studies: Sequence[str] = (),
   seeds: Sequence[int] = (0,),
-  vary: Optional[dict] = None,
+  vary: "dict | Sequence[str] | None" = None,
   time_limit: Optional[float] = None,
-  devices: Optional[Sequence[Any]] = None,
+  devices: "int | Sequence[Any] | None" = None,
   progress_fn: Optional[ProgressFn] = None,
   log: Callable[[str], None] = print,
   command: str = "",
@@ -195,22 +237,40 @@ def run_sweep(
   """Runs (or continues: the same call) variants x seeds packed into few programs, sharded over devices.
 
   Args:
-    base: the config every variant starts from.
+    base: the config every variant starts from, or a preset's name.
     out: the sweep directory; results/ holds summary.md, a figure per study and runs.tgz.
-    studies: names of `sweep.STUDIES` (the report's ablations).
+    studies: names of `sweep.STUDIES` (the report's ablations), or "all".
     seeds: the seeds of every variant.
-    vary: {dotted field: [values]}, more studies of any config field.
+    vary: {dotted field: [values]} (or ["FIELD=V1,V2", ...]), more studies of any config field.
     time_limit: stop (sweep.TimeUp) after the first iteration ending past these seconds.
+    devices: shard over these devices, or the first N (default all).
     progress_fn: progress_fn(iteration, row + {'program', 'variant', 'seed', 'eta_s',
       'program_index', 'num_programs', 'iterations', 'run_in_program'}) for each run of a program
       after each of its iterations ('eta_s': the running program's; 'program_index' 0-based).
+    command: the command line that summary.md records.
   Returns:
     {run index: metrics history}, the runs in `sweep.plan_sweep`'s order.
   """
+  import jax
+
   from mbrl_jax import sweep as sweep_lib
 
-  out = Path(out)  # the README's example passes a str
+  base = _config(base, configs.PRESETS, MBRLConfig)
+  if vary is not None and not isinstance(vary, dict):
+    vary = sweep_lib.parse_vary(vary)
+  out = preflight.check_out(out)
   plan = sweep_lib.plan_sweep(base, studies, seeds, vary or {})
+  sweep_lib.check_plan_dir(plan, out)
+  for _, idx in plan.programs:
+    preflight.check_run(plan.runs[idx[0]].config, len(idx))
+  if isinstance(devices, int):
+    if not 1 <= devices <= len(jax.devices()):
+      raise configs.ConfigError("devices", f"{len(jax.devices())} present", devices)
+    devices = jax.devices()[:devices]
+  log(
+    f"sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
+    f"in {len(plan.programs)} program(s), on {len(devices or jax.devices())} {jax.devices()[0].platform} device(s)"
+  )
 
   def progress(p):
     if progress_fn is None:
@@ -222,17 +282,17 @@ def run_sweep(
       progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
   with rundir.lock(out):
-    histories = sweep_lib.run_sweep(plan, out, time_limit, devices, log=log, progress_fn=progress, watch=watch)
-    sweep_lib.write_results(plan, out, histories, command)
-  return histories
+    return sweep_lib.run_plan(
+      plan, out, time_limit, devices, log=log, progress_fn=progress, watch=watch, command=command
+    )
 
 
 def run_mbmf(
-  run_dir: Path,
-  config: Optional[MBMFConfig] = None,
+  run_dir: "Path | str",
+  config: "MBMFConfig | str | None" = None,
   *,
   stages: Sequence[str] = ("distill", "ppo", "mf"),
-  out: Optional[Path] = None,
+  out: "Path | str | None" = None,
   run_index: int = 0,
   progress_fn: Optional[ProgressFn] = None,
   log: Callable[[str], None] = print,
@@ -242,7 +302,7 @@ def run_mbmf(
 
   Args:
     run_dir: a directory of `train` (or one program of a sweep, `run_index` picking the run).
-    config: MBMFConfig (default: `configs.MBMF_PRESETS['cpu']`).
+    config: MBMFConfig or a preset's name (default: `configs.MBMF_PRESETS['cpu']`).
     out: output directory (default run_dir/mbmf); finished stages there are reused.
     progress_fn: progress_fn(real env steps, row) after each distillation round and PPO evaluation.
   Returns:
@@ -250,14 +310,16 @@ def run_mbmf(
   """
   from mbrl_jax import mbmf as mbmf_lib
 
-  config = config or configs.MBMF_PRESETS["cpu"]
-  return mbmf_lib.run_mbmf(
-    Path(run_dir),
-    config,
-    stages=tuple(stages),
-    out_dir=out,
-    log=log,
-    run_index=run_index,
-    watch=watch,
-    progress_fn=progress_fn,
-  )
+  config = _config(config or "cpu", configs.MBMF_PRESETS, MBMFConfig)
+  mbmf_lib.check_stages(stages)
+  run_dir = Path(run_dir)
+  if not (run_dir / "config.json").is_file() or not (run_dir / "checkpoints").is_dir():
+    raise configs.ConfigError("run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/)")
+  out = preflight.check_out(out if out is not None else run_dir / "mbmf")
+  with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
+    held.enter_context(rundir.lock(run_dir))
+    if not out.resolve().is_relative_to(run_dir.resolve()):
+      held.enter_context(rundir.lock(out))
+    return mbmf_lib.run_stages(
+      run_dir, config, stages=tuple(stages), out=out, log=log, run_index=run_index, watch=watch, progress_fn=progress_fn
+    )

@@ -145,7 +145,7 @@ def distill(
 ):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
-  `evaluate`: the jitted `make_evaluator` of the stages (run_mbmf passes its one, so that every
+  `evaluate`: the jitted `make_evaluator` of the stages (run_stages passes its one, so that every
   stage shares one compiled evaluator); None builds it here.
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
@@ -237,16 +237,18 @@ def load_policy(mbmf_dir: Path, stage: str):
 
   mbmf_dir = Path(mbmf_dir)
   if stage not in STAGES:
-    raise ValueError(f"policy: must be one of {STAGES} (got {stage!r})")
+    raise configs.ConfigError("policy", f"must be one of {STAGES}", stage)
   if not (mbmf_dir / "config.json").is_file() or not (mbmf_dir / stage).is_dir():
-    raise ValueError(f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)")
+    raise configs.ConfigError(
+      "policy", f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)"
+    )
   config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
   env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
   ckpt = Checkpointer(mbmf_dir / stage)
   try:
     step = ckpt.latest_step()
     if step is None:
-      raise ValueError(f"{mbmf_dir / stage} holds no checkpoint")
+      raise configs.ConfigError("policy", f"{mbmf_dir / stage} holds no checkpoint")
     params, _ = ckpt.restore(step, abstract_params(env_config, config))
   finally:
     ckpt.close()
@@ -268,11 +270,18 @@ def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
   return episode(params, key)
 
 
-def run_mbmf(
+def check_stages(stages) -> None:
+  """ConfigError('stages') for a stage that is not one of STAGES."""
+  unknown = [s for s in stages if s not in STAGES]
+  if unknown:
+    raise configs.ConfigError("stages", f"must be among {STAGES}", unknown)
+
+
+def run_stages(
   run_dir: Path,
   config: MBMFConfig,
   stages=STAGES,
-  out_dir: Optional[Path] = None,
+  out: Optional[Path] = None,
   log: Callable[[str], None] = print,
   run_index: int = 0,
   watch: Optional[Any] = None,
@@ -292,11 +301,9 @@ def run_mbmf(
   check = (watch or interrupts.INACTIVE).check
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
 
-  unknown = [s for s in stages if s not in STAGES]
-  if unknown:
-    raise configs.ConfigError("stages", f"must be among {STAGES}", unknown)
+  check_stages(stages)
   expert = Expert(run_dir, run_index)
-  out = Path(out_dir) if out_dir is not None else expert.run_dir / "mbmf"
+  out = Path(out) if out is not None else expert.run_dir / "mbmf"
   # Everything is checked before anything is written: the stages asked, the config and the expert
   # an existing output directory was made with.
   if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():

@@ -4,7 +4,8 @@ reach MB-MF's returns, and MB-MF's fraction of MF's steps to MF's final return."
 
 from __future__ import annotations
 
-from typing import Optional
+from pathlib import Path
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -129,3 +130,20 @@ def format_comparison(c: dict) -> str:
     f"clone's {c['clone']:.1f} (target: at least 0.80)."
   )
   return "\n".join(lines)
+
+
+def compare_dirs(dirs: Sequence) -> dict:
+  """`compare_curves` of MB-MF output directories, one per seed; ConfigError('dirs') naming a
+  directory without metrics.csv or without a ppo or mf stage."""
+  from mbrl_jax import configs, reporting
+
+  rows_by_seed = {}
+  for d in map(Path, dirs):
+    if not (d / "metrics.csv").is_file():
+      raise configs.ConfigError("dirs", f"{d} holds no metrics.csv (an output directory of `mbmf`)")
+    rows = reporting.read_metrics_csv(d / "metrics.csv")
+    for stage in ("ppo", "mf"):
+      if not any(r["stage"] == stage for r in rows):
+        raise configs.ConfigError("dirs", f"{d} has no {stage} evaluations (run its stage {stage} first)")
+    rows_by_seed[str(d)] = rows
+  return compare_curves(rows_by_seed)

@@ -39,6 +39,18 @@ def check_gl() -> Optional[str]:
   return None
 
 
+def _run_config(run_dir: Path, steps: Optional[int]):
+  """The MBRLConfig of a run directory; ConfigError naming `run_dir` or `steps` where they are wrong."""
+  from mbrl_jax.configs import ConfigError, MBRLConfig
+
+  if not (run_dir / "config.json").is_file() or not (run_dir / "checkpoints").is_dir():
+    raise ConfigError("run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/)")
+  config = MBRLConfig.from_json((run_dir / "config.json").read_text())
+  if steps is not None and not 1 <= steps <= config.env.episode_length:
+    raise ConfigError("steps", f"must be in [1, {config.env.episode_length}] (the run's episode length)", steps)
+  return config
+
+
 class Episode(NamedTuple):
   qpos: np.ndarray  # [L + 1, nq]: the episode's L steps (T where it did not end early)
   replayed_return: float
@@ -62,10 +74,10 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     steps = ckpt.all_steps()
     done = [s for s in steps if s >= 1 and s - 1 in steps]
     if not done:
-      raise ValueError(f"{run_dir} has no completed MPC iteration to render (checkpoints: {steps})")
+      raise configs.ConfigError("run_dir", f"{run_dir} has no completed MPC iteration to render (checkpoints: {steps})")
     iteration = max(done) if iteration is None else iteration
     if iteration not in done:
-      raise ValueError(f"--iteration must be one of {done} (iteration 0 is random data)")
+      raise configs.ConfigError("iteration", f"must be one of {done} (iteration 0 is random data)", iteration)
     m = mbrl.make_mbrl(configs.program_config(config))
     (state, _), meta = checkpoint.restore_runs(ckpt, iteration, m)
     seeds = meta["seeds"]
@@ -146,12 +158,9 @@ def render_run(
   episode: the iteration's `replay_mpc_episode`, where the caller has it already (the replay
   re-simulates the whole MPC episode)."""
   from mbrl_jax import envs
-  from mbrl_jax.configs import MBRLConfig
 
   run_dir = Path(run_dir)
-  config = MBRLConfig.from_json((run_dir / "config.json").read_text())
-  if steps is not None and not 1 <= steps <= config.env.episode_length:
-    raise ValueError(f"--steps must be in [1, {config.env.episode_length}] (the run's episode length)")
+  config = _run_config(run_dir, steps)
   episode = replay_mpc_episode(run_dir, iteration) if episode is None else episode
   recorded = (
     ""
@@ -180,12 +189,9 @@ def render_policy(
   import jax
 
   from mbrl_jax import envs, mbmf
-  from mbrl_jax.configs import MBRLConfig
 
   run_dir = Path(run_dir)
-  env_config = MBRLConfig.from_json((run_dir / "config.json").read_text()).env
-  if steps is not None and not 1 <= steps <= env_config.episode_length:
-    raise ValueError(f"--steps must be in [1, {env_config.episode_length}] (the run's episode length)")
+  env_config = _run_config(run_dir, steps).env
   config, params = mbmf.load_policy(run_dir / "mbmf", stage)
   ret, qpos = mbmf.policy_episode(env_config, config, params, jax.random.PRNGKey(seed))
   log(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
@@ -197,3 +203,30 @@ def render_policy(
   mp4, gif = out / f"{stage}.mp4", out / f"{stage}.gif"
   write_videos(frames, mp4, gif, fps=1.0 / float(env.dt))
   return mp4, gif
+
+
+def render(
+  run_dir: "Path | str", policy: str = "mpc", iteration: Optional[int] = None, steps=None, width=320, height=240
+) -> tuple:
+  """An MPC episode (`policy` 'mpc', of `iteration`) or an MB-MF stage's policy, the run directory
+  held (rundir.lock) meanwhile; returns the MP4 and GIF paths."""
+  import contextlib
+
+  from mbrl_jax import rundir
+
+  run_dir = Path(run_dir)
+  with rundir.lock(run_dir) if run_dir.is_dir() else contextlib.nullcontext():
+    if policy == "mpc":
+      return render_run(run_dir, iteration, steps, width, height)
+    return render_policy(run_dir, policy, steps, width, height)
+
+
+def render_last(run_dir: "Path | str", log=print) -> list:
+  """The last iteration's MPC episode as video (a finished `train`'s), or, without an OpenGL
+  backend, a one-line notice and nothing."""
+  problem = check_gl()
+  if problem:
+    log(f"note: no video: {problem}")
+    return []
+  log("rendering the last iteration's MPC episode ...")
+  return list(render(run_dir))

@@ -216,3 +216,17 @@ def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
     ax.fill_between(steps, ret.min(axis=0), ret.max(axis=0), color=color, alpha=0.15)
   ax.set_xscale("symlog", linthresh=1e4)  # MF's first evaluation is at 0 steps
   _finish(fig, ax, path, "real env steps", title)
+
+
+def mbmf_summary(rows: Sequence[dict]) -> str:
+  """Per MB-MF stage, its last and best return (what `mbmf` prints at its end)."""
+  lines = []
+  for stage in ("mb", "distill", "ppo", "mf"):
+    part = [r for r in rows if r["stage"] == stage and "return_mean" in r]
+    if part:
+      best = max(part, key=lambda r: r["return_mean"])
+      lines.append(
+        f"  {stage:8s} last return {part[-1]['return_mean']:8.1f} at {part[-1]['env_steps']:>10d} env steps; "
+        f"best {best['return_mean']:8.1f}"
+      )
+  return "\n".join(lines)

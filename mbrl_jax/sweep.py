@@ -103,10 +103,10 @@ def parse_vary(items: Sequence[str]) -> dict:
   for item in items:
     field, sep, values = item.partition("=")
     if not sep or not field or not values:
-      raise ValueError(f"vary: must be FIELD=V1,V2,..., e.g. planner.horizon=5,10,15 (got {item!r})")
+      raise configs.ConfigError("vary", "must be FIELD=V1,V2,..., e.g. planner.horizon=5,10,15", item)
     parsed = [configs.parse_overrides([f"{field}={v}"])[field] for v in values.split(",")]
     if len(set(map(json.dumps, parsed))) != len(parsed):
-      raise ValueError(f"vary: {field} lists a value twice ({values})")
+      raise configs.ConfigError("vary", f"{field} lists a value twice", values)
     out[field] = tuple(parsed)
   return out
 
@@ -114,15 +114,16 @@ def parse_vary(items: Sequence[str]) -> dict:
 def plan_sweep(
   base: MBRLConfig, studies: Sequence[str] = (), seeds: Sequence[int] = (0,), vary: Optional[dict] = None
 ) -> Plan:
-  """The runs of `studies` (names in STUDIES) and `vary` ({field: values}) over `seeds`.
+  """The runs of `studies` (names in STUDIES, or "all") and `vary` ({field: values}) over `seeds`.
 
   Each study holds the base's own value of its field (added where the study does not list it);
   a variant shared by studies (the base itself) runs once. Runs are grouped into programs by
-  `configs.program_config`. Raises ValueError naming a bad study, field or value.
+  `configs.program_config`. Raises ConfigError naming a bad study ('studies'), seed list ('seeds') or field or value.
   """
+  studies = list(STUDIES) if "all" in studies else list(studies)
   seeds = tuple(int(s) for s in seeds)
   if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-    raise ValueError(f"seeds: must be distinct integers >= 0 (got {list(seeds)})")
+    raise configs.ConfigError("seeds", "must be distinct integers >= 0", list(seeds))
   wanted = [(s, *STUDIES[s]) if s in STUDIES else _unknown_study(s) for s in studies]
   for field, values in (vary or {}).items():
     if field == "seed":
@@ -163,7 +164,7 @@ def plan_sweep(
 
 
 def _unknown_study(name: str):
-  raise ValueError(f"studies: unknown study {name!r} (choose from {', '.join(STUDIES)})")
+  raise configs.ConfigError("studies", f"unknown study (choose from {', '.join(STUDIES)}, all)", name)
 
 
 class TimeUp(Exception):
@@ -177,7 +178,7 @@ class SweepProgress(NamedTuple):
   inner: Any  # runner.Progress of the running program
 
 
-def run_sweep(
+def run_plan(
   plan: Plan,
   out: Path,
   time_limit: Optional[float] = None,
@@ -185,8 +186,10 @@ def run_sweep(
   log: Callable[[str], None] = print,
   progress_fn: Optional[Callable[[SweepProgress], None]] = None,
   watch: Optional[Any] = None,
+  command: str = "",
 ) -> dict:
   """Runs (or continues) the plan's programs in `out`; returns {run index: metrics history}.
+  `out/results` is written after every program and at a stop (`command` goes in its summary.md).
 
   `time_limit` (seconds): stop after the first iteration that ends past it, its checkpoint
   committed (raises TimeUp after writing the results so far). The same call continues the sweep.
@@ -242,12 +245,12 @@ def run_sweep(
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit
-      write_results(plan, out, histories)
+      write_results(plan, out, histories, command)
       raise
     for i, h in zip(idx, result):
       histories[i] = h
     _write_run_csvs(plan, out, idx, result)
-    write_results(plan, out, histories)
+    write_results(plan, out, histories, command)
   rundir.write_text(out / "finished", f"{len(plan.runs)} runs in {len(programs)} programs\n")
   return histories
 
@@ -447,7 +450,7 @@ __all__ = [
   "TimeUp",
   "plan_sweep",
   "parse_vary",
-  "run_sweep",
+  "run_plan",
   "write_results",
   "summary",
   "read_histories",

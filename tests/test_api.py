@@ -59,3 +59,36 @@ def test_resume_of_a_finished_run_returns_its_history_and_refuses_another_config
     mbrl_jax.train(mbrl_jax.replace(SMALL, seed=5), out, resume=True, log=lambda s: None)
   with pytest.raises(ValueError, match="already holds a run"):
     mbrl_jax.train(SMALL, out, log=lambda s: None)
+
+
+def test_api_takes_preset_names_and_refuses_bad_configs_before_writing(tmp_path):
+  out = tmp_path / "r"
+  with pytest.raises(mbrl_jax.ConfigError, match="not a config nor a preset name") as e:
+    mbrl_jax.train("huge", out)
+  assert e.value.field == "config" and not out.exists()
+  with pytest.raises(TypeError, match="MBRLConfig or a preset name"):
+    mbrl_jax.train(42, out)
+  with pytest.raises(mbrl_jax.ConfigError) as e:
+    mbrl_jax.run_sweep(SMALL, str(tmp_path / "s"), seeds=[1, 1])
+  assert e.value.field == "seeds" and not (tmp_path / "s").exists()
+
+
+def test_a_failed_start_leaves_no_dead_end(tmp_path, monkeypatch):
+  # An internal error after config.json is written but before the first commit: the directory is
+  # gone (the call made it), so the same call is accepted again.
+  from mbrl_jax import runner
+
+  def broken(config, out, **kw):  # what the runner writes before its first checkpoint commits
+    (out / "config.json").write_text(config.to_json())
+    (out / "checkpoints" / "0.orbax-checkpoint-tmp").mkdir(parents=True)
+    raise RuntimeError("something inside broke")
+
+  out = tmp_path / "r"
+  monkeypatch.setattr(runner, "run", broken)
+  with pytest.raises(RuntimeError):
+    mbrl_jax.train(SMALL, out, log=lambda s: None)
+  assert not out.exists()
+  out.mkdir()  # a directory the user made: it stays, emptied of the run's files
+  with pytest.raises(RuntimeError):
+    mbrl_jax.train(SMALL, out, log=lambda s: None)
+  assert out.is_dir() and sorted(p.name for p in out.iterdir() if p.name != ".lock") == []

@@ -1,6 +1,6 @@
 import pytest
 
-from mbrl_jax import configs
+from mbrl_jax import configs, envs
 
 
 def test_presets_are_valid_and_distinct():
@@ -22,7 +22,7 @@ def test_unknown_preset_names_the_field():
     ({"planner.horizon": 0}, "horizon"),
     ({"planner.num_candidates": -5}, "num_candidates"),
     ({"env.episode_length": 0}, "episode_length"),
-    ({"env.name": "humanoid"}, "env.name"),
+    ({"env.name": ""}, "env.name"),
     ({"dynamics.hidden_sizes": ()}, "hidden_sizes"),
     ({"dynamics.learning_rate": 0.0}, "learning_rate"),
     ({"dynamics.val_fraction": 0.9}, "val_fraction"),
@@ -40,6 +40,22 @@ def test_unknown_preset_names_the_field():
 def test_invalid_values_raise_naming_the_field(overrides, field):
   with pytest.raises(ValueError, match=field):
     configs.replace(configs.CPU, **overrides)
+
+
+def test_configs_is_a_leaf_and_the_registry_checks_env_names():
+  # configs imports nothing of the package: a name is checked where the registry is looked up.
+  import ast
+  from pathlib import Path
+
+  for path in Path(configs.__file__).parent.glob("*.py"):
+    for node in ast.walk(ast.parse(path.read_text())):
+      names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+      names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+      assert not [n for n in names if n.startswith("mbrl_jax") and not n.startswith("mbrl_jax.configs")], path
+  config = configs.replace(configs.CPU, **{"env.name": "humanoid"})
+  with pytest.raises(configs.ConfigError, match="env.name: unknown environment") as e:
+    envs.get_spec(config.env.name)
+  assert e.value.field == "env.name"
 
 
 def test_eval_horizon_must_fit_in_episode():
@@ -84,7 +100,7 @@ def test_config_errors_carry_the_dotted_field_of_every_group():
     "data.random_episodes": 0,
     "iterations": 0,
     "seed": -1,
-    "env.name": "humanoid",
+    "env.name": "",
   }
   for field, value in cases.items():
     with pytest.raises(configs.ConfigError) as e:
@@ -125,7 +141,7 @@ def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options(monk
 
   assert configs.ENV_OVERRIDES, "the table has rows"
   for env, row in configs.ENV_OVERRIDES.items():
-    assert env in configs.env_names()
+    assert env in envs.names()
     for name in configs.PRESETS:
       config = configs.get_preset(name, env)
       assert config.env.name == env
@@ -147,7 +163,7 @@ def test_env_preset_overrides_apply_to_their_preset_only():
   parse = lambda argv: cli.resolve_config(cli.build_parser().parse_args(argv))
   assert configs.ENV_PRESET_OVERRIDES, "the table has rows"
   for (env, preset), row in configs.ENV_PRESET_OVERRIDES.items():
-    assert env in configs.env_names() and preset in configs.PRESETS
+    assert env in envs.names() and preset in configs.PRESETS
     config = configs.get_preset(preset, env)
     assert all(_field(config, f) == v for f, v in {**configs.ENV_OVERRIDES.get(env, {}), **row}.items())
     for other in set(configs.PRESETS) - {p for e, p in configs.ENV_PRESET_OVERRIDES if e == env}:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import configs, envs, small_linalg
+from mbrl_jax import configs, envs, preflight, small_linalg
 from mbrl_jax.envs import brax_env
 
 N, T = 2, 1000
@@ -57,9 +57,9 @@ def test_env_spaces_and_backend(random_rollout):
   assert envs.observation_size(env) == 17 and env.action_size == 6
   assert abs(float(env.dt) - 0.05) < 1e-6
   assert env.impl == "jax" and isinstance(env, envs.Env)
-  assert configs.env_names() == tuple(envs.REGISTRY)
+  assert envs.names() == tuple(envs.REGISTRY)
   for name, spec in envs.REGISTRY.items():  # the sizes estimates use before building an env
-    assert configs.env_dims(name) == (spec.observation_size, spec.action_size)
+    assert preflight.env_dims(name) == (spec.observation_size, spec.action_size)
   assert t.obs.shape == (T, N, 17) and t.action.shape == (T, N, 6) and t.reward.shape == (T, N)
   assert float(jnp.min(t.action)) >= -1.0 and float(jnp.max(t.action)) <= 1.0
   assert bool(jnp.all(jnp.isfinite(t.obs)))
@@ -110,7 +110,7 @@ def test_options_reach_the_mjx_model():
   "field, value",
   [
     ("impl", "cuda"),
-    ("name", "humanoid"),
+    ("name", ""),
     ("ls_iterations", 0),
     ("solver_iterations", 1.5),
     ("solver_tolerance", 0.0),

@@ -91,7 +91,10 @@ def test_bad_run_options_are_one_line_errors_that_write_nothing(tmp_path, capsys
 
 
 BAD_PLACES = {
-  "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out"),
+  "out is empty": lambda tmp: (["run", "halfcheetah", "--out", ""], "--out: must name a directory (got '')"),
+  "sweep negative seed": lambda tmp: (["sweep", "--seeds", "-1", "--out", str(tmp / "s")], "argument --seeds:"),
+  "sweep unknown study": lambda tmp: (["sweep", "--studies", "x", "--out", str(tmp / "s")], "argument --studies:"),
+  "unknown env": lambda tmp: (["run", "humanoid", "--out", str(tmp / "r")], "argument env: unknown environment"),
   "out is a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f"))], "is a file"),
   "out under a file": lambda tmp: (["run", "halfcheetah", "--out", str(_touch(tmp / "f") / "sub")], "is a file"),
   "out holds a run": lambda tmp: (

@@ -80,7 +80,7 @@ def mb_run(full_run):
 
 @pytest.fixture(scope="module")
 def mbmf_run(mb_run):
-  rows = mbmf.run_mbmf(mb_run, TINY, log=lambda s: None)
+  rows = mbmf.run_stages(mb_run, TINY, log=lambda s: None)
   return mb_run / "mbmf", rows
 
 
@@ -165,11 +165,11 @@ def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
   out, rows, run, _ = distill_run
   logs = []
-  again = mbmf.run_mbmf(run, TINY, stages=("distill",), out_dir=out, log=logs.append)
+  again = mbmf.run_stages(run, TINY, stages=("distill",), out=out, log=logs.append)
   assert sum("reusing" in line for line in logs) == 1
   assert [r["return_mean"] for r in again] == [r["return_mean"] for r in rows]
   with pytest.raises(ValueError, match="another MB-MF config"):
-    mbmf.run_mbmf(run, configs.replace(TINY, seed=1), stages=("distill",), out_dir=out, log=lambda s: None)
+    mbmf.run_stages(run, configs.replace(TINY, seed=1), stages=("distill",), out=out, log=lambda s: None)
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):

@@ -56,8 +56,8 @@ def test_register_refuses_what_is_not_an_env_spec():
   # a name works where an EnvConfig does
   assert envs.get_reward_fn("hopper") is envs.get_reward_fn(configs.EnvConfig(name="hopper"))
   assert envs.get_termination_fn("halfcheetah") is None and envs.get_objective_fn("hopper") is hopper.reward_fn
-  with pytest.raises(mbrl_jax.ConfigError, match="env.name"):
-    mbrl_jax.replace(SMALL, **{"env.name": "not-registered"})
+  with pytest.raises(mbrl_jax.ConfigError, match="env.name"):  # where the registry is looked up
+    mbrl_jax.train(mbrl_jax.replace(SMALL, **{"env.name": "not-registered"}))
 
 
 def _random_rollout(config, stop_when_all_ended=True):

@@ -85,10 +85,10 @@ def swept(tmp_path_factory):
   """PLAN run once, cut by a time limit after D_RAND and continued by the same call."""
   out = tmp_path_factory.mktemp("sweep") / "s"
   with pytest.raises(sweep.TimeUp):
-    sweep.run_sweep(PLAN, out, time_limit=0.0, log=_quiet)
+    sweep.run_plan(PLAN, out, time_limit=0.0, log=_quiet)
   cut = sweep.read_histories(PLAN, out)
   logs = []
-  histories = sweep.run_sweep(PLAN, out, log=logs.append)
+  histories = sweep.run_plan(PLAN, out, log=logs.append)
   return out, cut, histories, logs
 
 

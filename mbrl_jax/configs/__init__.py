@@ -1,6 +1,6 @@
 """Frozen, validated configs by job: the schemas of a run (`schemas`), dotted-field changes
 (`overrides`), named presets and program packing (`presets`), sizes known before allocation
-(`sizes`) and MB-MF's configs (`mbmf`). Every rule raises `ConfigError` naming its dotted field.
+(`sizes`: step counts) and MB-MF's configs (`mbmf`). Every rule raises `ConfigError` naming its dotted field.
 
 Everything is re-exported here: `from mbrl_jax import configs; configs.replace(configs.CPU, ...)`.
 """
@@ -45,11 +45,10 @@ from mbrl_jax.configs.schemas import (
   MBRLConfig,
   MPPIConfig,
   RandomShootingConfig,
-  env_names,
   planner_name,
   with_planner,
 )
-from mbrl_jax.configs.sizes import dataset_bytes, dataset_slots, env_dims, memory_parts, over_memory, real_steps
+from mbrl_jax.configs.sizes import dataset_slots, real_steps
 
 __all__ = [
   "ConfigError",
@@ -89,13 +88,8 @@ __all__ = [
   "MBRLConfig",
   "MPPIConfig",
   "RandomShootingConfig",
-  "env_names",
   "planner_name",
   "with_planner",
-  "dataset_bytes",
   "dataset_slots",
-  "env_dims",
   "real_steps",
-  "memory_parts",
-  "over_memory",
 ]

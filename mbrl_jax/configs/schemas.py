@@ -24,13 +24,6 @@ ACTIVATIONS = ("relu", "silu")
 PROPAGATIONS = ("expectation", "ts_inf", "ts1")
 
 
-def env_names() -> tuple:
-  """The names of the registered envs (`mbrl_jax.envs.REGISTRY`, which a user may extend)."""
-  from mbrl_jax import envs  # at call time: envs imports this package
-
-  return tuple(envs.REGISTRY)
-
-
 @group("env")
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -61,8 +54,9 @@ class EnvConfig:
   small_linalg: bool = False
 
   def __post_init__(self):
-    names = env_names()
-    _check(self.name in names, "name", f"must be one of {names}", self.name)
+    # A registered name: checked where the registry is looked up (envs.get_spec), so that configs
+    # imports nothing of the package and an env registered later is accepted.
+    _check(isinstance(self.name, str) and bool(self.name), "name", "must be an env's registered name", self.name)
     _check_int(self, "episode_length", 1)
     _check(self.impl in ENV_IMPLS, "impl", f"must be one of {ENV_IMPLS}", self.impl)
     for field in ("solver_iterations", "ls_iterations"):

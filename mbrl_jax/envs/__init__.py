@@ -11,17 +11,15 @@ learned model predicts observations, not simulator state. brax's PPO gets an env
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable, NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
 
+from mbrl_jax.configs import ConfigError, EnvConfig
 from mbrl_jax.envs import ant, halfcheetah, hopper, inverted_pendulum, swimmer, walker2d
 from mbrl_jax.envs.core import Env, State, import_mjx
 from mbrl_jax.envs.halfcheetah import halfcheetah_reward, halfcheetah_termination
-
-if TYPE_CHECKING:  # configs validates env names against REGISTRY at call time: no import cycle
-  from mbrl_jax.configs import EnvConfig
 
 TerminationFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -97,15 +95,21 @@ REGISTRY = {
 }
 
 
-def _spec(name: str) -> EnvSpec:
+def names() -> tuple:
+  """The registered envs' names (the built-in bodies and every `register`ed one)."""
+  return tuple(REGISTRY)
+
+
+def get_spec(name: str) -> EnvSpec:
+  """The registered spec of `name`; ConfigError('env.name') naming the choices if there is none."""
   if name not in REGISTRY:
-    raise ValueError(f"env.name: must be one of {tuple(REGISTRY)} (got {name!r})")
+    raise ConfigError("env.name", f"unknown environment (choose from {', '.join(REGISTRY)})", name)
   return REGISTRY[name]
 
 
 def make_env(config: EnvConfig) -> Env:
   """The unwrapped single env; batch with `reset_batch` / `step_batch`."""
-  return _spec(config.name).make(config)
+  return get_spec(config.name).make(config)
 
 
 def _name(config: EnvConfig | str) -> str:
@@ -115,25 +119,25 @@ def _name(config: EnvConfig | str) -> str:
 def get_reward_fn(config: EnvConfig | str) -> RewardFn:
   """The env's (an EnvConfig's or a registered name's) reward from observations (equal to its
   own, or within a tested bound)."""
-  return _spec(_name(config)).reward_fn
+  return get_spec(_name(config)).reward_fn
 
 
 def get_objective_fn(config: EnvConfig | str) -> RewardFn:
   """What the run's planner maximises: the env's `objective_fn` where it has one, else its reward."""
-  spec = _spec(_name(config))
+  spec = get_spec(_name(config))
   return spec.reward_fn if spec.objective_fn is None else spec.objective_fn
 
 
 def get_termination_fn(config: EnvConfig | str) -> TerminationFn | None:
   """The planner's termination from observations; None for an env that never terminates."""
-  spec = _spec(_name(config))
+  spec = get_spec(_name(config))
   return spec.termination_fn if spec.terminates else None
 
 
 def terminates(env_or_name) -> bool:
   """Whether an env's (a registered name's, or an `Env`'s) episodes can end early."""
   name = env_or_name if isinstance(env_or_name, str) else env_or_name.name
-  return _spec(name).terminates
+  return get_spec(name).terminates
 
 
 def register(name: str, spec: EnvSpec, replace: bool = False) -> None:
@@ -190,6 +194,8 @@ __all__ = [
   "TerminationFn",
   "halfcheetah_reward",
   "halfcheetah_termination",
+  "names",
+  "get_spec",
   "make_env",
   "get_reward_fn",
   "get_objective_fn",
