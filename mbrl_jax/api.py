@@ -189,8 +189,8 @@ def train(
         progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s, "iterations": config.iterations})
 
     try:
-      history = runner.run(
-        config, out, resume=resume, progress_fn=on_progress, log=log, watch=watch or interrupts.INACTIVE
+      [history] = runner.run(
+        [config], out, resume=resume, progress_fn=on_progress, log=log, watch=watch or interrupts.INACTIVE
       )
     finally:
       close()

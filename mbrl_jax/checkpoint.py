@@ -79,6 +79,17 @@ def _drained_on_failure():
       sys.unraisablehook = previous
 
 
+def _os_error(e: BaseException) -> Optional[OSError]:
+  """The first OSError with an errno in `e`'s chain of causes (Orbax re-raises them as its own)."""
+  seen = set()
+  while e is not None and id(e) not in seen:
+    if isinstance(e, OSError) and e.errno:
+      return e
+    seen.add(id(e))
+    e = e.__cause__ or e.__context__
+  return None
+
+
 class Checkpointer:
   """One CheckpointManager per run directory; `state` is any pytree of arrays."""
 
@@ -104,6 +115,18 @@ class Checkpointer:
           metrics=ocp.args.JsonSave(metrics),
         ),
       )
+
+  def commit(self, step: int, state: Any, config: MBRLConfig, metrics: Any) -> None:
+    """`save` and wait until the step is committed. A failed write raises OSError naming the step,
+    with the cause's errno where Orbax wrapped an OS error (disk full, permissions) in its own types."""
+    try:
+      self.save(step, state, config, metrics)
+      self.wait()
+    except Exception as e:
+      cause = _os_error(e)
+      code = cause.errno if cause is not None else errno.EIO
+      why = os.strerror(code) if cause is not None else (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+      raise OSError(code, f"checkpoint {step} did not commit ({why})", str(self.directory / str(step))) from e
 
   def latest_step(self) -> Optional[int]:
     return self._manager.latest_step()

@@ -1,6 +1,6 @@
-"""The run loop shared by `run` and `sweep`: R runs packed into one program, sharded over devices.
+"""The run loop shared by `train` and `sweep`: R runs packed into one program, sharded over devices.
 
-`run_packed(configs, out_dir)` runs Algorithm 1's stages (mbrl.py) for runs whose configs differ
+`run(configs, out_dir)` runs Algorithm 1's stages (mbrl.py) for runs whose configs differ
 only in `configs.PACKED_FIELDS` (seed, target, aggregation, D_RL share, learning rate): every stage is
 `jit(vmap(stage))` over a leading run axis R, compiled once, with the run axis sharded over a
 `Mesh` of the devices (`NamedSharding`, no pmap), so D devices take D times the runs in about the
@@ -16,7 +16,6 @@ checkpoint.py's.
 from __future__ import annotations
 
 import concurrent.futures
-import errno
 import threading
 import time
 from pathlib import Path
@@ -163,7 +162,7 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   return futures
 
 
-def compile_ahead(program: Program) -> concurrent.futures.Future:
+def compile_program_ahead(program: Program) -> concurrent.futures.Future:
   """Compiles all five of the program's stages on background threads (for the next program of a
   sweep while the current one runs); the Future is done when they are."""
   init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
@@ -187,43 +186,9 @@ def compile_ahead(program: Program) -> concurrent.futures.Future:
 
 
 def run(
-  config: MBRLConfig,
-  out_dir: Path,
-  resume: bool = False,
-  progress_fn: Optional[Callable[[Progress], None]] = None,
-  log: Callable[[str], None] = print,
-  watch: interrupts.Watch = interrupts.INACTIVE,
-  compile_ahead: bool = True,
-) -> list:
-  """Runs Algorithm 1 for `config.seed`; returns its metrics history (see `run_packed`)."""
-  return run_seeds(config, (config.seed,), out_dir, resume, progress_fn, log, watch=watch, compile_ahead=compile_ahead)[
-    0
-  ]
-
-
-def run_seeds(
-  config: MBRLConfig,
-  seeds: Sequence[int],
-  out_dir: Path,
-  resume: bool = False,
-  progress_fn: Optional[Callable[[Progress], None]] = None,
-  log: Callable[[str], None] = print,
-  devices: Optional[Sequence[Any]] = None,
-  watch: interrupts.Watch = interrupts.INACTIVE,
-  compile_ahead: bool = True,
-) -> list:
-  """`run_packed` of `config` for each of `seeds` (config.seed is ignored)."""
-  if config.dynamics.predict_dtype == "auto":
-    from mbrl_jax import precision
-
-    config = precision.resolve(config, log)
-  runs = [configs.replace(config, seed=int(s)) for s in seeds]
-  return run_packed(runs, out_dir, resume, progress_fn, log, devices, watch, compile_ahead)
-
-
-def run_packed(
   runs: Sequence[MBRLConfig],
   out_dir: Path,
+  *,
   resume: bool = False,
   progress_fn: Optional[Callable[[Progress], None]] = None,
   log: Callable[[str], None] = print,
@@ -234,8 +199,8 @@ def run_packed(
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
 
   Args:
-    runs: R configs that differ only in `configs.PACKED_FIELDS` (a ValueError otherwise), with their
-      predict dtype decided (not 'auto').
+    runs: R configs that differ only in `configs.PACKED_FIELDS` (a ValueError otherwise); a
+      predict dtype 'auto' is decided for all from the first.
     out_dir: the program's directory; checkpoints (all runs in one) go to out_dir/checkpoints and
       the first run's config to out_dir/config.json.
     resume: continue from the newest intact checkpoint in out_dir (its metrics history included).
@@ -250,164 +215,177 @@ def run_packed(
     One metrics history per run, one dict per iteration (iteration 0 = the random-data episodes).
   """
   from mbrl_jax import checkpoint  # orbax is heavy; import where needed
-  from mbrl_jax.checkpoint import Checkpointer
 
+  if runs[0].dynamics.predict_dtype == "auto":
+    from mbrl_jax import precision
+
+    dtype = precision.resolve(runs[0], log).dynamics.predict_dtype
+    runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
   out_dir = Path(out_dir)
-  program = make_program(runs, devices)
-  runs, num_runs, config = program.runs, len(program.runs), program.runs[0]
-  init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
+  loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None), log, watch)
   if resume:  # Orbax reads every step's metrics JSON when it opens the directory
     for step in checkpoint.damaged_metrics(out_dir / "checkpoints"):
       checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
-  ckpt = Checkpointer(out_dir / "checkpoints")
-  progress_fn = progress_fn or (lambda p: None)
-  run_start = time.perf_counter()
-  seeds = [c.seed for c in runs]
-  run_dicts = [c.to_dict() for c in runs]
-
-  def record(step, state, key, histories):
-    # Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then.
-    watch.stage = f"writing checkpoint {step}"  # no check: the finished work is committed first
-    try:
-      ckpt.save(
-        step,
-        (state, key),
-        config,
-        {"seeds": seeds, "runs": run_dicts, "padded": program.num_padded, "histories": histories},
-      )
-      ckpt.wait()
-    except Exception as e:  # Orbax wraps the OS error (disk full, permissions) in its own types
-      text = str(e)
-      cause = next(
-        (
-          c
-          for c in ("No space left on device", "Permission denied", "Read-only file system", "Disk quota exceeded")
-          if c in text
-        ),
-        text.strip().splitlines()[0][:200] if text else "",
-      )
-      raise OSError(errno.EIO, f"checkpoint {step} did not commit ({cause})", str(ckpt.directory / str(step))) from e
-
-  key, init_key = (layout.place(program, k) for k in mbrl.split_batch(program.keys))
-  hparams = layout.place(program, program.hparams)
-  compiled = {}
-
-  def start_compile(state_like):
-    if compile_ahead:
-      compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, init_key))
-
+  loop.open()
   try:
-    restored = checkpoint.restore_newest_intact(ckpt, program, out_dir, log) if resume else None
-    if resume and restored is None:
-      log(f"no committed checkpoint in {ckpt.directory}: starting the run from the beginning")
-    if restored is not None:
-      latest, (state, key), saved = restored
-      saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(runs)
-      if saved_runs != list(runs) or saved["seeds"] != seeds:
-        raise checkpoint.ConfigMismatch(
-          f"checkpoint in {ckpt.directory} holds other runs (seeds {saved['seeds']}, "
-          f"not {seeds}): resume with the same runs"
-        )
-      histories = saved["histories"]
-      log(f"resumed from {ckpt.directory} at iteration {latest}")
-      wall_offset = histories[0][-1]["wall_s"]
-      if int(_host(state.iteration)[0]) < config.iterations:  # a finished run compiles nothing
-        # The restored arrays' own types: the stages' calls below take them (no trace of init).
-        start_compile(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), state))
+    restored = loop.restore() if resume else None
+    if restored is None:
+      state, key, histories = loop.start(compile_ahead)
     else:
-      out_dir.mkdir(parents=True, exist_ok=True)
-      rundir.write_text(out_dir / "config.json", config.to_json() + "\n")
-      start_compile(jax.eval_shape(init_fn, init_key, hparams)[0])  # traced once: the init call reuses it
-      watch.at("collecting D_RAND")
-      log(
-        f"collecting D_RAND: {config.data.random_episodes} random episodes x {config.env.episode_length} steps "
-        f"x {num_runs} run(s) on {program.mesh.size} device(s) (includes compilation; the iteration's "
-        "programs compile meanwhile)"
-      )
-      (state, random_t), t_random = _timed(init_fn, init_key, hparams)
-      wall_offset = 0.0
-      lengths = _host(jax.vmap(rollout.episode_lengths)(random_t))[:num_runs]  # [R, N]
-      rows = _run_rows(
-        runs,
-        0,
-        _host(jax.vmap(rollout.episode_returns)(random_t))[:num_runs],
-        {"d_rand_size": _host(state.d_rand.size), **_length_columns(lengths, np.zeros(num_runs, np.int64))},
-        {"time_random_s": t_random, "wall_s": time.perf_counter() - run_start},
-      )
-      histories = [[r] for r in rows]
-      record(0, state, key, histories)
-      progress_fn(Progress(0, config.iterations, rows, float("nan"), histories))
-      watch.check()
-
-    start_iteration = int(_host(state.iteration)[0])
-    for it in range(start_iteration, config.iterations):
-      key, (train_key, collect_key, aggregate_key) = layout.key_chain(program.mesh)(key)
-      watch.at(f"compiling iteration {it + 1}'s programs")
-      for future in compiled.values():  # a no-op after the first iteration
-        watch.wait(future)
-      it_start = time.perf_counter()
-      watch.at(f"iteration {it + 1}'s model training")
-      (state, train_m), t_train = _timed(train_fn, state, train_key)
-      if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
-        _check_training(it + 1, jax.tree.map(lambda x: _host(x)[:num_runs], train_m), histories, log)
-      watch.at(f"iteration {it + 1}'s MPC episodes")
-      mpc, t_mpc = _timed(collect_fn, state, collect_key)
-      watch.at(f"iteration {it + 1}'s aggregation")
-      agg_start = time.perf_counter()
-      pred_error = evaluate_fn(state, mpc.transitions)
-      state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
-      t_agg = time.perf_counter() - agg_start
-      t_iter = time.perf_counter() - it_start
-
-      real = lambda x: _host(x)[:num_runs]
-      returns = real(jax.vmap(rollout.episode_returns)(mpc.transitions))  # [R, N]
-      lengths = real(jax.vmap(rollout.episode_lengths)(mpc.transitions))  # [R, N]
-      best = mpc.plan_info.best_return  # [R, T, N]
-      if mpc.transitions.alive is None:
-        pred_return = real(jnp.mean(best, axis=(1, 2)))  # [R]
-      else:  # the planner's steps while the episode was alive
-        live = mpc.transitions.alive
-        pred_return = real(jnp.sum(jnp.where(live, best, 0.0), axis=(1, 2)) / jnp.sum(live, axis=(1, 2)))
-      if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
-        raise FloatingPointError(
-          f"iteration {it + 1}, stage mpc: non-finite return in the MPC episode "
-          f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})"
-        )
-      per_run = {
-        "pred_return": pred_return,
-        "train_loss": real(train_m.train_loss),
-        "val_loss": real(train_m.val_loss),
-        "train_steps": real(train_m.steps),
-        **_length_columns(lengths, np.array([h[-1].get("real_steps", 0) for h in histories])),
-        "d_rand_size": real(state.d_rand.size),
-        "d_rl_size": real(state.d_rl.size),
-      }
-      errors = real(pred_error)
-      per_run.update({f"pred_err_h{h}": errors[:, j] for j, h in enumerate(config.eval_horizons)})
-      rows = _run_rows(
-        runs,
-        it + 1,
-        returns,
-        per_run,
-        {
-          "time_train_s": t_train,
-          "time_mpc_s": t_mpc,
-          "time_aggregate_s": t_agg,
-          "time_iteration_s": t_iter,
-          "wall_s": wall_offset + time.perf_counter() - run_start,
-        },
-      )
-      for h, r in zip(histories, rows):
-        h.append(r)
-      record(it + 1, state, key, histories)
-      done_times = [r["time_iteration_s"] for r in histories[0][1:]]
-      # The first iteration pays for compilation; later ones predict the rest better.
-      per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
-      progress_fn(Progress(it + 1, config.iterations, rows, per_it * (config.iterations - it - 1), histories))
-      watch.check()
+      state, key, histories = restored
+      if int(_host(state.iteration)[0]) < loop.config.iterations and compile_ahead:  # a finished run compiles nothing
+        # The restored arrays' own types: the stages' calls below take them (no trace of init).
+        loop.compile(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), state))
+    for it in range(int(_host(state.iteration)[0]), loop.config.iterations):
+      state, key = loop.iteration(it + 1, state, key, histories)
   finally:
-    ckpt.close()
+    loop.ckpt.close()
   return histories
+
+
+class _Loop:
+  """The host side of one program's run: its checkpoints, metrics rows, progress and safe points.
+  The device work is the program's batched stages (layout.Program.batched)."""
+
+  def __init__(self, program: Program, out_dir: Path, progress_fn, log, watch: interrupts.Watch):
+    self.program, self.out_dir, self.progress_fn, self.log = program, out_dir, progress_fn, log
+    # The stage names go on the watch: a caller's, or one of this run's own (never entered, so it
+    # never raises), never the shared INACTIVE one.
+    self.watch = interrupts.Watch() if watch is interrupts.INACTIVE else watch
+    self.runs, self.config, self.num_runs = program.runs, program.runs[0], len(program.runs)
+    self.seeds = [c.seed for c in program.runs]
+    self.key, self.init_key = (layout.place(program, k) for k in mbrl.split_batch(program.keys))
+    self.compiled: dict = {}
+    self.start_time, self.wall_offset = time.perf_counter(), 0.0
+
+  def open(self) -> None:
+    from mbrl_jax.checkpoint import Checkpointer
+
+    self.ckpt = Checkpointer(self.out_dir / "checkpoints")
+
+  def compile(self, state_like) -> None:
+    _, train_fn, collect_fn, evaluate_fn, aggregate_fn = self.program.batched
+    self.compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, self.init_key))
+
+  def commit(self, step: int, state, key, histories: list) -> None:
+    """Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then."""
+    self.watch.stage = f"writing checkpoint {step}"  # no check: the finished work is committed first
+    meta = {"seeds": self.seeds, "runs": [c.to_dict() for c in self.runs], "padded": self.program.num_padded}
+    self.ckpt.commit(step, (state, key), self.config, {**meta, "histories": histories})
+
+  def restore(self):
+    """(state, key, histories) of the newest intact checkpoint, or None if none committed."""
+    from mbrl_jax import checkpoint
+
+    restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir, self.log)
+    if restored is None:
+      self.log(f"no committed checkpoint in {self.ckpt.directory}: starting the run from the beginning")
+      return None
+    latest, (state, key), saved = restored
+    saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
+    if saved_runs != list(self.runs) or saved["seeds"] != self.seeds:
+      raise checkpoint.ConfigMismatch(
+        f"checkpoint in {self.ckpt.directory} holds other runs (seeds {saved['seeds']}, "
+        f"not {self.seeds}): resume with the same runs"
+      )
+    histories = saved["histories"]
+    self.log(f"resumed from {self.ckpt.directory} at iteration {latest}")
+    self.wall_offset = histories[0][-1]["wall_s"]
+    return state, key, histories
+
+  def start(self, compile_ahead: bool):
+    """D_RAND (iteration 0), committed: (state, key, histories)."""
+    init_fn = self.program.batched[0]
+    hparams = layout.place(self.program, self.program.hparams)
+    self.out_dir.mkdir(parents=True, exist_ok=True)
+    rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
+    if compile_ahead:
+      self.compile(jax.eval_shape(init_fn, self.init_key, hparams)[0])  # traced once: the init call reuses it
+    self.watch.at("collecting D_RAND")
+    c = self.config
+    self.log(
+      f"collecting D_RAND: {c.data.random_episodes} random episodes x {c.env.episode_length} steps "
+      f"x {self.num_runs} run(s) on {self.program.mesh.size} device(s) (includes compilation; the iteration's "
+      "programs compile meanwhile)"
+    )
+    (state, random_t), t_random = _timed(init_fn, self.init_key, hparams)
+    real = lambda x: _host(x)[: self.num_runs]
+    lengths = real(jax.vmap(rollout.episode_lengths)(random_t))  # [R, N]
+    rows = _run_rows(
+      self.runs,
+      0,
+      real(jax.vmap(rollout.episode_returns)(random_t)),
+      {"d_rand_size": _host(state.d_rand.size), **_length_columns(lengths, np.zeros(self.num_runs, np.int64))},
+      {"time_random_s": t_random, "wall_s": time.perf_counter() - self.start_time},
+    )
+    histories = [[r] for r in rows]
+    self.commit(0, state, self.key, histories)
+    self.progress_fn(Progress(0, c.iterations, rows, float("nan"), histories))
+    self.watch.check()
+    return state, self.key, histories
+
+  def iteration(self, it: int, state, key, histories: list):
+    """Iteration `it` (>= 1): train, MPC, aggregate; its rows appended to `histories`, committed."""
+    _, train_fn, collect_fn, evaluate_fn, aggregate_fn = self.program.batched
+    watch, config = self.watch, self.config
+    key, (train_key, collect_key, aggregate_key) = layout.key_chain(self.program.mesh)(key)
+    watch.at(f"compiling iteration {it}'s programs")
+    for future in self.compiled.values():  # a no-op after the first iteration
+      watch.wait(future)
+    it_start = time.perf_counter()
+    watch.at(f"iteration {it}'s model training")
+    (state, train_m), t_train = _timed(train_fn, state, train_key)
+    if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
+      _check_training(it, jax.tree.map(lambda x: _host(x)[: self.num_runs], train_m), histories, self.log)
+    watch.at(f"iteration {it}'s MPC episodes")
+    mpc, t_mpc = _timed(collect_fn, state, collect_key)
+    watch.at(f"iteration {it}'s aggregation")
+    agg_start = time.perf_counter()
+    pred_error = evaluate_fn(state, mpc.transitions)
+    state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
+    t_agg = time.perf_counter() - agg_start
+    times = {"time_train_s": t_train, "time_mpc_s": t_mpc, "time_aggregate_s": t_agg}
+    times["time_iteration_s"] = time.perf_counter() - it_start
+    times["wall_s"] = self.wall_offset + time.perf_counter() - self.start_time
+    rows = self.iteration_rows(it, state, mpc, train_m, pred_error, times, histories)
+    for h, r in zip(histories, rows):
+      h.append(r)
+    self.commit(it, state, key, histories)
+    done_times = [r["time_iteration_s"] for r in histories[0][1:]]
+    # The first iteration pays for compilation; later ones predict the rest better.
+    per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
+    self.progress_fn(Progress(it, config.iterations, rows, per_it * (config.iterations - it), histories))
+    watch.check()
+    return state, key
+
+  def iteration_rows(self, it: int, state, mpc, train_m, pred_error, times: dict, histories: list) -> list:
+    """The iteration's metrics row per run; FloatingPointError on a non-finite MPC return."""
+    real = lambda x: _host(x)[: self.num_runs]
+    returns = real(jax.vmap(rollout.episode_returns)(mpc.transitions))  # [R, N]
+    lengths = real(jax.vmap(rollout.episode_lengths)(mpc.transitions))  # [R, N]
+    best = mpc.plan_info.best_return  # [R, T, N]
+    if mpc.transitions.alive is None:
+      pred_return = real(jnp.mean(best, axis=(1, 2)))  # [R]
+    else:  # the planner's steps while the episode was alive
+      live = mpc.transitions.alive
+      pred_return = real(jnp.sum(jnp.where(live, best, 0.0), axis=(1, 2)) / jnp.sum(live, axis=(1, 2)))
+    if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
+      raise FloatingPointError(
+        f"iteration {it}, stage mpc: non-finite return in the MPC episode "
+        f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})"
+      )
+    per_run = {
+      "pred_return": pred_return,
+      "train_loss": real(train_m.train_loss),
+      "val_loss": real(train_m.val_loss),
+      "train_steps": real(train_m.steps),
+      **_length_columns(lengths, np.array([h[-1].get("real_steps", 0) for h in histories])),
+      "d_rand_size": real(state.d_rand.size),
+      "d_rl_size": real(state.d_rl.size),
+    }
+    errors = real(pred_error)
+    per_run.update({f"pred_err_h{h}": errors[:, j] for j, h in enumerate(self.config.eval_horizons)})
+    return _run_rows(self.runs, it, returns, per_run, times)
 
 
 def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log: Callable[[str], None]) -> None:

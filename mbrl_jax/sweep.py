@@ -229,7 +229,7 @@ def run_plan(
     if ahead is not None:
       watch.wait(ahead)
     if p + 1 < len(programs):  # the next program compiles while this one runs
-      ahead = runner.compile_ahead(layout.make_program(programs[p + 1][2], devices))
+      ahead = runner.compile_program_ahead(layout.make_program(programs[p + 1][2], devices))
 
     def progress(pr, p=p, name=name, idx=idx):
       for i, h in zip(idx, pr.histories):
@@ -241,7 +241,7 @@ def run_plan(
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
-      result = runner.run_packed(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices, watch=watch)
+      result = runner.run(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices, watch=watch)
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit

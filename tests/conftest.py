@@ -44,7 +44,7 @@ def full_run(tmp_path_factory):
   from mbrl_jax import runner
 
   out = tmp_path_factory.mktemp("full")
-  return out, runner.run(TINY, out, log=lambda s: None)
+  return out, runner.run([TINY], out, log=lambda s: None)[0]
 
 
 @pytest.fixture(scope="session")

@@ -78,8 +78,8 @@ def test_a_failed_start_leaves_no_dead_end(tmp_path, monkeypatch):
   # gone (the call made it), so the same call is accepted again.
   from mbrl_jax import runner
 
-  def broken(config, out, **kw):  # what the runner writes before its first checkpoint commits
-    (out / "config.json").write_text(config.to_json())
+  def broken(runs, out, **kw):  # what the runner writes before its first checkpoint commits
+    (out / "config.json").write_text(runs[0].to_json())
     (out / "checkpoints" / "0.orbax-checkpoint-tmp").mkdir(parents=True)
     raise RuntimeError("something inside broke")
 

@@ -94,9 +94,9 @@ def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path)
       raise _Killed()
 
   with pytest.raises(_Killed):
-    runner.run(TINY, tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
+    runner.run([TINY], tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
   assert Checkpointer(tmp_path / "checkpoints").latest_step() == 1
-  resumed = runner.run(TINY, tmp_path, resume=True, log=lambda s: None)
+  [resumed] = runner.run([TINY], tmp_path, resume=True, log=lambda s: None)
   assert time_free(resumed) == time_free(reference)
 
 
@@ -110,7 +110,9 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(small_trained, tmp_path,
   (tmp_path / "run" / rundir.LOCK_NAME).unlink(missing_ok=True)
   started = []
   monkeypatch.setattr(runner, "_compile_ahead", lambda *a: started.append(a) or {})
-  assert time_free(runner.run(SMALL, tmp_path / "run", resume=True, log=lambda s: None)) == time_free(result.history)
+  assert time_free(runner.run([SMALL], tmp_path / "run", resume=True, log=lambda s: None)[0]) == time_free(
+    result.history
+  )
   assert started == []
 
 

@@ -114,7 +114,7 @@ def test_packed_runs_equal_the_same_runs_made_one_by_one(swept, tmp_path):
   for i, run in enumerate(PLAN.runs):
     if run.variant != "predict_delta-False":
       continue  # one variant alone (a program each costs a run): the others change data as this one does
-    alone = runner.run_packed([run.config, run.config], tmp_path / str(i), log=_quiet)
+    alone = runner.run([run.config, run.config], tmp_path / str(i), log=_quiet)
     _close(time_free(histories[i]), time_free(alone[0]))
     _close(time_free(alone[1]), time_free(alone[0]))
   last = {r.variant: (histories[i][-1]["train_loss"], histories[i][-1]["val_loss"]) for i, r in enumerate(PLAN.runs)}
