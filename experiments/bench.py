@@ -60,7 +60,7 @@ def bench_plan(grid, hidden, repeats):
   rows = []
   for k, h in grid:
     cfg = configs.RandomShootingConfig(horizon=h, num_candidates=k)
-    fn = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
+    fn = jax.jit(planning.make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward))
     state = planning.init_planner_state(cfg, 6)
     first, med = timed(fn, params, jnp.zeros(17), jax.random.PRNGKey(1), state, repeats=repeats)
     rows.append((f"plan() K={k} H={h} {hidden}", f"{med * 1e3:.2f} ms/action", f"compile {first:.1f}s"))
@@ -71,7 +71,7 @@ def bench_mpc(batches, k, h, hidden, steps, repeats):
   model, params = model_params(hidden)
   env = envs.make_env(configs.EnvConfig(episode_length=steps))
   cfg = configs.RandomShootingConfig(horizon=h, num_candidates=k)
-  plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
+  plan_fn = planning.make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward)
   run = rollout.make_rollout(env, rollout.batched_planner_policy(plan_fn), steps)
   flop_per_step = 2 * k * h * mlp_macs(hidden)
   rows = []
@@ -150,7 +150,7 @@ def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
   def returns(model):  # [S, K] predicted returns of the same candidates
     def one(o, key):
       acts = planning.sample_candidates(cfg, key, 6)
-      return planning.evaluate_sequences(model.predict, envs.halfcheetah_reward, params, o, acts)
+      return planning.evaluate_sequences(models.mean_dynamics_fn(model), envs.halfcheetah_reward, params, o, acts)
 
     return jax.jit(jax.vmap(one))
 
@@ -160,7 +160,7 @@ def bench_precision(hidden, k, h, n_states, episodes, steps, epochs, repeats):
   regret = (score(best32) - score(best16)) / jnp.maximum(score(best32) - r32.mean(-1), 1e-6)
   rows = []
   for name, model in (("float32", model32), ("bfloat16", model16)):
-    fn = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
+    fn = jax.jit(planning.make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward))
     first, med = timed(fn, params, obs[0], keys[0], planning.init_planner_state(cfg, 6), repeats=repeats)
     rows.append(
       (f"plan() K={k} H={h} {hidden}, {name} predictions", f"{med * 1e3:.2f} ms/action", f"compile {first:.1f}s")
@@ -190,7 +190,7 @@ FIRST_ACTION = textwrap.dedent("""
                           envs.observation_size(env), env.action_size)
     params = model.init(jax.random.PRNGKey(0))
     cfg = configs.CPU.planner
-    plan = jax.jit(planning.make_planner(cfg, model.predict, envs.halfcheetah_reward))
+    plan = jax.jit(planning.make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward))
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     a, _, _ = plan(params, state.obs, jax.random.PRNGKey(1), planning.init_planner_state(cfg, env.action_size))
     jax.jit(env.step)(state, a).obs.block_until_ready()

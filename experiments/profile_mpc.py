@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from bench import bench_train, model_params, timed
 
-from mbrl_jax import configs, envs, planning, rollout, training
+from mbrl_jax import configs, envs, models, planning, rollout, training
 
 
 def env_only(env, b, steps):
@@ -79,7 +79,7 @@ def main():
   )
   cfg = configs.RandomShootingConfig(horizon=args.horizon, num_candidates=args.candidates, unroll=args.unroll)
   model, params = model_params(tuple(args.hidden), args.predict_dtype)
-  plan_fn = planning.make_planner(cfg, model.predict, envs.halfcheetah_reward)
+  plan_fn = planning.make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward)
   tag = (
     f"ls={env.mjx_model.opt.ls_iterations} it={env.mjx_model.opt.iterations} unroll={args.unroll} "
     f"K={args.candidates} H={args.horizon} {args.predict_dtype} flags={os.environ.get('XLA_FLAGS', '')!r}"

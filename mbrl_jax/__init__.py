@@ -19,7 +19,7 @@ from mbrl_jax.configs import (
   get_preset,
   replace,
 )
-from mbrl_jax.envs import action_bounds, halfcheetah_reward, make_env
+from mbrl_jax.envs import action_bounds, make_env
 from mbrl_jax.models import (
   DynamicsModel,
   DynamicsParams,
@@ -66,7 +66,6 @@ __all__ = [
   "make_dynamics_fn",
   "make_model",
   "action_bounds",
-  "halfcheetah_reward",
   "make_env",
   "PlanInfo",
   "PlannerState",

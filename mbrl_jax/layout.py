@@ -36,20 +36,27 @@ def padded_runs(num_runs: int, mesh: Mesh) -> int:
   return -(-num_runs // mesh.size) * mesh.size
 
 
+class Stages(NamedTuple):
+  """The five stages of Algorithm 1, each `jit(vmap(stage))` over the run axis."""
+
+  init: Any
+  train: Any
+  collect: Any
+  evaluate: Any
+  aggregate: Any
+
+
 @functools.lru_cache(maxsize=32)
-def batched_stages(stages: mbrl.MBRL, mesh: Optional[Mesh] = None) -> tuple:
+def batched_stages(stages: mbrl.MBRL, mesh: Mesh) -> Stages:
   """`jit(vmap(stage))` over a leading run axis for init, train, collect, evaluate, aggregate.
 
-  With a mesh, every argument and result is sharded on its leading (run) axis. Cached per set of
+  Every argument and result is sharded on its leading (run) axis over `mesh`. Cached per set of
   stages and mesh, so a run resumed (or repeated) in the same process, and a program compiled
   ahead by `compile_ahead`, reuse the compiled programs instead of tracing and compiling again.
   """
-  if mesh is None:
-    batched = lambda f: jax.jit(jax.vmap(f))
-  else:
-    sharding = run_sharding(mesh)
-    batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
-  return (
+  sharding = run_sharding(mesh)
+  batched = lambda f: jax.jit(jax.vmap(f), in_shardings=sharding, out_shardings=sharding)
+  return Stages(
     batched(stages.init),
     batched(stages.train),
     batched(stages.collect),

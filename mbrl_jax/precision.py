@@ -77,7 +77,7 @@ def choose(config: configs.MBRLConfig, repeats: int = 3, states: int = 8) -> Cho
 
     def one(o, key):
       acts = planning.sample_candidates(rs, key, action_dim, low, high)
-      return planning.evaluate_sequences(m.predict, reward_fn, params, o, acts)
+      return planning.evaluate_sequences(models.mean_dynamics_fn(m), reward_fn, params, o, acts)
 
     return jax.jit(jax.vmap(one))(obs, keys)
 

@@ -86,7 +86,7 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     ckpt.close()
   _, (_, collect_key, _) = mbrl.next_iteration_keys(key_before)
   # The very program (and jit) the run's MPC stage ran, so a render in the run's process compiles nothing.
-  result = layout.batched_stages(m, layout.run_mesh(len(seeds)))[2](state, collect_key)
+  result = layout.batched_stages(m, layout.run_mesh(len(seeds))).collect(state, collect_key)
   if not 0 <= env_index < result.qpos.shape[2]:
     raise ValueError(f"env_index must be in [0, {result.qpos.shape[2]})")
   # One run's episodes [T, N]; an episode that ended early counts and shows its own steps only.

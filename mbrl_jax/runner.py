@@ -60,9 +60,6 @@ def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra
   return row
 
 
-TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s", "wall_s")
-
-
 def _timed(fn, *args):
   start = time.perf_counter()
   out = jax.block_until_ready(fn(*args))

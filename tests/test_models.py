@@ -96,10 +96,10 @@ def test_ts_inf_scores_are_the_mean_over_each_members_own_rollout():
   def member_rollout(e):
     one = jax.tree.map(lambda w: w[e : e + 1], params.net)
     single = params.replace(net=one)
-    return evaluate_sequences(model.predict, reward, single, obs, actions)
+    return evaluate_sequences(models.mean_dynamics_fn(model), reward, single, obs, actions)
 
   np.testing.assert_allclose(got, 0.5 * (member_rollout(0) + member_rollout(1)), rtol=1e-5, atol=1e-5)
-  mean_model = evaluate_sequences(model.predict, reward, params, obs, actions)
+  mean_model = evaluate_sequences(models.mean_dynamics_fn(model), reward, params, obs, actions)
   assert not np.allclose(got, mean_model)  # expectation is another propagation
 
 

@@ -11,8 +11,9 @@ from mbrl_jax import RandomShootingConfig, configs, envs, init_planner_state, ma
 GOAL = jnp.array([0.6, -0.3])
 
 
-def integrator(params, obs, action):
-  """Perfect model of s' = s + scale * a."""
+def integrator(params, obs, action, key):
+  """Perfect model of s' = s + scale * a (deterministic: the key goes unused)."""
+  del key
   return obs + params["scale"] * action
 
 
@@ -50,7 +51,7 @@ def test_multi_step_horizon_prefers_delayed_reward():
   def final_only(obs, action, next_obs):
     return -jnp.square(next_obs[..., 0] - 2.4) * (obs[..., 1] > 1.5)
 
-  def counting(params, obs, action):  # obs[1] counts steps
+  def counting(params, obs, action, key):  # obs[1] counts steps
     return jnp.stack([obs[..., 0] + action[..., 0], obs[..., 1] + 1.0], axis=-1)
 
   action, _, info = plan(
@@ -85,7 +86,7 @@ def test_different_keys_give_different_candidates():
 
 
 def test_nan_returns_are_not_hidden():
-  nan_model = lambda p, o, a: o * jnp.nan
+  nan_model = lambda p, o, a, k: o * jnp.nan
   _, _, info = plan(
     CFG, nan_model, goal_reward, PARAMS, jnp.zeros((2,)), jax.random.PRNGKey(0), init_planner_state(CFG, 2)
   )
@@ -127,7 +128,7 @@ def test_random_shooting_is_bit_identical_to_before_the_planning_package():
   model = models.make_model(configs.DynamicsConfig(hidden_sizes=(32, 32), ensemble_size=2), 17, 6)
   params = model.init(jax.random.PRNGKey(0))
   cfg = RandomShootingConfig(horizon=5, num_candidates=64)
-  fn = jax.jit(make_planner(cfg, model.predict, envs.halfcheetah_reward))  # the key-less form, as then
+  fn = jax.jit(make_planner(cfg, models.mean_dynamics_fn(model), envs.halfcheetah_reward))
   obs = jax.random.normal(jax.random.PRNGKey(1), (17,))
   action, state, info = fn(params, obs, jax.random.PRNGKey(2), init_planner_state(cfg, 6))
   np.testing.assert_array_equal(action, ref["action"])

@@ -11,7 +11,7 @@ from mbrl_jax.configs import RandomShootingConfig
 
 
 def test_an_imagined_trajectory_earns_nothing_after_its_predicted_termination():
-  dynamics = lambda params, obs, action: obs + action  # [N, 1]
+  dynamics = lambda params, obs, action, key: obs + action  # [N, 1]
   reward = lambda obs, action, next_obs: jnp.ones(obs.shape[0])
   ends_past_2 = lambda obs, action, next_obs: next_obs[:, 0] > 2.0
   actions = jnp.ones((3, 5, 1)) * jnp.array([0.0, 1.0, 3.0])[:, None, None]  # K = 3 sequences of H = 5

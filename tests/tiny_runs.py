@@ -2,7 +2,10 @@
 
 import math
 
-from mbrl_jax import configs, runner
+from mbrl_jax import configs
+
+# The wall-clock columns of a metrics row, which differ between two equal runs.
+TIME_COLUMNS = ("time_train_s", "time_mpc_s", "time_aggregate_s", "time_iteration_s", "time_random_s", "wall_s")
 
 # 1000-step episodes: a cheetah needs a few hundred steps to get going, so shorter ones hide learning.
 TINY = configs.replace(
@@ -25,7 +28,7 @@ TINY = configs.replace(
 def time_free(rows):
   """Rows without wall times, NaN made comparable (NaN != NaN)."""
   return [
-    {k: "nan" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items() if k not in runner.TIME_COLUMNS}
+    {k: "nan" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items() if k not in TIME_COLUMNS}
     for r in rows
   ]
 

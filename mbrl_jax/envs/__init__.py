@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax.configs import ConfigError, EnvConfig
@@ -24,6 +25,12 @@ from mbrl_jax.envs.halfcheetah import halfcheetah_reward, halfcheetah_terminatio
 TerminationFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 RewardFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def never_terminates(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -> jax.Array:
+  """[...] False: the termination of an env whose episodes always run their full length."""
+  del obs, action
+  return jnp.zeros(next_obs.shape[:-1], bool)
 
 
 class EnvSpec(NamedTuple):
@@ -46,7 +53,7 @@ class EnvSpec(NamedTuple):
   reward_fn: RewardFn
   observation_size: int
   action_size: int
-  termination_fn: TerminationFn = halfcheetah_termination
+  termination_fn: TerminationFn = never_terminates
   terminates: bool = False
   objective_fn: RewardFn | None = None
 
@@ -194,6 +201,7 @@ __all__ = [
   "TerminationFn",
   "halfcheetah_reward",
   "halfcheetah_termination",
+  "never_terminates",
   "names",
   "get_spec",
   "make_env",

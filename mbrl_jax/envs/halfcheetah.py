@@ -31,16 +31,6 @@ OBSERVATION_SIZE, ACTION_SIZE = 17, 6
 XVEL = 8
 
 
-def xml_path():
-  """brax's half_cheetah.xml inside the installed brax package (found without importing brax)."""
-  return locomotion.xml_path(XML)
-
-
-def load_mj_model():
-  """The host `mujoco.MjModel`, as the XML sets it (EnvConfig's options are applied later)."""
-  return locomotion.load_mj_model(XML)
-
-
 def make_halfcheetah(config: EnvConfig) -> Env:
   """The single env; reset and step are brax's Halfcheetah's with the mjx pipeline.
 

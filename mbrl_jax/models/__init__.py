@@ -11,7 +11,7 @@ from __future__ import annotations
 from mbrl_jax.configs import DynamicsConfig
 from mbrl_jax.models.deterministic import MLP, DynamicsModel, DynamicsNormalizer, DynamicsParams
 from mbrl_jax.models.probabilistic import GaussianMLP, ProbabilisticEnsemble, ProbabilisticParams
-from mbrl_jax.models.propagation import make_dynamics_fn, member_of_rows
+from mbrl_jax.models.propagation import make_dynamics_fn, mean_dynamics_fn, member_of_rows
 
 
 def make_model(config: DynamicsConfig, obs_dim: int, action_dim: int) -> DynamicsModel:
@@ -30,6 +30,7 @@ __all__ = [
   "ProbabilisticEnsemble",
   "ProbabilisticParams",
   "make_dynamics_fn",
+  "mean_dynamics_fn",
   "make_model",
   "member_of_rows",
 ]

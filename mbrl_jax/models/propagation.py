@@ -29,6 +29,16 @@ def member_of_rows(propagation: str, num_rows: int, members: int, key: jax.Array
   return block.astype(jnp.int32)
 
 
+def mean_dynamics_fn(model):
+  """(params, obs, action, key) -> the members' mean prediction (the key goes unused)."""
+
+  def expectation(params, obs, action, key):
+    del key
+    return model.predict(params, obs, action)
+
+  return expectation
+
+
 def make_dynamics_fn(model):
   """The planners' keyed dynamics function for `model` (deterministic or probabilistic)."""
   propagation = model.config.propagation
@@ -36,12 +46,7 @@ def make_dynamics_fn(model):
   probabilistic = model.config.kind == "pe"  # Gaussian heads: TS modes also sample them
 
   if propagation == "expectation":
-
-    def expectation(params, obs, action, key):
-      del key
-      return model.predict(params, obs, action)
-
-    return expectation
+    return mean_dynamics_fn(model)
 
   def blocks(params, obs, action, key):
     perm_key, noise_key = jax.random.split(key)

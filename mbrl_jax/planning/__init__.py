@@ -24,7 +24,6 @@ from mbrl_jax.planning.core import (
   TerminationFn,
   evaluate_sequences,
   init_planner_state,
-  keyed,
 )
 from mbrl_jax.planning.mppi import plan_mppi
 from mbrl_jax.planning.oracle import make_oracle
@@ -72,7 +71,7 @@ def plan(
     raise TypeError(
       f"plan: no planner for config type {type(config).__name__}; one of {', '.join(c.__name__ for c in _PLANNERS)}"
     ) from None
-  return planner(config, keyed(dynamics_fn), reward_fn, params, obs, key, planner_state, termination_fn=termination_fn)
+  return planner(config, dynamics_fn, reward_fn, params, obs, key, planner_state, termination_fn=termination_fn)
 
 
 def make_planner(
@@ -90,7 +89,6 @@ __all__ = [
   "colored_noise",
   "evaluate_sequences",
   "init_planner_state",
-  "keyed",
   "make_oracle",
   "make_planner",
   "plan",

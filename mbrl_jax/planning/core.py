@@ -15,14 +15,13 @@ A return that is NaN is not hidden: it reaches `PlanInfo.best_return`, which the
 
 from __future__ import annotations
 
-import inspect
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-# (params, obs [N, O], action [N, A], key) -> next obs [N, O]; a key-less
-# (params, obs, action) -> next obs is accepted too (`keyed`).
+# (params, obs [N, O], action [N, A], key) -> next obs [N, O]; the key is mandatory (a
+# deterministic model ignores it).
 DynamicsFn = Callable[..., Any]
 RewardFn = Callable[[Any, jax.Array, Any], jax.Array]  # (obs [N, ...], action [N, A], next_obs) -> [N]
 
@@ -55,23 +54,6 @@ class _HorizonCarry(NamedTuple):
   obs: Any  # [N, ...] pytree
   ret: jax.Array  # [N]
   alive: Any = None  # [N] bool: not predicted to have terminated yet (None: the env never terminates)
-
-
-def keyed(dynamics_fn: DynamicsFn) -> DynamicsFn:
-  """`dynamics_fn` as (params, obs, action, key) -> next obs.
-
-  A function of three required positional arguments (params, obs, action), the signature of
-  `plan()`'s dynamics before models took a key, is wrapped to ignore the key.
-  """
-  try:
-    params = inspect.signature(dynamics_fn).parameters.values()
-  except (TypeError, ValueError):  # builtins, some C callables: assume the keyed form
-    return dynamics_fn
-  positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-  required = [p for p in positional if p.default is p.empty]
-  if len(required) == 3 and len(positional) == 3 and not any(p.kind == p.VAR_POSITIONAL for p in params):
-    return lambda params_, obs, action, key: dynamics_fn(params_, obs, action)
-  return dynamics_fn
 
 
 def init_planner_state(config: Any, action_dim: int, low: Any = -1.0, high: Any = 1.0) -> PlannerState:
@@ -125,7 +107,7 @@ def evaluate_sequences(
   """Predicted return of each sequence from `obs`, averaged over `num_particles` rollouts.
 
   Args:
-    dynamics_fn: (params, obs [N, ...], action [N, A], key) -> next obs (or key-less, `keyed`).
+    dynamics_fn: (params, obs [N, ...], action [N, A], key) -> next obs.
     obs: start observation [O] (or a pytree of unbatched leaves).
     actions: [K, H, A] action sequences.
     key: PRNG key of the model's sampling (one per horizon step is split from it); None for a
@@ -143,7 +125,6 @@ def evaluate_sequences(
       f"num_particles: {num_particles} particles do not split evenly over {members} members "
       "(each candidate would get an uneven mix); use a multiple of the members"
     )
-  dynamics_fn = keyed(dynamics_fn)
   k, h = actions.shape[0], actions.shape[1]
   n = k * num_particles
   if num_particles > 1:
