@@ -26,7 +26,7 @@ def one(mode: str, preset: str) -> None:
   cfg = configs.replace(configs.get_preset(preset), iterations=1)
   start = time.perf_counter()
   with tempfile.TemporaryDirectory() as d:
-    [h] = runner.run([cfg], Path(d) / "run", log=lambda s: None, compile_ahead=mode == "on")
+    [h] = runner.run([cfg], Path(d) / "run", compile_ahead=mode == "on")
   print(
     f"{mode:3s} whole {time.perf_counter() - start:6.1f} s  D_RAND {h[0]['time_random_s']:5.1f} s  "
     f"iteration 1 {h[1]['time_iteration_s']:5.1f} s  return {h[1]['return_mean']:.2f}",

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -66,6 +67,7 @@ def main() -> None:
     help="start from this MB-MF directory's distilled policy",
   )
   args = p.parse_args()
+  logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(
     configs.MBMF_PRESETS[args.preset],
     **{"seed": args.seed, "ppo.num_timesteps": args.timesteps, "ppo.num_evals": args.num_evals},
@@ -102,7 +104,7 @@ def main() -> None:
   rows = []
   for name, config in variants.items():
     offset = expert.env_steps + dagger_steps
-    _, out = mbmf.ppo_stage(env, config, T, init, offset, "ppo", print, lambda: None, lambda r: None, evaluate)
+    _, out = mbmf.ppo_stage(env, config, T, init, offset, "ppo", lambda: None, lambda r: None, evaluate)
     rows += [{"variant": name, **r} for r in out["rows"]]
     reporting.write_metrics_csv(args.out / "remedies.csv", rows)
   lines += ["", "| variant | critic explained variance | sampled return | evaluations (PPO steps: return) |"]

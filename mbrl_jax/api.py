@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import logging
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 from mbrl_jax import configs, preflight, rundir
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
+
+logger = logging.getLogger(__name__)
 
 ProgressFn = Callable[[int, dict], None]
 
@@ -140,7 +143,6 @@ def train(
   resume: bool = False,
   progress_fn: Optional[ProgressFn] = None,
   tensorboard: bool = False,
-  log: Callable[[str], None] = print,
   watch: Any = None,
 ) -> Result:
   """Runs Algorithm 1 (D_RAND, then train / MPC / aggregate per iteration) for `config`.
@@ -155,7 +157,6 @@ def train(
       the iteration's metrics.csv row, plus `eta_s` (the estimated seconds left) and `iterations`
       (the run's total).
     tensorboard: also write TensorBoard event files to out/tensorboard.
-    log: where stage messages go.
     watch: an entered `interrupts.Watch` (the CLI's): a signal stops the run at its next safe point.
   Returns:
     Result(out, config, history).
@@ -173,10 +174,10 @@ def train(
     check_fresh(out, config)
   with _no_leftovers(out), rundir.lock(out):
     if not resume and check_fresh(out, config):
-      log(f"starting over in {out}: it holds nothing committed")
+      logger.info(f"starting over in {out}: it holds nothing committed")
       rundir.remove_uncommitted(out)
     if config.dynamics.predict_dtype == "auto":
-      config = precision.resolve(config, log)
+      config = precision.resolve(config)
     title = (
       f"{config.env.name}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
       f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}"
@@ -189,9 +190,7 @@ def train(
         progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s, "iterations": config.iterations})
 
     try:
-      [history] = runner.run(
-        [config], out, resume=resume, progress_fn=on_progress, log=log, watch=watch or interrupts.INACTIVE
-      )
+      [history] = runner.run([config], out, resume=resume, progress_fn=on_progress, watch=watch or interrupts.INACTIVE)
     finally:
       close()
     on_rows(history, new_row=False)  # a resumed finished run has had no progress call
@@ -230,7 +229,6 @@ def run_sweep(
   time_limit: Optional[float] = None,
   devices: "int | Sequence[Any] | None" = None,
   progress_fn: Optional[ProgressFn] = None,
-  log: Callable[[str], None] = print,
   command: str = "",
   watch: Any = None,
 ) -> dict:
@@ -267,7 +265,7 @@ def run_sweep(
     if not 1 <= devices <= len(jax.devices()):
       raise configs.ConfigError("devices", f"{len(jax.devices())} present", devices)
     devices = jax.devices()[:devices]
-  log(
+  logger.info(
     f"sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
     f"in {len(plan.programs)} program(s), on {len(devices or jax.devices())} {jax.devices()[0].platform} device(s)"
   )
@@ -282,9 +280,7 @@ def run_sweep(
       progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
   with rundir.lock(out):
-    return sweep_lib.run_plan(
-      plan, out, time_limit, devices, log=log, progress_fn=progress, watch=watch, command=command
-    )
+    return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, watch=watch, command=command)
 
 
 def run_mbmf(
@@ -295,7 +291,6 @@ def run_mbmf(
   out: "Path | str | None" = None,
   run_index: int = 0,
   progress_fn: Optional[ProgressFn] = None,
-  log: Callable[[str], None] = print,
   watch: Any = None,
 ) -> list:
   """MB-MF from a finished run: distil its MPC expert, fine-tune with PPO, and PPO from scratch (MF).
@@ -321,5 +316,5 @@ def run_mbmf(
     if not out.resolve().is_relative_to(run_dir.resolve()):
       held.enter_context(rundir.lock(out))
     return mbmf_lib.run_stages(
-      run_dir, config, stages=tuple(stages), out=out, log=log, run_index=run_index, watch=watch, progress_fn=progress_fn
+      run_dir, config, stages=tuple(stages), out=out, run_index=run_index, watch=watch, progress_fn=progress_fn
     )

@@ -10,12 +10,13 @@ from __future__ import annotations
 import contextlib
 import errno
 import gc
+import logging
 import os
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import jax
 import numpy as np
@@ -23,6 +24,8 @@ import orbax.checkpoint as ocp
 
 from mbrl_jax import layout, mbrl
 from mbrl_jax.configs import MBRLConfig
+
+logger = logging.getLogger(__name__)
 
 
 def _is_late_callback(unraisable) -> bool:
@@ -200,7 +203,7 @@ def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
   return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
 
 
-def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, log: Callable[[str], None]):
+def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path):
   """(step, (state, key) laid out for `program`, metrics) of the newest checkpoint that restores, or None.
 
   A step that fails to restore (truncated or missing files) is reported with its step and moved to
@@ -230,7 +233,7 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, log: C
           f"checkpoints {step} and {failed} both fail to restore ({reason}); left in place",
           str(ckpt.directory),
         ) from e
-      set_aside(out_dir, ckpt.directory / str(step), step, reason, log)
+      set_aside(out_dir, ckpt.directory / str(step), step, reason)
       failed = step
       ckpt.reload()
       continue
@@ -262,9 +265,9 @@ def damaged_metrics(directory: Path) -> list:
   return bad
 
 
-def set_aside(out_dir: Path, step_dir: Path, step: int, reason: str, log: Callable[[str], None]) -> None:
+def set_aside(out_dir: Path, step_dir: Path, step: int, reason: str) -> None:
   """Moves a damaged checkpoint step to out_dir/corrupt/ (nothing is deleted) and says so."""
   aside = out_dir / "corrupt" / f"{step}-{int(time.time())}"
   aside.parent.mkdir(parents=True, exist_ok=True)
   step_dir.rename(aside)
-  log(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")
+  logger.info(f"checkpoint {step} is damaged ({reason}); moved to {aside}, trying the one before")

@@ -269,6 +269,27 @@ def _say(text: str) -> None:
   print(text, flush=True)
 
 
+@contextlib.contextmanager
+def _messages():
+  """The library's log records (logging.getLogger('mbrl_jax.*'), INFO and up) printed as they are
+  on stdout while a command runs; the logger is as it was afterwards."""
+  import logging
+
+  handler = logging.StreamHandler(sys.stdout)
+  handler.setFormatter(logging.Formatter("%(message)s"))
+  logger = logging.getLogger("mbrl_jax")
+  saved = logger.level, logger.propagate
+  logger.addHandler(handler)
+  logger.setLevel(logging.INFO)
+  logger.propagate = False  # printed once, here
+  try:
+    yield
+  finally:
+    logger.removeHandler(handler)
+    logger.setLevel(saved[0])
+    logger.propagate = saved[1]
+
+
 class _Command:
   """What the command in progress writes, for the advice after an interrupt or a failure."""
 
@@ -316,7 +337,7 @@ def cmd_run(args, cmd: _Command) -> int:
   progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
   try:
     result = api.train(
-      config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard, log=_say, watch=cmd.watch
+      config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard, watch=cmd.watch
     )
   except configs.ConfigError as e:
     names = {**NAMES, "out": "--resume", "config": "--resume"} if args.resume else NAMES
@@ -324,7 +345,7 @@ def cmd_run(args, cmd: _Command) -> int:
   except checkpoint.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   names = ("config.json", "metrics.csv", "reward.png", "checkpoints") + (("tensorboard",) if args.tensorboard else ())
-  outputs = [Path(out) / n for n in names] + ([] if args.no_render else render_lib.render_last(out, _say))
+  outputs = [Path(out) / n for n in names] + ([] if args.no_render else render_lib.render_last(out))
   return _outputs(reporting.summary_table(result.history, result.config.eval_horizons) + "\n", outputs)
 
 
@@ -357,7 +378,7 @@ def cmd_sweep(args, cmd: _Command) -> int:
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
       progress_fn=lambda i, row: row["run_in_program"] == 0 and _say(reporting.sweep_progress_line(i, row)),
-      log=_say, command="python -m mbrl_jax " + " ".join(sys.argv[1:]), watch=cmd.watch,
+      command="python -m mbrl_jax " + " ".join(sys.argv[1:]), watch=cmd.watch,
     )  # fmt: skip
   except configs.ConfigError as e:
     raise _usage(e, typed, f"--preset {args.preset}")
@@ -380,7 +401,7 @@ def cmd_mbmf(args, cmd: _Command) -> int:
   )
   try:
     rows = api.run_mbmf(
-      args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index, log=_say, watch=cmd.watch
+      args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index, watch=cmd.watch
     )
   except configs.ConfigError as e:
     raise _usage(e, _typed(args, MBMF_OPTIONS)[1], f"--preset {args.preset}")
@@ -435,6 +456,7 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   cmd = _Command(interrupts.Watch(exit_on_second=exiting))
   cmd.watch.quit_hint = cmd.hint
   with contextlib.ExitStack() as stack:
+    stack.enter_context(_messages())
     stack.enter_context(cmd.watch)
     return _dispatch(argv, exiting, stack, cmd)
 

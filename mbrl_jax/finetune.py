@@ -8,6 +8,7 @@ brax's `ppo.train` runs the whole PPO loop on device; it takes initial parameter
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 from typing import Callable, Optional
 
@@ -19,6 +20,8 @@ from brax.training.agents.ppo import train as ppo
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import DistillConfig, PPOConfig
 from mbrl_jax.envs import brax_env
+
+logger = logging.getLogger(__name__)
 
 
 def _device_put_replicated(x, devices):
@@ -53,7 +56,6 @@ def train_ppo(
   init: Optional[distill_lib.PolicyParams] = None,
   env_steps_offset: int = 0,
   stage: str = "ppo",
-  log: Callable[[str], None] = print,
   check: Callable[[], None] = lambda: None,
   on_row: Callable[[dict], None] = lambda row: None,
 ):
@@ -88,7 +90,7 @@ def train_ppo(
       }
     )
     r = rows[-1]
-    log(
+    logger.info(
       f"[{stage}] {int(num_steps):>10d} PPO steps  eval return {r['return_mean']:8.1f} "
       f"[{r['return_min']:.1f}, {r['return_max']:.1f}] ({r['time_s']:.0f}s"
       f"{', includes compilation' if len(rows) <= 2 else ''})"

@@ -13,6 +13,7 @@ paper's figures) and RUN/mbmf/mbmf.png draws them.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional
@@ -25,6 +26,8 @@ from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, report
 from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
+
+logger = logging.getLogger(__name__)
 
 STAGES = MBMF_STAGES  # the order they run in
 
@@ -138,7 +141,6 @@ def eval_key(config: MBMFConfig) -> jax.Array:
 def distill(
   expert: Expert,
   config: MBMFConfig,
-  log: Callable[[str], None] = print,
   check: Callable[[], None] = lambda: None,
   on_row: Callable[[dict], None] = lambda row: None,
   evaluate: Optional[Callable] = None,
@@ -195,7 +197,7 @@ def distill(
     rows.append(row)
     if best is None or row["return_mean"] > best[0]:
       best = (row["return_mean"], round_, params)
-    log(
+    logger.info(
       f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
       f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
       f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
@@ -216,7 +218,7 @@ def distill(
   for row in rows:
     row["chosen"] = int(row["round"] == best[1])
   if dc.dagger_rounds:
-    log(
+    logger.info(
       f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
       f"{dc.dagger_rounds + 1} rounds"
     )
@@ -282,7 +284,6 @@ def run_stages(
   config: MBMFConfig,
   stages=STAGES,
   out: Optional[Path] = None,
-  log: Callable[[str], None] = print,
   run_index: int = 0,
   watch: Optional[Any] = None,
   progress_fn: Optional[Callable[[int, dict], None]] = None,
@@ -344,7 +345,7 @@ def run_stages(
       step = ckpt.latest_step()
       if step is not None:
         params, metrics = ckpt.restore(step, like)
-        log(f"[{name}] reusing {ckpt.directory} (step {step})")
+        logger.info(f"[{name}] reusing {ckpt.directory} (step {step})")
       else:
         params, metrics = fn()
         ckpt.save(0 if name == "distill" else config.ppo.num_timesteps, params, config, metrics)
@@ -353,7 +354,7 @@ def run_stages(
     results[name] = (params, metrics)
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, log, check, on_row, evaluate)
+    params, rows, dagger_steps = distill(expert, config, check, on_row, evaluate)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
@@ -362,9 +363,9 @@ def run_stages(
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", log, check, on_row, evaluate))
+    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", check, on_row, evaluate))
   if "mf" in wanted:
-    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", log, check, on_row, evaluate))
+    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", check, on_row, evaluate))
 
   rows = [
     {
@@ -385,7 +386,7 @@ def run_stages(
   return rows
 
 
-def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable[[str], None] = print):
+def fit_critic(env, config: MBMFConfig, episode_length: int, init):
   """PPO's value network fitted to the distilled policy's λ-returns (`mbrl_jax.critic`).
 
   Returns (PolicyParams with the fitted value, its row, the real env steps its rollouts took)."""
@@ -405,7 +406,7 @@ def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable
     "sampled_return_mean": float(np.mean(m.returns)),
     "time_s": time.perf_counter() - start,
   }
-  log(
+  logger.info(
     f"[critic] value fitted to {steps} steps of the policy's own sampled episodes (return "
     f"{row['sampled_return_mean']:.1f}): {config.critic.rounds} rounds, MSE {row['loss_first']:.3f} -> "
     f"{row['loss_last']:.3f}, explained variance on held-out episodes {row['explained_variance']:.3f} "
@@ -414,14 +415,14 @@ def fit_critic(env, config: MBMFConfig, episode_length: int, init, log: Callable
   return params, row, steps
 
 
-def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, log, check, on_row, evaluate):
+def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, check, on_row, evaluate):
   """One PPO stage: from `init` (MB-MF: its std set to `ppo.init_std`, then its critic fitted) or
   from scratch (None, MF). Returns (PolicyParams, {"rows": the critic's row, if any, then PPO's})."""
   critic_rows = []
   if init is not None and config.ppo.init_std is not None:
     init = distill_lib.with_std(init, config.ppo.init_std)
   if init is not None and config.critic.rounds:
-    init, row, steps = fit_critic(env, config, episode_length, init, log)
+    init, row, steps = fit_critic(env, config, episode_length, init)
     offset += steps
     row["env_steps"] = offset
     critic_rows.append(row)
@@ -435,7 +436,6 @@ def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, log, 
     init=init,
     env_steps_offset=offset,
     stage=name,
-    log=log,
     check=check,
     on_row=on_row,
   )

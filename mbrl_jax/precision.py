@@ -12,6 +12,7 @@ which docs/BENCHMARKS.md measures separately.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import statistics
 import time
@@ -21,6 +22,8 @@ import jax
 import jax.numpy as jnp
 
 from mbrl_jax import configs, envs, models, planning
+
+logger = logging.getLogger(__name__)
 
 MAX_REGRET = 0.05
 MIN_SPEEDUP = 1.1
@@ -89,12 +92,12 @@ def choose(config: configs.MBRLConfig, repeats: int = 3, states: int = 8) -> Cho
   return Choice(dtype=dtype, float32_ms=ms["float32"], bfloat16_ms=ms["bfloat16"], regret=regret)
 
 
-def resolve(config: configs.MBRLConfig, log=print) -> configs.MBRLConfig:
+def resolve(config: configs.MBRLConfig) -> configs.MBRLConfig:
   """`config` with an 'auto' predict dtype decided (and said in one line); others unchanged."""
   if config.dynamics.predict_dtype != "auto" or config.dynamics.kind == "oracle":
     if config.dynamics.predict_dtype == "auto":
       return configs.replace(config, **{"dynamics.predict_dtype": "float32"})
     return config
   choice = choose(config)
-  log(choice.describe())
+  logger.info(choice.describe())
   return configs.replace(config, **{"dynamics.predict_dtype": choice.dtype})

@@ -12,11 +12,14 @@ Debian's `libosmesa6` on a CPU (`mbrl_jax._gl.choose_gl_backend` picks one when 
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import NamedTuple, Optional
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 GL_HINT = (
   "install Debian's libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on a GPU"
@@ -150,7 +153,6 @@ def render_run(
   steps: Optional[int] = None,
   width: int = 320,
   height: int = 240,
-  log=print,
   episode: Optional["Episode"] = None,
 ) -> tuple:
   """Writes RUN_DIR/videos/mpc_iterN.mp4 and .gif; returns their paths.
@@ -167,7 +169,7 @@ def render_run(
     if episode.recorded_return is None
     else (" (recorded for that iteration: mean {:.1f}, min {:.1f}, max {:.1f})".format(*episode.recorded_return))
   )
-  log(
+  logger.info(
     f"replayed iteration {episode.iteration} MPC episode of seed {episode.seed}: return "
     f"{episode.replayed_return:.1f}{recorded}"
   )
@@ -182,7 +184,7 @@ def render_run(
 
 
 def render_policy(
-  run_dir: Path, stage: str, steps: Optional[int] = None, width: int = 320, height: int = 240, seed: int = 0, log=print
+  run_dir: Path, stage: str, steps: Optional[int] = None, width: int = 320, height: int = 240, seed: int = 0
 ) -> tuple:
   """Writes RUN_DIR/mbmf/videos/<stage>.mp4 and .gif: one episode of an MB-MF stage's policy
   (mode actions); returns their paths."""
@@ -194,7 +196,7 @@ def render_policy(
   env_config = _run_config(run_dir, steps).env
   config, params = mbmf.load_policy(run_dir / "mbmf", stage)
   ret, qpos = mbmf.policy_episode(env_config, config, params, jax.random.PRNGKey(seed))
-  log(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
+  logger.info(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
   qpos = np.asarray(qpos)[: (steps + 1) if steps else None]
   env = envs.make_env(env_config)
   frames = render_frames(env.mj_model, qpos, width, height)
@@ -221,12 +223,12 @@ def render(
     return render_policy(run_dir, policy, steps, width, height)
 
 
-def render_last(run_dir: "Path | str", log=print) -> list:
+def render_last(run_dir: "Path | str") -> list:
   """The last iteration's MPC episode as video (a finished `train`'s), or, without an OpenGL
   backend, a one-line notice and nothing."""
   problem = check_gl()
   if problem:
-    log(f"note: no video: {problem}")
+    logger.info(f"note: no video: {problem}")
     return []
-  log("rendering the last iteration's MPC episode ...")
+  logger.info("rendering the last iteration's MPC episode ...")
   return list(render(run_dir))

@@ -16,6 +16,7 @@ checkpoint.py's.
 from __future__ import annotations
 
 import concurrent.futures
+import logging
 import threading
 import time
 from pathlib import Path
@@ -30,6 +31,8 @@ from mbrl_jax import configs, interrupts, layout, mbrl, rollout, rundir
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.layout import Program, make_program, run_sharding
 from mbrl_jax.training import TrainMetrics
+
+logger = logging.getLogger(__name__)
 
 
 def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
@@ -188,7 +191,6 @@ def run(
   *,
   resume: bool = False,
   progress_fn: Optional[Callable[[Progress], None]] = None,
-  log: Callable[[str], None] = print,
   devices: Optional[Sequence[Any]] = None,
   watch: interrupts.Watch = interrupts.INACTIVE,
   compile_ahead: bool = True,
@@ -202,7 +204,6 @@ def run(
       the first run's config to out_dir/config.json.
     resume: continue from the newest intact checkpoint in out_dir (its metrics history included).
     progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
-    log: where stage messages go.
     devices: the devices to shard the runs over (default: all).
     watch: a signal raises `interrupts.Interrupted` at the next safe point: after a stage or a
       checkpoint's commit, or while waiting for compilation (never in the middle of a write).
@@ -216,13 +217,13 @@ def run(
   if runs[0].dynamics.predict_dtype == "auto":
     from mbrl_jax import precision
 
-    dtype = precision.resolve(runs[0], log).dynamics.predict_dtype
+    dtype = precision.resolve(runs[0]).dynamics.predict_dtype
     runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
   out_dir = Path(out_dir)
-  loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None), log, watch)
+  loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None), watch)
   if resume:  # Orbax reads every step's metrics JSON when it opens the directory
     for step in checkpoint.damaged_metrics(out_dir / "checkpoints"):
-      checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse", log)
+      checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse")
   loop.open()
   try:
     restored = loop.restore() if resume else None
@@ -244,8 +245,8 @@ class _Loop:
   """The host side of one program's run: its checkpoints, metrics rows, progress and safe points.
   The device work is the program's batched stages (layout.Program.batched)."""
 
-  def __init__(self, program: Program, out_dir: Path, progress_fn, log, watch: interrupts.Watch):
-    self.program, self.out_dir, self.progress_fn, self.log = program, out_dir, progress_fn, log
+  def __init__(self, program: Program, out_dir: Path, progress_fn, watch: interrupts.Watch):
+    self.program, self.out_dir, self.progress_fn = program, out_dir, progress_fn
     # The stage names go on the watch: a caller's, or one of this run's own (never entered, so it
     # never raises), never the shared INACTIVE one.
     self.watch = interrupts.Watch() if watch is interrupts.INACTIVE else watch
@@ -274,9 +275,9 @@ class _Loop:
     """(state, key, histories) of the newest intact checkpoint, or None if none committed."""
     from mbrl_jax import checkpoint
 
-    restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir, self.log)
+    restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir)
     if restored is None:
-      self.log(f"no committed checkpoint in {self.ckpt.directory}: starting the run from the beginning")
+      logger.info(f"no committed checkpoint in {self.ckpt.directory}: starting the run from the beginning")
       return None
     latest, (state, key), saved = restored
     saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
@@ -286,7 +287,7 @@ class _Loop:
         f"not {self.seeds}): resume with the same runs"
       )
     histories = saved["histories"]
-    self.log(f"resumed from {self.ckpt.directory} at iteration {latest}")
+    logger.info(f"resumed from {self.ckpt.directory} at iteration {latest}")
     self.wall_offset = histories[0][-1]["wall_s"]
     return state, key, histories
 
@@ -300,7 +301,7 @@ class _Loop:
       self.compile(jax.eval_shape(init_fn, self.init_key, hparams)[0])  # traced once: the init call reuses it
     self.watch.at("collecting D_RAND")
     c = self.config
-    self.log(
+    logger.info(
       f"collecting D_RAND: {c.data.random_episodes} random episodes x {c.env.episode_length} steps "
       f"x {self.num_runs} run(s) on {self.program.mesh.size} device(s) (includes compilation; the iteration's "
       "programs compile meanwhile)"
@@ -333,7 +334,7 @@ class _Loop:
     watch.at(f"iteration {it}'s model training")
     (state, train_m), t_train = _timed(train_fn, state, train_key)
     if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
-      _check_training(it, jax.tree.map(lambda x: _host(x)[: self.num_runs], train_m), histories, self.log)
+      _check_training(it, jax.tree.map(lambda x: _host(x)[: self.num_runs], train_m), histories)
     watch.at(f"iteration {it}'s MPC episodes")
     mpc, t_mpc = _timed(collect_fn, state, collect_key)
     watch.at(f"iteration {it}'s aggregation")
@@ -385,7 +386,7 @@ class _Loop:
     return _run_rows(self.runs, it, returns, per_run, times)
 
 
-def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log: Callable[[str], None]) -> None:
+def _check_training(iteration: int, metrics: TrainMetrics, histories: list) -> None:
   """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
   train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
   if not np.all(np.isfinite(train_loss)):
@@ -393,7 +394,7 @@ def _check_training(iteration: int, metrics: TrainMetrics, histories: list, log:
   previous = [h[-1].get("val_loss", float("nan")) for h in histories]
   for seed, (v, p) in enumerate(zip(np.atleast_1d(val_loss), previous)):
     if np.isfinite(v) and (v > 1e3 or (np.isfinite(p) and p > 0 and v > 10 * p)):
-      log(
+      logger.warning(
         f"warning: iteration {iteration}: validation loss {v:.4g} of run #{seed} is diverging "
         f"(previous {p:.4g}); the model may be unusable (a smaller dynamics.learning_rate helps)"
       )

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import logging
 import tarfile
 import time
 from pathlib import Path
@@ -31,6 +32,8 @@ import numpy as np
 
 from mbrl_jax import configs, rundir
 from mbrl_jax.configs import MBRLConfig
+
+logger = logging.getLogger(__name__)
 
 # study -> (dotted field, values, label): the reference report's Sec. 4 ablations.
 STUDIES = {
@@ -183,7 +186,6 @@ def run_plan(
   out: Path,
   time_limit: Optional[float] = None,
   devices: Optional[Sequence[Any]] = None,
-  log: Callable[[str], None] = print,
   progress_fn: Optional[Callable[[SweepProgress], None]] = None,
   watch: Optional[Any] = None,
   command: str = "",
@@ -213,7 +215,7 @@ def run_plan(
     if saved.is_file():
       dtype = MBRLConfig.from_json(saved.read_text()).dynamics.predict_dtype
     else:
-      dtype = precision.resolve(runs[0], log).dynamics.predict_dtype
+      dtype = precision.resolve(runs[0]).dynamics.predict_dtype
     runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
     programs.append((name, idx, runs))
   ahead = None
@@ -221,7 +223,7 @@ def run_plan(
     pdir = out / "programs" / name
     resume = (pdir / "checkpoints").is_dir()
     first = plan.runs[idx[0]].config
-    log(
+    logger.info(
       f"[program {p + 1}/{len(programs)}] {name}: {len(idx)} run(s) (variants "
       f"{', '.join(sorted({plan.runs[i].variant for i in idx}))}), K={first.planner.num_candidates} "
       f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else "")
@@ -241,7 +243,7 @@ def run_plan(
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
-      result = runner.run(runs, pdir, resume=resume, progress_fn=progress, log=log, devices=devices, watch=watch)
+      result = runner.run(runs, pdir, resume=resume, progress_fn=progress, devices=devices, watch=watch)
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit

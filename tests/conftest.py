@@ -44,7 +44,7 @@ def full_run(tmp_path_factory):
   from mbrl_jax import runner
 
   out = tmp_path_factory.mktemp("full")
-  return out, runner.run([TINY], out, log=lambda s: None)[0]
+  return out, runner.run([TINY], out)[0]
 
 
 @pytest.fixture(scope="session")
@@ -70,7 +70,7 @@ def small_trained_with_compiles(tmp_path_factory):
     marks.append(counter.count)
 
   try:
-    result = mbrl_jax.train(SMALL, out, progress_fn=progress, tensorboard=True, log=lambda s: None)
+    result = mbrl_jax.train(SMALL, out, progress_fn=progress, tensorboard=True)
   finally:
     jax.config.update("jax_log_compiles", False)
     logger.removeHandler(counter)
@@ -106,9 +106,9 @@ def sled_trained(sled, tmp_path_factory):
   import mbrl_jax
 
   out = tmp_path_factory.mktemp("sled-run") / "run"
-  result = mbrl_jax.train(sled, out, log=lambda s: None)
+  result = mbrl_jax.train(sled, out)
   distill_dir = out / "mbmf-distill"
-  rows = mbrl_jax.run_mbmf(out, sled_env.MBMF, stages=("distill",), out=distill_dir, log=lambda s: None)
+  rows = mbrl_jax.run_mbmf(out, sled_env.MBMF, stages=("distill",), out=distill_dir)
   return out, result, distill_dir, rows
 
 

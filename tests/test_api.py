@@ -53,12 +53,12 @@ def test_tensorboard_holds_the_metrics(trained):
 
 def test_resume_of_a_finished_run_returns_its_history_and_refuses_another_config(trained):
   out, result, _ = trained
-  again = mbrl_jax.train(None, out, resume=True, log=lambda s: None)
+  again = mbrl_jax.train(None, out, resume=True)
   assert time_free(again.history) == time_free(result.history)
   with pytest.raises(ValueError, match="config"):
-    mbrl_jax.train(mbrl_jax.replace(SMALL, seed=5), out, resume=True, log=lambda s: None)
+    mbrl_jax.train(mbrl_jax.replace(SMALL, seed=5), out, resume=True)
   with pytest.raises(ValueError, match="already holds a run"):
-    mbrl_jax.train(SMALL, out, log=lambda s: None)
+    mbrl_jax.train(SMALL, out)
 
 
 def test_api_takes_preset_names_and_refuses_bad_configs_before_writing(tmp_path):
@@ -86,9 +86,9 @@ def test_a_failed_start_leaves_no_dead_end(tmp_path, monkeypatch):
   out = tmp_path / "r"
   monkeypatch.setattr(runner, "run", broken)
   with pytest.raises(RuntimeError):
-    mbrl_jax.train(SMALL, out, log=lambda s: None)
+    mbrl_jax.train(SMALL, out)
   assert not out.exists()
   out.mkdir()  # a directory the user made: it stays, emptied of the run's files
   with pytest.raises(RuntimeError):
-    mbrl_jax.train(SMALL, out, log=lambda s: None)
+    mbrl_jax.train(SMALL, out)
   assert out.is_dir() and sorted(p.name for p in out.iterdir() if p.name != ".lock") == []

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from faults_common import ROOT, T, _copy, _metrics, _run, finished_run
-from tiny_runs import SMALL_SET
+from tiny_runs import SMALL_SET, captured_logs
 
 from mbrl_jax import cli, configs, mbrl, rundir, runner
 from mbrl_jax.checkpoint import Checkpointer
@@ -386,11 +386,11 @@ def _train_metrics(train, val):
 
 def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():
   with pytest.raises(FloatingPointError, match="iteration 3, stage train"):
-    runner._check_training(3, _train_metrics(np.nan, np.nan), [[{"val_loss": 0.1}]], print)
-  lines = []
-  runner._check_training(3, _train_metrics(1.0, 3e6), [[{"val_loss": 0.2}]], lines.append)
-  assert len(lines) == 1 and "diverging" in lines[0]
-  runner._check_training(3, _train_metrics(0.1, 0.21), [[{"val_loss": 0.2}]], lines.append)
+    runner._check_training(3, _train_metrics(np.nan, np.nan), [[{"val_loss": 0.1}]])
+  with captured_logs() as lines:
+    runner._check_training(3, _train_metrics(1.0, 3e6), [[{"val_loss": 0.2}]])
+    assert len(lines) == 1 and "diverging" in lines[0]
+    runner._check_training(3, _train_metrics(0.1, 0.21), [[{"val_loss": 0.2}]])
   assert len(lines) == 1
 
 

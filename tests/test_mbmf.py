@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from sled import MBMF
 from tiny_runs import TINY as TINY_MB
+from tiny_runs import captured_logs
 
 from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
 from mbrl_jax.checkpoint import Checkpointer
@@ -80,7 +81,7 @@ def mb_run(full_run):
 
 @pytest.fixture(scope="module")
 def mbmf_run(mb_run):
-  rows = mbmf.run_stages(mb_run, TINY, log=lambda s: None)
+  rows = mbmf.run_stages(mb_run, TINY)
   return mb_run / "mbmf", rows
 
 
@@ -164,12 +165,12 @@ def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
 
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
   out, rows, run, _ = distill_run
-  logs = []
-  again = mbmf.run_stages(run, TINY, stages=("distill",), out=out, log=logs.append)
+  with captured_logs() as logs:
+    again = mbmf.run_stages(run, TINY, stages=("distill",), out=out)
   assert sum("reusing" in line for line in logs) == 1
   assert [r["return_mean"] for r in again] == [r["return_mean"] for r in rows]
   with pytest.raises(ValueError, match="another MB-MF config"):
-    mbmf.run_stages(run, configs.replace(TINY, seed=1), stages=("distill",), out=out, log=lambda s: None)
+    mbmf.run_stages(run, configs.replace(TINY, seed=1), stages=("distill",), out=out)
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):

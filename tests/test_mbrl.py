@@ -62,7 +62,7 @@ def test_checkpoint_round_trip_preserves_every_array_and_type(small_trained, tmp
 
   out = small_trained[0]
   ckpt = Checkpointer(out / "checkpoints")
-  _, (state, key), _ = checkpoint.restore_newest_intact(ckpt, layout.make_program([SMALL]), out, log=lambda s: None)
+  _, (state, key), _ = checkpoint.restore_newest_intact(ckpt, layout.make_program([SMALL]), out)
   ckpt.close()
   assert type(state) is mbrl.MBRLState
   # The abstract state a restore asks for (built without simulating) has the saved arrays' types.
@@ -94,9 +94,9 @@ def test_resume_after_interruption_matches_uninterrupted_run(full_run, tmp_path)
       raise _Killed()
 
   with pytest.raises(_Killed):
-    runner.run([TINY], tmp_path, progress_fn=kill_after_first_iteration, log=lambda s: None)
+    runner.run([TINY], tmp_path, progress_fn=kill_after_first_iteration)
   assert Checkpointer(tmp_path / "checkpoints").latest_step() == 1
-  [resumed] = runner.run([TINY], tmp_path, resume=True, log=lambda s: None)
+  [resumed] = runner.run([TINY], tmp_path, resume=True)
   assert time_free(resumed) == time_free(reference)
 
 
@@ -110,9 +110,7 @@ def test_resuming_a_finished_run_compiles_nothing_ahead(small_trained, tmp_path,
   (tmp_path / "run" / rundir.LOCK_NAME).unlink(missing_ok=True)
   started = []
   monkeypatch.setattr(runner, "_compile_ahead", lambda *a: started.append(a) or {})
-  assert time_free(runner.run([SMALL], tmp_path / "run", resume=True, log=lambda s: None)[0]) == time_free(
-    result.history
-  )
+  assert time_free(runner.run([SMALL], tmp_path / "run", resume=True)[0]) == time_free(result.history)
   assert started == []
 
 
@@ -137,7 +135,7 @@ def test_render_replays_the_recorded_episode_to_video(small_trained):
   np.testing.assert_allclose(episode.replayed_return, result.history[-1]["return_mean"], rtol=1e-5, atol=1e-3)
   assert episode.qpos.shape == (SMALL.env.episode_length + 1, 9)
   assert np.abs(episode.qpos[-1] - episode.qpos[0]).max() > 0.05  # the body moved
-  mp4, gif = render.render_run(out, steps=12, width=96, height=64, log=lambda s: None, episode=episode)
+  mp4, gif = render.render_run(out, steps=12, width=96, height=64, episode=episode)
   import imageio.v2 as imageio
 
   frames = [f for f in imageio.get_reader(mp4)]

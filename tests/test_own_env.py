@@ -39,7 +39,7 @@ def test_an_own_env_runs_trains_and_distils(sled, sled_trained):
 @pytest.mark.slow  # a two-run program of its own
 def test_an_own_env_sweeps(sled, tmp_path):
   histories = mbrl_jax.run_sweep(  # a str directory, as the README's example passes it
-    sled, str(tmp_path / "sweep"), vary={"dynamics.learning_rate": [1e-3, 3e-4]}, log=lambda s: None
+    sled, str(tmp_path / "sweep"), vary={"dynamics.learning_rate": [1e-3, 3e-4]}
   )
   assert len(histories) == 2 and all(len(h) == 2 for h in histories.values())
   assert (tmp_path / "sweep" / "results" / "summary.md").is_file()

@@ -11,7 +11,7 @@ import tarfile
 from pathlib import Path
 
 import pytest
-from tiny_runs import PETS_SET, SMALL_SET, time_free
+from tiny_runs import PETS_SET, SMALL_SET, captured_logs, time_free
 
 from mbrl_jax import cli, configs, layout, runner, sweep
 
@@ -40,10 +40,6 @@ CLI_ARGS = [
   *SMALL_SET,
   *PETS_SET,
 ]
-
-
-def _quiet(_):
-  pass
 
 
 def _close(a, b):
@@ -85,10 +81,10 @@ def swept(tmp_path_factory):
   """PLAN run once, cut by a time limit after D_RAND and continued by the same call."""
   out = tmp_path_factory.mktemp("sweep") / "s"
   with pytest.raises(sweep.TimeUp):
-    sweep.run_plan(PLAN, out, time_limit=0.0, log=_quiet)
+    sweep.run_plan(PLAN, out, time_limit=0.0)
   cut = sweep.read_histories(PLAN, out)
-  logs = []
-  histories = sweep.run_plan(PLAN, out, log=logs.append)
+  with captured_logs() as logs:
+    histories = sweep.run_plan(PLAN, out)
   return out, cut, histories, logs
 
 
@@ -114,7 +110,7 @@ def test_packed_runs_equal_the_same_runs_made_one_by_one(swept, tmp_path):
   for i, run in enumerate(PLAN.runs):
     if run.variant != "predict_delta-False":
       continue  # one variant alone (a program each costs a run): the others change data as this one does
-    alone = runner.run([run.config, run.config], tmp_path / str(i), log=_quiet)
+    alone = runner.run([run.config, run.config], tmp_path / str(i))
     _close(time_free(histories[i]), time_free(alone[0]))
     _close(time_free(alone[1]), time_free(alone[0]))
   last = {r.variant: (histories[i][-1]["train_loss"], histories[i][-1]["val_loss"]) for i, r in enumerate(PLAN.runs)}

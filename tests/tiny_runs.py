@@ -1,5 +1,7 @@
 """The tiny Algorithm-1 run several test modules share (one run per test session, see conftest.py)."""
 
+import contextlib
+import logging
 import math
 
 from mbrl_jax import configs
@@ -61,3 +63,23 @@ PETS_SET = [
 
 # The same tiny run as a config, for tests of the Python API (equal to what test_faults' options give).
 SMALL = configs.replace(configs.CPU, **configs.parse_overrides(SMALL_SET), iterations=2)
+
+
+@contextlib.contextmanager
+def captured_logs():
+  """The messages the package logs (logging.getLogger('mbrl_jax.*'), INFO and up) while the block runs."""
+  lines = []
+
+  class Handler(logging.Handler):
+    def emit(self, record):
+      lines.append(record.getMessage())
+
+  handler, logger = Handler(), logging.getLogger("mbrl_jax")
+  level = logger.level
+  logger.addHandler(handler)
+  logger.setLevel(logging.INFO)
+  try:
+    yield lines
+  finally:
+    logger.removeHandler(handler)
+    logger.setLevel(level)
