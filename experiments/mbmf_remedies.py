@@ -104,7 +104,7 @@ def main() -> None:
   rows = []
   for name, config in variants.items():
     offset = expert.env_steps + dagger_steps
-    _, out = mbmf.ppo_stage(env, config, T, init, offset, "ppo", lambda: None, lambda r: None, evaluate)
+    _, out = mbmf.ppo_stage(env, config, T, init, offset, "ppo", lambda r: None, evaluate)
     rows += [{"variant": name, **r} for r in out["rows"]]
     reporting.write_metrics_csv(args.out / "remedies.csv", rows)
   lines += ["", "| variant | critic explained variance | sampled return | evaluations (PPO steps: return) |"]

@@ -143,7 +143,6 @@ def train(
   resume: bool = False,
   progress_fn: Optional[ProgressFn] = None,
   tensorboard: bool = False,
-  watch: Any = None,
 ) -> Result:
   """Runs Algorithm 1 (D_RAND, then train / MPC / aggregate per iteration) for `config`.
 
@@ -157,11 +156,10 @@ def train(
       the iteration's metrics.csv row, plus `eta_s` (the estimated seconds left) and `iterations`
       (the run's total).
     tensorboard: also write TensorBoard event files to out/tensorboard.
-    watch: an entered `interrupts.Watch` (the CLI's): a signal stops the run at its next safe point.
   Returns:
     Result(out, config, history).
   """
-  from mbrl_jax import interrupts, precision, runner
+  from mbrl_jax import precision, runner
 
   if resume:
     out, config = _resume_config(config, out)
@@ -190,7 +188,7 @@ def train(
         progress_fn(p.iteration, {**p.row, "eta_s": p.eta_s, "iterations": config.iterations})
 
     try:
-      [history] = runner.run([config], out, resume=resume, progress_fn=on_progress, watch=watch or interrupts.INACTIVE)
+      [history] = runner.run([config], out, resume=resume, progress_fn=on_progress)
     finally:
       close()
     on_rows(history, new_row=False)  # a resumed finished run has had no progress call
@@ -230,7 +228,6 @@ def run_sweep(
   devices: "int | Sequence[Any] | None" = None,
   progress_fn: Optional[ProgressFn] = None,
   command: str = "",
-  watch: Any = None,
 ) -> dict:
   """Runs (or continues: the same call) variants x seeds packed into few programs, sharded over devices.
 
@@ -280,7 +277,7 @@ def run_sweep(
       progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
   with rundir.lock(out):
-    return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, watch=watch, command=command)
+    return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, command=command)
 
 
 def run_mbmf(
@@ -291,7 +288,6 @@ def run_mbmf(
   out: "Path | str | None" = None,
   run_index: int = 0,
   progress_fn: Optional[ProgressFn] = None,
-  watch: Any = None,
 ) -> list:
   """MB-MF from a finished run: distil its MPC expert, fine-tune with PPO, and PPO from scratch (MF).
 
@@ -316,5 +312,5 @@ def run_mbmf(
     if not out.resolve().is_relative_to(run_dir.resolve()):
       held.enter_context(rundir.lock(out))
     return mbmf_lib.run_stages(
-      run_dir, config, stages=tuple(stages), out=out, run_index=run_index, watch=watch, progress_fn=progress_fn
+      run_dir, config, stages=tuple(stages), out=out, run_index=run_index, progress_fn=progress_fn
     )

@@ -336,9 +336,7 @@ def cmd_run(args, cmd: _Command) -> int:
   _say(f"run directory: {out}")
   progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
   try:
-    result = api.train(
-      config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard, watch=cmd.watch
-    )
+    result = api.train(config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
   except configs.ConfigError as e:
     names = {**NAMES, "out": "--resume", "config": "--resume"} if args.resume else NAMES
     raise _usage(e, typed, f"--preset {args.preset}", names)
@@ -378,7 +376,7 @@ def cmd_sweep(args, cmd: _Command) -> int:
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
       progress_fn=lambda i, row: row["run_in_program"] == 0 and _say(reporting.sweep_progress_line(i, row)),
-      command="python -m mbrl_jax " + " ".join(sys.argv[1:]), watch=cmd.watch,
+      command="python -m mbrl_jax " + " ".join(sys.argv[1:]),
     )  # fmt: skip
   except configs.ConfigError as e:
     raise _usage(e, typed, f"--preset {args.preset}")
@@ -400,9 +398,7 @@ def cmd_mbmf(args, cmd: _Command) -> int:
     f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output directory: {cmd.out}"
   )
   try:
-    rows = api.run_mbmf(
-      args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index, watch=cmd.watch
-    )
+    rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
   except configs.ConfigError as e:
     raise _usage(e, _typed(args, MBMF_OPTIONS)[1], f"--preset {args.preset}")
   names = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)

@@ -18,6 +18,7 @@ import numpy as np
 from brax.training.agents.ppo import train as ppo
 
 from mbrl_jax import distill as distill_lib
+from mbrl_jax import interrupts
 from mbrl_jax.configs import DistillConfig, PPOConfig
 from mbrl_jax.envs import brax_env
 
@@ -56,7 +57,6 @@ def train_ppo(
   init: Optional[distill_lib.PolicyParams] = None,
   env_steps_offset: int = 0,
   stage: str = "ppo",
-  check: Callable[[], None] = lambda: None,
   on_row: Callable[[dict], None] = lambda row: None,
 ):
   """Runs brax PPO; returns (PolicyParams, one row per evaluation).
@@ -71,7 +71,6 @@ def train_ppo(
       starts from brax's initialization.
     env_steps_offset: real env steps spent before this stage (the MB stage for MB-MF), added to
       each row's `env_steps` so curves line up as in the paper's figures.
-    check: called after each evaluation; it raises to stop the stage (interrupts.Watch.check).
     on_row: gets each evaluation's row as it comes.
   """
   rows = []
@@ -96,7 +95,7 @@ def train_ppo(
       f"{', includes compilation' if len(rows) <= 2 else ''})"
     )
     on_row(r)
-    check()
+    interrupts.check()  # a safe point after each evaluation
 
   restore = None
   if init is not None:

@@ -15,8 +15,10 @@ thread is inside XLA) prints at once what is being finished. With `exit_on_secon
 `python -m mbrl_jax` process) a second signal ends the process at once with exit code 130:
 checkpoints are written to a temporary directory and renamed, so the committed ones survive that.
 
-Only `Watch.__enter__` / `__exit__` touch process-wide state (the signal handlers and wake-up fd),
-and `__exit__` puts back what was there.
+Only `Watch.__enter__` / `__exit__` touch process-wide state (the signal handlers and wake-up fd,
+and the watch that the module-level `check`, `at` and `wait` see), and `__exit__` puts back what
+was there. The library calls those three at its safe points; outside an entered watch they do
+nothing but wait, so an in-process caller keeps its own Ctrl-C handling.
 """
 
 from __future__ import annotations
@@ -129,6 +131,7 @@ class Watch:
   def __enter__(self) -> "Watch":
     if threading.current_thread() is not threading.main_thread():
       return self
+    _ACTIVE.append(self)
     self._previous = {sig: signal.getsignal(sig) for sig in SIGNALS}
     for sig in SIGNALS:
       signal.signal(sig, self._handler)
@@ -146,6 +149,8 @@ class Watch:
   def __exit__(self, *exc) -> None:
     if not self._previous:
       return
+    if self in _ACTIVE:
+      _ACTIVE.remove(self)
     if self._pipe is not None:
       signal.set_wakeup_fd(self._old_fd if self._old_fd is not None else -1)
       os.close(self._pipe[1])  # the reader sees end-of-file and returns
@@ -162,4 +167,38 @@ class Watch:
         signal.signal(sig, signal.SIG_IGN)
 
 
-INACTIVE = Watch()  # never entered: check() never raises
+_ACTIVE: list = []  # the entered watches, innermost last (only the main thread enters one)
+
+
+def _current() -> Optional[Watch]:
+  return _ACTIVE[-1] if _ACTIVE else None
+
+
+def check() -> None:
+  """A safe point: raises `Interrupted` if a signal came while a watch is entered."""
+  watch = _current()
+  if watch is not None:
+    watch.check()
+
+
+def at(stage: str) -> None:
+  """A safe point, then names what the run does next (the notice says what is being finished)."""
+  watch = _current()
+  if watch is not None:
+    watch.at(stage)
+
+
+def doing(stage: str) -> None:
+  """Names what the run does next without a safe point (a checkpoint write is finished first)."""
+  watch = _current()
+  if watch is not None:
+    watch.stage = stage
+
+
+def wait(future) -> None:
+  """Waits for a concurrent.futures.Future, checking for a signal meanwhile."""
+  watch = _current()
+  if watch is not None:
+    watch.wait(future)
+  else:
+    future.result()

@@ -16,13 +16,13 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import checkpoint, configs, envs, finetune, mbrl, planning, reporting, rollout, rundir
+from mbrl_jax import checkpoint, configs, envs, finetune, interrupts, mbrl, planning, reporting, rollout, rundir
 from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
@@ -141,7 +141,6 @@ def eval_key(config: MBMFConfig) -> jax.Array:
 def distill(
   expert: Expert,
   config: MBMFConfig,
-  check: Callable[[], None] = lambda: None,
   on_row: Callable[[dict], None] = lambda row: None,
   evaluate: Optional[Callable] = None,
 ):
@@ -154,7 +153,7 @@ def distill(
   DAgger round can make the policy worse (docs/RESULTS.md has a GPU run where it did), and
   fine-tuning the last round's policy then starts far below the best one.
   The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
-  `check()` is called (it raises to stop, e.g. interrupts.Watch.check)."""
+  `interrupts.check()` is called (a safe point)."""
   dc = config.distill
   env = envs.make_env(expert.config.env)
   obs_dim, action_dim = envs.observation_size(env), env.action_size
@@ -204,7 +203,7 @@ def distill(
       f"{row['time_s']:.0f}s)"
     )
     on_row(row)
-    check()
+    interrupts.check()
     if round_ == dc.dagger_rounds:
       break
     # DAgger: the expert labels the states the policy visits (those of living episodes only).
@@ -285,21 +284,18 @@ def run_stages(
   stages=STAGES,
   out: Optional[Path] = None,
   run_index: int = 0,
-  watch: Optional[Any] = None,
   progress_fn: Optional[Callable[[int, dict], None]] = None,
 ) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
   Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
-  `watch` (interrupts.Watch): a signal stops at the next distillation round or PPO evaluation
-  (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps, row)` after each
+  Inside an entered `interrupts.Watch`, a signal stops at the next distillation round or PPO
+  evaluation (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps, row)` after each
   distillation round and PPO evaluation.
   """
-  from mbrl_jax import interrupts
   from mbrl_jax.checkpoint import Checkpointer
 
-  check = (watch or interrupts.INACTIVE).check
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
 
   check_stages(stages)
@@ -354,7 +350,7 @@ def run_stages(
     results[name] = (params, metrics)
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, check, on_row, evaluate)
+    params, rows, dagger_steps = distill(expert, config, on_row, evaluate)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   wanted = list(stages)
@@ -363,9 +359,9 @@ def run_stages(
   if "ppo" in wanted:
     init, meta = results["distill"]
     offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", check, on_row, evaluate))
+    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", on_row, evaluate))
   if "mf" in wanted:
-    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", check, on_row, evaluate))
+    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate))
 
   rows = [
     {
@@ -415,7 +411,7 @@ def fit_critic(env, config: MBMFConfig, episode_length: int, init):
   return params, row, steps
 
 
-def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, check, on_row, evaluate):
+def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, on_row, evaluate):
   """One PPO stage: from `init` (MB-MF: its std set to `ppo.init_std`, then its critic fitted) or
   from scratch (None, MF). Returns (PolicyParams, {"rows": the critic's row, if any, then PPO's})."""
   critic_rows = []
@@ -436,7 +432,6 @@ def ppo_stage(env, config: MBMFConfig, episode_length, init, offset, name, check
     init=init,
     env_steps_offset=offset,
     stage=name,
-    check=check,
     on_row=on_row,
   )
   return params, {"rows": critic_rows + rows}

@@ -192,7 +192,6 @@ def run(
   resume: bool = False,
   progress_fn: Optional[Callable[[Progress], None]] = None,
   devices: Optional[Sequence[Any]] = None,
-  watch: interrupts.Watch = interrupts.INACTIVE,
   compile_ahead: bool = True,
 ) -> list:
   """Runs Algorithm 1 for R runs in one program, with a checkpoint after D_RAND and every iteration.
@@ -205,8 +204,6 @@ def run(
     resume: continue from the newest intact checkpoint in out_dir (its metrics history included).
     progress_fn: called after D_RAND and after each iteration (after its checkpoint is written).
     devices: the devices to shard the runs over (default: all).
-    watch: a signal raises `interrupts.Interrupted` at the next safe point: after a stage or a
-      checkpoint's commit, or while waiting for compilation (never in the middle of a write).
     compile_ahead: compile the iteration's programs on background threads while D_RAND runs
       (False: each compiles at its first call; the metrics are the same either way).
   Returns:
@@ -220,7 +217,7 @@ def run(
     dtype = precision.resolve(runs[0]).dynamics.predict_dtype
     runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
   out_dir = Path(out_dir)
-  loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None), watch)
+  loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None))
   if resume:  # Orbax reads every step's metrics JSON when it opens the directory
     for step in checkpoint.damaged_metrics(out_dir / "checkpoints"):
       checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse")
@@ -245,11 +242,8 @@ class _Loop:
   """The host side of one program's run: its checkpoints, metrics rows, progress and safe points.
   The device work is the program's batched stages (layout.Program.batched)."""
 
-  def __init__(self, program: Program, out_dir: Path, progress_fn, watch: interrupts.Watch):
+  def __init__(self, program: Program, out_dir: Path, progress_fn):
     self.program, self.out_dir, self.progress_fn = program, out_dir, progress_fn
-    # The stage names go on the watch: a caller's, or one of this run's own (never entered, so it
-    # never raises), never the shared INACTIVE one.
-    self.watch = interrupts.Watch() if watch is interrupts.INACTIVE else watch
     self.runs, self.config, self.num_runs = program.runs, program.runs[0], len(program.runs)
     self.seeds = [c.seed for c in program.runs]
     self.key, self.init_key = (layout.place(program, k) for k in mbrl.split_batch(program.keys))
@@ -267,7 +261,7 @@ class _Loop:
 
   def commit(self, step: int, state, key, histories: list) -> None:
     """Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then."""
-    self.watch.stage = f"writing checkpoint {step}"  # no check: the finished work is committed first
+    interrupts.doing(f"writing checkpoint {step}")  # no check: the finished work is committed first
     meta = {"seeds": self.seeds, "runs": [c.to_dict() for c in self.runs], "padded": self.program.num_padded}
     self.ckpt.commit(step, (state, key), self.config, {**meta, "histories": histories})
 
@@ -299,7 +293,7 @@ class _Loop:
     rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
     if compile_ahead:
       self.compile(jax.eval_shape(init_fn, self.init_key, hparams)[0])  # traced once: the init call reuses it
-    self.watch.at("collecting D_RAND")
+    interrupts.at("collecting D_RAND")
     c = self.config
     logger.info(
       f"collecting D_RAND: {c.data.random_episodes} random episodes x {c.env.episode_length} steps "
@@ -319,25 +313,25 @@ class _Loop:
     histories = [[r] for r in rows]
     self.commit(0, state, self.key, histories)
     self.progress_fn(Progress(0, c.iterations, rows, float("nan"), histories))
-    self.watch.check()
+    interrupts.check()
     return state, self.key, histories
 
   def iteration(self, it: int, state, key, histories: list):
     """Iteration `it` (>= 1): train, MPC, aggregate; its rows appended to `histories`, committed."""
     _, train_fn, collect_fn, evaluate_fn, aggregate_fn = self.program.batched
-    watch, config = self.watch, self.config
+    config = self.config
     key, (train_key, collect_key, aggregate_key) = layout.key_chain(self.program.mesh)(key)
-    watch.at(f"compiling iteration {it}'s programs")
+    interrupts.at(f"compiling iteration {it}'s programs")
     for future in self.compiled.values():  # a no-op after the first iteration
-      watch.wait(future)
+      interrupts.wait(future)
     it_start = time.perf_counter()
-    watch.at(f"iteration {it}'s model training")
+    interrupts.at(f"iteration {it}'s model training")
     (state, train_m), t_train = _timed(train_fn, state, train_key)
     if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
       _check_training(it, jax.tree.map(lambda x: _host(x)[: self.num_runs], train_m), histories)
-    watch.at(f"iteration {it}'s MPC episodes")
+    interrupts.at(f"iteration {it}'s MPC episodes")
     mpc, t_mpc = _timed(collect_fn, state, collect_key)
-    watch.at(f"iteration {it}'s aggregation")
+    interrupts.at(f"iteration {it}'s aggregation")
     agg_start = time.perf_counter()
     pred_error = evaluate_fn(state, mpc.transitions)
     state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
@@ -353,7 +347,7 @@ class _Loop:
     # The first iteration pays for compilation; later ones predict the rest better.
     per_it = np.mean(done_times[1:]) if len(done_times) > 1 else done_times[0]
     self.progress_fn(Progress(it, config.iterations, rows, per_it * (config.iterations - it), histories))
-    watch.check()
+    interrupts.check()
     return state, key
 
   def iteration_rows(self, it: int, state, mpc, train_m, pred_error, times: dict, histories: list) -> list:

@@ -187,7 +187,6 @@ def run_plan(
   time_limit: Optional[float] = None,
   devices: Optional[Sequence[Any]] = None,
   progress_fn: Optional[Callable[[SweepProgress], None]] = None,
-  watch: Optional[Any] = None,
   command: str = "",
 ) -> dict:
   """Runs (or continues) the plan's programs in `out`; returns {run index: metrics history}.
@@ -195,12 +194,10 @@ def run_plan(
 
   `time_limit` (seconds): stop after the first iteration that ends past it, its checkpoint
   committed (raises TimeUp after writing the results so far). The same call continues the sweep.
-  `watch` (interrupts.Watch): a signal stops the sweep at the next safe point
+  Inside an entered `interrupts.Watch`, a signal stops the sweep at the next safe point
   (interrupts.Interrupted), the results so far written; the same call continues it.
   """
   from mbrl_jax import interrupts, layout, precision, runner
-
-  watch = watch or interrupts.INACTIVE
 
   out = Path(out)
   check_plan_dir(plan, out)
@@ -229,7 +226,7 @@ def run_plan(
       f"H={first.planner.horizon} T={first.env.episode_length}" + (" - resuming" if resume else "")
     )
     if ahead is not None:
-      watch.wait(ahead)
+      interrupts.wait(ahead)
     if p + 1 < len(programs):  # the next program compiles while this one runs
       ahead = runner.compile_program_ahead(layout.make_program(programs[p + 1][2], devices))
 
@@ -243,7 +240,7 @@ def run_plan(
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
-      result = runner.run(runs, pdir, resume=resume, progress_fn=progress, devices=devices, watch=watch)
+      result = runner.run(runs, pdir, resume=resume, progress_fn=progress, devices=devices)
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit
