@@ -27,25 +27,26 @@ from mbrl_jax.data import Dataset, Transitions
 from mbrl_jax.models import DynamicsModel
 from mbrl_jax.training import ModelState, TrainMetrics, make_trainer
 
-
-class RunParams(NamedTuple):
-  """A run's settings that its program takes as data: scalars for one run, [R] for R packed runs."""
-
-  predict_delta: jax.Array  # bool: the model predicts s' - s (else s')
-  aggregate: jax.Array  # bool: keep every iteration's D_RL (else only the latest)
-  rl_fraction: jax.Array  # float32: D_RL's share of a minibatch; NaN samples the union uniformly
-  learning_rate: jax.Array  # float32: the model's Adam step size
+# A run's settings that its program takes as data, one field per config field marked `packed`
+# (but the seed, which only makes the root key): scalars for one run, [R] for R packed runs.
+# predict_delta (bool: the model predicts s' - s, else s'), learning_rate (float32: the model's
+# Adam step size), aggregate (bool: keep every iteration's D_RL, else only the latest),
+# rl_fraction (float32: D_RL's share of a minibatch; NaN samples the union uniformly).
+_PACKED = {f: v for f, v in configs.PACKED_FIELDS.items() if f != "seed"}
+RunParams = NamedTuple("RunParams", [(f.rpartition(".")[2], jax.Array) for f in _PACKED])
 
 
 def run_params(config: MBRLConfig) -> RunParams:
-  """The config's `RunParams` (NumPy scalars)."""
-  fraction = config.data.rl_fraction
-  return RunParams(
-    predict_delta=np.asarray(config.dynamics.predict_delta, bool),
-    aggregate=np.asarray(config.data.aggregate, bool),
-    rl_fraction=np.asarray(np.nan if fraction is None else fraction, np.float32),
-    learning_rate=np.asarray(config.dynamics.learning_rate, np.float32),
-  )
+  """The config's `RunParams` (NumPy scalars: bool where the field is, else float32 with None as NaN)."""
+  values = []
+  for field, program_value in _PACKED.items():
+    group, _, leaf = field.rpartition(".")
+    value = getattr(getattr(config, group) if group else config, leaf)
+    if isinstance(program_value, bool):
+      values.append(np.asarray(value, bool))
+    else:
+      values.append(np.asarray(np.nan if value is None else value, np.float32))
+  return RunParams(*values)
 
 
 @struct.dataclass

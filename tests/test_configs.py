@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from mbrl_jax import configs, envs
@@ -56,6 +57,22 @@ def test_configs_is_a_leaf_and_the_registry_checks_env_names():
   with pytest.raises(configs.ConfigError, match="env.name: unknown environment") as e:
     envs.get_spec(config.env.name)
   assert e.value.field == "env.name"
+
+
+def test_packed_fields_are_marked_on_the_field_and_make_run_params():
+  from mbrl_jax import mbrl
+
+  assert configs.PACKED_FIELDS == {
+    "dynamics.predict_delta": True,
+    "dynamics.learning_rate": 1e-3,
+    "data.aggregate": True,
+    "data.rl_fraction": None,
+    "seed": 0,
+  }
+  assert mbrl.RunParams._fields == ("predict_delta", "learning_rate", "aggregate", "rl_fraction")
+  params = mbrl.run_params(configs.replace(configs.CPU, **{"data.rl_fraction": 0.5, "data.aggregate": False}))
+  assert params.rl_fraction.dtype == "float32" and float(params.rl_fraction) == 0.5 and not params.aggregate
+  assert np.isnan(mbrl.run_params(configs.CPU).rl_fraction)
 
 
 def test_eval_horizon_must_fit_in_episode():

@@ -81,15 +81,9 @@ PETS_CPU_50K = replace(PETS_CPU, iterations=30)
 
 PRESETS = {"cpu": CPU, "paper": PAPER, "pets": PETS, "pets-cpu": PETS_CPU, "pets-cpu-50k": PETS_CPU_50K}
 
-# The fields a run's program takes as data (mbrl.RunParams), with the value `program_config` gives
-# them; the seed packs as well (it only makes the root key). Every other field shapes the program.
-PACKED_FIELDS = {
-  "seed": 0,
-  "dynamics.predict_delta": True,
-  "data.aggregate": True,
-  "data.rl_fraction": None,
-  "dynamics.learning_rate": 1e-3,
-}
+# The fields a run's program takes as data (marked `packed` in the schemas; mbrl.RunParams), with
+# the value `program_config` gives them. Every other field shapes the program.
+PACKED_FIELDS = MBRLConfig.packed_fields()
 
 
 def program_config(config: MBRLConfig) -> MBRLConfig:

@@ -17,6 +17,15 @@ from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
 
+
+def packed(default: Any, program_value: Any = None) -> Any:
+  """A field that a run's program takes as data (mbrl.RunParams), not as a shape: runs that differ
+  only in packed fields share one compiled program, on a run axis. `program_value` is the value
+  `program_config` gives it (the field's default unless said; the seed's is 0)."""
+  value = default if program_value is None else program_value
+  return dataclasses.field(default=default, metadata={"packed": value})
+
+
 ENV_IMPLS = ("jax", "warp")  # MJX implementations (mujoco.mjx.put_model's impl)
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
 MODEL_KINDS = ("det", "pe", "oracle")
@@ -109,8 +118,8 @@ class DynamicsConfig:
   ensemble_size: int = 1
   num_elites: Optional[int] = None
   propagation: str = "expectation"
-  predict_delta: bool = True
-  learning_rate: float = 1e-3
+  predict_delta: bool = packed(True)
+  learning_rate: float = packed(1e-3)
   weight_decay: float = 0.0
   logvar_penalty: float = 0.01
   batch_size: int = 512
@@ -323,8 +332,8 @@ class DataConfig:
 
   random_episodes: int = 10
   mpc_episodes: int = 1
-  aggregate: bool = True
-  rl_fraction: Optional[float] = None
+  aggregate: bool = packed(True)
+  rl_fraction: Optional[float] = packed(None)
 
   def __post_init__(self):
     _check_int(self, "random_episodes", 1)
@@ -369,9 +378,22 @@ class MBRLConfig(Json):
   planner: RandomShootingConfig = RandomShootingConfig()  # or CEMConfig, ICEMConfig, MPPIConfig
   data: DataConfig = DataConfig()
   iterations: int = 15
-  seed: int = 0
+  seed: int = packed(0)  # it only makes the root key
   eval_horizons: tuple = (1, 5, 10, 15)
   eval_stride: int = 10
+
+  @classmethod
+  def packed_fields(cls) -> dict:
+    """{dotted field: its program value} of the fields marked `packed`."""
+    out = {}
+    for f in dataclasses.fields(cls):
+      if "packed" in f.metadata:
+        out[f.name] = f.metadata["packed"]
+      elif dataclasses.is_dataclass(f.default):
+        out.update(
+          {f"{f.name}.{g.name}": g.metadata["packed"] for g in dataclasses.fields(f.default) if "packed" in g.metadata}
+        )
+    return out
 
   def __post_init__(self):
     object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))
