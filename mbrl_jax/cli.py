@@ -128,6 +128,23 @@ def _add(parser, options: Sequence[Option], sets_help: str) -> None:
   parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help=sets_help + " (after the options)")
 
 
+MODULE_HELP = "a module whose import registers envs (repeatable; also MBRL_JAX_ENV_MODULES=M1,M2)"
+
+
+def _env_fields(args) -> dict:
+  """Imports the --env-module and MBRL_JAX_ENV_MODULES modules, checks the env name, and gives
+  {'env.module': the module that registered it} for a run to record (none for a built-in body)."""
+  from mbrl_jax import envs
+
+  modules = [m for m in os.environ.get("MBRL_JAX_ENV_MODULES", "").split(",") if m] + list(args.env_module)
+  added = envs.import_modules(modules)
+  envs.get_spec(args.env)
+  if args.env in envs.BUILTIN:
+    return {}
+  module = added.get(args.env) or (modules[0] if len(modules) == 1 else None)
+  return {} if module is None else {"env.module": module}
+
+
 def build_parser() -> argparse.ArgumentParser:
   from mbrl_jax import envs, sweep
 
@@ -137,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
   sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
   run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
   run.add_argument("env", help=env_help)
+  run.add_argument("--env-module", action="append", default=[], metavar="MODULE", help=MODULE_HELP)
   run.add_argument("--preset", default="cpu", help=presets)
   run.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -147,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     "sweep", help="variants x seeds packed into few programs over the devices; the same command resumes"
   )
   sw.add_argument("env", nargs="?", default="halfcheetah", help=env_help)
+  sw.add_argument("--env-module", action="append", default=[], metavar="MODULE", help=MODULE_HELP)
   sw.add_argument("--preset", default="cpu", help=presets)
   sw.add_argument("--studies", nargs="+", default=[], metavar="STUDY", help=f"{', '.join(sweep.STUDIES)} or all")
   sw.add_argument(
@@ -197,7 +216,7 @@ def _typed(args, options: Sequence[Option]) -> tuple:
 
 _WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
 # The arguments of the library's fields that are not config fields.
-NAMES = {"env.name": "env", "dirs": "MBMF_DIR", "run_dir": "run_dir"}
+NAMES = {"env.name": "env", "env.module": "--env-module", "dirs": "MBMF_DIR", "run_dir": "run_dir"}
 NAMES.update({f: "--" + f.replace("_", "-") for f in ("out", "preset", "seeds", "studies", "vary", "devices")})
 NAMES.update({f: "--" + f.replace("_", "-") for f in ("stages", "run_index", "steps", "iteration", "policy")})
 
@@ -224,11 +243,9 @@ def _usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) 
 
 def resolve_config(args) -> configs.MBRLConfig:
   """Preset + options -> a validated config (one replace: options and --set checked together)."""
-  from mbrl_jax import envs
-
   fields, typed = _typed(args, RUN_OPTIONS)
   try:
-    envs.get_spec(args.env)
+    fields.update(_env_fields(args))
     return configs.replace(configs.get_preset(args.preset, args.env), **fields)
   except configs.ConfigError as e:
     raise _usage(e, typed, f"--preset {args.preset}")
@@ -353,14 +370,14 @@ def _outputs(summary: str, paths) -> int:
 
 
 def cmd_sweep(args, cmd: _Command) -> int:
-  from mbrl_jax import api, envs, reporting, sweep
+  from mbrl_jax import api, reporting, sweep
 
   fields, typed = _typed(args, ())
   fields.update({} if args.iterations is None else {"iterations": args.iterations})
   typed.update({} if args.iterations is None else {"iterations": "--iterations"})
   cmd.kind, cmd.out = "sweep", args.out
   try:
-    envs.get_spec(args.env)
+    fields.update(_env_fields(args))
     base = configs.replace(configs.get_preset(args.preset, args.env), **fields)
     vary = sweep.parse_vary(args.vary)
     typed.update({f: "--vary" for f in vary})

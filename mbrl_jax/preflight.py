@@ -37,21 +37,21 @@ class OverMemory(ConfigError):
     )
 
 
-def env_dims(name: str) -> tuple:
+def env_dims(name: str, module: Optional[str] = None) -> tuple:
   """(observation, action) sizes of a registered env, without building it."""
-  spec = envs.get_spec(name)
+  spec = envs.get_spec(name, module)
   return spec.observation_size, spec.action_size
 
 
 def dataset_bytes(config: MBRLConfig, seeds: int = 1) -> int:
   """Bytes of D_RAND + D_RL (obs, action, next obs as float32, a flag per slot) for `seeds` seeds."""
-  obs_dim, action_dim = env_dims(config.env.name)
+  obs_dim, action_dim = env_dims(config.env.name, config.env.module)
   return seeds * real_steps(config, config.iterations) * (4 * (2 * obs_dim + action_dim) + 1)
 
 
 def _params(config: MBRLConfig) -> int:
   """Weights of the whole ensemble (a 'pe' member has a mean and a log-variance head)."""
-  obs_dim, action_dim = env_dims(config.env.name)
+  obs_dim, action_dim = env_dims(config.env.name, config.env.module)
   d = config.dynamics
   widths = [obs_dim + action_dim, *d.hidden_sizes, obs_dim * (2 if d.kind == "pe" else 1)]
   return d.ensemble_size * sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
@@ -70,7 +70,7 @@ def memory_parts(config: MBRLConfig, runs: int = 1) -> list:
   - one training step's activations (forward and backward) of every member;
   - D_RAND + D_RL (`dataset_bytes`).
   """
-  obs_dim, action_dim = env_dims(config.env.name)
+  obs_dim, action_dim = env_dims(config.env.name, config.env.module)
   d, p = config.dynamics, config.planner
   members = d.planning_members if d.propagation == "expectation" else 1
   n_envs = config.data.mpc_episodes
@@ -171,6 +171,6 @@ def check_out(out: "Path | str", field: str = "out") -> Path:
 def check_run(config: MBRLConfig, runs: int = 1) -> None:
   """Everything about `config` that the env registry and the device decide: its env is registered,
   its MJX implementation imports, and `runs` packed runs of it fit in memory."""
-  envs.get_spec(config.env.name)
+  envs.get_spec(config.env.name, config.env.module)
   check_impl(config)
   check_memory(config, runs)

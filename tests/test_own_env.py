@@ -90,3 +90,97 @@ def test_a_rollout_stopped_with_its_last_episode_has_the_full_scans_steps(sled):
     a, b = np.asarray(getattr(out.transitions, field)), np.asarray(getattr(full.transitions, field))
     np.testing.assert_array_equal(a[alive], b[alive])
   assert out.qpos.shape == full.qpos.shape
+
+
+SLED_MODULE = """
+import pathlib
+import sled  # tests/sled.py, on PYTHONPATH
+
+sled.NAME = "sledmod"
+sled.register(pathlib.Path(__file__).with_name("sledmod.xml"))
+"""
+
+
+def test_the_cli_finds_an_own_env_through_env_module_and_the_run_remembers_it(tmp_path):
+  # A user's module, imported by --env-module (and by MBRL_JAX_ENV_MODULES): the run records it in
+  # config.json, so that --resume finds the env without the flag. A real process, as a user runs it.
+  import json
+  import os
+  import subprocess
+  import sys
+  from pathlib import Path
+
+  from tiny_runs import SMALL_SET
+
+  (tmp_path / "sledmod_env.py").write_text(SLED_MODULE)
+  tests = Path(__file__).resolve().parent
+  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(tests)]), MBRL_JAX_CACHE="")
+  out = tmp_path / "run"
+  cli = [sys.executable, "-m", "mbrl_jax", "run", "sledmod"]
+  args = ["--iterations", "1", "--no-render", "--out", str(out), "--set", *SMALL_SET]
+  done = subprocess.run([*cli, "--env-module", "sledmod_env", *args], env=env, capture_output=True, text=True)
+  assert done.returncode == 0, done.stderr[-2000:]
+  assert json.loads((out / "config.json").read_text())["env"]["module"] == "sledmod_env"
+  again = subprocess.run([*cli, "--resume", "--out", str(out)], env=env, capture_output=True, text=True)
+  assert again.returncode == 0, again.stderr[-2000:]
+  missing = subprocess.run([*cli, "--out", str(tmp_path / "r2")], env=env, capture_output=True, text=True)
+  assert missing.returncode == 2 and "argument env: unknown environment" in missing.stderr
+
+
+def test_a_module_that_does_not_import_is_one_line_naming_the_option(tmp_path, capsys):
+  from mbrl_jax import cli
+
+  assert cli.main(["run", "x", "--env-module", "no_such_module_here", "--out", str(tmp_path / "r")]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "argument --env-module: cannot import 'no_such_module_here'" in err[0], err
+  assert not (tmp_path / "r").exists()
+
+
+def _sled_spec(xml: str, **changes):
+  """The sled's EnvSpec over the XML file `xml`, with `changes` to its fields."""
+  import dataclasses
+
+  import jax.numpy as jnp
+
+  from mbrl_jax.envs import locomotion
+
+  task = locomotion.ForwardTask(
+    name="sled-check", xml=xml, n_frames=2, observation_size=2, action_size=1, reset_noise_scale=0.05
+  )
+  make = lambda config: locomotion.make_forward_env(
+    dataclasses.replace(task), config, lambda d: jnp.concatenate([d.qpos, d.qvel])
+  )
+  reward = lambda obs, action, next_obs: next_obs[..., 1]
+  return envs.EnvSpec(make, reward, 2, 1)._replace(**changes)
+
+
+@pytest.mark.parametrize(
+  "case, field, text",
+  [
+    ("observation_size", "spec.observation_size", "must equal what the env gives (2)"),
+    ("reward arity", "spec.reward_fn", "fails on obs [3, O]"),
+    ("reward shape", "spec.reward_fn", "must return one value per row"),
+    ("terminates off", "spec.terminates", "termination_fn is given"),
+    ("missing xml", "spec.make", "is not a file"),
+    ("no actuator", "spec.make", "no actuator"),
+  ],
+)
+def test_register_names_a_wrong_spec_in_one_line(tmp_path, case, field, text):
+  import sled as sled_env
+
+  xml = tmp_path / "sled.xml"
+  xml.write_text(sled_env.XML)
+  bare = tmp_path / "bare.xml"
+  bare.write_text(sled_env.XML.split("<actuator>")[0] + "</mujoco>")
+  specs = {
+    "observation_size": _sled_spec(str(xml), observation_size=3),
+    "reward arity": _sled_spec(str(xml), reward_fn=lambda obs, action: obs[..., 0]),
+    "reward shape": _sled_spec(str(xml), reward_fn=lambda obs, action, next_obs: next_obs[..., :1]),
+    "terminates off": _sled_spec(str(xml), termination_fn=lambda o, a, n: n[..., 0] > 1),
+    "missing xml": _sled_spec(str(tmp_path / "nowhere" / "sled.xml")),
+    "no actuator": _sled_spec(str(bare), action_size=0),
+  }
+  with pytest.raises(mbrl_jax.ConfigError) as e:
+    envs.register("sled-check", specs[case])
+  assert e.value.field == field and text in str(e.value), str(e.value)
+  assert "sled-check" not in envs.REGISTRY

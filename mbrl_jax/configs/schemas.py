@@ -40,6 +40,9 @@ class EnvConfig:
 
   Attributes:
     name: a registered env (`mbrl_jax.envs.REGISTRY`).
+    module: the Python module whose import registers `name` (an env of the user's own; None for a
+      built-in body or an installed package's `mbrl_jax.envs` entry point). It is imported where
+      the name is looked up and not yet registered, so that a saved config finds its env.
     episode_length: control steps per episode; episodes never reset mid-way.
     impl: MJX implementation: 'jax' (any device) or 'warp' (NVIDIA GPUs, needs the warp package).
     solver_iterations: cap on MJX constraint-solver iterations; None keeps the model's own (4).
@@ -55,6 +58,7 @@ class EnvConfig:
   """
 
   name: str = "halfcheetah"
+  module: Optional[str] = None
   episode_length: int = 1000
   impl: str = "jax"
   solver_iterations: Optional[int] = None
@@ -66,6 +70,12 @@ class EnvConfig:
     # A registered name: checked where the registry is looked up (envs.get_spec), so that configs
     # imports nothing of the package and an env registered later is accepted.
     _check(isinstance(self.name, str) and bool(self.name), "name", "must be an env's registered name", self.name)
+    _check(
+      self.module is None or (isinstance(self.module, str) and bool(self.module)),
+      "module",
+      "must be a module name or None",
+      self.module,
+    )
     _check_int(self, "episode_length", 1)
     _check(self.impl in ENV_IMPLS, "impl", f"must be one of {ENV_IMPLS}", self.impl)
     for field in ("solver_iterations", "ls_iterations"):

@@ -107,8 +107,51 @@ def names() -> tuple:
   return tuple(REGISTRY)
 
 
-def get_spec(name: str) -> EnvSpec:
-  """The registered spec of `name`; ConfigError('env.name') naming the choices if there is none."""
+BUILTIN = tuple(REGISTRY)  # the bodies this package ships
+ENTRY_POINTS = "mbrl_jax.envs"  # installed packages' envs: each entry point's module registers them
+_loaded_entry_points = False
+
+
+def import_modules(modules) -> dict:
+  """Imports each module (which registers envs, as "Your own env" shows); returns {env name: the
+  module that registered it}. ConfigError('env.module') naming a module that does not import."""
+  import importlib
+
+  added = {}
+  for module in modules:
+    before = set(REGISTRY)
+    try:
+      importlib.import_module(module)
+    except Exception as e:  # any error of the user's module: named, with its first line
+      raise ConfigError("env.module", f"cannot import {module!r} ({type(e).__name__}: {e})") from None
+    added.update({name: module for name in REGISTRY if name not in before})
+  return added
+
+
+def _load_entry_points() -> None:
+  """Loads (and calls, where callable) every `mbrl_jax.envs` entry point, once per process."""
+  global _loaded_entry_points
+  if _loaded_entry_points:
+    return
+  _loaded_entry_points = True
+  from importlib.metadata import entry_points
+
+  for ep in entry_points(group=ENTRY_POINTS):
+    try:
+      target = ep.load()
+      if callable(target):
+        target()
+    except Exception as e:
+      raise ConfigError("env.module", f"entry point {ep.name!r} ({ep.value}) fails ({type(e).__name__}: {e})") from None
+
+
+def get_spec(name: str, module: str | None = None) -> EnvSpec:
+  """The registered spec of `name`; where it is not registered yet, `module` is imported, then the
+  installed packages' entry points loaded. ConfigError('env.name') naming the choices if none has it."""
+  if name not in REGISTRY and module is not None:
+    import_modules([module])
+  if name not in REGISTRY:
+    _load_entry_points()
   if name not in REGISTRY:
     raise ConfigError("env.name", f"unknown environment (choose from {', '.join(REGISTRY)})", name)
   return REGISTRY[name]
@@ -116,28 +159,28 @@ def get_spec(name: str) -> EnvSpec:
 
 def make_env(config: EnvConfig) -> Env:
   """The unwrapped single env; batch with `reset_batch` / `step_batch`."""
-  return get_spec(config.name).make(config)
+  return _spec_of(config).make(config)
 
 
-def _name(config: EnvConfig | str) -> str:
-  return config if isinstance(config, str) else config.name
+def _spec_of(config: EnvConfig | str) -> EnvSpec:
+  return get_spec(config) if isinstance(config, str) else get_spec(config.name, config.module)
 
 
 def get_reward_fn(config: EnvConfig | str) -> RewardFn:
   """The env's (an EnvConfig's or a registered name's) reward from observations (equal to its
   own, or within a tested bound)."""
-  return get_spec(_name(config)).reward_fn
+  return _spec_of(config).reward_fn
 
 
 def get_objective_fn(config: EnvConfig | str) -> RewardFn:
   """What the run's planner maximises: the env's `objective_fn` where it has one, else its reward."""
-  spec = get_spec(_name(config))
+  spec = _spec_of(config)
   return spec.reward_fn if spec.objective_fn is None else spec.objective_fn
 
 
 def get_termination_fn(config: EnvConfig | str) -> TerminationFn | None:
   """The planner's termination from observations; None for an env that never terminates."""
-  spec = get_spec(_name(config))
+  spec = _spec_of(config)
   return spec.termination_fn if spec.terminates else None
 
 
@@ -156,7 +199,50 @@ def register(name: str, spec: EnvSpec, replace: bool = False) -> None:
     raise ValueError(f"register: name must be a non-empty string (got {name!r})")
   if name in REGISTRY and not replace:
     raise ValueError(f"register: {name!r} is already registered; pass replace=True to replace it")
+  check_spec(name, spec)
   REGISTRY[name] = spec
+
+
+def check_spec(name: str, spec: EnvSpec) -> None:
+  """What `register` checks, each as a ConfigError naming the spec's field: the env builds (its XML
+  found, at least one actuator), one traced reset and step give `observation_size` and
+  `action_size`, reward / termination / objective take (obs [N, O], action [N, A], next_obs
+  [N, O]) and return [N], and `terminates` agrees with `termination_fn`."""
+  if spec.termination_fn is not never_terminates and not spec.terminates:
+    raise ConfigError("spec.terminates", "is False but a termination_fn is given: set terminates=True or drop it")
+  if spec.terminates and spec.termination_fn is never_terminates:
+    raise ConfigError("spec.termination_fn", "is needed where terminates=True (the planner's termination)")
+  try:
+    env = spec.make(EnvConfig(name=name))
+  except FileNotFoundError as e:
+    raise ConfigError("spec.make", f"cannot build the env: {e}") from None
+  if getattr(getattr(env, "mj_model", None), "nu", 1) == 0:
+    raise ConfigError("spec.make", "the env's XML has no actuator: there is nothing to control")
+  state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+  sizes = {"observation_size": state.obs.shape[-1], "action_size": env.action_size}
+  for field, got in sizes.items():
+    if getattr(spec, field) != got:
+      raise ConfigError(f"spec.{field}", f"must equal what the env gives ({got})", getattr(spec, field))
+  jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((spec.action_size,), np.float32))
+  n, o, a = (
+    3,
+    jax.ShapeDtypeStruct((3, spec.observation_size), np.float32),
+    jax.ShapeDtypeStruct((3, spec.action_size), np.float32),
+  )
+  for field in ("reward_fn", "termination_fn", "objective_fn"):
+    fn = getattr(spec, field)
+    if fn is None:
+      continue
+    try:
+      out = jax.eval_shape(fn, o, a, o)
+    except Exception as e:  # arity, indexing past the observation: named with the shapes it got
+      raise ConfigError(
+        f"spec.{field}", f"fails on obs [{n}, O], action [{n}, A], next_obs [{n}, O] ({type(e).__name__}: {e})"
+      ) from None
+    if getattr(out, "shape", None) != (n,):
+      raise ConfigError(
+        f"spec.{field}", f"must return one value per row, shape [{n}] for [{n}, O] inputs", getattr(out, "shape", out)
+      )
 
 
 def observation_size(env) -> int:

@@ -28,15 +28,21 @@ TORSO = 1  # body id of every task's root body (0 is the world): brax's `x.pos[0
 
 
 def xml_path(filename: str) -> pathlib.Path:
-  """The MJCF file: `filename` itself where it names a file (a user's own body), else brax's
-  `envs/assets/<filename>` inside the installed brax package (found without importing brax)."""
+  """The MJCF file: `filename` itself where it names a file (a user's own body, relative to the
+  working directory), else, for a bare file name, brax's `envs/assets/<filename>` inside the
+  installed brax package (found without importing brax). FileNotFoundError names what was tried."""
   own = pathlib.Path(filename)
   if own.is_file():
     return own
+  if own.name != filename:  # a path of the user's: never looked up among brax's assets
+    raise FileNotFoundError(f"xml: {filename!r} is not a file (looked for {own.resolve()})")
   spec = importlib.util.find_spec("brax")
   if spec is None or not spec.submodule_search_locations:
     raise FileNotFoundError(f"envs: the brax package (which ships {filename}) is not installed")
-  return pathlib.Path(list(spec.submodule_search_locations)[0]) / "envs" / "assets" / filename
+  asset = pathlib.Path(list(spec.submodule_search_locations)[0]) / "envs" / "assets" / filename
+  if not asset.is_file():
+    raise FileNotFoundError(f"xml: {filename!r} is not a file here ({own.resolve()}) nor among brax's assets")
+  return asset
 
 
 def _fuse_bodies(elem: ElementTree.Element) -> None:
