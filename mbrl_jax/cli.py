@@ -13,6 +13,7 @@ import contextlib
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
@@ -320,11 +321,22 @@ class _Command:
       return "the same command continues the sweep"
     if self.kind == "mbmf":
       return "the same command continues (finished stages are reused)"
-    if rundir.committed_steps(Path(self.out) / "checkpoints"):
+    committed = rundir.committed_steps(Path(self.out) / "checkpoints")
+    if committed and committed[-1] >= _iterations(Path(self.out)):
+      return f"the run is complete (all {committed[-1]} iterations committed in {self.out})"
+    if committed:
       return f"continue with --resume --out {self.out}"
     if not Path(self.out).exists():  # the API removed what the start wrote
       return f"nothing was committed and {self.out} was removed; run the command again to start over"
     return f"nothing was committed; run the command again to start over in {self.out}"
+
+
+def _iterations(out: Path) -> float:
+  """The run's iteration count from its config.json (inf where it cannot be read)."""
+  try:
+    return configs.MBRLConfig.from_json((out / "config.json").read_text()).iterations
+  except (OSError, ValueError, TypeError):
+    return float("inf")
 
 
 def cmd_run(args, cmd: _Command) -> int:
@@ -461,8 +473,8 @@ COMMANDS = {
 
 def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`): a second Ctrl-C
-  quits at once, and after an interrupt further signals stay ignored through the interpreter's
-  wind-down; in-process callers get their signal handlers back."""
+  quits at once (exit 130), also while the interpreter winds down after an interrupt;
+  in-process callers get their signal handlers back."""
   from mbrl_jax._gl import choose_gl_backend
 
   choose_gl_backend()  # MuJoCo reads MUJOCO_GL at its first import, which later commands cause
@@ -509,12 +521,14 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: _Command) -
 
 
 def _interrupted(cmd: _Command, exiting: bool, stack: contextlib.ExitStack) -> int:
-  """What an interrupted command prints and returns (130); in a process that ends here, later
-  signals are ignored through the interpreter's wind-down (ending it under an XLA compile crashes it)."""
-  if exiting:
+  """What an interrupted command prints and returns (130). In a process that ends here the watch
+  stays installed, so a signal during the wind-down (which waits for a background compilation)
+  ends it at once with 130, as the first notice promised."""
+  if exiting:  # the watch stays: a second signal quits at once (exit 130), as its notice says
     stack.pop_all()
-    cmd.watch.ignore_further()
   print(f"interrupted; {cmd.hint()}", file=sys.stderr)
+  if exiting and any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate()):
+    print("(exits once a background compilation finishes; Ctrl-C again quits at once)", file=sys.stderr)
   return interrupts.EXIT_CODE
 
 

@@ -47,6 +47,30 @@ def _brax_jax_compat():
       del jax.device_put_replicated
 
 
+# PPOConfig's fields that are brax ppo.train's keyword arguments of the same name.
+_SAME_NAME = (
+  "num_envs",
+  "batch_size",
+  "num_minibatches",
+  "unroll_length",
+  "num_updates_per_batch",
+  "learning_rate",
+  "entropy_cost",
+  "discounting",
+  "reward_scaling",
+  "gae_lambda",
+  "clipping_epsilon",
+  "desired_kl",
+  "max_grad_norm",
+)
+
+
+def brax_ppo_kwargs(config: PPOConfig) -> dict:
+  """brax `ppo.train`'s keyword arguments that the config sets (its schedule as brax names it)."""
+  schedule = None if config.learning_rate_schedule == "none" else config.learning_rate_schedule.upper()
+  return {**{name: getattr(config, name) for name in _SAME_NAME}, "learning_rate_schedule": schedule}
+
+
 def train_ppo(
   env,
   config: PPOConfig,
@@ -105,20 +129,7 @@ def train_ppo(
       environment=brax_env.as_brax_env(env),
       num_timesteps=config.num_timesteps,
       episode_length=episode_length,
-      num_envs=config.num_envs,
-      batch_size=config.batch_size,
-      num_minibatches=config.num_minibatches,
-      unroll_length=config.unroll_length,
-      num_updates_per_batch=config.num_updates_per_batch,
-      learning_rate=config.learning_rate,
-      entropy_cost=config.entropy_cost,
-      discounting=config.discounting,
-      reward_scaling=config.reward_scaling,
-      gae_lambda=config.gae_lambda,
-      clipping_epsilon=config.clipping_epsilon,
-      learning_rate_schedule=None if config.learning_rate_schedule == "none" else config.learning_rate_schedule.upper(),
-      desired_kl=config.desired_kl,
-      max_grad_norm=config.max_grad_norm,
+      **brax_ppo_kwargs(config),
       normalize_observations=True,
       network_factory=distill_lib.network_factory(networks_config),
       seed=seed,

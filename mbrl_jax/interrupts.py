@@ -159,13 +159,6 @@ class Watch:
       signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
     self._previous = {}
 
-  def ignore_further(self) -> None:
-    """Signals from here on are ignored (a process winding down after an interrupt: ending it under
-    a running XLA compile crashes it); `__exit__` still restores the saved handlers."""
-    if self._previous:
-      for sig in SIGNALS:
-        signal.signal(sig, signal.SIG_IGN)
-
 
 _ACTIVE: list = []  # the entered watches, innermost last (only the main thread enters one)
 

@@ -206,12 +206,8 @@ def distill(
     interrupts.check()
     if round_ == dc.dagger_rounds:
       break
-    # DAgger: the expert labels the states the policy visits (those of living episodes only).
-    ev = rollout_fn(params, roll_key)
-    visited = jnp.asarray(np.asarray(ev.obs)[np.asarray(ev.alive)])
-    new_actions = labeler(visited, label_key)
+    visited, new_actions, new_val = _dagger_labels(expert, rollout_fn, labeler, params, roll_key, label_key, split_key)
     dagger_steps += int(visited.shape[0])
-    new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
     obs, actions = jnp.concatenate([obs, visited]), jnp.concatenate([actions, new_actions])
     is_val = jnp.concatenate([is_val, new_val])
   for row in rows:
@@ -222,6 +218,15 @@ def distill(
       f"{dc.dagger_rounds + 1} rounds"
     )
   return best[2], rows, dagger_steps
+
+
+def _dagger_labels(expert: Expert, rollout_fn, labeler, params, roll_key, label_key, split_key) -> tuple:
+  """DAgger: the states the policy visits (of living episodes only) [M, O], the expert's labels
+  [M, A], and which go to the held-out split [M]."""
+  ev = rollout_fn(params, roll_key)
+  visited = jnp.asarray(np.asarray(ev.obs)[np.asarray(ev.alive)])
+  new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
+  return visited, labeler(visited, label_key), new_val
 
 
 def abstract_params(env_config, config: MBMFConfig):
@@ -289,20 +294,47 @@ def run_stages(
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
   metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
-  Raises ValueError if OUT already holds another MB-MF config, or a stage needs one not yet run.
+  Raises ConfigError if OUT already holds another MB-MF config, or a stage needs one not yet run.
   Inside an entered `interrupts.Watch`, a signal stops at the next distillation round or PPO
-  evaluation (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps, row)` after each
-  distillation round and PPO evaluation.
+  evaluation (interrupts.Interrupted); finished stages stay committed. `progress_fn(env steps,
+  row)` after each distillation round and PPO evaluation.
   """
-  from mbrl_jax.checkpoint import Checkpointer
-
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
-
   check_stages(stages)
   expert = Expert(run_dir, run_index)
   out = Path(out) if out is not None else expert.run_dir / "mbmf"
-  # Everything is checked before anything is written: the stages asked, the config and the expert
-  # an existing output directory was made with.
+  _prepare_out(out, config, expert, run_index, stages)
+  env = envs.make_env(expert.config.env)
+  T = expert.config.env.episode_length
+  like = abstract_params(expert.config.env, config)
+  # One compiled evaluator scores every stage (make_evaluator).
+  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
+  results: dict = {}
+
+  def run_distill():
+    params, rows, dagger_steps = distill(expert, config, on_row, evaluate)
+    return params, {"rows": rows, "dagger_steps": dagger_steps}
+
+  if "distill" in stages or "ppo" in stages:
+    results["distill"] = _stage(out, "distill", config, like, run_distill)
+  if "ppo" in stages:
+    init, meta = results["distill"]
+    offset = expert.env_steps + int(meta["dagger_steps"])
+    results["ppo"] = _stage(
+      out, "ppo", config, like, lambda: ppo_stage(env, config, T, init, offset, "ppo", on_row, evaluate)
+    )
+  if "mf" in stages:
+    results["mf"] = _stage(out, "mf", config, like, lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate))
+  rows = _mb_rows(expert) + [r for name in STAGES if name in results for r in results[name][1]["rows"]]
+  reporting.write_metrics_csv(out / "metrics.csv", rows)
+  reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
+  return rows
+
+
+def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, stages) -> None:
+  """Checks, before anything is written, that `out` is new or holds this config's stages of this
+  expert (ConfigError 'out') and that the stages asked can run ('stages'); then records both."""
   if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
@@ -327,43 +359,29 @@ def run_stages(
     out.mkdir(parents=True, exist_ok=True)
     rundir.write_text(saved_expert, json.dumps(expert_id, sort_keys=True) + "\n")
     rundir.write_text(saved_config, config.to_json() + "\n")
-  env = envs.make_env(expert.config.env)
-  T = expert.config.env.episode_length
-  like = abstract_params(expert.config.env, config)
-  # One compiled evaluator scores every stage (make_evaluator).
-  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
-  results: dict = {}
 
-  def stage(name, fn):
-    ckpt = Checkpointer(out / name)
-    try:
-      step = ckpt.latest_step()
-      if step is not None:
-        params, metrics = ckpt.restore(step, like)
-        logger.info(f"[{name}] reusing {ckpt.directory} (step {step})")
-      else:
-        params, metrics = fn()
-        ckpt.save(0 if name == "distill" else config.ppo.num_timesteps, params, config, metrics)
-    finally:
-      ckpt.close()
-    results[name] = (params, metrics)
 
-  def run_distill():
-    params, rows, dagger_steps = distill(expert, config, on_row, evaluate)
-    return params, {"rows": rows, "dagger_steps": dagger_steps}
+def _stage(out: Path, name: str, config: MBMFConfig, like, fn) -> tuple:
+  """(params, metrics) of stage `name`: its checkpoint in out/name where one committed, else fn()'s, saved."""
+  from mbrl_jax.checkpoint import Checkpointer
 
-  wanted = list(stages)
-  if "distill" in wanted or "ppo" in wanted:
-    stage("distill", run_distill)
-  if "ppo" in wanted:
-    init, meta = results["distill"]
-    offset = expert.env_steps + int(meta["dagger_steps"])
-    stage("ppo", lambda: ppo_stage(env, config, T, init, offset, "ppo", on_row, evaluate))
-  if "mf" in wanted:
-    stage("mf", lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate))
+  ckpt = Checkpointer(out / name)
+  try:
+    step = ckpt.latest_step()
+    if step is not None:
+      params, metrics = ckpt.restore(step, like)
+      logger.info(f"[{name}] reusing {ckpt.directory} (step {step})")
+    else:
+      params, metrics = fn()
+      ckpt.save(0 if name == "distill" else config.ppo.num_timesteps, params, config, metrics)
+  finally:
+    ckpt.close()
+  return params, metrics
 
-  rows = [
+
+def _mb_rows(expert: Expert) -> list:
+  """The MB stage's rows: the expert run's returns against its real steps."""
+  return [
     {
       "stage": "mb",
       "iteration": h["iteration"],
@@ -374,12 +392,6 @@ def run_stages(
     }
     for h in expert.history
   ]
-  for name in ("distill", "ppo", "mf"):
-    if name in results:
-      rows += results[name][1]["rows"]
-  reporting.write_metrics_csv(out / "metrics.csv", rows)
-  reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
-  return rows
 
 
 def fit_critic(env, config: MBMFConfig, episode_length: int, init):

@@ -202,3 +202,10 @@ def test_importing_the_package_changes_no_process_settings():
   proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-1000:]
   assert proc.stdout.split() == ["False", "False"] and proc.stderr.strip() == ""
+
+
+def test_the_advice_after_a_signal_says_a_finished_run_is_complete(small_trained):
+  out = small_trained[0]
+  cmd = cli._Command(watch=None)
+  cmd.kind, cmd.out = "run", str(out)
+  assert cmd.hint().startswith("the run is complete (all 2 iterations committed")
