@@ -228,7 +228,7 @@ def _usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) 
   the rule involves, else the preset (`base`) that the rest came from."""
   from mbrl_jax import preflight
 
-  if isinstance(e, preflight.OverMemory):
+  if isinstance(e, preflight.Oversize):
     return UsageError(f"argument {next((typed[f] for f in e.fields if f in typed), base)}: {e.message}")
   got = "" if e.value is configs._validate._MISSING else f" (got {e.value!r})"
   if e.field in names:

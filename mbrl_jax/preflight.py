@@ -24,7 +24,14 @@ class Part(NamedTuple):
   bytes: int
 
 
-class OverMemory(ConfigError):
+class Oversize(ConfigError):
+  """A size that cannot run here; `fields` are those that set it (`field` is the first), so that a
+  caller names the one its user typed."""
+
+  fields: tuple = ()
+
+
+class OverMemory(Oversize):
   """The buffers need more than the device has; `fields` size the largest (`field` is the first)."""
 
   def __init__(self, part: Part, total: int, available: int, where: str, runs: int):
@@ -141,6 +148,63 @@ def check_memory(config: MBRLConfig, runs: int = 1) -> None:
     raise OverMemory(*over, available, where, runs)
 
 
+WORK_FIELDS = (
+  "planner.horizon",
+  "planner.num_candidates",
+  "planner.num_particles",
+  "planner.iterations",
+  "data.mpc_episodes",
+  "dynamics.hidden_sizes",
+)
+MAX_EPISODE_S = 86_400.0  # an MPC episode estimated past a day is refused, not started
+SIM_STEP_FLOPS = 5e6  # an oracle planner's simulator step, roughly (MJX HalfCheetah)
+
+
+def planner_flops(config: MBRLConfig) -> float:
+  """A rough count of the floating-point operations of one control step's planning: K x P
+  sequences of H model calls per refinement iteration, over the batch of MPC envs."""
+  d, p = config.dynamics, config.planner
+  sequences = config.data.mpc_episodes * p.num_candidates * p.num_particles * p.horizon * getattr(p, "iterations", 1)
+  if d.kind == "oracle":
+    return sequences * SIM_STEP_FLOPS
+  members = d.planning_members if d.propagation == "expectation" else 1
+  return sequences * 2.0 * members * _params(config) / d.ensemble_size
+
+
+def device_flops() -> tuple:
+  """(a rough sustained float32 FLOP/s, what it is) of the first device: 1e13 for an accelerator,
+  2e10 per core for a CPU."""
+  import jax
+
+  device = jax.devices()[0]
+  if device.platform != "cpu":
+    return 1e13, device.device_kind
+  cores = os.cpu_count() or 1
+  return 2e10 * cores, f"this machine's {cores} CPU cores"
+
+
+class TooSlow(Oversize):
+  """One MPC episode would take longer than MAX_EPISODE_S by a rough estimate."""
+
+  def __init__(self, flops: float, seconds: float, where: str, episode_length: int):
+    self.fields = WORK_FIELDS
+    super().__init__(
+      WORK_FIELDS[0],
+      f"the planner's work, ~{flops:.1e} FLOPs per control step ({', '.join(WORK_FIELDS)}), would take "
+      f"~{seconds / 86_400:.1f} days per MPC episode of {episode_length} steps on {where} (a rough estimate; "
+      f"the bound is {MAX_EPISODE_S / 86_400:.0f} day)",
+    )
+
+
+def check_work(config: MBRLConfig) -> None:
+  """TooSlow where one MPC episode's planning would take more than a day here (roughly)."""
+  flops = planner_flops(config)
+  rate, where = device_flops()
+  seconds = flops / rate * config.env.episode_length
+  if seconds > MAX_EPISODE_S:
+    raise TooSlow(flops, seconds, where, config.env.episode_length)
+
+
 def check_impl(config: MBRLConfig) -> None:
   """MuJoCo Warp only where its package imports (the env would refuse it later, after writing)."""
   from mbrl_jax.envs import core
@@ -170,7 +234,9 @@ def check_out(out: "Path | str", field: str = "out") -> Path:
 
 def check_run(config: MBRLConfig, runs: int = 1) -> None:
   """Everything about `config` that the env registry and the device decide: its env is registered,
-  its MJX implementation imports, and `runs` packed runs of it fit in memory."""
+  its MJX implementation imports, `runs` packed runs of it fit in memory, and an MPC episode's
+  planning takes less than a day by a rough estimate."""
   envs.get_spec(config.env.name, config.env.module)
   check_impl(config)
   check_memory(config, runs)
+  check_work(config)

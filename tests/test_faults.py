@@ -494,6 +494,21 @@ def test_sizes_that_cannot_fit_are_refused_before_anything_is_written(tmp_path, 
   assert not out.exists()
 
 
+@pytest.mark.parametrize(
+  "args, option",
+  [(["--planner", "cem", "--set", "planner.iterations=100000"], "--set"), (["--horizon", "100000"], "--horizon")],
+)
+def test_absurd_work_is_refused_in_one_line_before_anything_is_written(tmp_path, capsys, args, option):
+  # Sizes whose planning would take days per episode (a rough estimate). CEM's iterations cost no
+  # memory; H = 100000 needs ~7 GiB of candidates, which a smaller machine refuses as memory first.
+  out = tmp_path / "slow"
+  assert cli.main(["run", "halfcheetah", "--out", str(out), *args]) == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  expected = ("days per MPC episode",) if option == "--set" else ("days per MPC episode", "GiB")
+  assert len(err) == 1 and f"argument {option}:" in err[0] and any(t in err[0] for t in expected), err
+  assert not out.exists()
+
+
 def test_a_sweep_whose_programs_cannot_fit_is_refused_before_it_starts(tmp_path, capsys):
   out = tmp_path / "sw"
   assert cli.main(["sweep", "--vary", "planner.num_candidates=100000000,200000000", "--out", str(out)]) == 2
