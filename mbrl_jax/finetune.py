@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import time
 from typing import Callable, Optional
 
@@ -71,6 +72,14 @@ def brax_ppo_kwargs(config: PPOConfig) -> dict:
   return {**{name: getattr(config, name) for name in _SAME_NAME}, "learning_rate_schedule": schedule}
 
 
+def brax_steps(config: PPOConfig) -> int:
+  """The env steps brax's ppo.train runs for `num_timesteps`: whole training steps of batch_size x
+  unroll_length x num_minibatches env steps per evaluation interval (brax rounds up)."""
+  per_step = config.batch_size * config.unroll_length * config.num_minibatches
+  intervals = max(config.num_evals - 1, 1)
+  return intervals * math.ceil(config.num_timesteps / (intervals * per_step)) * per_step
+
+
 def train_ppo(
   env,
   config: PPOConfig,
@@ -99,6 +108,11 @@ def train_ppo(
   """
   rows = []
   start = time.perf_counter()
+  if brax_steps(config) != config.num_timesteps:
+    logger.info(
+      f"[{stage}] brax's PPO runs {brax_steps(config)} env steps for ppo.num_timesteps {config.num_timesteps} "
+      f"(whole training steps of {config.batch_size * config.unroll_length * config.num_minibatches})"
+    )
 
   def on_params(num_steps, make_policy, params):
     del make_policy

@@ -117,6 +117,7 @@ def test_mbmf_writes_every_stage(mbmf_run):
   # MB + DAgger + the critic's episodes first
   assert ppo_rows[0]["env_steps"] == critic_row["env_steps"] == mb_steps + 2 * T + 2 * T
   assert ppo_rows[0]["ppo_steps"] == 0
+  assert ppo_rows[-1]["ppo_steps"] == finetune.brax_steps(TINY.ppo)  # what brax rounds num_timesteps up to
   assert all(np.isfinite(r["return_mean"]) for r in rows if r["stage"] != "critic")  # the critic row: its fit
   # One evaluator: PPO's first evaluation (before any update) scores the distilled policy it starts
   # from exactly as distillation did, episode for episode.
