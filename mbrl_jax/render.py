@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from pathlib import Path
 from typing import NamedTuple, Optional
 
@@ -138,7 +139,10 @@ def write_videos(
   import imageio.v2 as imageio
   from PIL import Image
 
-  imageio.mimwrite(mp4_path, frames, fps=fps, codec="libx264", macro_block_size=8, ffmpeg_log_level="error")
+  with warnings.catch_warnings():
+    # JAX warns at every os.fork(); imageio's ffmpeg is a fork + exec, which runs none of JAX's threads.
+    warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+    imageio.mimwrite(mp4_path, frames, fps=fps, codec="libx264", macro_block_size=8, ffmpeg_log_level="error")
   if gif_path is not None:
     n = min(len(frames), int(gif_seconds * fps))
     h, w = frames[0].shape[:2]

@@ -124,6 +124,7 @@ def _gl_or_skip():
     pytest.skip(problem)
 
 
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # the test's own ffmpeg reader
 def test_render_replays_the_recorded_episode_to_video(small_trained):
   from mbrl_jax import render
 
