@@ -265,3 +265,11 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   assert "| 36000 | 400.0 | 175000 | 4.86 |" in out and "0.79 of MF's 300000" in out
   assert cli.main(["mbmf", "compare", str(tmp_path)]) == 2  # no metrics.csv there: one line, exit 2
   assert "holds no metrics.csv" in capsys.readouterr().err
+
+
+def test_brax_steps_is_what_brax_ran():
+  # brax rounded the cpu preset's 500 000 up to 512 000 (the study's rows in docs/RESULTS.md) and a
+  # --timesteps of 1000 up to 25 600 (a user's run): whole training steps per evaluation interval.
+  cpu = configs.MBMF_PRESETS["cpu"]
+  assert finetune.brax_steps(cpu.ppo) == 512_000
+  assert finetune.brax_steps(configs.replace(cpu, **{"ppo.num_timesteps": 1000}).ppo) == 25_600
