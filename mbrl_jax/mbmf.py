@@ -150,7 +150,7 @@ def distill(
   stage shares one compiled evaluator); None builds it here.
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
-  DAgger round can make the policy worse (docs/RESULTS.md has a GPU run where it did), and
+  DAgger round can make the policy worse (docs/RESULTS.md: seed 0's rounds 458.4 -> 238.7), and
   fine-tuning the last round's policy then starts far below the best one.
   The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
   `interrupts.check()` is called (a safe point)."""

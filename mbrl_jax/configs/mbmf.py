@@ -25,8 +25,8 @@ class DistillConfig:
   PPO stage fine-tunes exactly these parameters.
 
   Attributes:
-    hidden_sizes: policy MLP widths. MPC actions are noisy (random shooting's best first action),
-      and a small policy fits their noise poorly (docs/RESULTS.md compares 2x256 with 2x64).
+    hidden_sizes: policy MLP widths (brax PPO's tanh-Gaussian policy; MPC actions are noisy:
+      random shooting's best first action, docs/RESULTS.md measures how noisy).
     value_hidden_sizes: value MLP widths (initialized here, trained by PPO).
     last_iterations: imitate the MPC episodes of the run's last this-many iterations (earlier
       iterations are a weaker expert).
