@@ -204,8 +204,16 @@ def test_importing_the_package_changes_no_process_settings():
   assert proc.stdout.split() == ["False", "False"] and proc.stderr.strip() == ""
 
 
-def test_the_advice_after_a_signal_says_a_finished_run_is_complete(small_trained):
-  out = small_trained[0]
+def test_the_advice_after_a_signal_says_a_finished_run_is_complete(tmp_path):
+  # A run directory whose last iteration has committed (Orbax names a step's directory by its
+  # number once the write is complete), and one that has not finished.
+  out = tmp_path / "r"
+  (out / "checkpoints").mkdir(parents=True)
+  (out / "config.json").write_text(cli.configs.replace(cli.configs.CPU, iterations=2).to_json())
   cmd = cli._Command(watch=None)
   cmd.kind, cmd.out = "run", str(out)
+  for step in (0, 1):
+    (out / "checkpoints" / str(step)).mkdir()
+  assert cmd.hint() == f"continue with --resume --out {out}"
+  (out / "checkpoints" / "2").mkdir()
   assert cmd.hint().startswith("the run is complete (all 2 iterations committed")

@@ -101,6 +101,7 @@ sled.register(pathlib.Path(__file__).with_name("sledmod.xml"))
 """
 
 
+@pytest.mark.slow  # two CLI processes compiling a run: ~70 s on the 2-core CPU with a cold cache
 def test_the_cli_finds_an_own_env_through_env_module_and_the_run_remembers_it(tmp_path):
   # A user's module, imported by --env-module (and by MBRL_JAX_ENV_MODULES): the run records it in
   # config.json, so that --resume finds the env without the flag. A real process, as a user runs it.
@@ -125,6 +126,36 @@ def test_the_cli_finds_an_own_env_through_env_module_and_the_run_remembers_it(tm
   assert again.returncode == 0, again.stderr[-2000:]
   missing = subprocess.run([*cli, "--out", str(tmp_path / "r2")], env=env, capture_output=True, text=True)
   assert missing.returncode == 2 and "argument env: unknown environment" in missing.stderr
+
+
+def test_env_module_is_recorded_and_imported_where_the_name_is_looked_up(tmp_path, monkeypatch):
+  # In process: a module that registers an env (here HalfCheetah's spec under another name), named
+  # by --env-module and by MBRL_JAX_ENV_MODULES; the config records it, and a lookup of the name
+  # in a process that has not imported it yet imports it.
+  import sys
+
+  from mbrl_jax import cli
+
+  (tmp_path / "cheetah_mod_env.py").write_text(
+    "from mbrl_jax import envs\nenvs.register('cheetah-mod', envs.REGISTRY['halfcheetah'])\n"
+  )
+  monkeypatch.syspath_prepend(str(tmp_path))
+  try:
+    parse = lambda argv: cli.resolve_config(cli.build_parser().parse_args(argv))
+    config = parse(["run", "cheetah-mod", "--env-module", "cheetah_mod_env"])
+    assert config.env.name == "cheetah-mod" and config.env.module == "cheetah_mod_env"
+    assert parse(["run", "halfcheetah", "--env-module", "cheetah_mod_env"]).env.module is None  # built-in
+    saved = configs.MBRLConfig.from_json(config.to_json())
+    envs.REGISTRY.pop("cheetah-mod")
+    sys.modules.pop("cheetah_mod_env")  # as in a new process (a resume, mbmf, render)
+    assert envs.get_spec(saved.env.name, saved.env.module) is envs.REGISTRY["halfcheetah"]
+    envs.REGISTRY.pop("cheetah-mod")
+    sys.modules.pop("cheetah_mod_env")
+    monkeypatch.setenv("MBRL_JAX_ENV_MODULES", "cheetah_mod_env")
+    assert parse(["run", "cheetah-mod"]).env.module == "cheetah_mod_env"
+  finally:
+    envs.REGISTRY.pop("cheetah-mod", None)
+    sys.modules.pop("cheetah_mod_env", None)
 
 
 def test_a_module_that_does_not_import_is_one_line_naming_the_option(tmp_path, capsys):

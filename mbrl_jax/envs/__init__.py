@@ -20,7 +20,7 @@ import numpy as np
 from mbrl_jax.configs import ConfigError, EnvConfig
 from mbrl_jax.envs import ant, halfcheetah, hopper, inverted_pendulum, swimmer, walker2d
 from mbrl_jax.envs.core import Env, State, import_mjx
-from mbrl_jax.envs.halfcheetah import halfcheetah_reward, halfcheetah_termination
+from mbrl_jax.envs.halfcheetah import halfcheetah_reward
 
 TerminationFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -64,14 +64,12 @@ REGISTRY = {
     halfcheetah_reward,
     halfcheetah.OBSERVATION_SIZE,
     halfcheetah.ACTION_SIZE,
-    halfcheetah_termination,
   ),
   "swimmer": EnvSpec(
     swimmer.make_swimmer,
     swimmer.swimmer_reward,
     swimmer.OBSERVATION_SIZE,
     swimmer.ACTION_SIZE,
-    swimmer.swimmer_termination,
   ),
   "hopper": EnvSpec(
     hopper.make_hopper,
@@ -286,7 +284,6 @@ __all__ = [
   "RewardFn",
   "TerminationFn",
   "halfcheetah_reward",
-  "halfcheetah_termination",
   "never_terminates",
   "names",
   "get_spec",

@@ -85,9 +85,3 @@ def halfcheetah_reward(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -
   """
   velocity = locomotion.mean_velocity(obs, next_obs, XVEL)
   return FORWARD_REWARD_WEIGHT * velocity - locomotion.ctrl_cost(CTRL_COST_WEIGHT, action)
-
-
-def halfcheetah_termination(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -> jax.Array:
-  """[...] False: HalfCheetah never terminates (obs [..., 17], action [..., 6], next_obs [..., 17])."""
-  del obs, action
-  return jnp.zeros(next_obs.shape[:-1], bool)

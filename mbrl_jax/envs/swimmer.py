@@ -51,9 +51,3 @@ def swimmer_reward(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -> ja
   step's ends (their mean, `locomotion.mean_velocity`; the gap is bounded in tests/test_envs.py).
   """
   return locomotion.forward_reward(TASK, obs, action, next_obs, XVEL)
-
-
-def swimmer_termination(obs: jax.Array, action: jax.Array, next_obs: jax.Array) -> jax.Array:
-  """[...] False: Swimmer never terminates."""
-  del obs, action
-  return jnp.zeros(next_obs.shape[:-1], bool)
