@@ -176,6 +176,12 @@ def train(
       rundir.remove_uncommitted(out)
     if config.dynamics.predict_dtype == "auto":
       config = precision.resolve(config)
+    p = config.planner
+    logger.info(
+      f"mbrl-jax: {config.env.name}, {config.iterations} iterations, planner {configs.planner_name(p)} "
+      f"K={p.num_candidates} H={p.horizon} P={p.num_particles}, model {config.dynamics.kind} "
+      f"({config.dynamics.propagation}, {config.dynamics.predict_dtype}), seed {config.seed}; run directory {out}"
+    )
     title = (
       f"{config.env.name}: {configs.planner_name(config.planner)} K={config.planner.num_candidates}, "
       f"H={config.planner.horizon}, model {config.dynamics.kind}, seed {config.seed}"

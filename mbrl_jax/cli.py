@@ -133,16 +133,12 @@ MODULE_HELP = "a module whose import registers envs (repeatable; also MBRL_JAX_E
 
 
 def _env_fields(args) -> dict:
-  """Imports the --env-module and MBRL_JAX_ENV_MODULES modules, checks the env name, and gives
-  {'env.module': the module that registered it} for a run to record (none for a built-in body)."""
+  """{'env.module': the module of --env-module / MBRL_JAX_ENV_MODULES that registered the env}, for
+  the run to record (nothing for a built-in body)."""
   from mbrl_jax import envs
 
   modules = [m for m in os.environ.get("MBRL_JAX_ENV_MODULES", "").split(",") if m] + list(args.env_module)
-  added = envs.import_modules(modules)
-  envs.get_spec(args.env)
-  if args.env in envs.BUILTIN:
-    return {}
-  module = added.get(args.env) or (modules[0] if len(modules) == 1 else None)
+  module = envs.module_of(args.env, modules)
   return {} if module is None else {"env.module": module}
 
 
@@ -355,14 +351,6 @@ def cmd_run(args, cmd: _Command) -> int:
   out = args.out if args.out is not None or args.resume else api.default_run_dir(config, args.preset)
   cmd.kind, cmd.out = "run", out
   setup_jax()
-  if config is not None:
-    p = config.planner
-    _say(
-      f"mbrl-jax: {config.env.name}, preset {args.preset}, {config.iterations} iterations, planner "
-      f"{configs.planner_name(p)} K={p.num_candidates} H={p.horizon} P={p.num_particles}, model "
-      f"{config.dynamics.kind} ({config.dynamics.propagation}), seed {config.seed}"
-    )
-  _say(f"run directory: {out}")
   progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
   try:
     result = api.train(config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)

@@ -126,6 +126,17 @@ def import_modules(modules) -> dict:
   return added
 
 
+def module_of(name: str, modules) -> str | None:
+  """Imports `modules` (each registers envs) and gives the one that registered `name`: None for a
+  built-in body, or where several were given and none registered it anew. ConfigError
+  ('env.module' or 'env.name') where a module does not import or `name` is not registered."""
+  added = import_modules(modules)
+  get_spec(name)
+  if name in BUILTIN:
+    return None
+  return added.get(name) or (modules[0] if len(modules) == 1 else None)
+
+
 def _load_entry_points() -> None:
   """Loads (and calls, where callable) every `mbrl_jax.envs` entry point, once per process."""
   global _loaded_entry_points
