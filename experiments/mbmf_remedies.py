@@ -25,11 +25,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _script import ScriptParser
 
 from mbrl_jax import configs, envs, mbmf, reporting
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.checkpoint import Checkpointer
-from mbrl_jax.cli import ScriptParser
 
 
 def label_noise(expert: mbmf.Expert, n: int, key) -> dict:

@@ -18,9 +18,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from _script import ScriptParser
 
 from mbrl_jax import cli, mbmf_compare, reporting
-from mbrl_jax.cli import ScriptParser
 
 
 def summary(table: dict, command: str) -> str:

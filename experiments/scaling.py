@@ -21,8 +21,9 @@ import sys
 import time
 from pathlib import Path
 
+from _script import ScriptParser
+
 from mbrl_jax import reporting
-from mbrl_jax.cli import ScriptParser
 
 
 def _histories(out: Path) -> dict:

@@ -151,7 +151,8 @@ def train(
       `resume`, None takes the one saved in `out`.
     out: the run directory (default: a new temporary directory). It must not hold another run.
     resume: continue the run in `out` from its newest intact checkpoint; its metrics end equal to
-      an uninterrupted run's.
+      an uninterrupted run's. A config that differs from the saved one (`saved_config`) only in
+      more iterations extends the run.
     progress_fn: progress_fn(iteration, metrics) after each iteration's checkpoint (0 = D_RAND):
       the iteration's metrics.csv row, plus `eta_s` (the estimated seconds left) and `iterations`
       (the run's total).
@@ -201,26 +202,41 @@ def train(
   return Result(out, config, history)
 
 
-def _resume_config(config, out) -> tuple:
-  """(out, config) of a run to continue: the config saved in `out`, which `config` (if given) must equal."""
-  if out is None:
-    raise configs.ConfigError("out", "resume needs the run directory")
+def saved_config(out: "Path | str") -> MBRLConfig:
+  """The config saved in the run directory `out` (ConfigError('out') where it holds none)."""
   out = preflight.check_out(out)
   if not (out / "config.json").is_file():
     hint = "; start it without resume" if rundir.run_files(out) else ""
     raise configs.ConfigError("out", f"{out} holds no run (no config.json){hint}")
   try:
-    saved = MBRLConfig.from_json((out / "config.json").read_text())
+    return MBRLConfig.from_json((out / "config.json").read_text())
   except (ValueError, TypeError, OSError) as e:  # ConfigError is a ValueError
     raise configs.ConfigError(
       "out", f"{out}/config.json is not a valid config of this release ({e}); start the run anew"
     ) from None
+
+
+def _resume_config(config, out) -> tuple:
+  """(out, config) of a run to continue: the config saved in `out`, or `config` where it differs
+  from that only in more `iterations` (the run is extended)."""
+  if out is None:
+    raise configs.ConfigError("out", "resume needs the run directory")
+  saved = saved_config(out)
   if config is not None:
     config = _config(config, configs.PRESETS, MBRLConfig)
-    if configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype}) != saved:
-      raise configs.ConfigError("config", f"differs from the one saved in {out}/config.json; resume with config=None")
+    config = configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype})
+    new, old = configs.flat(config), configs.flat(saved)
+    for field in [f for f in new if new[f] != old.get(f) and f != "iterations"]:
+      raise configs.ConfigError(
+        field, f"differs from {out}/config.json ({old.get(field)!r}): a resume may change iterations only", new[field]
+      )
+    if config.iterations < saved.iterations:
+      raise configs.ConfigError(
+        "iterations", f"must be >= the run's {saved.iterations}: a resume extends a run", config.iterations
+      )
+    saved = config
   preflight.check_run(saved)
-  return out, saved
+  return Path(out), saved
 
 
 def run_sweep(

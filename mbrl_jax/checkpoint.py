@@ -203,16 +203,18 @@ def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
   return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
 
 
-def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path):
+def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, stages_of=None):
   """(step, (state, key) laid out for `program`, metrics) of the newest checkpoint that restores, or None.
 
   A step that fails to restore (truncated or missing files) is reported with its step and moved to
   out_dir/corrupt/ (nothing is deleted), so the run continues from the one before it. A checkpoint
-  written on another number of devices (other padding) restores too.
+  written on another number of devices (other padding) restores too. `stages_of(step)`: the stages
+  whose state a step holds (default: the program's; another where the run was extended since).
   """
-  want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(program.stages, 1)))
   failed = None  # the step set aside before this one
   for step in sorted(ckpt.all_steps(), reverse=True):
+    stages = program.stages if stages_of is None else stages_of(step)
+    want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(stages, 1)))
     try:
       saved_shapes = sorted((shape[1:], dtype) for shape, dtype in ckpt.array_shapes(step))
     except Exception:  # unreadable metadata: the restore below reports the damage
@@ -224,7 +226,7 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path):
         f"({differ} differ): config.json was changed after the run started"
       )
     try:
-      (state, key), saved = restore_runs(ckpt, step, program.stages)
+      (state, key), saved = restore_runs(ckpt, step, stages)
     except Exception as e:  # Orbax raises many types for damaged files
       reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
       if failed is not None:  # two in a row: more likely this machine than the files; move nothing more

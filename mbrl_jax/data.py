@@ -62,6 +62,19 @@ def empty(capacity: int, obs_dim: int, action_dim: int) -> Dataset:
   )
 
 
+def resized(ds: Dataset, capacity: int) -> Dataset:
+  """The dataset with room for `capacity` >= its capacity transitions: zero slots appended, and a
+  full dataset's cursor (wrapped to 0) moved to the first new slot, as if it had been this big."""
+  pad = capacity - ds.capacity
+  if pad < 0:
+    raise ValueError(f"capacity: cannot shrink a dataset of {ds.capacity} to {capacity}")
+  grow = lambda x: jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)])
+  cursor = jnp.where(ds.size == ds.capacity, ds.size, ds.cursor).astype(jnp.int32)
+  return ds.replace(
+    obs=grow(ds.obs), action=grow(ds.action), next_obs=grow(ds.next_obs), is_val=grow(ds.is_val), cursor=cursor
+  )
+
+
 def flatten(t: Transitions) -> Transitions:
   """[T, N, ...] -> [T * N, ...]."""
   return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), t)

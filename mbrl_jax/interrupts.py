@@ -195,3 +195,15 @@ def wait(future) -> None:
     watch.wait(future)
   else:
     future.result()
+
+
+def caused_by_interrupt(e: BaseException) -> bool:
+  """Whether `e` comes from Ctrl-C (a KeyboardInterrupt or Interrupted in its chain of causes),
+  re-raised by a library as its own error."""
+  seen = set()
+  while e is not None and id(e) not in seen:
+    if isinstance(e, (KeyboardInterrupt, Interrupted)):
+      return True
+    seen.add(id(e))
+    e = e.__cause__ or e.__context__
+  return False

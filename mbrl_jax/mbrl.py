@@ -25,7 +25,7 @@ from mbrl_jax import data as data_lib
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.data import Dataset, Transitions
 from mbrl_jax.models import DynamicsModel
-from mbrl_jax.training import ModelState, TrainMetrics, make_trainer
+from mbrl_jax.training import ModelState, make_trainer
 
 # A run's settings that its program takes as data, one field per config field marked `packed`
 # (but the seed, which only makes the root key): scalars for one run, [R] for R packed runs.
@@ -64,18 +64,36 @@ class MPCResult(NamedTuple):
   transitions: Transitions  # [T, N]
   plan_info: planning.PlanInfo  # [T, N]
   qpos: jax.Array  # [T + 1, N, nq], what `render` replays
+  metrics: dict  # episode_metrics's, and 'pred_return' (scalar): the planner's mean predicted return
+
+
+def episode_metrics(t: Transitions) -> dict:
+  """Transitions [T, N] -> {'return': [N] undiscounted returns, 'episode_length': [N] int32 steps}."""
+  return {"return": rollout.episode_returns(t), "episode_length": rollout.episode_lengths(t)}
+
+
+def predicted_return(best_return: jax.Array, alive) -> jax.Array:
+  """The planner's mean predicted return over the steps its episode was alive: [T, N] -> scalar."""
+  if alive is None:
+    return jnp.mean(best_return)
+  return jnp.sum(jnp.where(alive, best_return, 0.0)) / jnp.sum(alive)
+
+
+def dataset_sizes(state: "MBRLState") -> dict:
+  return {"d_rand_size": state.d_rand.size, "d_rl_size": state.d_rl.size}
 
 
 class MBRL(NamedTuple):
   """Pure stage functions; jit them at the call site."""
 
   model: DynamicsModel
-  init: Callable  # (key, RunParams = the config's) -> (MBRLState, Transitions of D_RAND [T, N])
+  # Each stage's metrics are a dict named as metrics.csv's columns ([N] per episode, else scalars).
+  init: Callable  # (key, RunParams = the config's) -> (MBRLState, D_RAND's episode_metrics and sizes)
   blank: Callable  # (key, RunParams = the config's) -> init's MBRLState before D_RAND (its types, no simulation)
-  train: Callable  # (MBRLState, key) -> (MBRLState, TrainMetrics)
+  train: Callable  # (MBRLState, key) -> (MBRLState, {'train_loss', 'val_loss', 'train_steps'})
   collect: Callable  # (MBRLState, key) -> MPCResult
-  evaluate: Callable  # (MBRLState, Transitions [T, N]) -> pred_error [len(eval_horizons)]
-  aggregate: Callable  # (MBRLState, Transitions [T, N], key) -> MBRLState
+  evaluate: Callable  # (MBRLState, Transitions [T, N]) -> {'pred_err_h{h}': open-loop error at h}
+  aggregate: Callable  # (MBRLState, Transitions [T, N], key) -> (MBRLState, dataset_sizes)
 
 
 def iteration_keys(key: jax.Array):
@@ -193,21 +211,20 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     env_state = envs.reset_batch(env, reset_key, config.data.random_episodes)
     transitions = random_rollout(None, env_state, (), rollout_key).transitions
     d_rand = data_lib.add(state.d_rand, data_lib.flatten(transitions), split_key, val_fraction)
-    return state.replace(d_rand=d_rand), transitions
+    state = state.replace(d_rand=d_rand)
+    return state, {**episode_metrics(transitions), **dataset_sizes(state)}
 
   def train(state: MBRLState, key):
     view = data_lib.training_view(state.d_rand, state.d_rl, state.hparams.rl_fraction)
-    if oracle:  # nothing to learn; the metrics' shapes stay those of a trained model
+    if oracle:  # nothing to learn: NaN losses by design
       nan = jnp.full((), jnp.nan, jnp.float32)
-      return state, TrainMetrics(
-        train_loss=nan,
-        val_loss=nan,
-        epoch_loss=jnp.full((config.dynamics.epochs,), jnp.nan),
-        steps=jnp.zeros((), jnp.int32),
-        member_score=jnp.zeros((config.dynamics.ensemble_size,), jnp.float32),
-      )
-    model_state, metrics = trainer.train(state.model, view, key, state.hparams.learning_rate)
-    return state.replace(model=model_state), metrics
+      return state, {"train_loss": nan, "val_loss": nan, "train_steps": jnp.zeros((), jnp.int32)}
+    model_state, m = trainer.train(state.model, view, key, state.hparams.learning_rate)
+    return state.replace(model=model_state), {
+      "train_loss": m.train_loss,
+      "val_loss": m.val_loss,
+      "train_steps": m.steps,
+    }
 
   def collect(state: MBRLState, key) -> MPCResult:
     reset_key, rollout_key = jax.random.split(key)
@@ -217,18 +234,23 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
       lambda x: jnp.broadcast_to(x, (n,) + x.shape), planning.init_planner_state(config.planner, action_dim, low, high)
     )
     out = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
-    return MPCResult(transitions=out.transitions, plan_info=out.infos, qpos=out.qpos)
+    t = out.transitions
+    metrics = {**episode_metrics(t), "pred_return": predicted_return(out.infos.best_return, t.alive)}
+    return MPCResult(transitions=t, plan_info=out.infos, qpos=out.qpos, metrics=metrics)
 
   def evaluate(state: MBRLState, transitions: Transitions):
     if oracle:
-      return jnp.full((len(config.eval_horizons),), jnp.nan, jnp.float32)
-    return open_loop_error(model, state.model.params, transitions, config.eval_horizons, config.eval_stride)
+      errors = jnp.full((len(config.eval_horizons),), jnp.nan, jnp.float32)
+    else:
+      errors = open_loop_error(model, state.model.params, transitions, config.eval_horizons, config.eval_stride)
+    return {f"pred_err_h{h}": errors[j] for j, h in enumerate(config.eval_horizons)}
 
   def aggregate(state: MBRLState, transitions: Transitions, key):
     # Per run: the kept D_RL, or the cleared one (aggregation is data, mbrl.RunParams).
     d_rl = jax.tree.map(functools.partial(jnp.where, state.hparams.aggregate), state.d_rl, data_lib.clear(state.d_rl))
     d_rl = data_lib.add(d_rl, data_lib.flatten(transitions), key, val_fraction)
-    return state.replace(d_rl=d_rl, iteration=state.iteration + 1)
+    state = state.replace(d_rl=d_rl, iteration=state.iteration + 1)
+    return state, dataset_sizes(state)
 
   return MBRL(model=model, init=init, blank=blank, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import json
 import os
 from pathlib import Path
 from typing import Callable, Iterator
@@ -86,6 +87,32 @@ def committed_steps(checkpoints: Path) -> list:
   if not checkpoints.is_dir():
     return []
   return sorted(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
+
+
+def advice(directory, kind: str = "run") -> str:
+  """What the user can do next with the directory of an interrupted or failed command (`kind`:
+  run, sweep, mbmf or render), from what is on disk."""
+  if directory is None:
+    return "nothing was written"
+  if kind == "render":
+    return f"render writes {directory}/videos and locks {directory}: it must be writable (a copy renders the same)"
+  if kind == "sweep":
+    return "the same command continues the sweep"
+  if kind == "mbmf":
+    return "the same command continues (finished stages are reused)"
+  directory = Path(directory)
+  committed = committed_steps(directory / "checkpoints")
+  try:
+    iterations = json.loads((directory / "config.json").read_text())["iterations"]
+  except (OSError, ValueError, KeyError, TypeError):
+    iterations = float("inf")
+  if committed and committed[-1] >= iterations:
+    return f"the run is complete (all {committed[-1]} iterations committed in {directory})"
+  if committed:
+    return f"continue with --resume --out {directory}"
+  if not directory.exists():  # the API removed what the start wrote
+    return f"nothing was committed and {directory} was removed; run the command again to start over"
+  return f"nothing was committed; run the command again to start over in {directory}"
 
 
 def remove_uncommitted(directory: Path, remove_dir: bool = False) -> None:

@@ -23,20 +23,23 @@ from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding
 
-from mbrl_jax import configs, interrupts, layout, mbrl, rollout, rundir
+from mbrl_jax import configs, interrupts, layout, mbrl, rundir
+from mbrl_jax import data as data_lib
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.layout import Program, make_program, run_sharding
-from mbrl_jax.training import TrainMetrics
 
 logger = logging.getLogger(__name__)
 
 
-def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra: Any) -> dict:
-  """One metrics.csv row; model columns are NaN where they do not apply (iteration 0 = D_RAND)."""
+def metrics_row(config: MBRLConfig, iteration: int, metrics: dict) -> dict:
+  """One metrics.csv row from one run's host metrics (the stages' dicts, merged, and the loop's
+  times): its episodes' 'return' [N] become mean, min and max; model columns are NaN where they do
+  not apply (iteration 0 = D_RAND)."""
+  metrics = dict(metrics)
+  returns = metrics.pop("return")
   row = {
     "iteration": iteration,
     "return_mean": float(np.mean(returns)),
@@ -59,7 +62,7 @@ def metrics_row(config: MBRLConfig, iteration: int, returns: np.ndarray, **extra
       "time_iteration_s": 0.0,
     }
   )
-  row.update(extra)
+  row.update(metrics)
   return row
 
 
@@ -94,23 +97,22 @@ def _host(x: jax.Array) -> np.ndarray:
   return np.asarray(x)
 
 
-def _length_columns(lengths: np.ndarray, steps_before: np.ndarray) -> dict:
-  """[R, N] episode lengths -> per-run columns: mean and shortest length, real steps counted so far."""
-  return {
-    "episode_length_mean": lengths.mean(axis=1),
-    "episode_length_min": lengths.min(axis=1),
-    "real_steps": steps_before + lengths.sum(axis=1),
-  }
-
-
-def _run_rows(runs: Sequence[MBRLConfig], iteration: int, returns: np.ndarray, per_run: dict, shared: dict) -> list:
-  """Splits batched [R, ...] metrics into one row per run."""
+def _run_rows(runs: Sequence[MBRLConfig], iteration: int, metrics: dict, steps_before, shared: dict) -> list:
+  """The stages' batched host metrics ({name: [R, ...]}) -> one row per run, with its episode
+  lengths' mean and minimum and the real steps counted so far (`steps_before`: [R])."""
   rows = []
   for i, config in enumerate(runs):
-    extra = {
-      k: (float(v[i]) if np.issubdtype(np.asarray(v).dtype, np.floating) else int(v[i])) for k, v in per_run.items()
+    lengths = metrics["episode_length"][i]  # [N]
+    run = {k: v[i] for k, v in metrics.items() if k != "episode_length"}
+    run = {
+      k: v if k == "return" else (float(v) if np.issubdtype(v.dtype, np.floating) else int(v)) for k, v in run.items()
     }
-    rows.append(metrics_row(config, iteration, returns[i], **extra, **shared))
+    run.update(
+      episode_length_mean=float(lengths.mean()),
+      episode_length_min=int(lengths.min()),
+      real_steps=int(steps_before[i] + lengths.sum()),
+    )
+    rows.append(metrics_row(config, iteration, {**run, **shared}))
   return rows
 
 
@@ -151,7 +153,7 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
   def args(name):
     if name in ("train", "collect"):
       return state, key_abs
-    transitions = jax.eval_shape(collect_fn, state, key_abs).transitions
+    transitions = jax.eval_shape(collect_fn, state, key_abs).transitions  # collect's [R, T, N]
     return (state, transitions) if name == "evaluate" else (state, transitions, key_abs)
 
   for group in (
@@ -264,22 +266,38 @@ class _Loop:
     interrupts.doing(f"writing checkpoint {step}")  # no check: the finished work is committed first
     meta = {"seeds": self.seeds, "runs": [c.to_dict() for c in self.runs], "padded": self.program.num_padded}
     self.ckpt.commit(step, (state, key), self.config, {**meta, "histories": histories})
+    interrupts.doing(f"iteration {step}'s report (checkpoint {step} is committed)")
 
   def restore(self):
-    """(state, key, histories) of the newest intact checkpoint, or None if none committed."""
+    """(state, key, histories) of the newest intact checkpoint, or None if none committed. A run
+    whose configs differ only in more iterations is extended: its D_RL grows to the new capacity."""
     from mbrl_jax import checkpoint
 
-    restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir)
+    def saved_runs(step) -> list:
+      saved = self.ckpt.restore_metrics(step)
+      return [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
+
+    def stages_of(step):
+      runs = saved_runs(step)
+      return mbrl.make_mbrl(configs.program_config(runs[0])) if _extends(runs, self.runs) else self.program.stages
+
+    restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir, stages_of)
     if restored is None:
       logger.info(f"no committed checkpoint in {self.ckpt.directory}: starting the run from the beginning")
       return None
     latest, (state, key), saved = restored
-    saved_runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
-    if saved_runs != list(self.runs) or saved["seeds"] != self.seeds:
+    runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
+    if (runs != list(self.runs) and not _extends(runs, self.runs)) or saved["seeds"] != self.seeds:
       raise checkpoint.ConfigMismatch(
         f"checkpoint in {self.ckpt.directory} holds other runs (seeds {saved['seeds']}, "
         f"not {self.seeds}): resume with the same runs"
       )
+    if runs != list(self.runs):
+      capacity = mbrl.d_rl_capacity(self.config)
+      grow = lambda s: s.replace(d_rl=data_lib.resized(s.d_rl, capacity))
+      state = jax.jit(jax.vmap(grow), out_shardings=run_sharding(self.program.mesh))(state)
+      rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
+      logger.info(f"extending the run from {runs[0].iterations} to {self.config.iterations} iterations")
     histories = saved["histories"]
     logger.info(f"resumed from {self.ckpt.directory} at iteration {latest}")
     self.wall_offset = histories[0][-1]["wall_s"]
@@ -300,16 +318,9 @@ class _Loop:
       f"x {self.num_runs} run(s) on {self.program.mesh.size} device(s) (includes compilation; the iteration's "
       "programs compile meanwhile)"
     )
-    (state, random_t), t_random = _timed(init_fn, self.init_key, hparams)
-    real = lambda x: _host(x)[: self.num_runs]
-    lengths = real(jax.vmap(rollout.episode_lengths)(random_t))  # [R, N]
-    rows = _run_rows(
-      self.runs,
-      0,
-      real(jax.vmap(rollout.episode_returns)(random_t)),
-      {"d_rand_size": _host(state.d_rand.size), **_length_columns(lengths, np.zeros(self.num_runs, np.int64))},
-      {"time_random_s": t_random, "wall_s": time.perf_counter() - self.start_time},
-    )
+    (state, metrics), t_random = _timed(init_fn, self.init_key, hparams)
+    times = {"time_random_s": t_random, "wall_s": time.perf_counter() - self.start_time}
+    rows = _run_rows(self.runs, 0, self._real(metrics), np.zeros(self.num_runs, np.int64), times)
     histories = [[r] for r in rows]
     self.commit(0, state, self.key, histories)
     self.progress_fn(Progress(0, c.iterations, rows, float("nan"), histories))
@@ -328,18 +339,21 @@ class _Loop:
     interrupts.at(f"iteration {it}'s model training")
     (state, train_m), t_train = _timed(train_fn, state, train_key)
     if config.dynamics.kind != "oracle":  # the oracle learns nothing: its losses are NaN by design
-      _check_training(it, jax.tree.map(lambda x: _host(x)[: self.num_runs], train_m), histories)
+      _check_training(it, self._real(train_m), histories)
     interrupts.at(f"iteration {it}'s MPC episodes")
     mpc, t_mpc = _timed(collect_fn, state, collect_key)
     interrupts.at(f"iteration {it}'s aggregation")
     agg_start = time.perf_counter()
     pred_error = evaluate_fn(state, mpc.transitions)
-    state = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
+    state, sizes = jax.block_until_ready(aggregate_fn(state, mpc.transitions, aggregate_key))
     t_agg = time.perf_counter() - agg_start
     times = {"time_train_s": t_train, "time_mpc_s": t_mpc, "time_aggregate_s": t_agg}
     times["time_iteration_s"] = time.perf_counter() - it_start
     times["wall_s"] = self.wall_offset + time.perf_counter() - self.start_time
-    rows = self.iteration_rows(it, state, mpc, train_m, pred_error, times, histories)
+    metrics = self._real({**train_m, **mpc.metrics, **pred_error, **sizes})
+    _check_returns(it, metrics)
+    steps_before = np.array([h[-1].get("real_steps", 0) for h in histories])
+    rows = _run_rows(self.runs, it, metrics, steps_before, times)
     for h, r in zip(histories, rows):
       h.append(r)
     self.commit(it, state, key, histories)
@@ -350,39 +364,31 @@ class _Loop:
     interrupts.check()
     return state, key
 
-  def iteration_rows(self, it: int, state, mpc, train_m, pred_error, times: dict, histories: list) -> list:
-    """The iteration's metrics row per run; FloatingPointError on a non-finite MPC return."""
-    real = lambda x: _host(x)[: self.num_runs]
-    returns = real(jax.vmap(rollout.episode_returns)(mpc.transitions))  # [R, N]
-    lengths = real(jax.vmap(rollout.episode_lengths)(mpc.transitions))  # [R, N]
-    best = mpc.plan_info.best_return  # [R, T, N]
-    if mpc.transitions.alive is None:
-      pred_return = real(jnp.mean(best, axis=(1, 2)))  # [R]
-    else:  # the planner's steps while the episode was alive
-      live = mpc.transitions.alive
-      pred_return = real(jnp.sum(jnp.where(live, best, 0.0), axis=(1, 2)) / jnp.sum(live, axis=(1, 2)))
-    if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(pred_return)):
-      raise FloatingPointError(
-        f"iteration {it}, stage mpc: non-finite return in the MPC episode "
-        f"(simulator {returns.tolist()}, predicted {pred_return.tolist()})"
-      )
-    per_run = {
-      "pred_return": pred_return,
-      "train_loss": real(train_m.train_loss),
-      "val_loss": real(train_m.val_loss),
-      "train_steps": real(train_m.steps),
-      **_length_columns(lengths, np.array([h[-1].get("real_steps", 0) for h in histories])),
-      "d_rand_size": real(state.d_rand.size),
-      "d_rl_size": real(state.d_rl.size),
-    }
-    errors = real(pred_error)
-    per_run.update({f"pred_err_h{h}": errors[:, j] for j, h in enumerate(self.config.eval_horizons)})
-    return _run_rows(self.runs, it, returns, per_run, times)
+  def _real(self, metrics: dict) -> dict:
+    """The stages' [R_padded, ...] metrics as NumPy arrays of the real runs, [R, ...]."""
+    return {k: _host(v)[: self.num_runs] for k, v in metrics.items()}
 
 
-def _check_training(iteration: int, metrics: TrainMetrics, histories: list) -> None:
+def _extends(saved: Sequence[MBRLConfig], runs: Sequence[MBRLConfig]) -> bool:
+  """Whether `runs` are the `saved` runs with more iterations."""
+  return len(saved) == len(runs) and all(
+    s.iterations < r.iterations and configs.replace(s, iterations=r.iterations) == r for s, r in zip(saved, runs)
+  )
+
+
+def _check_returns(iteration: int, metrics: dict) -> None:
+  """FloatingPointError on a non-finite MPC return (simulated or predicted)."""
+  returns, predicted = metrics["return"], metrics["pred_return"]
+  if not np.all(np.isfinite(returns)) or not np.all(np.isfinite(predicted)):
+    raise FloatingPointError(
+      f"iteration {iteration}, stage mpc: non-finite return in the MPC episode "
+      f"(simulator {returns.tolist()}, predicted {predicted.tolist()})"
+    )
+
+
+def _check_training(iteration: int, metrics: dict, histories: list) -> None:
   """Stops on a non-finite training loss (before the MPC uses the model); warns on a diverging one."""
-  train_loss, val_loss = np.asarray(metrics.train_loss), np.asarray(metrics.val_loss)
+  train_loss, val_loss = np.asarray(metrics["train_loss"]), np.asarray(metrics["val_loss"])
   if not np.all(np.isfinite(train_loss)):
     raise FloatingPointError(f"iteration {iteration}, stage train: non-finite model loss {train_loss.tolist()}")
   previous = [h[-1].get("val_loss", float("nan")) for h in histories]

@@ -82,19 +82,9 @@ class Plan(NamedTuple):
     )
 
 
-def _flat(config: MBRLConfig) -> dict:
-  out = {}
-  for group, sub in config.to_dict().items():
-    if isinstance(sub, dict):
-      out.update({f"{group}.{k}": v for k, v in sub.items()})
-    else:
-      out[group] = sub
-  return out
-
-
 def variant_name(config: MBRLConfig, base: MBRLConfig) -> str:
   """A directory name from the fields where `config` differs from `base` ('baseline' if none)."""
-  a, b = _flat(config), _flat(base)
+  a, b = configs.flat(config), configs.flat(base)
   diff = {k: v for k, v in a.items() if b.get(k) != v and k != "seed"}
   text = "_".join(f"{k.split('.')[-1]}-{v}" for k, v in sorted(diff.items())) or "baseline"
   return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)

@@ -31,13 +31,14 @@ def _aggregate_twice(aggregate: bool):
   m = mbrl.make_mbrl(cfg)
   state = mbrl.MBRLState(
     model=None,
-    d_rand=None,
+    d_rand=data.empty(1, 17, 6),
     d_rl=data.empty(mbrl.d_rl_capacity(cfg), 17, 6),
     iteration=jnp.zeros((), jnp.int32),
     hparams=mbrl.run_params(cfg),
   )
   for offset in (1, 2):
-    state = m.aggregate(state, _episode(offset), jnp.array([0, offset], jnp.uint32))
+    state, sizes = m.aggregate(state, _episode(offset), jnp.array([0, offset], jnp.uint32))
+    assert int(sizes["d_rl_size"]) == int(state.d_rl.size)
   return state
 
 

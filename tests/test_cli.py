@@ -210,10 +210,39 @@ def test_the_advice_after_a_signal_says_a_finished_run_is_complete(tmp_path):
   out = tmp_path / "r"
   (out / "checkpoints").mkdir(parents=True)
   (out / "config.json").write_text(cli.configs.replace(cli.configs.CPU, iterations=2).to_json())
-  cmd = cli._Command(watch=None)
+  cmd = cli.Command()
   cmd.kind, cmd.out = "run", str(out)
   for step in (0, 1):
     (out / "checkpoints" / str(step)).mkdir()
   assert cmd.hint() == f"continue with --resume --out {out}"
   (out / "checkpoints" / "2").mkdir()
   assert cmd.hint().startswith("the run is complete (all 2 iterations committed")
+
+
+def test_an_interrupted_process_does_not_wait_for_compilations_nothing_will_use():
+  """`python -m mbrl_jax` interrupted while a compile-ahead thread still runs (a cold cache) ends
+  at once with 130 and its advice, not when XLA finishes (the thread here never does)."""
+  code = (
+    "import contextlib, threading\n"
+    "from mbrl_jax import cli\n"
+    "threading.Thread(target=threading.Event().wait, name='compile-ahead-train').start()\n"
+    "cli._interrupted(cli.Command(), True, contextlib.ExitStack())\n"
+    "print('not reached')\n"
+  )
+  proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+  assert proc.returncode == 130 and "not reached" not in proc.stdout
+  assert "interrupted; nothing was written" in proc.stderr
+
+
+def test_render_that_cannot_write_the_run_directory_says_what_to_do(tmp_path, capsys, monkeypatch):
+  from mbrl_jax import render
+
+  def refuse(run_dir, *a):
+    raise PermissionError(13, "Permission denied", f"{run_dir}/.lock")
+
+  monkeypatch.setattr(render, "check_gl", lambda: None)
+  monkeypatch.setattr(render, "render", refuse)
+  assert cli.main(["render", str(tmp_path)]) == 1
+  err = capsys.readouterr().err.strip()
+  assert len(err.splitlines()) == 1 and "Permission denied" in err
+  assert f"render writes {tmp_path}/videos" in err and "a copy renders the same" in err

@@ -21,7 +21,7 @@ import pytest
 from faults_common import ROOT, T, _copy, _metrics, _run, finished_run
 from tiny_runs import SMALL_SET, captured_logs
 
-from mbrl_jax import cli, configs, mbrl, rundir, runner
+from mbrl_jax import cli, configs, rundir, runner
 from mbrl_jax.checkpoint import Checkpointer
 
 
@@ -109,7 +109,7 @@ BAD_PLACES = {
   "resume of nothing": lambda tmp: (["run", "halfcheetah", "--resume", "--out", str(tmp / "none")], "no config.json"),
   "resume with options": lambda tmp: (
     ["run", "halfcheetah", "--resume", "--horizon", "3", "--out", str(_bad_config_dir(tmp, "{}"))],
-    "drop --horizon",
+    "argument --horizon: differs from",
   ),
   "config.json is a list": lambda tmp: (
     ["run", "halfcheetah", "--resume", "--out", str(_bad_config_dir(tmp, "[]"))],
@@ -375,13 +375,7 @@ def test_a_checkpoint_saved_on_another_platform_restores_here(tmp_path):
 
 
 def _train_metrics(train, val):
-  return mbrl.TrainMetrics(
-    train_loss=np.array([train]),
-    val_loss=np.array([val]),
-    epoch_loss=np.zeros((1, 2)),
-    steps=np.array([1]),
-    member_score=np.zeros((1, 1)),
-  )
+  return {"train_loss": np.array([train]), "val_loss": np.array([val]), "train_steps": np.array([1])}
 
 
 def test_a_nan_model_loss_stops_the_iteration_naming_it_and_divergence_warns():

@@ -181,3 +181,44 @@ def test_metrics_csv_round_trip(small_trained, tmp_path):
   assert back[-1]["return_mean"] == pytest.approx(history[-1]["return_mean"], rel=1e-5)
   reporting.plot_rewards(tmp_path / "r.png", history, "t")
   assert (tmp_path / "r.png").stat().st_size > 1000
+
+
+def test_a_resume_with_more_iterations_extends_the_run_as_if_started_with_them(small_trained, tmp_path):
+  """A finished run resumed with more iterations: its D_RL grows to the new capacity, and the new
+  iteration continues as in a run started with the larger count. Not bit for bit: D_RL's capacity
+  is a shape, and the model's masked sums over more (empty) slots round differently in the last
+  bits (measured: relative 1e-7 in losses and open-loop errors at this size, returns equal)."""
+  import shutil
+
+  import mbrl_jax
+
+  out, result, _ = small_trained
+  shutil.copytree(out, tmp_path / "run")
+  (tmp_path / "run" / rundir.LOCK_NAME).unlink(missing_ok=True)
+  longer = configs.replace(SMALL, iterations=SMALL.iterations + 1)
+  with pytest.raises(configs.ConfigError, match="iterations") as e:  # a resume extends, never shrinks
+    mbrl_jax.train(configs.replace(SMALL, iterations=1), tmp_path / "run", resume=True)
+  with pytest.raises(configs.ConfigError, match="a resume may change iterations only") as e:
+    horizon = {"planner.horizon": SMALL.planner.horizon + 1}
+    mbrl_jax.train(configs.replace(longer, **horizon), tmp_path / "run", resume=True)
+  assert e.value.field == "planner.horizon"
+  extended = mbrl_jax.train(longer, tmp_path / "run", resume=True)
+  assert mbrl_jax.saved_config(tmp_path / "run") == extended.config == longer
+  straight = runner.run([longer], tmp_path / "straight")[0]
+  assert time_free(extended.history[:-1]) == time_free(result.history)
+  for ext, ref in zip(time_free(extended.history), time_free(straight)):
+    assert ext.keys() == ref.keys()
+    assert {k: v for k, v in ext.items() if isinstance(v, int)} == {k: v for k, v in ref.items() if isinstance(v, int)}
+    floats = [k for k, v in ext.items() if isinstance(v, float)]
+    np.testing.assert_allclose([ext[k] for k in floats], [ref[k] for k in floats], rtol=1e-4)
+
+
+def test_the_interrupt_notice_names_the_stage_after_a_commit(small_trained, tmp_path):
+  """After a checkpoint commits, a signal's notice says the iteration is committed, not that its
+  checkpoint is still being written."""
+  from mbrl_jax import interrupts
+
+  seen = []
+  with interrupts.Watch() as watch:
+    runner.run([SMALL], tmp_path / "r", progress_fn=lambda p: seen.append(watch.stage))
+  assert seen == [f"iteration {i}'s report (checkpoint {i} is committed)" for i in range(SMALL.iterations + 1)]

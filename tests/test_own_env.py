@@ -215,3 +215,18 @@ def test_register_names_a_wrong_spec_in_one_line(tmp_path, case, field, text):
     envs.register("sled-check", specs[case])
   assert e.value.field == field and text in str(e.value), str(e.value)
   assert "sled-check" not in envs.REGISTRY
+
+
+def test_an_env_built_under_another_name_looks_up_its_own_entry(sled):
+  """A task named after another env (here the sled's task calls itself halfcheetah, which never
+  terminates) keeps its own registry entry's `terminates`: the env carries the registered name."""
+  import dataclasses
+
+  spec = envs.REGISTRY[sled.env.name]
+  named_halfcheetah = spec._replace(make=lambda c: dataclasses.replace(spec.make(c), name="halfcheetah"))
+  envs.register("sled-named-halfcheetah", named_halfcheetah)
+  try:
+    env = envs.make_env(configs.EnvConfig(name="sled-named-halfcheetah"))
+    assert env.name == "sled-named-halfcheetah" and envs.terminates(env)
+  finally:
+    envs.REGISTRY.pop("sled-named-halfcheetah")

@@ -1,10 +1,10 @@
 """The command line: `python -m mbrl_jax run|sweep|mbmf|render ...`, a shell over `mbrl_jax.api`.
 
-It parses and turns options into config fields through one table (`options.RUN_OPTIONS`,
-`MBMF_OPTIONS`), calls the API (`commands`) and turns exceptions into exit codes here. Every check
-is the library's: a `ConfigError` names its field, which becomes one line naming the option the user
-typed (exit 2); an interrupt exits 130 with advice that works as printed; anything else exits 1 with
-its traceback in a file.
+It parses and turns options into config fields through one table (`options`), calls the API
+(`commands`) and turns exceptions into exit codes here. Every check is the library's: a
+`ConfigError` names its field, which becomes one line naming the option the user typed (exit 2);
+an interrupt exits 130 with advice that works as printed; anything else exits 1 with its traceback
+in a file.
 """
 
 from __future__ import annotations
@@ -12,52 +12,30 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import tempfile
 import threading
-from pathlib import Path
+import traceback
 from typing import Optional, Sequence
 
 from mbrl_jax import configs, interrupts, rundir
-from mbrl_jax.cli.commands import COMMANDS, _Command, _messages, setup_jax
-from mbrl_jax.cli.options import (
-  EXIT_USAGE,
-  MBMF_OPTIONS,
-  RUN_OPTIONS,
-  Option,
-  ScriptParser,
-  UsageError,
-  build_parser,
-  resolve_config,
-  resolve_mbmf_config,
-)
+from mbrl_jax.cli.commands import COMMANDS, Command, messages, setup_jax
+from mbrl_jax.cli.options import EXIT_USAGE, UsageError, build_parser, resolve_config
 
-__all__ = [
-  "EXIT_USAGE",
-  "MBMF_OPTIONS",
-  "RUN_OPTIONS",
-  "Option",
-  "ScriptParser",
-  "UsageError",
-  "build_parser",
-  "configs",
-  "main",
-  "resolve_config",
-  "resolve_mbmf_config",
-  "setup_jax",
-]
+__all__ = ["EXIT_USAGE", "Command", "UsageError", "build_parser", "configs", "main", "resolve_config", "setup_jax"]
 
 
 def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   """The CLI. `exiting`: the process ends when this returns (`python -m mbrl_jax`): a second Ctrl-C
-  quits at once (exit 130), also while the interpreter winds down after an interrupt;
-  in-process callers get their signal handlers back."""
+  quits at once (exit 130), also while the interpreter winds down after an interrupt; in-process
+  callers get their signal handlers back."""
   from mbrl_jax._gl import choose_gl_backend
 
   choose_gl_backend()  # MuJoCo reads MUJOCO_GL at its first import, which later commands cause
-  cmd = _Command(interrupts.Watch(exit_on_second=exiting))
-  cmd.watch.quit_hint = cmd.hint
+  cmd, watch = Command(), interrupts.Watch(exit_on_second=exiting)
+  watch.quit_hint = cmd.hint
   with contextlib.ExitStack() as stack:
-    stack.enter_context(_messages())
-    stack.enter_context(cmd.watch)
+    stack.enter_context(messages())
+    stack.enter_context(watch)
     return _dispatch(argv, exiting, stack, cmd)
 
 
@@ -65,7 +43,7 @@ def _error(text: str) -> None:
   print(f"mbrl_jax: {text}", file=sys.stderr)
 
 
-def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: _Command) -> int:
+def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) -> int:
   try:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:2] == ["mbmf", "compare"]:  # `mbmf compare DIR...` (a run directory named compare: ./compare)
@@ -88,41 +66,26 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: _Command) -
     _error(f"error: cannot write or read{where}: {e.strerror or e}; {cmd.hint()}")
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file
-    if _caused_by_interrupt(e):  # Ctrl-C landed inside a library that re-raised it as its own error
+    if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
       return _interrupted(cmd, exiting, stack)
+    fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
+    with os.fdopen(fd, "w") as f:
+      traceback.print_exc(file=f)
     first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
-    _error(f"internal error: {type(e).__name__}: {first} (traceback: {_save_traceback()})")
+    _error(f"internal error: {type(e).__name__}: {first} (traceback: {path})")
     return 1
 
 
-def _interrupted(cmd: _Command, exiting: bool, stack: contextlib.ExitStack) -> int:
-  """What an interrupted command prints and returns (130). In a process that ends here the watch
-  stays installed, so a signal during the wind-down (which waits for a background compilation)
-  ends it at once with 130, as the first notice promised."""
-  if exiting:  # the watch stays: a second signal quits at once (exit 130), as its notice says
-    stack.pop_all()
+def _interrupted(cmd: Command, exiting: bool, stack: contextlib.ExitStack) -> int:
+  """Prints the advice and returns 130. A process that ends here does not wait for background
+  compilations that nothing will use: once everything is committed and closed (as now), it ends
+  at once (os._exit, as a second signal does), which also skips the teardown that crashes under a
+  compiling thread."""
+  if exiting:
+    stack.pop_all()  # the watch stays: a second signal still quits at once
   print(f"interrupted; {cmd.hint()}", file=sys.stderr)
   if exiting and any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate()):
-    print("(exits once a background compilation finishes; Ctrl-C again quits at once)", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(interrupts.EXIT_CODE)
   return interrupts.EXIT_CODE
-
-
-def _caused_by_interrupt(e: BaseException) -> bool:
-  """Whether `e` comes from Ctrl-C in a caller without a watch: a KeyboardInterrupt in its chain."""
-  seen = set()
-  while e is not None and id(e) not in seen:
-    if isinstance(e, (KeyboardInterrupt, interrupts.Interrupted)):
-      return True
-    seen.add(id(e))
-    e = e.__cause__ or e.__context__
-  return False
-
-
-def _save_traceback() -> Path:
-  import tempfile
-  import traceback
-
-  fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
-  with os.fdopen(fd, "w") as f:
-    traceback.print_exc(file=f)
-  return Path(path)

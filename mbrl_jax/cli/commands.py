@@ -1,33 +1,23 @@
 """The commands of `python -m mbrl_jax`: each resolves its config through the options table, calls
-the API and prints what the run wrote."""
+the API and prints what it wrote."""
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import sys
 from pathlib import Path
 
-from mbrl_jax import configs, interrupts, rundir
-from mbrl_jax.cli.options import (
-  MBMF_OPTIONS,
-  NAMES,
-  RUN_OPTIONS,
-  UsageError,
-  _env_fields,
-  _typed,
-  _usage,
-  resolve_config,
-  resolve_mbmf_config,
-)
+from mbrl_jax import configs, rundir
+from mbrl_jax.cli import options
+from mbrl_jax.cli.options import UsageError, typed, usage
 
 
 def setup_jax() -> None:
   """A command's process-wide settings: JAX's persistent compilation cache (MBRL_JAX_CACHE, empty
-  for none), Orbax's absl lines off the terminal (their errors reach the user as one-line
-  messages), and mujoco.mjx imported first without its notice for the optional Warp backend."""
-  import logging
-
+  for none), Orbax's absl lines off the terminal (their errors reach the user as one line), and
+  mujoco.mjx imported first without its notice about the optional Warp backend."""
   for name in ("absl", "asyncio"):  # asyncio: Orbax's failed writes, reported again at exit
     logging.getLogger(name).setLevel(logging.CRITICAL)
   from mbrl_jax.envs import core
@@ -41,19 +31,12 @@ def setup_jax() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
-def _say(text: str) -> None:
-  print(text, flush=True)
-
-
 @contextlib.contextmanager
-def _messages():
-  """The library's log records (logging.getLogger('mbrl_jax.*'), INFO and up) printed as they are
-  on stdout while a command runs; the logger is as it was afterwards."""
-  import logging
-
-  handler = logging.StreamHandler(sys.stdout)
+def messages():
+  """The library's log records (INFO and up) printed on stdout while a command runs; the logger is
+  as it was afterwards."""
+  handler, logger = logging.StreamHandler(sys.stdout), logging.getLogger("mbrl_jax")
   handler.setFormatter(logging.Formatter("%(message)s"))
-  logger = logging.getLogger("mbrl_jax")
   saved = logger.level, logger.propagate
   logger.addHandler(handler)
   logger.setLevel(logging.INFO)
@@ -66,64 +49,17 @@ def _messages():
     logger.propagate = saved[1]
 
 
-class _Command:
-  """What the command in progress writes, for the advice after an interrupt or a failure."""
+class Command:
+  """What the command in progress writes (`kind`, `out`), for the advice after an interrupt or a failure."""
 
-  def __init__(self, watch: interrupts.Watch):
-    self.watch, self.kind, self.out = watch, "", None
+  kind, out = "run", None
 
   def hint(self) -> str:
-    if self.out is None:
-      return "nothing was written"
-    if self.kind == "sweep":
-      return "the same command continues the sweep"
-    if self.kind == "mbmf":
-      return "the same command continues (finished stages are reused)"
-    committed = rundir.committed_steps(Path(self.out) / "checkpoints")
-    if committed and committed[-1] >= _iterations(Path(self.out)):
-      return f"the run is complete (all {committed[-1]} iterations committed in {self.out})"
-    if committed:
-      return f"continue with --resume --out {self.out}"
-    if not Path(self.out).exists():  # the API removed what the start wrote
-      return f"nothing was committed and {self.out} was removed; run the command again to start over"
-    return f"nothing was committed; run the command again to start over in {self.out}"
+    return rundir.advice(self.out, self.kind)
 
 
-def _iterations(out: Path) -> float:
-  """The run's iteration count from its config.json (inf where it cannot be read)."""
-  try:
-    return configs.MBRLConfig.from_json((out / "config.json").read_text()).iterations
-  except (OSError, ValueError, TypeError):
-    return float("inf")
-
-
-def cmd_run(args, cmd: _Command) -> int:
-  from mbrl_jax import api, checkpoint, reporting
-  from mbrl_jax import render as render_lib
-
-  if args.resume:
-    if args.out is None:
-      raise UsageError("argument --resume: needs --out DIR, the run to continue")
-    given = [o.flag for o in RUN_OPTIONS if getattr(args, o.dest, None) is not None] + (["--set"] if args.set else [])
-    if given:
-      raise UsageError(f"argument --resume: continues {args.out} with its saved config; drop {', '.join(given)}")
-    config, typed = None, {}
-  else:
-    config, typed = resolve_config(args), _typed(args, RUN_OPTIONS)[1]
-  out = args.out if args.out is not None or args.resume else api.default_run_dir(config, args.preset)
-  cmd.kind, cmd.out = "run", out
-  setup_jax()
-  progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
-  try:
-    result = api.train(config, out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
-  except configs.ConfigError as e:
-    names = {**NAMES, "out": "--resume", "config": "--resume"} if args.resume else NAMES
-    raise _usage(e, typed, f"--preset {args.preset}", names)
-  except checkpoint.ConfigMismatch as e:
-    raise UsageError(f"argument --resume: {e}")
-  names = ("config.json", "metrics.csv", "reward.png", "checkpoints") + (("tensorboard",) if args.tensorboard else ())
-  outputs = [Path(out) / n for n in names] + ([] if args.no_render else render_lib.render_last(out))
-  return _outputs(reporting.summary_table(result.history, result.config.eval_horizons) + "\n", outputs)
+def _say(text: str) -> None:
+  print(text, flush=True)
 
 
 def _outputs(summary: str, paths) -> int:
@@ -131,25 +67,44 @@ def _outputs(summary: str, paths) -> int:
   return 0
 
 
-def cmd_sweep(args, cmd: _Command) -> int:
+def cmd_run(args, cmd: Command) -> int:
+  from mbrl_jax import api, checkpoint, render, reporting
+
+  fields, given = typed(args, options.RUN_OPTIONS)
+  names = {**options.NAMES, "out": "--resume", "config": "--resume"} if args.resume else options.NAMES
+  progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
+  try:
+    if args.resume:  # options change the saved config: more --iterations extends the run
+      if args.out is None:
+        raise configs.ConfigError("out", "needs --out DIR, the run to continue")
+      config = configs.replace(api.saved_config(args.out), **fields) if fields else None
+    else:
+      config = options.resolve_config(args)
+    cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
+    setup_jax()
+    result = api.train(config, cmd.out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
+  except configs.ConfigError as e:
+    raise usage(e, given, f"--preset {args.preset}", names)
+  except checkpoint.ConfigMismatch as e:
+    raise UsageError(f"argument --resume: {e}")
+  names = (*rundir.RUN_FILES, *(("tensorboard",) if args.tensorboard else ()))
+  outputs = [Path(cmd.out) / n for n in names] + ([] if args.no_render else render.render_last(cmd.out))
+  return _outputs(reporting.summary_table(result.history, result.config.eval_horizons) + "\n", outputs)
+
+
+def cmd_sweep(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting, sweep
 
-  fields, typed = _typed(args, ())
-  fields.update({} if args.iterations is None else {"iterations": args.iterations})
-  typed.update({} if args.iterations is None else {"iterations": "--iterations"})
+  fields, given = typed(args, ())
+  if args.iterations is not None:
+    fields["iterations"], given["iterations"] = args.iterations, "--iterations"
+  studies = sweep.STUDIES if "all" in args.studies else [s for s in args.studies if s in sweep.STUDIES]
+  given.update({sweep.STUDIES[s][0]: "--studies" for s in studies})
   cmd.kind, cmd.out = "sweep", args.out
   try:
-    fields.update(_env_fields(args))
-    base = configs.replace(configs.get_preset(args.preset, args.env), **fields)
+    base = configs.replace(configs.get_preset(args.preset, args.env), **{**fields, **options.env_fields(args)})
     vary = sweep.parse_vary(args.vary)
-    typed.update({f: "--vary" for f in vary})
-    typed.update(
-      {
-        sweep.STUDIES[s][0]: "--studies"
-        for s in (sweep.STUDIES if "all" in args.studies else args.studies)
-        if s in sweep.STUDIES
-      }
-    )
+    given.update({f: "--vary" for f in vary})
     setup_jax()
     _say(f"sweep directory: {args.out} (preset {args.preset})")
     api.run_sweep(
@@ -158,7 +113,7 @@ def cmd_sweep(args, cmd: _Command) -> int:
       command="python -m mbrl_jax " + " ".join(sys.argv[1:]),
     )  # fmt: skip
   except configs.ConfigError as e:
-    raise _usage(e, typed, f"--preset {args.preset}")
+    raise usage(e, given, f"--preset {args.preset}")
   except sweep.TimeUp as e:
     _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
     return 0
@@ -167,10 +122,10 @@ def cmd_sweep(args, cmd: _Command) -> int:
   return _outputs(f"{head}\n## {runs_table}", sorted(results.iterdir()))
 
 
-def cmd_mbmf(args, cmd: _Command) -> int:
+def cmd_mbmf(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting
 
-  config = resolve_mbmf_config(args)
+  config = options.resolve_mbmf_config(args)
   cmd.kind, cmd.out = "mbmf", args.out or str(Path(args.run_dir) / "mbmf")
   setup_jax()
   _say(
@@ -179,36 +134,38 @@ def cmd_mbmf(args, cmd: _Command) -> int:
   try:
     rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
   except configs.ConfigError as e:
-    raise _usage(e, _typed(args, MBMF_OPTIONS)[1], f"--preset {args.preset}")
+    raise usage(e, typed(args, options.MBMF_OPTIONS)[1], f"--preset {args.preset}")
   names = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
   return _outputs(reporting.mbmf_summary(rows), [Path(cmd.out) / n for n in names if (Path(cmd.out) / n).exists()])
 
 
-def cmd_mbmf_compare(args, cmd: _Command) -> int:
+def cmd_mbmf_compare(args, cmd: Command) -> int:
   from mbrl_jax import mbmf_compare
 
   try:
     _say(mbmf_compare.format_comparison(mbmf_compare.compare_dirs(args.dirs)))
   except configs.ConfigError as e:
-    raise _usage(e, {}, "MBMF_DIR")
+    raise usage(e, {}, "MBMF_DIR")
   return 0
 
 
-def cmd_render(args, cmd: _Command) -> int:
+def cmd_render(args, cmd: Command) -> int:
   from mbrl_jax import render
 
+  if args.policy != "mpc" and args.iteration is not None:
+    raise UsageError("argument --iteration: only for --policy mpc")
+  cmd.kind, cmd.out = "render", args.run_dir
   problem = render.check_gl()
   if problem:
     print(f"mbrl_jax: error: {problem}", file=sys.stderr)
     return 1
   setup_jax()
-  if args.policy != "mpc" and args.iteration is not None:
-    raise UsageError("argument --iteration: only for --policy mpc")
   try:
-    paths = render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)
+    _say(
+      "\n".join(map(str, render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)))
+    )
   except configs.ConfigError as e:
-    raise _usage(e, {}, "render")
-  _say("\n".join(map(str, paths)))
+    raise usage(e, {}, "render")
   return 0
 
 

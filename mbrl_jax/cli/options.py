@@ -1,12 +1,11 @@
 """The command line's one table of options (flag -> config field), its parser, and the one line a
-library ConfigError becomes (the option the user typed for the error's field)."""
+library ConfigError becomes: the option the user typed for the error's field."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import os
-import sys
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 from mbrl_jax import configs
@@ -15,8 +14,8 @@ EXIT_USAGE = 2
 
 
 class Option(NamedTuple):
-  """A command-line option that sets one config field. `parse` only reads the text (argparse
-  reports what it cannot read); ranges and rules are the config's. `const` makes it a flag."""
+  """An option that sets one config field. `parse` only reads the text (argparse reports what it
+  cannot read); ranges and rules are the config's. `const` makes it a flag."""
 
   flag: str
   field: str
@@ -54,8 +53,7 @@ def _widths(text: str) -> tuple:
 
 _INT, _FLOAT, _POSITIVE = _number(int), _number(float), _number(int, 1)
 O = Option
-# The one table of `run`'s options; --set FIELD=VALUE and the sweep's --vary take the same dotted
-# fields, so every option is a short name for one of them.
+# `run`'s options; --set FIELD=VALUE and the sweep's --vary take the same dotted fields.
 RUN_OPTIONS = (
   O("--iterations", "iterations", "Algorithm-1 iterations", _INT),
   O("--horizon", "planner.horizon", "H, planning horizon", _INT),
@@ -92,6 +90,11 @@ MBMF_OPTIONS = (
   O("--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts)", _INT),
   O("--seed", "seed", "PRNG seed of the MB-MF stages", _INT),
 )
+# The arguments of the library's fields that are not config fields.
+NAMES = {"env.name": "env", "env.module": "--env-module", "dirs": "MBMF_DIR", "run_dir": "run_dir"}
+NAMES.update({f: "--" + f.replace("_", "-") for f in "out preset seeds studies vary devices".split()})
+NAMES.update({f: "--" + f.replace("_", "-") for f in "stages run_index steps iteration policy".split()})
+_WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
 
 
 class UsageError(Exception):
@@ -101,14 +104,6 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
   def error(self, message):  # one line, not argparse's usage block
     raise UsageError(message)
-
-
-class ScriptParser(argparse.ArgumentParser):
-  """argparse for experiments/ scripts: an error is one line ('prog: error: ...') and exit 2."""
-
-  def error(self, message):
-    print(f"{self.prog}: error: {message}", file=sys.stderr)
-    raise SystemExit(EXIT_USAGE)
 
 
 def _add(parser, options: Sequence[Option], sets_help: str) -> None:
@@ -121,44 +116,33 @@ def _add(parser, options: Sequence[Option], sets_help: str) -> None:
   parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help=sets_help + " (after the options)")
 
 
-MODULE_HELP = "a module whose import registers envs (repeatable; also MBRL_JAX_ENV_MODULES=M1,M2)"
-
-
-def _env_fields(args) -> dict:
-  """{'env.module': the module of --env-module / MBRL_JAX_ENV_MODULES that registered the env}, for
-  the run to record (nothing for a built-in body)."""
-  from mbrl_jax import envs
-
-  modules = [m for m in os.environ.get("MBRL_JAX_ENV_MODULES", "").split(",") if m] + list(args.env_module)
-  module = envs.module_of(args.env, modules)
-  return {} if module is None else {"env.module": module}
+def _env_args(parser, env_help: str, **env) -> None:
+  parser.add_argument("env", help=env_help, **env)
+  parser.add_argument(
+    "--env-module", action="append", default=[], metavar="MODULE",
+    help="a module whose import registers envs (repeatable; also MBRL_JAX_ENV_MODULES=M1,M2)",
+  )  # fmt: skip
+  parser.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
 
 
 def build_parser() -> argparse.ArgumentParser:
   from mbrl_jax import envs, sweep
 
   env_help = f"environment: one of {', '.join(envs.names())}"
-  presets = f"one of {', '.join(configs.PRESETS)} (default cpu)"
-  parser = _Parser(prog="python -m mbrl_jax", description=__doc__.split("\n")[0])
+  parser = _Parser(prog="python -m mbrl_jax", description="model-based RL on batched MJX bodies")
   sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
   run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
-  run.add_argument("env", help=env_help)
-  run.add_argument("--env-module", action="append", default=[], metavar="MODULE", help=MODULE_HELP)
-  run.add_argument("--preset", default="cpu", help=presets)
+  _env_args(run, env_help)
   run.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   _add(run, RUN_OPTIONS, "any config field, e.g. planner.iterations=3 dynamics.num_elites=5")
   run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
   run.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files to OUT/tensorboard")
-  sw = sub.add_parser(
-    "sweep", help="variants x seeds packed into few programs over the devices; the same command resumes"
-  )
-  sw.add_argument("env", nargs="?", default="halfcheetah", help=env_help)
-  sw.add_argument("--env-module", action="append", default=[], metavar="MODULE", help=MODULE_HELP)
-  sw.add_argument("--preset", default="cpu", help=presets)
+  sw = sub.add_parser("sweep", help="variants x seeds packed into programs over the devices; the same command resumes")
+  _env_args(sw, env_help, nargs="?", default="halfcheetah")
   sw.add_argument("--studies", nargs="+", default=[], metavar="STUDY", help=f"{', '.join(sweep.STUDIES)} or all")
   sw.add_argument(
-    "--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="a study of any field, e.g. planner.horizon=5,10"
+    "--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="a study of a field: planner.horizon=5,10"
   )
   sw.add_argument("--seeds", type=_INT, nargs="+", default=[0], help="seeds of every variant")
   sw.add_argument("--out", required=True, help="sweep directory (the same command continues it)")
@@ -168,9 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
   )
   sw.add_argument("--devices", type=_POSITIVE, metavar="N", help="shard over the first N devices (default all)")
   sw.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="config fields for every run")
-  mbmf = sub.add_parser(
-    "mbmf", help="distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch (MF)"
-  )
+  mbmf = sub.add_parser("mbmf", help="distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch")
   mbmf.add_argument("run_dir", help="a run directory of `run` (config.json and checkpoints/)")
   mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")
   mbmf.add_argument("--stages", nargs="+", default=list(configs.MBMF_STAGES), metavar="STAGE", help="of distill ppo mf")
@@ -189,8 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
   return parser
 
 
-def _typed(args, options: Sequence[Option]) -> tuple:
-  """({field: value} the options and --set give, {field: the option that gave it})."""
+def typed(args, options: Sequence[Option]) -> tuple:
+  """({field: value} that the options and --set give, {field: the option that gave it})."""
   given = {o.field: getattr(args, o.dest) for o in options if getattr(args, o.dest, None) is not None}
   for o in options:  # a choice is read after argparse checked its text
     if o.field in given and o.choices is not None and o.parse is not None:
@@ -203,17 +185,20 @@ def _typed(args, options: Sequence[Option]) -> tuple:
   return {**given, **sets}, {**{f: flags[f] for f in given}, **{f: "--set" for f in sets}}
 
 
-_WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
-# The arguments of the library's fields that are not config fields.
-NAMES = {"env.name": "env", "env.module": "--env-module", "dirs": "MBMF_DIR", "run_dir": "run_dir"}
-NAMES.update({f: "--" + f.replace("_", "-") for f in ("out", "preset", "seeds", "studies", "vary", "devices")})
-NAMES.update({f: "--" + f.replace("_", "-") for f in ("stages", "run_index", "steps", "iteration", "policy")})
+def env_fields(args) -> dict:
+  """{'env.module': the module (of --env-module, MBRL_JAX_ENV_MODULES) that registered the env}
+  for the run to record; nothing for a built-in body."""
+  from mbrl_jax import envs
+
+  modules = [m for m in os.environ.get("MBRL_JAX_ENV_MODULES", "").split(",") if m] + list(args.env_module)
+  module = envs.module_of(args.env, modules)
+  return {} if module is None else {"env.module": module}
 
 
-def _usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) -> UsageError:
-  """The one line a ConfigError becomes: the option of its field (`typed`: config field -> the
-  option the user typed it with; `names`: other fields -> their option), else the options that
-  the rule involves, else the preset (`base`) that the rest came from."""
+def usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) -> UsageError:
+  """The line a ConfigError becomes: the option of its field (`typed`: config field -> the option
+  the user typed it with; `names`: other fields -> their argument), else the options that the rule
+  involves, else the preset (`base`) that the rest came from."""
   from mbrl_jax import preflight
 
   if isinstance(e, preflight.Oversize):
@@ -232,21 +217,16 @@ def _usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) 
 
 def resolve_config(args) -> configs.MBRLConfig:
   """Preset + options -> a validated config (one replace: options and --set checked together)."""
-  fields, typed = _typed(args, RUN_OPTIONS)
+  fields, given = typed(args, RUN_OPTIONS)
   try:
-    fields.update(_env_fields(args))
-    return configs.replace(configs.get_preset(args.preset, args.env), **fields)
+    return configs.replace(configs.get_preset(args.preset, args.env), **{**fields, **env_fields(args)})
   except configs.ConfigError as e:
-    raise _usage(e, typed, f"--preset {args.preset}")
+    raise usage(e, given, f"--preset {args.preset}")
 
 
 def resolve_mbmf_config(args) -> configs.MBMFConfig:
-  fields, typed = _typed(args, MBMF_OPTIONS)
-  if args.preset not in configs.MBMF_PRESETS:
-    raise UsageError(
-      f"argument --preset: unknown preset {args.preset!r} (choose from {', '.join(configs.MBMF_PRESETS)})"
-    )
+  fields, given = typed(args, MBMF_OPTIONS)
   try:
-    return configs.replace(configs.MBMF_PRESETS[args.preset], **fields)
+    return configs.replace(configs.get_mbmf_preset(args.preset), **fields)
   except configs.ConfigError as e:
-    raise _usage(e, typed, f"--preset {args.preset}")
+    raise usage(e, given, f"--preset {args.preset}")

@@ -14,8 +14,9 @@ from mbrl_jax.configs.mbmf import (
   DistillConfig,
   MBMFConfig,
   PPOConfig,
+  get_mbmf_preset,
 )
-from mbrl_jax.configs.overrides import build, parse_overrides, replace
+from mbrl_jax.configs.overrides import build, flat, parse_overrides, replace
 from mbrl_jax.configs.presets import (
   CPU,
   ENV_OVERRIDES,
@@ -53,6 +54,7 @@ from mbrl_jax.configs.sizes import dataset_slots, real_steps
 __all__ = [
   "ConfigError",
   "MBMF_PRESETS",
+  "get_mbmf_preset",
   "MBMF_STAGES",
   "LR_SCHEDULES",
   "CriticConfig",
@@ -60,6 +62,7 @@ __all__ = [
   "MBMFConfig",
   "PPOConfig",
   "build",
+  "flat",
   "parse_overrides",
   "replace",
   "CPU",

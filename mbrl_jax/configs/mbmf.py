@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
+from mbrl_jax.configs._validate import ConfigError, group
 from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_bool as _check_bool
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
-from mbrl_jax.configs._validate import group
 from mbrl_jax.configs.overrides import build
 from mbrl_jax.configs.schemas import Json, check_seed
 
@@ -216,9 +216,7 @@ class MBMFConfig(Json):
 
 # CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
 MBMF_PRESETS = {
-  # DAgger: cloning alone scored 90.6 from a 393.2 expert (its episodes from -169 to 530), its first
-  # DAgger round 458.4; PPO starts from the best round, with a fitted critic and std 0.2: with the
-  # clone's own std PPO fell to 83 after 154 k steps, with 0.2 it rose to 960 (docs/RESULTS.md).
+  # DAgger rounds, a fitted critic and PPO's std set to 0.2: docs/RESULTS.md gives what each changed.
   "cpu": MBMFConfig(distill=DistillConfig(dagger_rounds=2, dagger_episodes=4), ppo=PPOConfig(init_std=0.2)),
   "paper": MBMFConfig(
     distill=DistillConfig(dagger_rounds=2, dagger_episodes=10),
@@ -236,3 +234,10 @@ MBMF_PRESETS = {
     eval_episodes=32,
   ),
 }
+
+
+def get_mbmf_preset(name: str) -> MBMFConfig:
+  """The MB-MF preset `name`; ConfigError('preset') naming the presets otherwise."""
+  if name not in MBMF_PRESETS:
+    raise ConfigError("preset", f"must be one of {sorted(MBMF_PRESETS)}", name)
+  return MBMF_PRESETS[name]

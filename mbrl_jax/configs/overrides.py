@@ -30,6 +30,14 @@ def parse_overrides(items) -> dict:
   return out
 
 
+def flat(config) -> dict:
+  """{dotted field: value} of a config, as `replace`, `--set` and `--vary` name its fields."""
+  out = {}
+  for group, sub in config.to_dict().items():
+    out.update({f"{group}.{k}": v for k, v in sub.items()} if isinstance(sub, dict) else {group: sub})
+  return out
+
+
 def build(klass, fields: Any, group: str):
   """klass(**fields) with unknown or mistyped fields as ConfigErrors naming them."""
   _check(isinstance(fields, dict), group, "must be a JSON object of fields", fields)

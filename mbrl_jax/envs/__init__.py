@@ -11,6 +11,7 @@ learned model predicts observations, not simulator state. brax's PPO gets an env
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, NamedTuple
 
 import jax
@@ -167,8 +168,11 @@ def get_spec(name: str, module: str | None = None) -> EnvSpec:
 
 
 def make_env(config: EnvConfig) -> Env:
-  """The unwrapped single env; batch with `reset_batch` / `step_batch`."""
-  return _spec_of(config).make(config)
+  """The unwrapped single env; batch with `reset_batch` / `step_batch`. It carries the name it was
+  built for, so that a spec registered under two names, or a task named after another env, looks
+  up its own entry (`terminates`)."""
+  env = _spec_of(config).make(config)
+  return env if env.name == config.name else dataclasses.replace(env, name=config.name)
 
 
 def _spec_of(config: EnvConfig | str) -> EnvSpec:
