@@ -17,7 +17,8 @@
 #   solver           MJX step traces per solver setting, then a paper run with the faster
 #   bench            make bench's GPU grid (and the training profile) into $OUT/bench.txt
 #   profile          where an MPC control step goes (MJX step / planner) at 1, 30, 1024 envs
-#   scaling          the sweep over 1, 2, 4, 8 GPUs (multi-GPU kinds)
+#   scaling          the sweep over 1, 2, 4, 8 GPUs (multi-GPU kinds), one process
+#   processes        the same sweep over 1 -> N processes, one GPU each (multi-GPU kinds)
 set -u
 here=$(dirname "$0")
 task=${1:?usage: gpu.sh TASK [ARGS...] (see the list at the top of this file)}; shift
@@ -127,5 +128,15 @@ case "$task" in
     python "$here/scaling.py" --gpus "${gpus[@]}" "${weak[@]}" --out /tmp/mbrl-scaling -- --preset paper \
       --studies horizon --seeds 0 1 2 3 4 5 6 7 --iterations "${ITERATIONS:-5}" 2>&1 | quiet | tee -a "$OUT/scaling_log.txt"
     cp -f /tmp/mbrl-scaling/scaling.md "$OUT/" 2>/dev/null ;;
+  processes)
+    export NCCL_NVLS_ENABLE=0
+    n=$(nvidia-smi -L | wc -l)
+    for p in 1 2 4 8; do
+      [ "$p" -le "$n" ] || break
+      start=$(date +%s)
+      ONE_GPU_EACH=1 PYTHON=python bash "$here/local_sweep.sh" "$p" --preset paper --studies horizon --seeds 0 1 2 3 4 5 6 7 \
+        --iterations "${ITERATIONS:-5}" --out "/tmp/mbrl-processes-$p" 2>&1 | quiet | tee -a "$OUT/processes_log.txt"
+      echo "| $p processes x 1 GPU | $(( $(date +%s) - start )) s |" | tee -a "$OUT/processes.md"
+    done ;;
   *) echo "gpu.sh: unknown task $task (see the list at the top of this file)" >&2; exit 2 ;;
 esac

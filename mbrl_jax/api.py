@@ -250,6 +250,7 @@ def run_sweep(
   devices: "int | Sequence[Any] | None" = None,
   progress_fn: Optional[ProgressFn] = None,
   command: str = "",
+  distributed: "bool | dict" = False,
 ) -> dict:
   """Runs (or continues: the same call) variants x seeds packed into few programs, sharded over devices.
 
@@ -265,12 +266,20 @@ def run_sweep(
       'program_index', 'num_programs', 'iterations', 'run_in_program'}) for each run of a program
       after each of its iterations ('eta_s': the running program's; 'program_index' 0-based).
     command: the command line that summary.md records.
+    distributed: run as one process of several (the same call on each): True calls
+      `jax.distributed.initialize()` (SLURM's, Open MPI's or JAX's environment variables), a dict
+      gives its `coordinator`, `num_processes` and `process_id` (distributed.initialize). The run
+      axis spans every process's devices; only process 0 writes the sweep's files.
   Returns:
     {run index: metrics history}, the runs in `sweep.plan_sweep`'s order.
   """
   import jax
 
+  from mbrl_jax import distributed as distributed_lib
   from mbrl_jax import sweep as sweep_lib
+
+  if distributed:  # first: JAX's backends must not have started yet
+    distributed_lib.initialize(**(distributed if isinstance(distributed, dict) else {}))
 
   base = _config(base, configs.PRESETS, MBRLConfig)
   if vary is not None and not isinstance(vary, dict):
@@ -298,7 +307,8 @@ def run_sweep(
       run = {"program": p.name, "variant": plan.runs[i].variant, "seed": plan.runs[i].seed}
       progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
-  with rundir.lock(out):
+  lock = rundir.LOCK_NAME if jax.process_index() == 0 else f"{rundir.LOCK_NAME}.{jax.process_index()}"
+  with rundir.lock(out, lock):  # one per process
     return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, command=command)
 
 

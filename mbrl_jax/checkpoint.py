@@ -137,14 +137,15 @@ class Checkpointer:
   def all_steps(self) -> list:
     return list(self._manager.all_steps())
 
-  def restore(self, step: int, like: Any):
+  def restore(self, step: int, like: Any, sharding: Any = None):
     """Restores (state, metrics JSON) of `step`; `like` is a pytree (or its `jax.eval_shape`) of the
     state's structure, without which NamedTuples and dataclasses would come back as dicts.
 
     Every array lands on this process's first device whatever the checkpoint's saved sharding
     names: a run directory made on a CPU resumes, renders and distils on a GPU and back (Orbax
-    would otherwise refuse the other platform's topology)."""
-    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    would otherwise refuse the other platform's topology). With `sharding` (several processes:
+    the run axis over the global mesh), each process reads its own shards only."""
+    device = sharding or jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), like)
     with _drained_on_failure():
       out = self._manager.restore(
@@ -226,9 +227,18 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, stages
         f"({differ} differ): config.json was changed after the run started"
       )
     try:
-      (state, key), saved = restore_runs(ckpt, step, stages)
+      if jax.process_count() > 1:
+        (state, key), saved = _restore_sharded(ckpt, step, stages, program)
+      else:
+        (state, key), saved = restore_runs(ckpt, step, stages)
+    except ConfigMismatch:
+      raise
     except Exception as e:  # Orbax raises many types for damaged files
       reason = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e).strip() else ''}"
+      if jax.process_count() > 1:  # every process reads the step: none moves it under the others
+        raise OSError(
+          errno.EIO, f"checkpoint {step} does not restore ({reason}); move it aside and run again", str(ckpt.directory)
+        ) from e
       if failed is not None:  # two in a row: more likely this machine than the files; move nothing more
         raise OSError(
           errno.EIO,
@@ -239,6 +249,8 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, stages
       failed = step
       ckpt.reload()
       continue
+    if jax.process_count() > 1:  # laid out already, padding included (_restore_sharded)
+      return step, (state, key), saved
     if jax.tree.leaves(state)[0].shape[0] != len(program.runs):
       raise ConfigMismatch(
         f"checkpoint {step} in {ckpt.directory} holds {jax.tree.leaves(state)[0].shape[0]} "
@@ -248,6 +260,19 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, stages
     tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] + [np.asarray(x[-1:])] * pad), (state, key))
     return step, layout.place(program, tree), saved
   return None
+
+
+def _restore_sharded(ckpt, step: int, stages: mbrl.MBRL, program: "layout.Program") -> tuple:
+  """Several processes: ((state, key) padded and laid out for `program`, metrics JSON), each process
+  reading its own runs' shards. The step must have been written with the same padding (the same
+  number of devices in all)."""
+  meta = ckpt.restore_metrics(step)
+  if meta.get("padded", len(meta["seeds"])) != program.num_padded or len(meta["seeds"]) != len(program.runs):
+    raise ConfigMismatch(
+      f"checkpoint {step} in {ckpt.directory} was written for {meta.get('padded')} runs in all, not "
+      f"{program.num_padded}: resume on as many devices (processes x local devices) as it started"
+    )
+  return ckpt.restore(step, mbrl.checkpoint_like(stages, program.num_padded), layout.run_sharding(program.mesh))
 
 
 def damaged_metrics(directory: Path) -> list:

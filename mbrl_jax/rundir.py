@@ -26,11 +26,12 @@ class Busy(Exception):
 
 
 @contextlib.contextmanager
-def lock(directory: Path) -> Iterator[Path]:
-  """Holds `directory`'s lock (creating the directory if needed); raises Busy if another process has it."""
+def lock(directory: Path, name: str = LOCK_NAME) -> Iterator[Path]:
+  """Holds `directory`'s lock (creating the directory if needed); raises Busy if another process has
+  it. `name`: the lock of one process of several (each holds its own; the first also cleans up)."""
   directory = Path(directory)
   directory.mkdir(parents=True, exist_ok=True)
-  path = directory / LOCK_NAME
+  path = directory / name
   fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
   try:
     try:
@@ -44,7 +45,7 @@ def lock(directory: Path) -> Iterator[Path]:
       ) from None
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    for stale in directory.glob(".*.tmp"):  # left by a process killed mid-write; the target is intact
+    for stale in directory.glob(".*.tmp") if name == LOCK_NAME else ():  # left by a process killed mid-write
       stale.unlink(missing_ok=True)
     yield directory
   finally:

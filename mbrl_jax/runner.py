@@ -93,7 +93,12 @@ def _host(x: jax.Array) -> np.ndarray:
   if jax.process_count() > 1:
     from jax.experimental import multihost_utils
 
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    from mbrl_jax import distributed
+
+    try:
+      return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    except Exception as e:  # a collective whose peer process ended
+      raise distributed.lost(e) from e
   return np.asarray(x)
 
 
@@ -219,8 +224,11 @@ def run(
     dtype = precision.resolve(runs[0]).dynamics.predict_dtype
     runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
   out_dir = Path(out_dir)
+  # Several processes: XLA's compiles on other threads while a stage runs deadlocked gloo's CPU
+  # collectives, so each program compiles at its first call there.
+  compile_ahead = compile_ahead and jax.process_count() == 1
   loop = _Loop(make_program(runs, devices), out_dir, progress_fn or (lambda p: None))
-  if resume:  # Orbax reads every step's metrics JSON when it opens the directory
+  if resume and jax.process_count() == 1:  # Orbax reads every step's metrics JSON when it opens the directory
     for step in checkpoint.damaged_metrics(out_dir / "checkpoints"):
       checkpoint.set_aside(out_dir, out_dir / "checkpoints" / str(step), step, "its metrics JSON does not parse")
   loop.open()
@@ -308,15 +316,16 @@ class _Loop:
     init_fn = self.program.batched[0]
     hparams = layout.place(self.program, self.program.hparams)
     self.out_dir.mkdir(parents=True, exist_ok=True)
-    rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
+    if jax.process_index() == 0:  # one writer of the run's files (Orbax commits the checkpoints)
+      rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
     if compile_ahead:
       self.compile(jax.eval_shape(init_fn, self.init_key, hparams)[0])  # traced once: the init call reuses it
     interrupts.at("collecting D_RAND")
     c = self.config
+    meanwhile = "; the iteration's programs compile meanwhile" if compile_ahead else ""
     logger.info(
       f"collecting D_RAND: {c.data.random_episodes} random episodes x {c.env.episode_length} steps "
-      f"x {self.num_runs} run(s) on {self.program.mesh.size} device(s) (includes compilation; the iteration's "
-      "programs compile meanwhile)"
+      f"x {self.num_runs} run(s) on {self.program.mesh.size} device(s) (includes compilation{meanwhile})"
     )
     (state, metrics), t_random = _timed(init_fn, self.init_key, hparams)
     times = {"time_random_s": t_random, "wall_s": time.perf_counter() - self.start_time}

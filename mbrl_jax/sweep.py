@@ -187,12 +187,17 @@ def run_plan(
   Inside an entered `interrupts.Watch`, a signal stops the sweep at the next safe point
   (interrupts.Interrupted), the results so far written; the same call continues it.
   """
-  from mbrl_jax import interrupts, layout, precision, runner
+  import jax
+
+  from mbrl_jax import distributed, interrupts, layout, precision, runner
 
   out = Path(out)
   check_plan_dir(plan, out)
+  distributed.check_same(plan.to_json(), "sweep plan", "plan")  # several processes: before any step
+  primary = distributed.is_primary()  # the one writer of the sweep's files
   out.mkdir(parents=True, exist_ok=True)
-  rundir.write_text(out / "sweep.json", plan.to_json() + "\n")
+  if primary:
+    rundir.write_text(out / "sweep.json", plan.to_json() + "\n")
   start = time.perf_counter()
   histories: dict = {}
   programs = []
@@ -203,12 +208,13 @@ def run_plan(
       dtype = MBRLConfig.from_json(saved.read_text()).dynamics.predict_dtype
     else:
       dtype = precision.resolve(runs[0]).dynamics.predict_dtype
+    dtype = distributed.from_primary(dtype, configs.PREDICT_DTYPES)  # 'auto' measures: one process decides
     runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
     programs.append((name, idx, runs))
   ahead = None
   for p, (name, idx, runs) in enumerate(programs):
     pdir = out / "programs" / name
-    resume = (pdir / "checkpoints").is_dir()
+    resume = distributed.any_process((pdir / "checkpoints").is_dir())
     first = plan.runs[idx[0]].config
     logger.info(
       f"[program {p + 1}/{len(programs)}] {name}: {len(idx)} run(s) (variants "
@@ -217,16 +223,18 @@ def run_plan(
     )
     if ahead is not None:
       interrupts.wait(ahead)
-    if p + 1 < len(programs):  # the next program compiles while this one runs
+    if p + 1 < len(programs) and jax.process_count() == 1:  # the next program compiles while this one runs
       ahead = runner.compile_program_ahead(layout.make_program(programs[p + 1][2], devices))
 
     def progress(pr, p=p, name=name, idx=idx):
       for i, h in zip(idx, pr.histories):
         histories[i] = h
-      _write_run_csvs(plan, out, idx, pr.histories)
+      if primary:
+        _write_run_csvs(plan, out, idx, pr.histories)
       if progress_fn is not None:
         progress_fn(SweepProgress(p, len(programs), name, pr))
-      if time_limit is not None and time.perf_counter() - start > time_limit and pr.iteration < pr.total:
+      late = time_limit is not None and time.perf_counter() - start > time_limit
+      if distributed.any_process(late) and pr.iteration < pr.total:  # every process stops at the same point
         raise TimeUp(f"time limit {time_limit:.0f} s passed after iteration {pr.iteration} of program {name}")
 
     try:
@@ -234,13 +242,16 @@ def run_plan(
     except (TimeUp, interrupts.Interrupted):
       if ahead is not None:
         ahead.result()  # no compile left running under the interpreter's exit
-      write_results(plan, out, histories, command)
+      if primary:
+        write_results(plan, out, histories, command)
       raise
     for i, h in zip(idx, result):
       histories[i] = h
-    _write_run_csvs(plan, out, idx, result)
-    write_results(plan, out, histories, command)
-  rundir.write_text(out / "finished", f"{len(plan.runs)} runs in {len(programs)} programs\n")
+    if primary:
+      _write_run_csvs(plan, out, idx, result)
+      write_results(plan, out, histories, command)
+  if primary:
+    rundir.write_text(out / "finished", f"{len(plan.runs)} runs in {len(programs)} programs\n")
   return histories
 
 
@@ -256,7 +267,7 @@ def check_plan_dir(plan: Plan, out: Path) -> None:
         f"{out} holds another sweep (its sweep.json differs); continue it with the command that started it, "
         "or pick another directory",
       )
-  elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
+  elif out.is_dir() and any(not p.name.startswith(rundir.LOCK_NAME) for p in out.iterdir()):
     raise configs.ConfigError("out", f"{out} is not empty and holds no sweep.json; pick another directory")
 
 

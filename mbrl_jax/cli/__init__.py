@@ -17,7 +17,7 @@ import threading
 import traceback
 from typing import Optional, Sequence
 
-from mbrl_jax import configs, interrupts, rundir
+from mbrl_jax import configs, distributed, interrupts, rundir
 from mbrl_jax.cli.commands import COMMANDS, Command, messages, setup_jax
 from mbrl_jax.cli.options import EXIT_USAGE, UsageError, build_parser, resolve_config
 
@@ -55,6 +55,8 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) ->
     return EXIT_USAGE
   except (interrupts.Interrupted, KeyboardInterrupt):
     return _interrupted(cmd, exiting, stack)
+  except distributed.ProcessLost as e:
+    return _lost(e, exiting)
   except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
     # --resume would replay the same state and keys into the same NaN: say what helps instead.
     _error(
@@ -68,12 +70,25 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) ->
   except Exception as e:  # an internal error: one line, the traceback in a file
     if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
       return _interrupted(cmd, exiting, stack)
+    if isinstance(distributed.lost(e), distributed.ProcessLost):  # a stage's collective lost its peer
+      return _lost(distributed.lost(e), exiting)
     fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
     with os.fdopen(fd, "w") as f:
       traceback.print_exc(file=f)
     first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
     _error(f"internal error: {type(e).__name__}: {first} (traceback: {path})")
     return 1
+
+
+def _lost(e: Exception, exiting: bool) -> int:
+  """One line, exit 1; a process that ends here skips JAX's shutdown barrier, which would wait for
+  the lost process until its heartbeat times out and then abort with pages of logs."""
+  _error(f"error: {e}")
+  if exiting:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(1)
+  return 1
 
 
 def _interrupted(cmd: Command, exiting: bool, stack: contextlib.ExitStack) -> int:

@@ -58,6 +58,12 @@ class Command:
     return rundir.advice(self.out, self.kind)
 
 
+def _process() -> int:
+  import jax
+
+  return jax.process_index()
+
+
 def _say(text: str) -> None:
   print(text, flush=True)
 
@@ -105,17 +111,25 @@ def cmd_sweep(args, cmd: Command) -> int:
     base = configs.replace(configs.get_preset(args.preset, args.env), **{**fields, **options.env_fields(args)})
     vary = sweep.parse_vary(args.vary)
     given.update({f: "--vary" for f in vary})
+    where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
+    if args.distributed or any(v is not None for v in where.values()):
+      from mbrl_jax import distributed
+
+      distributed.initialize(**where)  # before anything starts JAX's backends
     setup_jax()
     _say(f"sweep directory: {args.out} (preset {args.preset})")
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
-      progress_fn=lambda i, row: row["run_in_program"] == 0 and _say(reporting.sweep_progress_line(i, row)),
+      progress_fn=lambda i, row: row["run_in_program"] == 0 and _process() == 0 and _say(reporting.sweep_progress_line(i, row)),
       command="python -m mbrl_jax " + " ".join(sys.argv[1:]),
     )  # fmt: skip
   except configs.ConfigError as e:
     raise usage(e, given, f"--preset {args.preset}")
   except sweep.TimeUp as e:
     _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
+    return 0
+  if _process() > 0:
+    _say(f"process {_process()}: done (process 0 writes {args.out}/results)")
     return 0
   results = Path(args.out) / "results"
   head, runs_table = (results / "summary.md").read_text().split("\n## ")[:2]  # the rest is in the file

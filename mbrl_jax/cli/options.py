@@ -94,6 +94,8 @@ MBMF_OPTIONS = (
 NAMES = {"env.name": "env", "env.module": "--env-module", "dirs": "MBMF_DIR", "run_dir": "run_dir"}
 NAMES.update({f: "--" + f.replace("_", "-") for f in "out preset seeds studies vary devices".split()})
 NAMES.update({f: "--" + f.replace("_", "-") for f in "stages run_index steps iteration policy".split()})
+NAMES.update({f: "--" + f.replace("_", "-") for f in "coordinator num_processes process_id".split()})
+NAMES["plan"] = "--distributed"
 _WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
 
 
@@ -152,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
   )
   sw.add_argument("--devices", type=_POSITIVE, metavar="N", help="shard over the first N devices (default all)")
   sw.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="config fields for every run")
+  sw.add_argument("--distributed", action="store_true", help="one process of several (jax.distributed; docs/SWEEPS.md)")
+  sw.add_argument("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address")
+  sw.add_argument("--num-processes", type=_INT, metavar="N", help="with --distributed: processes in the job")
+  sw.add_argument("--process-id", type=_INT, metavar="I", help="with --distributed: this process, 0..N-1")
   mbmf = sub.add_parser("mbmf", help="distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch")
   mbmf.add_argument("run_dir", help="a run directory of `run` (config.json and checkpoints/)")
   mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")

@@ -114,20 +114,24 @@ def put_model(mj_model, config: EnvConfig):
   Raises:
     ValueError: impl 'warp' where Warp is not importable or this mujoco's MJX has no `impl`.
   """
+  import jax
+
   mjx = import_mjx()
   apply_options(mj_model, config)
+  # This process's own device: MJX's default, jax.devices()[0], is process 0's where there are several.
+  device = {"device": jax.local_devices()[0]} if "device" in inspect.signature(mjx.put_model).parameters else {}
   if "impl" not in inspect.signature(mjx.put_model).parameters:
     if config.impl != "jax":
       raise ValueError(
         f"env.impl: mujoco {_mujoco_version()}'s MJX has only the JAX implementation (got {config.impl!r})"
       )
-    return mjx.put_model(mj_model)
+    return mjx.put_model(mj_model, **device)
   if config.impl == "warp" and not warp_available():
     raise ValueError(
       "env.impl: 'warp' needs NVIDIA Warp (pip install warp-lang) and an NVIDIA GPU; "
       "warp is not importable here (got 'warp')"
     )
-  return mjx.put_model(mj_model, impl=config.impl)
+  return mjx.put_model(mj_model, impl=config.impl, **device)
 
 
 def make_data(mjx_model, impl: str):
