@@ -6,7 +6,8 @@
 # (coordinator: the first node; process id: SLURM_PROCID). OUT must be on a file system every node
 # sees (Orbax writes each process's shards there and commits a step once all have written); only
 # process 0 writes results/. Resubmitting the same job continues the sweep from the newest step that
-# every process committed. For one process per node (all its GPUs local), set --ntasks-per-node=1.
+# every process committed. For one process per node (all its GPUs local), set --ntasks-per-node=1
+# and --gpus-per-task to the node's GPUs.
 #SBATCH --job-name=mbrl-jax-sweep
 #SBATCH --ntasks-per-node=4
 #SBATCH --gpus-per-task=1

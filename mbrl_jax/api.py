@@ -281,18 +281,23 @@ def run_sweep(
   if distributed:  # first: JAX's backends must not have started yet
     distributed_lib.initialize(**(distributed if isinstance(distributed, dict) else {}))
 
-  base = _config(base, configs.PRESETS, MBRLConfig)
-  if vary is not None and not isinstance(vary, dict):
-    vary = sweep_lib.parse_vary(vary)
-  out = preflight.check_out(out)
-  plan = sweep_lib.plan_sweep(base, studies, seeds, vary or {})
-  sweep_lib.check_plan_dir(plan, out)
-  for _, idx in plan.programs:
-    preflight.check_run(plan.runs[idx[0]].config, len(idx))
-  if isinstance(devices, int):
-    if not 1 <= devices <= len(jax.devices()):
-      raise configs.ConfigError("devices", f"{len(jax.devices())} present", devices)
-    devices = jax.devices()[:devices]
+  def checked():  # everything that can refuse the sweep, before any step
+    nonlocal devices
+    config = _config(base, configs.PRESETS, MBRLConfig)
+    parsed = vary if vary is None or isinstance(vary, dict) else sweep_lib.parse_vary(vary)
+    out_dir = preflight.check_out(out)
+    plan = sweep_lib.plan_sweep(config, studies, seeds, parsed or {})
+    sweep_lib.check_plan_dir(plan, out_dir)
+    for _, idx in plan.programs:
+      preflight.check_run(plan.runs[idx[0]].config, len(idx))
+    if isinstance(devices, int):
+      if not 1 <= devices <= len(jax.devices()):
+        raise configs.ConfigError("devices", f"{len(jax.devices())} present", devices)
+      devices = jax.devices()[:devices]
+    return plan, out_dir
+
+  plan, out = distributed_lib.agreed(checked)
+  distributed_lib.check_same(plan.to_json(), "sweep plan", "plan")
   logger.info(
     f"sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
     f"in {len(plan.programs)} program(s), on {len(devices or jax.devices())} {jax.devices()[0].platform} device(s)"
@@ -307,8 +312,9 @@ def run_sweep(
       run = {"program": p.name, "variant": plan.runs[i].variant, "seed": plan.runs[i].seed}
       progress_fn(p.inner.iteration, {**run, **row, "eta_s": p.inner.eta_s, **where, "run_in_program": k})
 
-  lock = rundir.LOCK_NAME if jax.process_index() == 0 else f"{rundir.LOCK_NAME}.{jax.process_index()}"
-  with rundir.lock(out, lock):  # one per process
+  lock = rundir.LOCK_NAME if distributed_lib.is_primary() else f"{rundir.LOCK_NAME}.{jax.process_index()}"
+  with contextlib.ExitStack() as stack:  # one lock per process, taken on every one or on none
+    distributed_lib.agreed(lambda: stack.enter_context(rundir.lock(out, lock)))
     return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, command=command)
 
 

@@ -22,7 +22,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mbrl_jax import layout, mbrl
+from mbrl_jax import configs, layout, mbrl
 from mbrl_jax.configs import MBRLConfig
 
 logger = logging.getLogger(__name__)
@@ -193,12 +193,22 @@ class ConfigMismatch(ValueError):
   """The run directory's checkpoints were written with another config."""
 
 
+def step_stages(meta: dict, default: mbrl.MBRL) -> mbrl.MBRL:
+  """The stages whose state a step holds (`meta`: its metrics JSON): those of the runs it saved (a
+  run extended since has a smaller D_RL there), else `default`."""
+  if "runs" not in meta:
+    return default
+  return mbrl.make_mbrl(configs.program_config(MBRLConfig.from_dict(meta["runs"][0])))
+
+
 def restore_runs(ckpt, step: int, stages: mbrl.MBRL) -> tuple:
-  """((state, key) of the step's real runs, its metrics JSON), on this process's first device.
+  """((state, key) of the step's real runs, its metrics JSON), on this process's first device, with
+  the shapes the step was written with (`step_stages`; `stages` where it records no runs).
 
   The checkpoint may hold padding runs (a program sharded over more devices); they are dropped.
   """
   meta = ckpt.restore_metrics(step)
+  stages = step_stages(meta, stages)
   num_runs = len(meta["seeds"])
   (state, key), saved = ckpt.restore(step, mbrl.checkpoint_like(stages, meta.get("padded", num_runs)))
   return jax.tree.map(lambda x: x[:num_runs], (state, key)), saved
@@ -214,7 +224,10 @@ def restore_newest_intact(ckpt, program: "layout.Program", out_dir: Path, stages
   """
   failed = None  # the step set aside before this one
   for step in sorted(ckpt.all_steps(), reverse=True):
-    stages = program.stages if stages_of is None else stages_of(step)
+    try:
+      stages = program.stages if stages_of is None else stages_of(step)
+    except Exception:  # its metrics JSON unreadable: the restore below reports the damage
+      stages = program.stages
     want = sorted((tuple(x.shape[1:]), str(x.dtype)) for x in jax.tree.leaves(mbrl.checkpoint_like(stages, 1)))
     try:
       saved_shapes = sorted((shape[1:], dtype) for shape, dtype in ckpt.array_shapes(step))
@@ -267,10 +280,14 @@ def _restore_sharded(ckpt, step: int, stages: mbrl.MBRL, program: "layout.Progra
   reading its own runs' shards. The step must have been written with the same padding (the same
   number of devices in all)."""
   meta = ckpt.restore_metrics(step)
-  if meta.get("padded", len(meta["seeds"])) != program.num_padded or len(meta["seeds"]) != len(program.runs):
+  if len(meta["seeds"]) != len(program.runs):
     raise ConfigMismatch(
-      f"checkpoint {step} in {ckpt.directory} was written for {meta.get('padded')} runs in all, not "
-      f"{program.num_padded}: resume on as many devices (processes x local devices) as it started"
+      f"checkpoint {step} in {ckpt.directory} holds {len(meta['seeds'])} runs, not {len(program.runs)}"
+    )
+  if meta.get("padded", len(meta["seeds"])) != program.num_padded:
+    raise ConfigMismatch(
+      f"checkpoint {step} in {ckpt.directory} was written padded to {meta.get('padded', len(meta['seeds']))} runs, "
+      f"not {program.num_padded}: resume on as many devices (processes x local devices) as it started on"
     )
   return ckpt.restore(step, mbrl.checkpoint_like(stages, program.num_padded), layout.run_sharding(program.mesh))
 

@@ -104,6 +104,23 @@ def from_primary(value: str, choices) -> str:
   return choices[int(gather(np.asarray(list(choices).index(value), np.int32))[0])]
 
 
+def agreed(fn):
+  """`fn()`, where every process learns whether any failed: with several processes a refusal on
+  one (a bad argument, a held lock, another plan) would leave the others waiting in their first
+  collective, so each raises (its own error, or one naming the other process's)."""
+  import jax
+
+  try:
+    result, failed = fn(), None
+  except Exception as e:
+    result, failed = None, e
+  if jax.process_count() > 1 and any_process(failed is not None) and failed is None:
+    raise ConfigError("plan", "another process of the job refused the sweep (its own message says why)")
+  if failed is not None:
+    raise failed
+  return result
+
+
 def any_process(flag: bool) -> bool:
   """Whether `flag` holds on any process (a stop that every process must take at the same point)."""
   return bool(np.any(gather(np.asarray(flag))))

@@ -62,7 +62,6 @@ class MBRLState:
 
 class MPCResult(NamedTuple):
   transitions: Transitions  # [T, N]
-  plan_info: planning.PlanInfo  # [T, N]
   qpos: jax.Array  # [T + 1, N, nq], what `render` replays
   metrics: dict  # episode_metrics's, and 'pred_return' (scalar): the planner's mean predicted return
 
@@ -236,7 +235,7 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     out = mpc_rollout(state.model.params, env_state, planner_state, rollout_key)
     t = out.transitions
     metrics = {**episode_metrics(t), "pred_return": predicted_return(out.infos.best_return, t.alive)}
-    return MPCResult(transitions=t, plan_info=out.infos, qpos=out.qpos, metrics=metrics)
+    return MPCResult(transitions=t, qpos=out.qpos, metrics=metrics)
 
   def evaluate(state: MBRLState, transitions: Transitions):
     if oracle:

@@ -82,7 +82,8 @@ def replay_mpc_episode(run_dir: Path, iteration: Optional[int] = None, env_index
     iteration = max(done) if iteration is None else iteration
     if iteration not in done:
       raise configs.ConfigError("iteration", f"must be one of {done} (iteration 0 is random data)", iteration)
-    m = mbrl.make_mbrl(configs.program_config(config))
+    # The stages the iteration ran with (those of a run extended since have a bigger D_RL).
+    m = checkpoint.step_stages(ckpt.restore_metrics(iteration), mbrl.make_mbrl(configs.program_config(config)))
     (state, _), meta = checkpoint.restore_runs(ckpt, iteration, m)
     seeds = meta["seeds"]
     (_, key_before), _ = checkpoint.restore_runs(ckpt, iteration - 1, m)

@@ -96,7 +96,7 @@ def advice(directory, kind: str = "run") -> str:
   if directory is None:
     return "nothing was written"
   if kind == "render":
-    return f"render writes {directory}/videos and locks {directory}: it must be writable (a copy renders the same)"
+    return "render changes nothing of the run: the same command renders again"
   if kind == "sweep":
     return "the same command continues the sweep"
   if kind == "mbmf":

@@ -26,7 +26,7 @@ import jax
 import numpy as np
 from jax.sharding import NamedSharding
 
-from mbrl_jax import configs, interrupts, layout, mbrl, rundir
+from mbrl_jax import configs, distributed, interrupts, layout, mbrl, rundir
 from mbrl_jax import data as data_lib
 from mbrl_jax.configs import MBRLConfig
 from mbrl_jax.layout import Program, make_program, run_sharding
@@ -92,8 +92,6 @@ def _host(x: jax.Array) -> np.ndarray:
   """A (possibly multi-process) array as one NumPy array on every process."""
   if jax.process_count() > 1:
     from jax.experimental import multihost_utils
-
-    from mbrl_jax import distributed
 
     try:
       return np.asarray(multihost_utils.process_allgather(x, tiled=True))
@@ -304,7 +302,8 @@ class _Loop:
       capacity = mbrl.d_rl_capacity(self.config)
       grow = lambda s: s.replace(d_rl=data_lib.resized(s.d_rl, capacity))
       state = jax.jit(jax.vmap(grow), out_shardings=run_sharding(self.program.mesh))(state)
-      rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
+      if distributed.is_primary():
+        rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
       logger.info(f"extending the run from {runs[0].iterations} to {self.config.iterations} iterations")
     histories = saved["histories"]
     logger.info(f"resumed from {self.ckpt.directory} at iteration {latest}")
@@ -316,7 +315,7 @@ class _Loop:
     init_fn = self.program.batched[0]
     hparams = layout.place(self.program, self.program.hparams)
     self.out_dir.mkdir(parents=True, exist_ok=True)
-    if jax.process_index() == 0:  # one writer of the run's files (Orbax commits the checkpoints)
+    if distributed.is_primary():  # one writer of the run's files (Orbax commits the checkpoints)
       rundir.write_text(self.out_dir / "config.json", self.config.to_json() + "\n")
     if compile_ahead:
       self.compile(jax.eval_shape(init_fn, self.init_key, hparams)[0])  # traced once: the init call reuses it

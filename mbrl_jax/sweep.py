@@ -193,7 +193,6 @@ def run_plan(
 
   out = Path(out)
   check_plan_dir(plan, out)
-  distributed.check_same(plan.to_json(), "sweep plan", "plan")  # several processes: before any step
   primary = distributed.is_primary()  # the one writer of the sweep's files
   out.mkdir(parents=True, exist_ok=True)
   if primary:
@@ -239,9 +238,9 @@ def run_plan(
 
     try:
       result = runner.run(runs, pdir, resume=resume, progress_fn=progress, devices=devices)
-    except (TimeUp, interrupts.Interrupted):
-      if ahead is not None:
-        ahead.result()  # no compile left running under the interpreter's exit
+    except (TimeUp, interrupts.Interrupted) as e:
+      if ahead is not None and isinstance(e, TimeUp):  # a normal return: no compile left under the exit
+        ahead.result()
       if primary:
         write_results(plan, out, histories, command)
       raise
@@ -255,13 +254,26 @@ def run_plan(
   return histories
 
 
+def _without_iterations(plan_json: dict) -> str:
+  drop = lambda c: {k: v for k, v in c.items() if k != "iterations"}
+  runs = [{**r, "config": drop(r["config"])} for r in plan_json["runs"]]
+  return json.dumps({**plan_json, "base": drop(plan_json["base"]), "runs": runs}, sort_keys=True)
+
+
 def check_plan_dir(plan: Plan, out: Path) -> None:
   """Refuses a directory that holds another sweep, or something that is not a sweep (ConfigError 'out')."""
   if out.exists() and not out.is_dir():
     raise configs.ConfigError("out", f"{out} is a file")
   saved = out / "sweep.json"
   if saved.is_file():
-    if json.loads(saved.read_text()) != json.loads(plan.to_json()):
+    held, wanted = json.loads(saved.read_text()), json.loads(plan.to_json())
+    if held != wanted and _without_iterations(held) == _without_iterations(wanted):
+      raise configs.ConfigError(
+        "iterations",
+        f"{out} holds this sweep with other iterations; a sweep's iterations cannot change (extend a single "
+        "run with `run --resume --iterations N`), so give its own --iterations or pick another directory",
+      )
+    if held != wanted:
       raise configs.ConfigError(
         "out",
         f"{out} holds another sweep (its sweep.json differs); continue it with the command that started it, "

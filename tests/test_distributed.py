@@ -31,13 +31,13 @@ def _env(devices: int = 1) -> dict:
   return env
 
 
-def _start(out: Path, seeds=("0", "1", "2", "3"), other_seeds=None) -> list:
-  """Both processes of the sweep (process 1 with `other_seeds` where given)."""
+def _start(out: Path, seeds=("0", "1", "2", "3"), other_seeds=None, other_args=()) -> list:
+  """Both processes of the sweep (process 1 with `other_seeds` and `other_args` where given)."""
   port = _port()
   procs = []
   for i in (0, 1):
     s = other_seeds if (i == 1 and other_seeds) else seeds
-    cmd = [sys.executable, *SWEEP, "--seeds", *s, "--out", str(out), "--distributed"]
+    cmd = [sys.executable, *SWEEP, "--seeds", *s, "--out", str(out), "--distributed", *(other_args if i else ())]
     cmd += ["--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)]
     procs.append(subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
   return procs
@@ -65,6 +65,18 @@ def test_a_plan_that_differs_between_processes_is_refused_before_any_step(tmp_pa
       "command (preset, studies, --vary, --seeds, --set) on every process"
     ], err[-2000:]
   assert not (tmp_path / "sw" / "programs").exists()
+
+
+def test_a_refusal_on_one_process_ends_the_others_in_one_line(tmp_path):
+  """Process 1 alone refuses its arguments (more devices than there are): process 0 does not wait
+  for it in a collective but exits too, saying so."""
+  procs = _start(tmp_path / "sw", other_args=("--devices", "5"))
+  (_, err0), (_, err1) = [p.communicate(timeout=300) for p in procs]
+  assert [p.returncode for p in procs] == [2, 2], err0[-2000:] + err1[-2000:]
+  assert _errors(err1) == ["mbrl_jax: error: argument --devices: 2 present (got 5)"], err1[-2000:]
+  assert _errors(err0) == [
+    "mbrl_jax: error: argument --distributed: another process of the job refused the sweep (its own message says why)"
+  ], err0[-2000:]
 
 
 @pytest.fixture(scope="module")

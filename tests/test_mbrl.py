@@ -206,6 +206,11 @@ def test_a_resume_with_more_iterations_extends_the_run_as_if_started_with_them(s
   assert mbrl_jax.saved_config(tmp_path / "run") == extended.config == longer
   straight = runner.run([longer], tmp_path / "straight")[0]
   assert time_free(extended.history[:-1]) == time_free(result.history)
+  from mbrl_jax import render
+
+  for it in (1, longer.iterations):  # an episode of before and of after the extension replays as recorded
+    episode = render.replay_mpc_episode(tmp_path / "run", it)
+    assert episode.replayed_return == pytest.approx(episode.recorded_return[0], rel=1e-5)
   for ext, ref in zip(time_free(extended.history), time_free(straight)):
     assert ext.keys() == ref.keys()
     assert {k: v for k, v in ext.items() if isinstance(v, int)} == {k: v for k, v in ref.items() if isinstance(v, int)}

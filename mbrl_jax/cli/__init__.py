@@ -10,6 +10,7 @@ in a file.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sys
 import tempfile
@@ -64,8 +65,13 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) ->
     )
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
+    if isinstance(distributed.lost(e.__cause__ or e), distributed.ProcessLost):  # a checkpoint's peer
+      return _lost(distributed.lost(e.__cause__ or e), exiting)
     where = f" {e.filename}" if getattr(e, "filename", None) else (f" under {cmd.out}" if cmd.out else "")
-    _error(f"error: cannot write or read{where}: {e.strerror or e}; {cmd.hint()}")
+    hint = cmd.hint()
+    if cmd.kind == "render" and e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+      hint = f"render writes {cmd.out}/videos and locks {cmd.out}: it must be writable (a copy renders the same)"
+    _error(f"error: cannot write or read{where}: {e.strerror or e}; {hint}")
     return 1
   except Exception as e:  # an internal error: one line, the traceback in a file
     if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
@@ -99,7 +105,11 @@ def _interrupted(cmd: Command, exiting: bool, stack: contextlib.ExitStack) -> in
   if exiting:
     stack.pop_all()  # the watch stays: a second signal still quits at once
   print(f"interrupted; {cmd.hint()}", file=sys.stderr)
-  if exiting and any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate()):
+  compiling = any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate())
+  # Several processes: JAX's shutdown barrier would wait for the others, which stop at their next
+  # collective (as for a lost process) instead.
+  several = "jax" in sys.modules and sys.modules["jax"].distributed.is_initialized()
+  if exiting and (compiling or several):
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(interrupts.EXIT_CODE)

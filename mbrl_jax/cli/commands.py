@@ -59,9 +59,9 @@ class Command:
 
 
 def _process() -> int:
-  import jax
+  from mbrl_jax import distributed
 
-  return jax.process_index()
+  return distributed.process_index()
 
 
 def _say(text: str) -> None:
