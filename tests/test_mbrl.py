@@ -183,6 +183,24 @@ def test_metrics_csv_round_trip(small_trained, tmp_path):
   assert (tmp_path / "r.png").stat().st_size > 1000
 
 
+def test_a_resume_may_only_add_iterations(small_trained, tmp_path):
+  """Fewer iterations, or another field, are refused naming the field, before anything runs."""
+  import shutil
+
+  import mbrl_jax
+
+  shutil.copytree(small_trained[0], tmp_path / "run")
+  (tmp_path / "run" / rundir.LOCK_NAME).unlink(missing_ok=True)
+  with pytest.raises(configs.ConfigError, match="a resume extends a run") as e:
+    mbrl_jax.train(configs.replace(SMALL, iterations=1), tmp_path / "run", resume=True)
+  assert e.value.field == "iterations"
+  longer = {"iterations": SMALL.iterations + 1, "planner.horizon": SMALL.planner.horizon + 1}
+  with pytest.raises(configs.ConfigError, match="a resume may change iterations only") as e:
+    mbrl_jax.train(configs.replace(SMALL, **longer), tmp_path / "run", resume=True)
+  assert e.value.field == "planner.horizon"
+
+
+@pytest.mark.slow  # the longer run's programs compile anew (its D_RL is bigger)
 def test_a_resume_with_more_iterations_extends_the_run_as_if_started_with_them(small_trained, tmp_path):
   """A finished run resumed with more iterations: its D_RL grows to the new capacity, and the new
   iteration continues as in a run started with the larger count. Not bit for bit: D_RL's capacity
@@ -191,23 +209,16 @@ def test_a_resume_with_more_iterations_extends_the_run_as_if_started_with_them(s
   import shutil
 
   import mbrl_jax
+  from mbrl_jax import render
 
   out, result, _ = small_trained
   shutil.copytree(out, tmp_path / "run")
   (tmp_path / "run" / rundir.LOCK_NAME).unlink(missing_ok=True)
   longer = configs.replace(SMALL, iterations=SMALL.iterations + 1)
-  with pytest.raises(configs.ConfigError, match="iterations") as e:  # a resume extends, never shrinks
-    mbrl_jax.train(configs.replace(SMALL, iterations=1), tmp_path / "run", resume=True)
-  with pytest.raises(configs.ConfigError, match="a resume may change iterations only") as e:
-    horizon = {"planner.horizon": SMALL.planner.horizon + 1}
-    mbrl_jax.train(configs.replace(longer, **horizon), tmp_path / "run", resume=True)
-  assert e.value.field == "planner.horizon"
   extended = mbrl_jax.train(longer, tmp_path / "run", resume=True)
   assert mbrl_jax.saved_config(tmp_path / "run") == extended.config == longer
   straight = runner.run([longer], tmp_path / "straight")[0]
   assert time_free(extended.history[:-1]) == time_free(result.history)
-  from mbrl_jax import render
-
   for it in (1, longer.iterations):  # an episode of before and of after the extension replays as recorded
     episode = render.replay_mpc_episode(tmp_path / "run", it)
     assert episode.replayed_return == pytest.approx(episode.recorded_return[0], rel=1e-5)
