@@ -8,7 +8,7 @@
 set -u
 n=${1:?usage: local_sweep.sh NUM_PROCESSES SWEEP-ARGS... (with --out DIR)}; shift
 out=""; prev=""
-for a in "$@"; do [ "$prev" = "--out" ] && out=$a; prev=$a; done
+for a in "$@"; do [ "$prev" = "--out" ] && out=$a; case $a in --out=*) out=${a#--out=} ;; esac; prev=$a; done
 [ -n "$out" ] || { echo "local_sweep.sh: give --out DIR" >&2; exit 2; }
 out=${out%/}
 mkdir -p "$(dirname "$out")"

@@ -226,9 +226,12 @@ def _resume_config(config, out) -> tuple:
     config = _config(config, configs.PRESETS, MBRLConfig)
     config = configs.replace(config, **{"dynamics.predict_dtype": saved.dynamics.predict_dtype})
     new, old = configs.flat(config), configs.flat(saved)
-    for field in [f for f in new if new[f] != old.get(f) and f != "iterations"]:
+    changed = next((f for f in new if new[f] != old.get(f) and f != "iterations"), None)
+    if changed is not None:
       raise configs.ConfigError(
-        field, f"differs from {out}/config.json ({old.get(field)!r}): a resume may change iterations only", new[field]
+        changed,
+        f"differs from {out}/config.json ({old.get(changed)!r}): a resume may change iterations only",
+        new[changed],
       )
     if config.iterations < saved.iterations:
       raise configs.ConfigError(

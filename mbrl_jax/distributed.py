@@ -127,7 +127,9 @@ def any_process(flag: bool) -> bool:
 
 
 def lost(e: BaseException) -> BaseException:
-  """`e` as ProcessLost where it is a collective that lost its peer, else `e`."""
+  """`e` as ProcessLost where it is a collective that lost its peer, else `e`. By its text: gloo's
+  and the coordination service's failures reach Python as JaxRuntimeError / ValueError with no
+  errno or status code of their own."""
   import jax
 
   text = str(e)
