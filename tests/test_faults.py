@@ -251,17 +251,19 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(finished, tmp_
   src, expected = finished
   out = _copy(src, tmp_path / "run")
   latest = out / "checkpoints" / "2"
-  if damage == "truncated array file":
+  if damage == "truncated array file":  # cut mid-file, as the re-probe's `truncate -s` did
     f = _biggest_file(latest / "state")
-    f.write_bytes(f.read_bytes()[:10])
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
   elif damage == "missing state":
     shutil.rmtree(latest / "state")
   else:
     f = latest / "metrics" / "metrics"
     f.write_text(f.read_text()[:20])
   assert cli.main(["run", "halfcheetah", "--resume", "--out", str(out), "--no-render"]) == 0
-  printed = capsys.readouterr().out
+  captured = capsys.readouterr()
+  printed = captured.out
   assert "checkpoint 2 is damaged" in printed and "resumed from" in printed and "iteration 1" in printed
+  assert captured.err.strip() == "", captured.err[-2000:]  # no flood of Orbax's late tracebacks
   assert any((out / "corrupt").iterdir())  # moved aside, not deleted
   assert _metrics(out) == expected  # exact resume from iteration 1
 
