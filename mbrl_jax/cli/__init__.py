@@ -65,8 +65,9 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) ->
     )
     return 1
   except OSError as e:  # disk full, permissions, a vanished directory
-    if isinstance(distributed.lost(e.__cause__ or e), distributed.ProcessLost):  # a checkpoint's peer
-      return _lost(distributed.lost(e.__cause__ or e), exiting)
+    lost = distributed.lost(e.__cause__ or e)
+    if isinstance(lost, distributed.ProcessLost):  # a checkpoint's peer
+      return _lost(lost, exiting)
     where = f" {e.filename}" if getattr(e, "filename", None) else (f" under {cmd.out}" if cmd.out else "")
     hint = cmd.hint()
     if cmd.kind == "render" and e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
@@ -76,8 +77,9 @@ def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) ->
   except Exception as e:  # an internal error: one line, the traceback in a file
     if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
       return _interrupted(cmd, exiting, stack)
-    if isinstance(distributed.lost(e), distributed.ProcessLost):  # a stage's collective lost its peer
-      return _lost(distributed.lost(e), exiting)
+    lost = distributed.lost(e)
+    if isinstance(lost, distributed.ProcessLost):  # a stage's collective lost its peer
+      return _lost(lost, exiting)
     fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
     with os.fdopen(fd, "w") as f:
       traceback.print_exc(file=f)

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from mbrl_jax import configs, rundir
+from mbrl_jax import configs, distributed, rundir
 from mbrl_jax.cli import options
 from mbrl_jax.cli.options import UsageError, typed, usage
 
@@ -56,12 +56,6 @@ class Command:
 
   def hint(self) -> str:
     return rundir.advice(self.out, self.kind)
-
-
-def _process() -> int:
-  from mbrl_jax import distributed
-
-  return distributed.process_index()
 
 
 def _say(text: str) -> None:
@@ -113,14 +107,12 @@ def cmd_sweep(args, cmd: Command) -> int:
     given.update({f: "--vary" for f in vary})
     where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
     if args.distributed or any(v is not None for v in where.values()):
-      from mbrl_jax import distributed
-
       distributed.initialize(**where)  # before anything starts JAX's backends
     setup_jax()
     _say(f"sweep directory: {args.out} (preset {args.preset})")
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
-      progress_fn=lambda i, row: row["run_in_program"] == 0 and _process() == 0 and _say(reporting.sweep_progress_line(i, row)),
+      progress_fn=lambda i, row: row["run_in_program"] == 0 and distributed.is_primary() and _say(reporting.sweep_progress_line(i, row)),
       command="python -m mbrl_jax " + " ".join(sys.argv[1:]),
     )  # fmt: skip
   except configs.ConfigError as e:
@@ -128,8 +120,8 @@ def cmd_sweep(args, cmd: Command) -> int:
   except sweep.TimeUp as e:
     _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
     return 0
-  if _process() > 0:
-    _say(f"process {_process()}: done (process 0 writes {args.out}/results)")
+  if not distributed.is_primary():
+    _say(f"process {distributed.process_index()}: done (process 0 writes {args.out}/results)")
     return 0
   results = Path(args.out) / "results"
   head, runs_table = (results / "summary.md").read_text().split("\n## ")[:2]  # the rest is in the file
