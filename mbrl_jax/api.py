@@ -293,6 +293,8 @@ def run_sweep(
     sweep_lib.check_plan_dir(plan, out_dir)
     for _, idx in plan.programs:
       preflight.check_run(plan.runs[idx[0]].config, len(idx))
+    if time_limit is not None and not (isinstance(time_limit, (int, float)) and 0 <= time_limit < float("inf")):
+      raise configs.ConfigError("time_limit", "must be a number of seconds >= 0", time_limit)
     if isinstance(devices, int):
       if not 1 <= devices <= len(jax.devices()):
         raise configs.ConfigError("devices", f"{len(jax.devices())} present", devices)

@@ -220,7 +220,18 @@ def render(
   import contextlib
 
   from mbrl_jax import rundir
+  from mbrl_jax.configs import ConfigError
 
+  if policy != "mpc" and iteration is not None:
+    raise ConfigError("iteration", "is an MPC episode's: only with policy 'mpc'", iteration)
+  for name, value, low in (
+    ("width", width, 16),
+    ("height", height, 16),
+    ("iteration", iteration, 1),
+    ("steps", steps, 1),
+  ):
+    if not (value is None and low == 1) and (not isinstance(value, int) or value < low):
+      raise ConfigError(name, f"must be an integer >= {low}", value)
   run_dir = Path(run_dir)
   with rundir.lock(run_dir) if run_dir.is_dir() else contextlib.nullcontext():
     if policy == "mpc":

@@ -3,14 +3,13 @@
 It parses and turns options into config fields through one table (`options`), calls the API
 (`commands`) and turns exceptions into exit codes here. Every check is the library's: a
 `ConfigError` names its field, which becomes one line naming the option the user typed (exit 2);
-an interrupt exits 130 with advice that works as printed; anything else exits 1 with its traceback
-in a file.
+an interrupt exits 130 with advice that works as printed; anything else exits 1 with one line (an
+internal error's traceback in a file).
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import sys
 import tempfile
@@ -37,66 +36,56 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   with contextlib.ExitStack() as stack:
     stack.enter_context(messages())
     stack.enter_context(watch)
-    return _dispatch(argv, exiting, stack, cmd)
+    try:
+      argv = list(sys.argv[1:] if argv is None else argv)
+      if argv[:2] == ["mbmf", "compare"]:  # `mbmf compare DIR...` (a run directory named compare: ./compare)
+        argv = ["mbmf-compare", *argv[2:]]
+      args = build_parser().parse_args(argv)
+      return COMMANDS[args.command](args, cmd)
+    except (UsageError, rundir.Busy, configs.ConfigError) as e:
+      _error(f"error: {cmd.usage(e) if isinstance(e, configs.ConfigError) else e}")
+      return EXIT_USAGE
+    except (interrupts.Interrupted, KeyboardInterrupt):
+      return _interrupted(cmd, exiting, stack)
+    except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
+      # --resume would replay the same state and keys into the same NaN: say what helps instead.
+      _error(f"error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new run with a smaller --lr or fewer --epochs)")  # fmt: skip
+      return 1
+    except Exception as e:
+      if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
+        return _interrupted(cmd, exiting, stack)
+      return _failed(e, cmd, exiting)
 
 
 def _error(text: str) -> None:
   print(f"mbrl_jax: {text}", file=sys.stderr)
 
 
-def _dispatch(argv, exiting: bool, stack: contextlib.ExitStack, cmd: Command) -> int:
-  try:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:2] == ["mbmf", "compare"]:  # `mbmf compare DIR...` (a run directory named compare: ./compare)
-      argv = ["mbmf-compare", *argv[2:]]
-    args = build_parser().parse_args(argv)
-    return COMMANDS[args.command](args, cmd)
-  except (UsageError, rundir.Busy) as e:
-    _error(f"error: {e}")
-    return EXIT_USAGE
-  except (interrupts.Interrupted, KeyboardInterrupt):
-    return _interrupted(cmd, exiting, stack)
-  except distributed.ProcessLost as e:
-    return _lost(e, exiting)
-  except FloatingPointError as e:  # a NaN / Inf where it happened; the last good checkpoint is kept
-    # --resume would replay the same state and keys into the same NaN: say what helps instead.
-    _error(
-      f"error: {e}; the run's last good checkpoint is kept (a resume repeats this: start a new run with a smaller --lr or fewer --epochs)"
-    )
-    return 1
-  except OSError as e:  # disk full, permissions, a vanished directory
-    lost = distributed.lost(e.__cause__ or e)
-    if isinstance(lost, distributed.ProcessLost):  # a checkpoint's peer
-      return _lost(lost, exiting)
+def _failed(e: Exception, cmd: Command, exiting: bool) -> int:
+  """Exit 1 with one line: a lost peer process, a file that cannot be written or read (disk full,
+  permissions, a vanished directory), or an internal error, its traceback in a file."""
+  lost = distributed.lost((e.__cause__ or e) if isinstance(e, OSError) else e)  # an OSError: a checkpoint's peer
+  if isinstance(lost, distributed.ProcessLost):
+    # A process that ends here skips JAX's shutdown barrier, which would wait for the lost process
+    # until its heartbeat times out and then abort with pages of logs.
+    _error(f"error: {lost}")
+    return _exit(1) if exiting else 1
+  if isinstance(e, OSError):
     where = f" {e.filename}" if getattr(e, "filename", None) else (f" under {cmd.out}" if cmd.out else "")
-    hint = cmd.hint()
-    if cmd.kind == "render" and e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-      hint = f"render writes {cmd.out}/videos and locks {cmd.out}: it must be writable (a copy renders the same)"
-    _error(f"error: cannot write or read{where}: {e.strerror or e}; {hint}")
+    _error(f"error: cannot write or read{where}: {e.strerror or e}; {cmd.hint(e)}")
     return 1
-  except Exception as e:  # an internal error: one line, the traceback in a file
-    if interrupts.caused_by_interrupt(e):  # Ctrl-C inside a library that re-raised it as its own error
-      return _interrupted(cmd, exiting, stack)
-    lost = distributed.lost(e)
-    if isinstance(lost, distributed.ProcessLost):  # a stage's collective lost its peer
-      return _lost(lost, exiting)
-    fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
-    with os.fdopen(fd, "w") as f:
-      traceback.print_exc(file=f)
-    first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
-    _error(f"internal error: {type(e).__name__}: {first} (traceback: {path})")
-    return 1
-
-
-def _lost(e: Exception, exiting: bool) -> int:
-  """One line, exit 1; a process that ends here skips JAX's shutdown barrier, which would wait for
-  the lost process until its heartbeat times out and then abort with pages of logs."""
-  _error(f"error: {e}")
-  if exiting:
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(1)
+  fd, path = tempfile.mkstemp(prefix="mbrl_jax-error-", suffix=".txt")
+  with os.fdopen(fd, "w") as f:
+    traceback.print_exc(file=f)
+  first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
+  _error(f"internal error: {type(e).__name__}: {first} (traceback: {path})")
   return 1
+
+
+def _exit(code: int) -> int:
+  sys.stdout.flush()
+  sys.stderr.flush()
+  os._exit(code)
 
 
 def _interrupted(cmd: Command, exiting: bool, stack: contextlib.ExitStack) -> int:
@@ -111,8 +100,4 @@ def _interrupted(cmd: Command, exiting: bool, stack: contextlib.ExitStack) -> in
   # Several processes: JAX's shutdown barrier would wait for the others, which stop at their next
   # collective (as for a lost process) instead.
   several = "jax" in sys.modules and sys.modules["jax"].distributed.is_initialized()
-  if exiting and (compiling or several):
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(interrupts.EXIT_CODE)
-  return interrupts.EXIT_CODE
+  return _exit(interrupts.EXIT_CODE) if exiting and (compiling or several) else interrupts.EXIT_CODE

@@ -34,13 +34,13 @@ def setup_jax() -> None:
 @contextlib.contextmanager
 def messages():
   """The library's log records (INFO and up) printed on stdout while a command runs; the logger is
-  as it was afterwards."""
+  as it was afterwards (printed once, here: it does not propagate meanwhile)."""
   handler, logger = logging.StreamHandler(sys.stdout), logging.getLogger("mbrl_jax")
   handler.setFormatter(logging.Formatter("%(message)s"))
   saved = logger.level, logger.propagate
   logger.addHandler(handler)
   logger.setLevel(logging.INFO)
-  logger.propagate = False  # printed once, here
+  logger.propagate = False
   try:
     yield
   finally:
@@ -50,41 +50,45 @@ def messages():
 
 
 class Command:
-  """What the command in progress writes (`kind`, `out`), for the advice after an interrupt or a failure."""
+  """What the command in progress writes (`kind`, `out`), for the advice after an interrupt or a
+  failure, and what its ConfigErrors become (`given`: field -> the option that gave it; `base`: what
+  the other fields came from; `names`: the arguments of fields that are not config fields)."""
 
-  kind, out = "run", None
+  kind, out, given, base, names = "run", None, {}, "", options.NAMES
 
-  def hint(self) -> str:
-    return rundir.advice(self.out, self.kind)
+  def hint(self, error: BaseException | None = None) -> str:
+    return rundir.advice(self.out, self.kind, error)
+
+  def usage(self, e: configs.ConfigError) -> UsageError:
+    return usage(e, self.given, self.base, self.names)
 
 
-def _say(text: str) -> None:
+def _say(text: str) -> int:
   print(text, flush=True)
+  return 0
 
 
 def _outputs(summary: str, paths) -> int:
-  _say(f"\n{summary}\noutputs:\n" + "\n".join(f"  {p}" for p in paths))
-  return 0
+  return _say(f"\n{summary}\noutputs:\n" + "\n".join(f"  {p}" for p in paths))
 
 
 def cmd_run(args, cmd: Command) -> int:
   from mbrl_jax import api, checkpoint, render, reporting
 
-  fields, given = typed(args, options.RUN_OPTIONS)
-  names = {**options.NAMES, "out": "--resume", "config": "--resume"} if args.resume else options.NAMES
-  progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))
+  fields, cmd.given = typed(args, options.RUN_OPTIONS)
+  cmd.base = f"--preset {args.preset}"
+  if args.resume:  # options change the saved config: more --iterations extends the run
+    cmd.names = {**options.NAMES, "out": "--resume", "config": "--resume"}
+    if args.out is None:
+      raise configs.ConfigError("out", "needs --out DIR, the run to continue")
+    config = configs.replace(api.saved_config(args.out), **fields) if fields else None
+  else:
+    config = options.resolve_config(args)
+  cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
+  setup_jax()
+  progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))  # noqa: E731
   try:
-    if args.resume:  # options change the saved config: more --iterations extends the run
-      if args.out is None:
-        raise configs.ConfigError("out", "needs --out DIR, the run to continue")
-      config = configs.replace(api.saved_config(args.out), **fields) if fields else None
-    else:
-      config = options.resolve_config(args)
-    cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
-    setup_jax()
     result = api.train(config, cmd.out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
-  except configs.ConfigError as e:
-    raise usage(e, given, f"--preset {args.preset}", names)
   except checkpoint.ConfigMismatch as e:
     raise UsageError(f"argument --resume: {e}")
   names = (*rundir.RUN_FILES, *(("tensorboard",) if args.tensorboard else ()))
@@ -93,36 +97,32 @@ def cmd_run(args, cmd: Command) -> int:
 
 
 def cmd_sweep(args, cmd: Command) -> int:
-  from mbrl_jax import api, reporting, sweep
+  from mbrl_jax import api, envs, reporting, sweep
 
-  fields, given = typed(args, ())
-  if args.iterations is not None:
-    fields["iterations"], given["iterations"] = args.iterations, "--iterations"
+  fields, cmd.given = typed(args, options.RUN_OPTIONS[:1])  # --iterations and --set
   studies = sweep.STUDIES if "all" in args.studies else [s for s in args.studies if s in sweep.STUDIES]
-  given.update({sweep.STUDIES[s][0]: "--studies" for s in studies})
-  cmd.kind, cmd.out = "sweep", args.out
+  cmd.given.update({sweep.STUDIES[s][0]: "--studies" for s in studies})
+  cmd.kind, cmd.out, cmd.base = "sweep", args.out, f"--preset {args.preset}"
+  modules = envs.module_fields(args.env, args.env_module)
+  base = configs.replace(configs.get_preset(args.preset, args.env), **fields, **modules)
+  vary = sweep.parse_vary(args.vary)
+  cmd.given.update({f: "--vary" for f in vary})
+  where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
+  if args.distributed or any(v is not None for v in where.values()):
+    distributed.initialize(**where)  # before anything starts JAX's backends
+  setup_jax()
+  _say(f"sweep directory: {args.out} (preset {args.preset})")
+  first = lambda i, row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731
   try:
-    base = configs.replace(configs.get_preset(args.preset, args.env), **{**fields, **options.env_fields(args)})
-    vary = sweep.parse_vary(args.vary)
-    given.update({f: "--vary" for f in vary})
-    where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
-    if args.distributed or any(v is not None for v in where.values()):
-      distributed.initialize(**where)  # before anything starts JAX's backends
-    setup_jax()
-    _say(f"sweep directory: {args.out} (preset {args.preset})")
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
-      progress_fn=lambda i, row: row["run_in_program"] == 0 and distributed.is_primary() and _say(reporting.sweep_progress_line(i, row)),
-      command="python -m mbrl_jax " + " ".join(sys.argv[1:]),
+      progress_fn=lambda i, row: first(i, row) and _say(reporting.sweep_progress_line(i, row)),
+      command=" ".join(["python -m mbrl_jax", *sys.argv[1:]]),
     )  # fmt: skip
-  except configs.ConfigError as e:
-    raise usage(e, given, f"--preset {args.preset}")
   except sweep.TimeUp as e:
-    _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
-    return 0
+    return _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
   if not distributed.is_primary():
-    _say(f"process {distributed.process_index()}: done (process 0 writes {args.out}/results)")
-    return 0
+    return _say(f"process {distributed.process_index()}: done (process 0 writes {args.out}/results)")
   results = Path(args.out) / "results"
   head, runs_table = (results / "summary.md").read_text().split("\n## ")[:2]  # the rest is in the file
   return _outputs(f"{head}\n## {runs_table}", sorted(results.iterdir()))
@@ -131,16 +131,12 @@ def cmd_sweep(args, cmd: Command) -> int:
 def cmd_mbmf(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting
 
-  config = options.resolve_mbmf_config(args)
+  config = options.resolve(args, options.MBMF_OPTIONS, lambda: configs.get_mbmf_preset(args.preset))
   cmd.kind, cmd.out = "mbmf", args.out or str(Path(args.run_dir) / "mbmf")
+  cmd.given, cmd.base = typed(args, options.MBMF_OPTIONS)[1], f"--preset {args.preset}"
   setup_jax()
-  _say(
-    f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output directory: {cmd.out}"
-  )
-  try:
-    rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
-  except configs.ConfigError as e:
-    raise usage(e, typed(args, options.MBMF_OPTIONS)[1], f"--preset {args.preset}")
+  _say(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output: {cmd.out}")
+  rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
   names = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
   return _outputs(reporting.mbmf_summary(rows), [Path(cmd.out) / n for n in names if (Path(cmd.out) / n).exists()])
 
@@ -148,31 +144,21 @@ def cmd_mbmf(args, cmd: Command) -> int:
 def cmd_mbmf_compare(args, cmd: Command) -> int:
   from mbrl_jax import mbmf_compare
 
-  try:
-    _say(mbmf_compare.format_comparison(mbmf_compare.compare_dirs(args.dirs)))
-  except configs.ConfigError as e:
-    raise usage(e, {}, "MBMF_DIR")
-  return 0
+  cmd.base = "MBMF_DIR"
+  return _say(mbmf_compare.format_comparison(mbmf_compare.compare_dirs(args.dirs)))
 
 
 def cmd_render(args, cmd: Command) -> int:
   from mbrl_jax import render
 
-  if args.policy != "mpc" and args.iteration is not None:
-    raise UsageError("argument --iteration: only for --policy mpc")
-  cmd.kind, cmd.out = "render", args.run_dir
+  cmd.kind, cmd.out, cmd.base = "render", args.run_dir, "render"
   problem = render.check_gl()
   if problem:
     print(f"mbrl_jax: error: {problem}", file=sys.stderr)
     return 1
   setup_jax()
-  try:
-    _say(
-      "\n".join(map(str, render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)))
-    )
-  except configs.ConfigError as e:
-    raise usage(e, {}, "render")
-  return 0
+  paths = render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)
+  return _say("\n".join(map(str, paths)))
 
 
 COMMANDS = {

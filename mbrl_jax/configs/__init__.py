@@ -16,7 +16,7 @@ from mbrl_jax.configs.mbmf import (
   PPOConfig,
   get_mbmf_preset,
 )
-from mbrl_jax.configs.overrides import build, flat, parse_overrides, replace
+from mbrl_jax.configs.overrides import build, flat, parse_overrides, parse_value, replace
 from mbrl_jax.configs.presets import (
   CPU,
   ENV_OVERRIDES,
@@ -64,6 +64,7 @@ __all__ = [
   "build",
   "flat",
   "parse_overrides",
+  "parse_value",
   "replace",
   "CPU",
   "ENV_OVERRIDES",

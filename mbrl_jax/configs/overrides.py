@@ -30,6 +30,15 @@ def parse_overrides(items) -> dict:
   return out
 
 
+def parse_value(text: str) -> Any:
+  """An option's text as a value, for the config to check: JSON (5, 0.1, true, null), a
+  comma-separated list of them (500,500), else the text itself (bfloat16)."""
+  try:
+    return json.loads(text)
+  except json.JSONDecodeError:
+    return [parse_value(t) for t in text.split(",")] if "," in text else text
+
+
 def flat(config) -> dict:
   """{dotted field: value} of a config, as `replace`, `--set` and `--vary` name its fields."""
   out = {}

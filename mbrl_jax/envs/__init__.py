@@ -12,6 +12,7 @@ learned model predicts observations, not simulator state. brax's PPO gets an env
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Callable, NamedTuple
 
 import jax
@@ -127,15 +128,23 @@ def import_modules(modules) -> dict:
   return added
 
 
-def module_of(name: str, modules) -> str | None:
-  """Imports `modules` (each registers envs) and gives the one that registered `name`: None for a
-  built-in body, or where several were given and none registered it anew. ConfigError
-  ('env.module' or 'env.name') where a module does not import or `name` is not registered."""
+def module_of(name: str, modules=()) -> str | None:
+  """Imports `modules` and those MBRL_JAX_ENV_MODULES names (M1,M2; each registers envs) and gives
+  the one that registered `name`: None for a built-in body, or where several were given and none
+  registered it anew. ConfigError ('env.module' or 'env.name') where a module does not import or
+  `name` is not registered."""
+  modules = [m for m in os.environ.get("MBRL_JAX_ENV_MODULES", "").split(",") if m] + list(modules)
   added = import_modules(modules)
   get_spec(name)
   if name in BUILTIN:
     return None
   return added.get(name) or (modules[0] if len(modules) == 1 else None)
+
+
+def module_fields(name: str, modules=()) -> dict:
+  """{'env.module': `module_of(name, modules)`} for a config to record; nothing for a built-in body."""
+  module = module_of(name, modules)
+  return {} if module is None else {"env.module": module}
 
 
 def _load_entry_points() -> None:
