@@ -11,7 +11,7 @@ ARGS ?=
 # suite is mostly XLA compilation, which is single-threaded, so 2 workers use both of CI's 2 cores.
 JOBS ?= 2
 
-.PHONY: venv lint test test-slow run-halfcheetah run-inverted-pendulum run-halfcheetah-paper run-pets-cpu run-pets-cpu-50k run-pets mbmf bench ablations clean
+.PHONY: venv lint test test-slow run-halfcheetah run-inverted-pendulum run-halfcheetah-paper run-pets-cpu run-pets-cpu-50k run-pets run-mbpo-cpu mbmf bench ablations clean
 
 venv: $(STAMP)
 
@@ -53,6 +53,10 @@ run-pets-cpu-50k: $(STAMP)
 
 run-pets: $(STAMP)
 	$(BIN)/python -m mbrl_jax run halfcheetah --preset pets $(ARGS)
+
+# MBPO (SAC on branched model rollouts) sized for the 2-core CPU: 50 k real steps (docs/RESULTS.md).
+run-mbpo-cpu: $(STAMP)
+	$(BIN)/python -m mbrl_jax mbpo halfcheetah --preset mbpo-cpu $(ARGS)
 
 # MB-MF from a finished run: make mbmf RUN=runs/halfcheetah-cpu-s0-... [ARGS="--preset paper"]
 mbmf: $(STAMP)

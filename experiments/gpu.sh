@@ -13,6 +13,7 @@
 #   ablations        the report's five ablations at the paper preset over 5 seeds (55 runs, packed)
 #   envs             every registered body at the paper and pets presets, 3 seeds each (env table)
 #   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M)
+#   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
 #   env-options      MJX defaults against line search 4 + tolerance 1e-5 + unrolled Cholesky, 3 seeds
 #   solver           MJX step traces per solver setting, then a paper run with the faster
 #   bench            make bench's GPU grid (and the training profile) into $OUT/bench.txt
@@ -91,6 +92,12 @@ case "$task" in
       python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset paper \
         --timesteps "${STEPS:-20000000}" --out "$out"; } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; pack ;;
+  mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
+    run=/tmp/mbrl-mbpo; resume=(); [ -f "$run/config.json" ] && resume=(--resume)
+    timeout -s TERM "${LIMIT:-500}" python -m mbrl_jax mbpo halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4} \
+      --out "$run" "${resume[@]}" "$@" 2>&1 | quiet | tee -a "$OUT/mbpo_log.txt"
+    cp -f "$run/metrics.csv" "$OUT/mbpo_metrics.csv" 2>/dev/null
+    [ -d "$run/checkpoints/95" ] && echo "mbpo: finished" || echo "mbpo: not finished; run the same command again" ;;
   env-options)
     for name in default options; do
       set_args=(); [ "$name" = options ] && set_args=(--set env.ls_iterations=4 env.solver_tolerance=1e-5 env.small_linalg=true)

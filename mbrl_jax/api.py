@@ -357,3 +357,27 @@ def run_mbmf(
     return mbmf_lib.run_stages(
       run_dir, config, stages=tuple(stages), out=out, run_index=run_index, progress_fn=progress_fn
     )
+
+
+def train_mbpo(
+  config: "configs.MBPOConfig | str",
+  out: "Path | str",
+  *,
+  seeds: Optional[Sequence[int]] = None,
+  resume: bool = False,
+  progress_fn: Optional[ProgressFn] = None,
+):
+  """Runs MBPO (SAC on branched model rollouts, `mbrl_jax.mbpo`) for every seed of `seeds`
+  (default the config's), packed into one program.
+
+  Args:
+    config: an MBPOConfig (`configs.get_mbpo_preset(name, env)`; changes: `replace`) or a preset's name.
+    out: the run directory: new, or with `resume` the run to continue (its config and seeds as saved).
+    progress_fn: progress_fn(epoch, row) after each epoch's checkpoint (0: the random steps): the
+      first seed's metrics.csv row, plus `eta_s` (the estimated seconds left) and `epochs`.
+  Returns:
+    mbpo.Result(out, config, history): every seed's metrics rows.
+  """
+  from mbrl_jax.mbpo import run
+
+  return run.train(config, out, seeds=seeds, resume=resume, progress_fn=progress_fn)

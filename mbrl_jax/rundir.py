@@ -101,6 +101,13 @@ def advice(directory, kind: str = "run", error: BaseException | None = None) -> 
     return "render changes nothing of the run: the same command renders again"
   if kind == "sweep":
     return "the same command continues the sweep"
+  if kind == "mbpo":
+    done = committed_steps(Path(directory) / "checkpoints")
+    return (
+      f"continue with --resume --out {directory}"
+      if done
+      else f"nothing was committed in {directory}; start it anew elsewhere"
+    )
   if kind == "mbmf":
     return "the same command continues (finished stages are reused)"
   directory = Path(directory)

@@ -42,6 +42,9 @@ class Trainer(NamedTuple):
   train: Any  # (ModelState, TrainingView, key, learning_rate=None) -> (ModelState, TrainMetrics)
 
 
+VAL_SAMPLE = 2048  # held-out transitions behind each early-stopping check
+
+
 def _searchsorted_method() -> str:
   """jnp.searchsorted's 'scan' is a log2(C)-step loop: cheapest on CPU, but on an accelerator each
   step is a kernel launch per minibatch, where the unrolled form fuses into one."""
@@ -133,9 +136,13 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       mean_loss = out.loss_sum / jnp.maximum(steps_per_epoch, 1)
       return _EpochCarry(out.net, out.opt_state, out.key), mean_loss
 
-    final, epoch_loss = jax.lax.scan(
-      epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs
-    )
+    if cfg.patience is None:
+      final, epoch_loss = jax.lax.scan(
+        epoch, _EpochCarry(state.params.net, state.opt_state, key), None, length=cfg.epochs
+      )
+      epochs_run = cfg.epochs
+    else:
+      final, epoch_loss, epochs_run = _early_stopped(epoch, state, key, x, y, view.val_mask)
 
     new_params, member_score = model.finish_training(
       state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0
@@ -149,10 +156,41 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
       val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
       epoch_loss=epoch_loss,
-      steps=steps_per_epoch * cfg.epochs,
+      steps=steps_per_epoch * epochs_run,
       member_score=member_score,
     )
     new_state = ModelState(params=new_params, opt_state=final.opt_state)
     return new_state, metrics
+
+  def _early_stopped(epoch, state: ModelState, key: jax.Array, x: jax.Array, y: jax.Array, val_mask: jax.Array):
+    """Epochs until no member's loss on a held-out sample improved by 1 % for `patience` epochs;
+    each member ends with its best epoch's weights. -> (_EpochCarry, [epochs] losses, epochs run)."""
+    val_key, key = jax.random.split(key)
+    cdf = jnp.cumsum(val_mask.astype(jnp.float32))
+    u = jax.random.uniform(val_key, (VAL_SAMPLE,)) * cdf[-1]  # a fixed-size sample: shapes stay static
+    idx = jnp.clip(jnp.searchsorted(cdf, u, side="right", method=_searchsorted_method()), 0, cdf.shape[0] - 1)
+    xv, yv = (jnp.broadcast_to(a[idx], (num_members,) + a[idx].shape) for a in (x, y))
+    has_val = cdf[-1] > 0  # nothing held out: every epoch counts as better
+
+    def score(net):  # [E] mean held-out loss per member
+      return jnp.mean(model.sample_loss(net, xv, yv), axis=-1)
+
+    def run(c):
+      inner, loss = epoch(c[0], None)
+      new = score(inner.net)
+      better = ~has_val | ((c[2] - new) / jnp.abs(c[2]) > 0.01)  # mbrl-lib's improvement threshold
+      keep = lambda b, n: jnp.where(better.reshape((-1,) + (1,) * (n.ndim - 1)), n, b)  # noqa: E731
+      since = jnp.where(jnp.any(better), 0, c[4] + 1)
+      return (inner, jax.tree.map(keep, c[1], inner.net), jnp.where(better, new, c[2]), c[3] + 1, since), loss
+
+    def step(c, _):
+      stopped = c[4] >= cfg.patience
+      return jax.lax.cond(stopped, lambda c: (c, jnp.full((), jnp.nan, jnp.float32)), run, c)
+
+    net = state.params.net
+    zero = jnp.zeros((), jnp.int32)
+    start = (_EpochCarry(net, state.opt_state, key), net, score(net), zero, zero)
+    (inner, best, _, epochs_run, _), epoch_loss = jax.lax.scan(step, start, None, length=cfg.epochs)
+    return inner._replace(net=best), epoch_loss, epochs_run
 
   return Trainer(init=init, train=train)

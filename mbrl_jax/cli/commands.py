@@ -141,6 +141,28 @@ def cmd_mbmf(args, cmd: Command) -> int:
   return _outputs(reporting.mbmf_summary(rows), [Path(cmd.out) / n for n in names if (Path(cmd.out) / n).exists()])
 
 
+def cmd_mbpo(args, cmd: Command) -> int:
+  from mbrl_jax import api, envs
+
+  setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
+  from mbrl_jax.mbpo import run
+
+  fields, cmd.given = typed(args, options.MBPO_OPTIONS)
+  cmd.kind, cmd.base = "mbpo", f"--preset {args.preset}"
+  if args.resume:  # the saved config and seeds; an option that changes them is refused
+    cmd.names = {**options.NAMES, "out": "--resume"}
+    if args.out is None:
+      raise configs.ConfigError("out", "needs --out DIR, the run to continue")
+    config, seeds = run.saved(args.out)
+    config, seeds = configs.replace(config, **fields), args.seeds or seeds
+  else:
+    preset = configs.get_mbpo_preset(args.preset, args.env)
+    config, seeds = configs.replace(preset, **fields, **envs.module_fields(args.env, args.env_module)), args.seeds
+  cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
+  result = api.train_mbpo(config, cmd.out, seeds=seeds, resume=args.resume)
+  return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
+
+
 def cmd_mbmf_compare(args, cmd: Command) -> int:
   from mbrl_jax import mbmf_compare
 
@@ -163,6 +185,7 @@ def cmd_render(args, cmd: Command) -> int:
 
 COMMANDS = {
   "run": cmd_run,
+  "mbpo": cmd_mbpo,
   "sweep": cmd_sweep,
   "mbmf": cmd_mbmf,
   "mbmf-compare": cmd_mbmf_compare,

@@ -65,6 +65,16 @@ MBMF_OPTIONS = (
   O("--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts)"),
   O("--seed", "seed", "PRNG seed of the MB-MF stages"),
 )
+MBPO_OPTIONS = (
+  O("--steps", "steps", "real env steps of the run, the random ones included"),
+  O("--init-steps", "init_steps", "real steps of random actions first"),
+  O("--updates-per-step", "sac.updates_per_step", "G, SAC updates per real step"),
+  O("--rollouts", "rollout.rollouts_per_step", "M, model rollouts branched per real step"),
+  O("--real-ratio", "sac.real_ratio", "share of each SAC batch from real data"),
+  O("--model-train-freq", "rollout.model_train_freq", "real steps between model refits"),
+  O("--eval-episodes", "eval_episodes", "episodes behind each evaluation"),
+  O("--seed", "seed", "PRNG seed (--seeds packs several)"),
+)
 # The arguments of the library's fields that are not config fields.
 NAMES = {
   "env.name": "env",
@@ -97,11 +107,11 @@ def _add(parser, options: Sequence[Option], sets_help: str) -> None:
   parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help=sets_help + " (after the options)")
 
 
-def _env_args(parser, env_help: str, **env) -> None:
+def _env_args(parser, env_help: str, preset: str = "cpu", presets=configs.PRESETS, **env) -> None:
   parser.add_argument("env", help=env_help, **env)
   modules_help = "a module whose import registers envs (repeatable; also MBRL_JAX_ENV_MODULES=M1,M2)"
   parser.add_argument("--env-module", action="append", default=[], metavar="MODULE", help=modules_help)
-  parser.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.PRESETS)} (default cpu)")
+  parser.add_argument("--preset", default=preset, help=f"one of {', '.join(presets)} (default {preset})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +150,12 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--out", help="output directory (default RUN_DIR/mbmf)")
   mbmf.add_argument("--run-index", type=int, default=0, help="which run of a sweep program is the expert")
   _add(mbmf, MBMF_OPTIONS, "any MB-MF config field, e.g. critic.rounds=0")
+  mbpo = sub.add_parser("mbpo", help="MBPO: SAC on short model rollouts branched from real states")
+  _env_args(mbpo, env_help, preset="mbpo-cpu", presets=configs.MBPO_PRESETS)
+  mbpo.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
+  mbpo.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+  mbpo.add_argument("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)")
+  _add(mbpo, MBPO_OPTIONS, "any MBPO config field, e.g. rollout.schedule=[20,100,1,15]")
   cmp = sub.add_parser("mbmf-compare", help="(also `mbmf compare`) MF's real steps to each MB-MF return, over seeds")
   cmp.add_argument("dirs", nargs="+", metavar="MBMF_DIR", help="MB-MF directories (metrics.csv), one per seed")
   render = sub.add_parser("render", help="an MP4 and a GIF of a run's MPC episode or an MB-MF policy")

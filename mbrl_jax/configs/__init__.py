@@ -1,6 +1,6 @@
 """Frozen, validated configs by job: the schemas of a run (`schemas`), dotted-field changes
 (`overrides`), named presets and program packing (`presets`), sizes known before allocation
-(`sizes`: step counts) and MB-MF's configs (`mbmf`). Every rule raises `ConfigError` naming its dotted field.
+(`sizes`: step counts), MB-MF's configs (`mbmf`) and MBPO's (`mbpo`). Every rule raises `ConfigError` naming its dotted field.
 
 Everything is re-exported here: `from mbrl_jax import configs; configs.replace(configs.CPU, ...)`.
 """
@@ -16,6 +16,7 @@ from mbrl_jax.configs.mbmf import (
   PPOConfig,
   get_mbmf_preset,
 )
+from mbrl_jax.configs.mbpo import MBPO_PRESETS, BranchConfig, MBPOConfig, SACConfig, get_mbpo_preset
 from mbrl_jax.configs.overrides import build, flat, parse_overrides, parse_value, replace
 from mbrl_jax.configs.presets import (
   CPU,
@@ -52,6 +53,11 @@ from mbrl_jax.configs.schemas import (
 from mbrl_jax.configs.sizes import dataset_slots, real_steps
 
 __all__ = [
+  "MBPO_PRESETS",
+  "BranchConfig",
+  "MBPOConfig",
+  "SACConfig",
+  "get_mbpo_preset",
   "ConfigError",
   "MBMF_PRESETS",
   "get_mbmf_preset",

@@ -110,7 +110,10 @@ class DynamicsConfig:
     weight_decay: L2 decay added to the gradients (torch Adam's weight_decay, as mbrl-lib).
     logvar_penalty: weight of the soft log-variance bounds' term, sum(max) - sum(min) ('pe').
     batch_size: minibatch size per member.
-    epochs: passes over the training set per Algorithm-1 iteration.
+    epochs: passes over the training set per Algorithm-1 iteration (with `patience`, the most).
+    patience: None trains `epochs` epochs; an int stops once no member's validation loss improved
+      by 1 % for this many epochs, each member keeping its best epoch's weights (mbrl-lib's
+      holdout early stopping, as MBPO trains its model).
     val_fraction: share of each collected batch held out for validation.
     norm_eps: standard deviations below this are replaced by 1 when normalizing.
     predict_dtype: 'float32', 'bfloat16' or 'auto': the matmul dtype of predictions (the planner's
@@ -134,6 +137,7 @@ class DynamicsConfig:
   logvar_penalty: float = 0.01
   batch_size: int = 512
   epochs: int = 60
+  patience: Optional[int] = None
   val_fraction: float = 0.1
   norm_eps: float = 1e-4
   predict_dtype: str = "float32"
@@ -165,6 +169,8 @@ class DynamicsConfig:
     _check_float(self, "logvar_penalty", 0.0, 1e3)
     _check_int(self, "batch_size", 1)
     _check_int(self, "epochs", 1)
+    if self.patience is not None:
+      _check_int(self, "patience", 1)
     _check_float(self, "val_fraction", 0.0, 0.5)
     _check_float(self, "norm_eps", 0.0, 1.0, low_open=True)
     _check(

@@ -1,0 +1,191 @@
+"""MBPO's stages as pure functions of one run's state (vmap them over packed runs, jit at the call
+site): `init` (the random steps), `epoch` (epoch_length real steps of SAC on branched model
+rollouts) and `evaluate` (the deterministic policy's episodes).
+
+An epoch is a `lax.scan` over its model refits; between two refits, one `lax.scan` over
+`model_train_freq` real steps, each: the real env steps with the SAC policy (auto-reset at a
+termination or the time limit), M rollouts of length k branch from real states under the policy
+through the model (an elite per row, its Gaussian sampled; the env's termination_fn ends them), and
+G SAC updates draw batches of real and model data at `real_ratio`. The model sees env actions;
+SAC's actions live in [-1, 1] and are mapped onto the env's action box.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mbrl_jax import data, envs, models, rollout
+from mbrl_jax.configs.mbpo import MBPOConfig
+from mbrl_jax.mbpo import buffer
+from mbrl_jax.mbpo.buffer import Buffer
+from mbrl_jax.mbpo.sac import Batch, SACState, make_sac
+from mbrl_jax.training import ModelState, make_trainer
+
+
+@struct.dataclass
+class MBPOState:
+  """Everything a run carries between epochs (and what a checkpoint holds)."""
+
+  sac: SACState
+  model: ModelState
+  real: data.Dataset  # every real transition, for the model (with its holdout split)
+  replay: Buffer  # every real transition, for SAC
+  imagined: Buffer  # the model's rollouts of the last `retain_epochs` epochs
+  env_state: Any  # the real env (envs.State, unbatched)
+  episode_step: jax.Array  # steps into the real episode
+  episode_return: jax.Array  # its return so far
+  epoch: jax.Array  # completed epochs (0 after the random steps)
+  key: jax.Array
+
+
+class MBPO(NamedTuple):
+  config: MBPOConfig
+  sac: Any  # mbpo.sac.SAC
+  init: Callable  # key -> (MBPOState, {'train_return', 'train_episodes'})
+  epoch: Callable  # MBPOState -> (MBPOState, metrics dict)
+  evaluate: Callable  # (MBPOState, key) -> {'return': [V], 'episode_length': [V]}
+  branch: Callable  # (MBPOState, k, key) -> the model buffer with M more rollouts of up to k steps
+
+
+def rollout_length(schedule: tuple, epoch: jax.Array) -> jax.Array:
+  """MBPO's `rollout_schedule` [epoch_a, epoch_b, k_a, k_b]: k linear in the epoch between a and b."""
+  a, b, ka, kb = schedule
+  frac = jnp.clip((epoch - a) / max(b - a, 1), 0.0, 1.0) if b > a else (epoch >= a).astype(jnp.float32)
+  return (ka + frac * (kb - ka)).astype(jnp.int32)
+
+
+def make_mbpo(config: MBPOConfig) -> MBPO:
+  env = envs.make_env(config.env)
+  obs_size, act_size = env.observation_size, env.action_size
+  low, high = (jnp.asarray(b) for b in envs.action_bounds(env))
+  to_env = lambda a: low + (a + 1.0) * 0.5 * (high - low)  # noqa: E731  SAC's [-1, 1] -> the env's box
+  reward_fn = envs.get_reward_fn(config.env)
+  termination_fn = envs.get_termination_fn(config.env) or envs.never_terminates
+  sac = make_sac(config.sac, obs_size, act_size)
+  model = models.make_model(config.dynamics, obs_size, act_size)
+  trainer = make_trainer(model)
+  dynamics_fn = models.make_dynamics_fn(model)
+  r, freq, length = config.rollout, config.rollout.model_train_freq, config.env.episode_length
+  n_real = int(round(config.sac.batch_size * config.sac.real_ratio))
+  capacity = config.steps
+  imagined_capacity = r.retain_epochs * config.epoch_length * r.rollouts_per_step * r.max_length
+
+  def real_step(s: MBPOState, action: jax.Array, key: jax.Array):
+    """One real step (SAC action in [-1, 1]) with auto-reset -> (state, ended, the episode's return)."""
+    nxt = env.step(s.env_state, to_env(action))
+    term = nxt.done > 0
+    trunc = (s.episode_step + 1 >= length) & ~term
+    t = Batch(s.env_state.obs, action, nxt.reward, 1.0 - term, nxt.obs, trunc.astype(jnp.float32))
+    one = lambda x: x[None]  # noqa: E731
+    real = data.add(s.real, data.Transitions(s.env_state.obs[None], to_env(action)[None], nxt.obs[None], nxt.reward[None]), key, config.dynamics.val_fraction)  # fmt: skip
+    ended = term | trunc
+    fresh = env.reset(jax.random.fold_in(key, 1))
+    env_state = jax.tree.map(lambda f, n: jnp.where(ended, f, n), fresh, nxt)
+    ret = s.episode_return + nxt.reward
+    s = s.replace(
+      real=real, replay=buffer.add(s.replay, jax.tree.map(one, t), jnp.ones((1,), bool)), env_state=env_state,
+      episode_step=jnp.where(ended, 0, s.episode_step + 1), episode_return=jnp.where(ended, 0.0, ret),
+      sac=sac.observe(s.sac, s.env_state.obs[None]),
+    )  # fmt: skip
+    return s, ended, ret
+
+  def init(key: jax.Array):
+    keys = jax.random.split(key, 5)
+    s = MBPOState(
+      sac=sac.init(keys[0]), model=trainer.init(keys[1]), real=data.empty(capacity, obs_size, act_size),
+      replay=buffer.empty(capacity, obs_size, act_size), imagined=buffer.empty(imagined_capacity, obs_size, act_size),
+      env_state=env.reset(keys[2]), episode_step=jnp.zeros((), jnp.int32), episode_return=jnp.zeros(()),
+      epoch=jnp.zeros((), jnp.int32), key=keys[4],
+    )  # fmt: skip
+
+    def step(s, key):
+      action_key, step_key = jax.random.split(key)
+      s, ended, ret = real_step(s, jax.random.uniform(action_key, (act_size,), minval=-1.0, maxval=1.0), step_key)
+      return s, (ended, ret)
+
+    s, (ended, ret) = jax.lax.scan(step, s, jax.random.split(keys[3], config.init_steps))
+    return s, _episodes(ended, ret)
+
+  def branch(s: MBPOState, k: jax.Array, key: jax.Array) -> Buffer:
+    """M rollouts of up to k steps from real states into the model buffer."""
+    start_key, key = jax.random.split(key)
+    obs = buffer.sample(s.replay, start_key, (r.rollouts_per_step,)).obs
+
+    def step(c, i):
+      obs, alive, imagined, key = c
+      key, act_key, model_key = jax.random.split(key, 3)
+      action = sac.act(s.sac, obs, act_key)
+      nxt = dynamics_fn(s.model.params, obs, to_env(action), model_key)
+      reward = reward_fn(obs, to_env(action), nxt)
+      done = termination_fn(obs, to_env(action), nxt)
+      zeros = jnp.zeros_like(reward)
+      t = Batch(obs, action, reward, 1.0 - done.astype(jnp.float32), nxt, zeros)
+      live = alive & (i < k) & jnp.all(jnp.isfinite(nxt), axis=-1)
+      return (nxt, live & ~done, buffer.add(imagined, t, live), key), None
+
+    alive = jnp.ones((r.rollouts_per_step,), bool)
+    (_, _, imagined, _), _ = jax.lax.scan(step, (obs, alive, s.imagined, key), jnp.arange(r.max_length))
+    return imagined
+
+  def updates(s: MBPOState, key: jax.Array):
+    """G SAC updates on batches of n_real real and B - n_real model transitions."""
+
+    def update(sac_state, key):
+      real_key, model_key, update_key = jax.random.split(key, 3)
+      real = buffer.sample(s.replay, real_key, (n_real,))
+      fake = buffer.sample(s.imagined, model_key, (config.sac.batch_size - n_real,))
+      batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), real, fake)
+      return sac.update(sac_state, batch, update_key)
+
+    sac_state, metrics = jax.lax.scan(update, s.sac, jax.random.split(key, config.sac.updates_per_step))
+    return s.replace(sac=sac_state), jax.tree.map(jnp.mean, metrics)
+
+  def env_step(s: MBPOState, k: jax.Array):
+    key, act_key, step_key, branch_key, update_key = jax.random.split(s.key, 5)
+    s, ended, ret = real_step(s.replace(key=key), sac.act(s.sac, s.env_state.obs, act_key), step_key)
+    s = s.replace(imagined=branch(s, k, branch_key))
+    s, metrics = updates(s, update_key)
+    return s, (metrics, ended, ret)
+
+  def refit_and_steps(s: MBPOState, k: jax.Array):
+    key, train_key = jax.random.split(s.key)
+    valid = s.real.valid
+    view = data.TrainingView(
+      s.real.obs, s.real.action, s.real.next_obs, (valid & ~s.real.is_val).astype(jnp.float32), valid & s.real.is_val
+    )
+    model_state, tm = trainer.train(s.model, view, train_key)
+    s, (sac_metrics, ended, ret) = jax.lax.scan(lambda s, _: env_step(s, k), s.replace(model=model_state, key=key), None, length=freq)  # fmt: skip
+    model_metrics = {"model_train_loss": tm.train_loss, "model_val_loss": tm.val_loss, "model_steps": tm.steps}
+    return s, (model_metrics, sac_metrics, ended, ret)
+
+  def epoch(s: MBPOState):
+    k = rollout_length(r.schedule, s.epoch)
+    s, (model_m, sac_m, ended, ret) = jax.lax.scan(lambda s, _: refit_and_steps(s, k), s, None, length=config.epoch_length // freq)  # fmt: skip
+    metrics = {
+      **{name: jnp.mean(v) for name, v in {**model_m, **sac_m}.items()}, **_episodes(ended.ravel(), ret.ravel()),
+      "rollout_length": k, "imagined_size": s.imagined.size,
+    }  # fmt: skip
+    return s.replace(epoch=s.epoch + 1), metrics
+
+  policy = lambda params, obs, key, st: (to_env(sac.act(params, obs, key, True)), st, ())  # noqa: E731
+  run_eval = rollout.make_rollout(env, policy, length)
+
+  def evaluate(s: MBPOState, key: jax.Array) -> dict:
+    reset_key, key = jax.random.split(key)
+    out = run_eval(s.sac, envs.reset_batch(env, reset_key, config.eval_episodes), (), key)
+    return {
+      "return": rollout.episode_returns(out.transitions),
+      "episode_length": rollout.episode_lengths(out.transitions),
+    }
+
+  return MBPO(config=config, sac=sac, init=init, epoch=epoch, evaluate=evaluate, branch=branch)
+
+
+def _episodes(ended: jax.Array, ret: jax.Array) -> dict:
+  """The real training episodes that ended: their count and mean return (NaN where none did)."""
+  n = jnp.sum(ended)
+  return {"train_episodes": n, "train_return": jnp.where(n > 0, jnp.sum(jnp.where(ended, ret, 0.0)) / jnp.maximum(n, 1), jnp.nan)}  # fmt: skip

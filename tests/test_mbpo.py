@@ -1,0 +1,162 @@
+"""MBPO at a tiny size on the sled (a body that terminates): an end-to-end run of two packed seeds,
+its exact resume, rollouts that stop at predicted terminations, and SAC losses that are brax's."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mbrl_jax
+from mbrl_jax import configs
+from mbrl_jax.mbpo import buffer, make_mbpo, sac
+from mbrl_jax.mbpo import run as run_lib
+
+pytestmark = pytest.mark.xdist_group("mbpo")  # one worker: the compilations are shared
+
+
+def tiny(env: str) -> configs.MBPOConfig:
+  return configs.replace(
+    configs.get_mbpo_preset("mbpo-cpu", env),
+    **{
+      "env.episode_length": 40, "steps": 240, "init_steps": 80, "epoch_length": 80, "eval_episodes": 2,
+      "rollout.model_train_freq": 40, "rollout.rollouts_per_step": 8, "rollout.schedule": [0, 1, 1, 3],
+      "sac.updates_per_step": 2, "sac.batch_size": 16, "sac.hidden_sizes": [16], "dynamics.hidden_sizes": [16],
+      "dynamics.ensemble_size": 3, "dynamics.num_elites": 2, "dynamics.epochs": 3, "dynamics.patience": 1,
+    },
+  )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def runs(sled, tmp_path_factory):
+  """(config, the uninterrupted run, the run stopped after epoch 1 and resumed, progress calls)."""
+  config = tiny(sled.env.name)
+  calls = []
+  whole = mbrl_jax.train_mbpo(config, tmp_path_factory.mktemp("mbpo") / "whole", seeds=[0, 1], progress_fn=lambda e, r: calls.append((e, r)))  # fmt: skip
+
+  class Stop(Exception):
+    pass
+
+  def stop(e, row):
+    if e == 1:
+      raise Stop
+
+  out = tmp_path_factory.mktemp("mbpo") / "cut"
+  with pytest.raises(Stop):
+    mbrl_jax.train_mbpo(config, out, seeds=[0, 1], progress_fn=stop)
+  resumed = mbrl_jax.train_mbpo(config, out, seeds=[0, 1], resume=True)
+  return config, whole, resumed, calls
+
+
+def test_a_run_of_two_packed_seeds_writes_its_rows_and_learns_on_model_data(runs):
+  config, whole, _, calls = runs
+  rows = whole.history
+  assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in range(config.epochs + 1) for s in (0, 1)]
+  assert [e for e, _ in calls] == list(range(config.epochs + 1)) and calls[-1][1]["eta_s"] == 0.0
+  last = rows[-1]
+  assert last["real_steps"] == config.steps and 1 <= last["episode_length"] <= config.env.episode_length
+  assert last["imagined_size"] > 0 and last["rollout_length"] == 3  # the schedule reached k_b
+  assert all(np.isfinite(r[k]) for r in rows[2:] for k in ("critic_loss", "actor_loss", "model_val_loss", "return_mean"))  # fmt: skip
+  assert rows[-1]["return_mean"] != rows[-2]["return_mean"]  # the seeds differ
+  assert (whole.out / "metrics.csv").is_file() and (whole.out / "config.json").is_file()
+
+
+def test_a_resumed_run_equals_the_uninterrupted_one(runs):
+  _, whole, resumed, _ = runs
+  drop = lambda rows: [{k: v for k, v in r.items() if k != "time_s"} for r in rows]  # noqa: E731
+  assert drop(resumed.history) == drop(whole.history)
+
+
+def test_resume_refuses_another_config(runs, tmp_path):
+  config, whole, _, _ = runs
+  with pytest.raises(configs.ConfigError) as e:
+    mbrl_jax.train_mbpo(configs.replace(config, **{"sac.updates_per_step": 3}), whole.out, seeds=[0, 1], resume=True)
+  assert e.value.field == "sac.updates_per_step"
+  with pytest.raises(configs.ConfigError) as e:
+    mbrl_jax.train_mbpo(config, whole.out, seeds=[0, 1])
+  assert e.value.field == "out"
+
+
+def test_model_rollouts_stop_at_predicted_terminations(runs, sled):
+  """From real states, k = 3 steps: a rollout whose step ends it (the sled leaves [-0.3, 0.3]) adds
+  that step, with discount 0, and nothing after it."""
+  config = runs[0]
+  init = run_lib.programs(config)[0]  # the fixture's compiled init, over its two seeds
+  state = jax.tree.map(lambda x: x[0], init(jax.vmap(jax.random.PRNGKey)(jnp.arange(2)))[0])
+  mbpo = make_mbpo(config)
+  m = config.rollout.rollouts_per_step
+  empty = state.replace(imagined=buffer.empty(state.imagined.capacity, 2, 1))
+  # The model's params as trained once: start from states near the edge so that some rollouts end.
+  edge = empty.replace(replay=empty.replay.replace(data=empty.replay.data._replace(obs=empty.replay.data.obs.at[:, 0].set(0.299))))  # fmt: skip
+  for s, some_end in ((empty, None), (edge, True)):
+    out = jax.jit(mbpo.branch)(s, jnp.asarray(3), jax.random.PRNGKey(4))
+    n = int(out.size)
+    d = jax.tree.map(lambda x: np.asarray(x[:n]), out.data)
+    ended = d.discount == 0.0
+    assert np.all(ended == (np.abs(d.next_obs[:, 0]) >= 0.3))  # discount 0 exactly where it ended
+    assert n == 3 * m - _steps_lost(d, m)
+    if some_end:
+      assert ended.any() and n < 3 * m
+
+
+def _steps_lost(d, m: int) -> int:
+  """Steps that ended rollouts never took: the buffer holds each step's live rows in order, so a
+  rollout that ends at step j (of 3) loses 3 - 1 - j steps."""
+  lost, offset, alive = 0, 0, m
+  for step in range(3):
+    ends = int(np.sum(d.discount[offset : offset + alive] == 0.0))
+    offset += alive
+    lost += ends * (2 - step)
+    alive -= ends
+  return lost
+
+
+def test_the_sac_losses_and_update_are_brax_own():
+  """mbpo.sac's losses are brax's `make_losses` functions, and one update is brax's sgd_step:
+  the same losses on the same batch and keys."""
+  from brax.training.agents.sac import losses as brax_losses
+
+  cfg = configs.SACConfig(hidden_sizes=(8,), batch_size=4)
+  agent = sac.make_sac(cfg, 3, 2)
+  assert all(f.__module__ == brax_losses.__name__ for f in agent.losses)
+  ref = brax_losses.make_losses(agent.networks, cfg.reward_scaling, cfg.discounting, 2)
+  s = agent.observe(agent.init(jax.random.PRNGKey(0)), jnp.ones((5, 3)))
+  k = jax.random.split(jax.random.PRNGKey(1), 4)
+  batch = sac.Batch(
+    jax.random.normal(k[0], (4, 3)), jnp.tanh(jax.random.normal(k[1], (4, 2))), jnp.arange(4.0), jnp.array([1.0, 1, 0, 1]),
+    jax.random.normal(k[2], (4, 3)), jnp.array([0.0, 1, 0, 0]),
+  )  # fmt: skip
+  _, metrics = agent.update(s, batch, k[3])
+  key_alpha, key_critic, key_actor = jax.random.split(k[3], 3)
+  t, alpha = sac.to_transition(batch), jnp.exp(s.log_alpha)
+  expected = {
+    "alpha_loss": ref[0](s.log_alpha, s.policy_params, s.normalizer, t, key_alpha),
+    "critic_loss": ref[1](s.q_params, s.policy_params, s.normalizer, s.target_q_params, alpha, t, key_critic),
+    "actor_loss": ref[2](s.policy_params, s.normalizer, s.q_params, alpha, t, key_actor),
+  }
+  for name, value in expected.items():
+    np.testing.assert_allclose(metrics[name], value, rtol=1e-6, err_msg=name)
+
+
+def test_the_rollout_schedule_is_mbpo_s():
+  from mbrl_jax.mbpo import rollout_length
+
+  ks = [int(rollout_length((20, 100, 1, 15), jnp.asarray(e))) for e in (0, 20, 60, 100, 200)]
+  assert ks == [1, 1, 8, 15, 15]
+
+
+def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, capsys):
+  from mbrl_jax import cli
+
+  out = str(runs[1].out)
+  assert cli.main(["mbpo", "sled", "--resume", "--out", out]) == 0
+  printed = capsys.readouterr().out
+  assert "seed 0: return" in printed and "seed 1: return" in printed and "metrics.csv" in printed
+  for argv, option in (
+    (["--resume", "--out", out, "--updates-per-step", "3"], "argument --updates-per-step: differs from"),
+    (["--real-ratio", "2", "--out", out + "-new"], "argument --real-ratio: must be a number in [0.0, 1.0]"),
+    (["--preset", "cpu", "--out", out + "-new"], "argument --preset: must be one of"),
+    (["--set", "rollout.schedule=[1,2]", "--out", out + "-new"], "argument --set: rollout.schedule: must be"),
+  ):
+    assert cli.main(["mbpo", "sled", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and option in err[0], err
