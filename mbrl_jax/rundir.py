@@ -92,13 +92,13 @@ def committed_steps(checkpoints: Path) -> list:
 
 def advice(directory, kind: str = "run", error: BaseException | None = None) -> str:
   """What the user can do next with the directory of an interrupted or failed command (`kind`:
-  run, sweep, mbmf or render; `error`: what failed, if anything), from what is on disk."""
+  run, sweep, mbmf, mbpo, render or evaluate; `error`: what failed, if anything), from what is on disk."""
   if directory is None:
     return "nothing was written"
   if kind == "render" and getattr(error, "errno", None) in (errno.EACCES, errno.EPERM, errno.EROFS):
     return f"render writes {directory}/videos and locks {directory}: it must be writable (a copy renders the same)"
-  if kind == "render":
-    return "render changes nothing of the run: the same command renders again"
+  if kind in ("render", "evaluate"):
+    return f"{kind} changes nothing of the run: the same command {kind}s again"
   if kind == "sweep":
     return "the same command continues the sweep"
   if kind == "mbpo":

@@ -163,6 +163,16 @@ def cmd_mbpo(args, cmd: Command) -> int:
   return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
 
 
+def cmd_evaluate(args, cmd: Command) -> int:
+  cmd.kind, cmd.out, cmd.base = "evaluate", args.run_dir, "evaluate"
+  setup_jax()
+  from mbrl_jax import gymnasium_eval
+
+  r = gymnasium_eval.evaluate(args.run_dir, policy=args.policy, episodes=args.episodes, seed=args.seed, run_index=args.run_index)  # fmt: skip
+  lengths = f"episode lengths {min(r['lengths'])}-{max(r['lengths'])}"
+  return _say(f"{r['task']}, {r['policy']} of {args.run_dir}: return {r['return_mean']:.1f} +- {r['return_std']:.1f} over {len(r['returns'])} episodes ({lengths})")  # fmt: skip
+
+
 def cmd_mbmf_compare(args, cmd: Command) -> int:
   from mbrl_jax import mbmf_compare
 
@@ -186,6 +196,7 @@ def cmd_render(args, cmd: Command) -> int:
 COMMANDS = {
   "run": cmd_run,
   "mbpo": cmd_mbpo,
+  "evaluate": cmd_evaluate,
   "sweep": cmd_sweep,
   "mbmf": cmd_mbmf,
   "mbmf-compare": cmd_mbmf_compare,

@@ -84,7 +84,7 @@ NAMES = {
   "plan": "--distributed",
 }
 NAMES.update({f: "--" + f.replace("_", "-") for f in "out preset seeds studies vary devices stages run_index".split()})
-NAMES.update({f: "--" + f.replace("_", "-") for f in "steps iteration policy width height time_limit".split()})
+NAMES.update({f: "--" + f.replace("_", "-") for f in "steps iteration policy width height time_limit episodes".split()})
 NAMES.update({f: "--" + f.replace("_", "-") for f in "coordinator num_processes process_id".split()})
 _WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
 
@@ -156,6 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
   mbpo.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   mbpo.add_argument("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)")
   _add(mbpo, MBPO_OPTIONS, "any MBPO config field, e.g. rollout.schedule=[20,100,1,15]")
+  ev = sub.add_parser("evaluate", help="a run's agent in Gymnasium's own MuJoCo task of its body")
+  ev.add_argument("run_dir", help="a run directory (run, mbpo; with --policy STAGE its mbmf/)")
+  ev.add_argument("--gymnasium", action="store_true", required=True, help="in Gymnasium's task (HalfCheetah-v5, ...)")
+  ev.add_argument("--policy", default="auto", help=f"auto (MBPO's policy, else MPC), mpc, mbpo or {', '.join(configs.MBMF_STAGES)}")  # fmt: skip
+  ev.add_argument("--episodes", type=int, default=10, help="episodes (Gymnasium reset seeds SEED, SEED + 1, ...)")
+  ev.add_argument("--seed", type=int, default=0)
+  ev.add_argument("--run-index", type=int, default=0, help="which packed run (seed) of the directory")
   cmp = sub.add_parser("mbmf-compare", help="(also `mbmf compare`) MF's real steps to each MB-MF return, over seeds")
   cmp.add_argument("dirs", nargs="+", metavar="MBMF_DIR", help="MB-MF directories (metrics.csv), one per seed")
   render = sub.add_parser("render", help="an MP4 and a GIF of a run's MPC episode or an MB-MF policy")

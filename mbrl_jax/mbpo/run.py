@@ -113,7 +113,7 @@ def programs(config: MBPOConfig) -> tuple:
 
 def _loop(config: MBPOConfig, out: Path, seeds: list, resume: bool, progress_fn) -> Result:
   init, epoch, evaluate = programs(config)
-  keys = jax.vmap(jax.random.PRNGKey)(np.asarray(seeds, np.uint32))
+  keys = _keys(seeds)
   eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)  # the same start states every epoch
   ckpt = checkpoint.Checkpointer(out / "checkpoints", max_to_keep=2)
   try:
@@ -142,6 +142,24 @@ def _loop(config: MBPOConfig, out: Path, seeds: list, resume: bool, progress_fn)
   finally:
     ckpt.close()
   return Result(out, config, history)
+
+
+def _keys(seeds: list) -> jax.Array:
+  return jax.vmap(jax.random.PRNGKey)(np.asarray(seeds, np.uint32))
+
+
+def restore_latest(out: "Path | str", config: MBPOConfig, seeds: list):
+  """The state of every seed ([R] leading) in the newest checkpoint of the MBPO run `out`."""
+  like = jax.eval_shape(programs(config)[0], _keys(seeds))[0]
+  ckpt = checkpoint.Checkpointer(Path(out) / "checkpoints")
+  try:
+    step = ckpt.latest_step()
+    if step is None:
+      raise ConfigError("run_dir", f"{out} holds no committed epoch")
+    saved_state, _ = ckpt.restore(step, _saved(like))
+  finally:
+    ckpt.close()
+  return _unsaved(saved_state, like)
 
 
 def _saved(state) -> dict:
