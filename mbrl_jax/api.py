@@ -372,7 +372,8 @@ def train_mbpo(
 
   Args:
     config: an MBPOConfig (`configs.get_mbpo_preset(name, env)`; changes: `replace`) or a preset's name.
-    out: the run directory: new, or with `resume` the run to continue (its config and seeds as saved).
+    out: the run directory: new, or with `resume` the run to continue (with its own seeds where
+      `seeds` is None; a config that differs from its saved one is refused, naming the field).
     progress_fn: progress_fn(epoch, row) after each epoch's checkpoint (0: the random steps): the
       first seed's metrics.csv row, plus `eta_s` (the estimated seconds left) and `epochs`.
   Returns:

@@ -101,13 +101,9 @@ def advice(directory, kind: str = "run", error: BaseException | None = None) -> 
     return f"{kind} changes nothing of the run: the same command {kind}s again"
   if kind == "sweep":
     return "the same command continues the sweep"
-  if kind == "mbpo":
-    done = committed_steps(Path(directory) / "checkpoints")
-    return (
-      f"continue with --resume --out {directory}"
-      if done
-      else f"nothing was committed in {directory}; start it anew elsewhere"
-    )
+  if kind == "mbpo":  # --resume of a run with nothing committed starts it over in place
+    started = (Path(directory) / "config.json").is_file()
+    return f"continue with --resume --out {directory}" if started else "nothing was written"
   if kind == "mbmf":
     return "the same command continues (finished stages are reused)"
   directory = Path(directory)

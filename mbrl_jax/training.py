@@ -163,8 +163,9 @@ def make_trainer(model: DynamicsModel) -> Trainer:
     return new_state, metrics
 
   def _early_stopped(epoch, state: ModelState, key: jax.Array, x: jax.Array, y: jax.Array, val_mask: jax.Array):
-    """Epochs until no member's loss on a held-out sample improved by 1 % for `patience` epochs;
-    each member ends with its best epoch's weights. -> (_EpochCarry, [epochs] losses, epochs run)."""
+    """Epochs until no member's loss on a held-out sample improved by 1 % for `patience` epochs
+    (MBPO's early stopping: each member keeps its best epoch's weights; the Adam state is the last
+    epoch's). -> (_EpochCarry, [epochs] losses (NaN after the stop), epochs run)."""
     val_key, key = jax.random.split(key)
     cdf = jnp.cumsum(val_mask.astype(jnp.float32))
     u = jax.random.uniform(val_key, (VAL_SAMPLE,)) * cdf[-1]  # a fixed-size sample: shapes stay static
@@ -176,21 +177,22 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       return jnp.mean(model.sample_loss(net, xv, yv), axis=-1)
 
     def run(c):
-      inner, loss = epoch(c[0], None)
+      inner, best, best_score, i, since, losses = c
+      inner, loss = epoch(inner, None)
       new = score(inner.net)
-      better = ~has_val | ((c[2] - new) / jnp.abs(c[2]) > 0.01)  # mbrl-lib's improvement threshold
+      better = ~has_val | ((best_score - new) / jnp.abs(best_score) > 0.01)  # MBPO's improvement threshold
       keep = lambda b, n: jnp.where(better.reshape((-1,) + (1,) * (n.ndim - 1)), n, b)  # noqa: E731
-      since = jnp.where(jnp.any(better), 0, c[4] + 1)
-      return (inner, jax.tree.map(keep, c[1], inner.net), jnp.where(better, new, c[2]), c[3] + 1, since), loss
+      since = jnp.where(jnp.any(better), 0, since + 1)
+      best = jax.tree.map(keep, best, inner.net)
+      return inner, best, jnp.where(better, new, best_score), i + 1, since, losses.at[i].set(loss)
 
-    def step(c, _):
-      stopped = c[4] >= cfg.patience
-      return jax.lax.cond(stopped, lambda c: (c, jnp.full((), jnp.nan, jnp.float32)), run, c)
-
-    net = state.params.net
-    zero = jnp.zeros((), jnp.int32)
-    start = (_EpochCarry(net, state.opt_state, key), net, score(net), zero, zero)
-    (inner, best, _, epochs_run, _), epoch_loss = jax.lax.scan(step, start, None, length=cfg.epochs)
+    # A while loop, not a cond per epoch: under vmap (packed runs) a cond runs both branches, and
+    # the epochs after the stop would cost as much as those before.
+    running = lambda c: (c[3] < cfg.epochs) & (c[4] < cfg.patience)  # noqa: E731
+    net, zero = state.params.net, jnp.zeros((), jnp.int32)
+    losses = jnp.full((cfg.epochs,), jnp.nan, jnp.float32)
+    start = (_EpochCarry(net, state.opt_state, key), net, score(net), zero, zero, losses)
+    inner, best, _, epochs_run, _, epoch_loss = jax.lax.while_loop(running, run, start)
     return inner._replace(net=best), epoch_loss, epochs_run
 
   return Trainer(init=init, train=train)

@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
     (["run", "halfcheetah", "--lr", "nan"], "--lr"),
     (["run", "halfcheetah", "--rl-fraction", "2"], "--rl-fraction"),
     (["run", "halfcheetah", "--hidden", "500,,5"], "--hidden"),
+    (["run", "halfcheetah", "--hidden", "0"], "argument --hidden: must be one or more positive integers"),
     (["run", "halfcheetah", "--predict", "velocity"], "--predict"),
     (["run", "halfcheetah", "--preset", "laptop"], "--preset"),
     (["run", "humanoid"], "env"),
@@ -94,6 +95,9 @@ def test_overrides_reach_the_config():
   assert cfg.env.solver_tolerance == 1e-5 and cfg.env.small_linalg is True
   assert cli.resolve_config(cli.build_parser().parse_args(["run", "halfcheetah"])).env.small_linalg is False
   assert cfg.iterations == cli.configs.PAPER.iterations  # untouched fields come from the preset
+  one = cli.build_parser().parse_args(["run", "halfcheetah", "--hidden", "500", "--lr", ".5", "--seed", "+2"])
+  cfg = cli.resolve_config(one)
+  assert cfg.dynamics.hidden_sizes == (500,) and cfg.dynamics.learning_rate == 0.5 and cfg.seed == 2
 
 
 def test_module_entry_point_exits_2_in_a_real_process(tmp_path):

@@ -14,9 +14,9 @@ from mbrl_jax.mbpo import run as run_lib
 pytestmark = pytest.mark.xdist_group("mbpo")  # one worker: the compilations are shared
 
 
-def tiny(env: str) -> configs.MBPOConfig:
+def tiny(env: str, preset=configs.get_mbpo_preset) -> configs.MBPOConfig:
   return configs.replace(
-    configs.get_mbpo_preset("mbpo-cpu", env),
+    preset("mbpo-cpu", env),
     **{
       "env.episode_length": 40, "steps": 240, "init_steps": 80, "epoch_length": 80, "eval_episodes": 2,
       "rollout.model_train_freq": 40, "rollout.rollouts_per_step": 8, "rollout.schedule": [0, 1, 1, 3],
@@ -160,3 +160,38 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
     assert cli.main(["mbpo", "sled", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and option in err[0], err
+
+
+def test_a_full_buffer_keeps_its_rows_when_a_masked_batch_comes():
+  """Rows a batch masks out are dropped, not written where sampled rows live; `newest` draws
+  only the most recent writes."""
+  rows = lambda v, n: sac.Batch(*(jnp.full((n, 1), v),) * 2, jnp.full((n,), v), jnp.ones(n), jnp.zeros((n, 1)), jnp.zeros(n))  # noqa: E731 # fmt: skip
+  buf = buffer.add(buffer.empty(4, 1, 1), rows(1.0, 4), jnp.ones(4, bool))  # full
+  buf = buffer.add(buf, rows(2.0, 3), jnp.array([False, True, False]))  # one live row
+  assert int(buf.size) == 4 and int(buf.cursor) == 1
+  assert np.asarray(buf.data.reward).tolist() == [2.0, 1.0, 1.0, 1.0]
+  assert set(np.asarray(buffer.sample(buf, jax.random.PRNGKey(0), (64,), newest=1).reward).tolist()) == {2.0}
+  assert set(np.asarray(buffer.sample(buf, jax.random.PRNGKey(0), (64,)).reward).tolist()) == {1.0, 2.0}
+
+
+def test_the_model_stops_training_at_its_holdout_loss_under_vmap():
+  """With `patience`, two packed fits of noise stop long before `epochs` (a while loop: a cond
+  under vmap would run every epoch), each keeping its members' best weights."""
+  from mbrl_jax import data, models
+  from mbrl_jax.training import make_trainer
+
+  cfg = configs.DynamicsConfig(kind="pe", hidden_sizes=(8,), ensemble_size=2, num_elites=2, epochs=200, patience=2, batch_size=32)  # fmt: skip
+  trainer = make_trainer(models.make_model(cfg, 2, 1))
+  k = jax.random.split(jax.random.PRNGKey(0), 3)
+  ds = data.add(
+    data.empty(256, 2, 1),
+    data.Transitions(jax.random.normal(k[0], (256, 2)), jax.random.normal(k[1], (256, 1)), jax.random.normal(k[2], (256, 2)), jnp.zeros(256)),  # fmt: skip
+    k[0], 0.25,
+  )  # fmt: skip
+  view = data.TrainingView(ds.obs, ds.action, ds.next_obs, (~ds.is_val).astype(jnp.float32), ds.is_val)
+  keys = jax.random.split(jax.random.PRNGKey(1), 2)
+  states = jax.vmap(trainer.init)(keys)
+  _, metrics = jax.jit(jax.vmap(lambda s, key: trainer.train(s, view, key)))(states, keys)
+  epochs_run = np.sum(~np.isnan(np.asarray(metrics.epoch_loss)), axis=1)
+  steps_per_epoch = -(-int(np.sum(~np.asarray(ds.is_val))) // 32)
+  assert np.all(epochs_run < 200) and np.all(np.asarray(metrics.steps) == epochs_run * steps_per_epoch)

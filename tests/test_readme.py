@@ -53,8 +53,13 @@ def test_readme_python_api_block_runs_as_written(tmp_path, monkeypatch):
   monkeypatch.chdir(tmp_path)
   monkeypatch.setattr(mbrl_jax, "get_preset", lambda name: SMALL)
   monkeypatch.setitem(configs.MBMF_PRESETS, "cpu", sled.MBMF)
+  from test_mbpo import tiny
+
+  preset = configs.get_mbpo_preset
+  monkeypatch.setattr(configs, "get_mbpo_preset", lambda name, env: tiny(env, preset))
   scope: dict = {}
   exec(compile(_block("## From Python (a notebook)"), "README.md", "exec"), scope)
   assert scope["result"].history[-1]["iteration"] == 3
   assert (tmp_path / "runs" / "sw" / "results" / "summary.md").is_file()
   assert (tmp_path / "runs" / "nb" / "mbmf" / "metrics.csv").is_file()
+  assert (tmp_path / "runs" / "mbpo" / "metrics.csv").is_file()

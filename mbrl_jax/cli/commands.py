@@ -104,7 +104,7 @@ def cmd_sweep(args, cmd: Command) -> int:
   cmd.given.update({sweep.STUDIES[s][0]: "--studies" for s in studies})
   cmd.kind, cmd.out, cmd.base = "sweep", args.out, f"--preset {args.preset}"
   modules = envs.module_fields(args.env, args.env_module)
-  base = configs.replace(configs.get_preset(args.preset, args.env), **fields, **modules)
+  base = configs.replace(configs.get_preset(args.preset, args.env), **{**modules, **fields})
   vary = sweep.parse_vary(args.vary)
   cmd.given.update({f: "--vary" for f in vary})
   where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
@@ -149,15 +149,16 @@ def cmd_mbpo(args, cmd: Command) -> int:
 
   fields, cmd.given = typed(args, options.MBPO_OPTIONS)
   cmd.kind, cmd.base = "mbpo", f"--preset {args.preset}"
+  cmd.names = {k: v for k, v in options.NAMES.items() if k != "steps"}  # MBPO's steps is a config field
   if args.resume:  # the saved config and seeds; an option that changes them is refused
-    cmd.names = {**options.NAMES, "out": "--resume"}
+    cmd.names = {**cmd.names, "out": "--resume"}
     if args.out is None:
       raise configs.ConfigError("out", "needs --out DIR, the run to continue")
     config, seeds = run.saved(args.out)
     config, seeds = configs.replace(config, **fields), args.seeds or seeds
   else:
     preset = configs.get_mbpo_preset(args.preset, args.env)
-    config, seeds = configs.replace(preset, **fields, **envs.module_fields(args.env, args.env_module)), args.seeds
+    config, seeds = configs.replace(preset, **{**envs.module_fields(args.env, args.env_module), **fields}), args.seeds
   cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
   result = api.train_mbpo(config, cmd.out, seeds=seeds, resume=args.resume)
   return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])

@@ -12,9 +12,9 @@ EXIT_USAGE = 2
 
 
 class Option(NamedTuple):
-  """An option that sets one config field. Its text becomes a value as --set's does
-  (`configs.parse_value`) and the config checks it; `choices` maps the words it takes to values;
-  `const` makes it a flag."""
+  """An option that sets one config field. Its text becomes a value by `configs.parse_value` (JSON,
+  a comma-separated list, a number, else the word) and the config checks it; `choices` maps the
+  words it takes to values; `const` makes it a flag."""
 
   flag: str
   field: str
@@ -214,7 +214,7 @@ def resolve(args, options: Sequence[Option], preset: Callable[[], Any], extra: C
   """preset() + options -> a validated config (one replace: the options, --set and extra() together)."""
   fields, given = typed(args, options)
   try:
-    return configs.replace(preset(), **fields, **extra())
+    return configs.replace(preset(), **{**extra(), **fields})
   except configs.ConfigError as e:
     raise usage(e, given, f"--preset {args.preset}")
 

@@ -26,6 +26,14 @@ class ConfigError(ValueError):
     return ConfigError(f"{group}.{self.field}", self.message, self.value)
 
 
+def as_tuple(value: Any) -> Any:
+  """A list or tuple field's value as a tuple: a bare number is its one entry (--hidden 500), and
+  anything else stays as it is for the field's check to refuse."""
+  if isinstance(value, (list, tuple)):
+    return tuple(value)
+  return (value,) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
 def check(cond: bool, field: str, msg: str, value: Any = _MISSING) -> None:
   if not cond:
     raise ConfigError(field, msg, value)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
-from mbrl_jax.configs._validate import ConfigError, group
+from mbrl_jax.configs._validate import ConfigError, as_tuple, group
 from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_bool as _check_bool
 from mbrl_jax.configs._validate import check_float as _check_float
@@ -55,10 +55,10 @@ class DistillConfig:
 
   def __post_init__(self):
     for field in ("hidden_sizes", "value_hidden_sizes"):
-      object.__setattr__(self, field, tuple(getattr(self, field)))
+      object.__setattr__(self, field, as_tuple(getattr(self, field)))
       widths = getattr(self, field)
       _check(
-        len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths),
+        isinstance(widths, tuple) and len(widths) >= 1 and all(isinstance(h, int) and h >= 1 for h in widths),
         field,
         "must be one or more positive integers",
         widths,

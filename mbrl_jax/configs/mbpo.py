@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from mbrl_jax.configs._validate import ConfigError, group
+from mbrl_jax.configs._validate import ConfigError, as_tuple, group
 from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
@@ -15,9 +15,13 @@ from mbrl_jax.configs.schemas import DynamicsConfig, EnvConfig, Json, check_seed
 
 
 def _widths(obj, field: str) -> None:
-  object.__setattr__(obj, field, tuple(getattr(obj, field)))
+  object.__setattr__(obj, field, as_tuple(getattr(obj, field)))
   widths = getattr(obj, field)
-  ok = len(widths) >= 1 and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in widths)
+  ok = (
+    isinstance(widths, tuple)
+    and len(widths) >= 1
+    and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in widths)
+  )
   _check(ok, field, "must be one or more positive integers", widths)
 
 
@@ -63,11 +67,11 @@ class BranchConfig:
   """The model rollouts branched from real states.
 
   Attributes:
-    rollouts_per_step: M, rollouts started (from real states, under the policy) per real env step;
-      they are made for `model_train_freq` steps at once.
+    rollouts_per_step: M, rollouts started (from real states, under the policy) at every real step.
     schedule: MBPO's `rollout_schedule` [epoch_a, epoch_b, length_a, length_b]: the rollout length
       k goes linearly from length_a at epoch a to length_b at epoch b (clipped outside).
-    retain_epochs: the model buffer keeps the rollouts of this many epochs (its capacity).
+    retain_epochs: SAC draws the rollouts of this many epochs (at the current k; the buffer is
+      sized for the largest k).
     model_train_freq: real env steps between refits of the model on all real data.
   """
 
@@ -77,7 +81,7 @@ class BranchConfig:
   model_train_freq: int = 250
 
   def __post_init__(self):
-    object.__setattr__(self, "schedule", tuple(self.schedule))
+    object.__setattr__(self, "schedule", as_tuple(self.schedule))
     _check_int(self, "rollouts_per_step", 1)
     s = self.schedule
     ok = len(s) == 4 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in s)

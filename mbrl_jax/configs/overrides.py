@@ -36,7 +36,15 @@ def parse_value(text: str) -> Any:
   try:
     return json.loads(text)
   except json.JSONDecodeError:
-    return [parse_value(t) for t in text.split(",")] if "," in text else text
+    pass
+  if "," in text:
+    return [parse_value(t) for t in text.split(",")]
+  for number in (int, float):  # what JSON refuses but Python reads: .5, +1, 1_000, nan (refused later)
+    try:
+      return number(text)
+    except ValueError:
+      pass
+  return text
 
 
 def flat(config) -> dict:

@@ -12,7 +12,7 @@ import dataclasses
 import json
 from typing import Any, ClassVar, Optional
 
-from mbrl_jax.configs._validate import ConfigError, check_bool, group
+from mbrl_jax.configs._validate import ConfigError, as_tuple, check_bool, group
 from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
@@ -111,9 +111,9 @@ class DynamicsConfig:
     logvar_penalty: weight of the soft log-variance bounds' term, sum(max) - sum(min) ('pe').
     batch_size: minibatch size per member.
     epochs: passes over the training set per Algorithm-1 iteration (with `patience`, the most).
-    patience: None trains `epochs` epochs; an int stops once no member's validation loss improved
-      by 1 % for this many epochs, each member keeping its best epoch's weights (mbrl-lib's
-      holdout early stopping, as MBPO trains its model).
+    patience: None trains `epochs` epochs; an int stops once no member's loss (the model's own:
+      NLL for 'pe') on a held-out sample improved by 1 % for this many epochs, each member keeping
+      its best epoch's weights (MBPO's holdout early stopping).
     val_fraction: share of each collected batch held out for validation.
     norm_eps: standard deviations below this are replaced by 1 when normalizing.
     predict_dtype: 'float32', 'bfloat16' or 'auto': the matmul dtype of predictions (the planner's
@@ -143,10 +143,11 @@ class DynamicsConfig:
   predict_dtype: str = "float32"
 
   def __post_init__(self):
-    object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
+    object.__setattr__(self, "hidden_sizes", as_tuple(self.hidden_sizes))
     _check(self.kind in MODEL_KINDS, "kind", f"must be one of {MODEL_KINDS}", self.kind)
     _check(
-      len(self.hidden_sizes) >= 1
+      isinstance(self.hidden_sizes, tuple)
+      and len(self.hidden_sizes) >= 1
       and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden_sizes),
       "hidden_sizes",
       "must be one or more positive integers",

@@ -38,10 +38,11 @@ def add(buf: Buffer, batch: Batch, live: jax.Array) -> Buffer:
   m = batch.reward.shape[0]
   if m > buf.capacity:
     raise ValueError(f"cannot add {m} transitions to a buffer of capacity {buf.capacity}")
-  order = jnp.argsort(~live, stable=True)  # the live rows first; the rest is written, then overwritten
-  idx = (buf.cursor + jnp.arange(m)) % buf.capacity
-  data = jax.tree.map(lambda d, b: d.at[idx].set(b[order]), buf.data, batch)
+  order = jnp.argsort(~live, stable=True)  # the live rows first, in their order
   count = jnp.sum(live.astype(jnp.int32))
+  # The dead rows go to an index past the end, which the scatter drops: nothing sampled is overwritten.
+  idx = jnp.where(jnp.arange(m) < count, (buf.cursor + jnp.arange(m)) % buf.capacity, buf.capacity)
+  data = jax.tree.map(lambda d, b: d.at[idx].set(b[order], mode="drop"), buf.data, batch)
   return Buffer(
     data=data,
     size=jnp.minimum(buf.size + count, buf.capacity).astype(jnp.int32),
@@ -49,8 +50,10 @@ def add(buf: Buffer, batch: Batch, live: jax.Array) -> Buffer:
   )
 
 
-def sample(buf: Buffer, key: jax.Array, shape: tuple) -> Batch:
-  """Uniform draws (with replacement) of the filled slots: fields [*shape, ...]; an empty buffer
-  gives its slot 0 (callers weigh such draws out)."""
-  idx = jax.random.randint(key, shape, 0, jnp.maximum(buf.size, 1))
+def sample(buf: Buffer, key: jax.Array, shape: tuple, newest=None) -> Batch:
+  """Uniform draws (with replacement) of the filled slots, or of the `newest` (a scalar, traced or
+  not) most recently written: fields [*shape, ...]. An empty buffer gives slot 0's zeros."""
+  window = buf.size if newest is None else jnp.minimum(buf.size, newest)
+  back = jax.random.randint(key, shape, 0, jnp.maximum(window, 1))
+  idx = (buf.cursor - 1 - back) % buf.capacity  # the cursor's predecessors, newest first
   return jax.tree.map(lambda d: d[idx], buf.data)

@@ -83,12 +83,16 @@ def train(
   one run axis: one program, the seeds on its leading axis.
 
   Args:
+    seeds: the seeds; with `resume`, None takes the run's own.
     out: the run directory (new, or with `resume` the one to continue).
     progress_fn: progress_fn(epoch, row) after each epoch's checkpoint (0: the random steps): the
       first seed's metrics row, plus `eta_s` and `epochs`.
   """
   config = _config(config)
-  seeds = [config.seed] if seeds is None else [int(s) for s in seeds]
+  saved_seeds = Path(out) / "seeds.json"
+  if seeds is None:
+    seeds = json.loads(saved_seeds.read_text()) if resume and saved_seeds.is_file() else [config.seed]
+  seeds = [int(s) for s in seeds]
   if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
     raise ConfigError("seeds", "must be distinct integers >= 0", seeds)
   out = preflight.check_out(out)
@@ -141,6 +145,7 @@ def _loop(config: MBPOConfig, out: Path, seeds: list, resume: bool, progress_fn)
       _commit(ckpt, e, state, config, history, out, progress_fn, eta)
   finally:
     ckpt.close()
+  reporting.write_metrics_csv(out / "metrics.csv", history)  # also where the last commit's write was cut
   return Result(out, config, history)
 
 

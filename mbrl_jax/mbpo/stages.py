@@ -34,7 +34,7 @@ class MBPOState:
   model: ModelState
   real: data.Dataset  # every real transition, for the model (with its holdout split)
   replay: Buffer  # every real transition, for SAC
-  imagined: Buffer  # the model's rollouts of the last `retain_epochs` epochs
+  imagined: Buffer  # the model's rollouts (SAC draws those of the last `retain_epochs` epochs)
   env_state: Any  # the real env (envs.State, unbatched)
   episode_step: jax.Array  # steps into the real episode
   episode_return: jax.Array  # its return so far
@@ -54,7 +54,7 @@ class MBPO(NamedTuple):
 def rollout_length(schedule: tuple, epoch: jax.Array) -> jax.Array:
   """MBPO's `rollout_schedule` [epoch_a, epoch_b, k_a, k_b]: k linear in the epoch between a and b."""
   a, b, ka, kb = schedule
-  frac = jnp.clip((epoch - a) / max(b - a, 1), 0.0, 1.0) if b > a else (epoch >= a).astype(jnp.float32)
+  frac = jnp.clip((epoch - a) / max(b - a, 1), 0.0, 1.0) if b > a else (epoch > a).astype(jnp.float32)
   return (ka + frac * (kb - ka)).astype(jnp.int32)
 
 
@@ -115,7 +115,7 @@ def make_mbpo(config: MBPOConfig) -> MBPO:
     start_key, key = jax.random.split(key)
     obs = buffer.sample(s.replay, start_key, (r.rollouts_per_step,)).obs
 
-    def step(c, i):
+    def step(i, c):
       obs, alive, imagined, key = c
       key, act_key, model_key = jax.random.split(key, 3)
       action = sac.act(s.sac, obs, act_key)
@@ -124,20 +124,27 @@ def make_mbpo(config: MBPOConfig) -> MBPO:
       done = termination_fn(obs, to_env(action), nxt)
       zeros = jnp.zeros_like(reward)
       t = Batch(obs, action, reward, 1.0 - done.astype(jnp.float32), nxt, zeros)
-      live = alive & (i < k) & jnp.all(jnp.isfinite(nxt), axis=-1)
-      return (nxt, live & ~done, buffer.add(imagined, t, live), key), None
+      live = alive & jnp.all(jnp.isfinite(nxt), axis=-1)  # a diverged prediction ends its rollout unstored
+      return nxt, live & ~done, buffer.add(imagined, t, live), key
 
     alive = jnp.ones((r.rollouts_per_step,), bool)
-    (_, _, imagined, _), _ = jax.lax.scan(step, (obs, alive, s.imagined, key), jnp.arange(r.max_length))
-    return imagined
+    # k model steps (a traced count: the schedule's k, not its largest).
+    return jax.lax.fori_loop(0, jnp.minimum(k, r.max_length), step, (obs, alive, s.imagined, key))[2]
 
-  def updates(s: MBPOState, key: jax.Array):
+  def updates(s: MBPOState, k: jax.Array, key: jax.Array):
     """G SAC updates on batches of n_real real and B - n_real model transitions."""
 
+    n_model = config.sac.batch_size - n_real
+    # The rollouts of the last `retain_epochs` epochs at the current k: the buffer is sized for the
+    # largest k, so at a smaller one it also holds older rollouts, which are not drawn.
+    retained = r.retain_epochs * config.epoch_length * r.rollouts_per_step * k
+
     def update(sac_state, key):
-      real_key, model_key, update_key = jax.random.split(key, 3)
+      real_key, model_key, spare_key, update_key = jax.random.split(key, 4)
       real = buffer.sample(s.replay, real_key, (n_real,))
-      fake = buffer.sample(s.imagined, model_key, (config.sac.batch_size - n_real,))
+      fake = buffer.sample(s.imagined, model_key, (n_model,), newest=retained)
+      spare = buffer.sample(s.replay, spare_key, (n_model,))  # while no rollout was stored (all diverged)
+      fake = jax.tree.map(lambda f, p: jnp.where(s.imagined.size > 0, f, p), fake, spare)
       batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), real, fake)
       return sac.update(sac_state, batch, update_key)
 
@@ -148,7 +155,7 @@ def make_mbpo(config: MBPOConfig) -> MBPO:
     key, act_key, step_key, branch_key, update_key = jax.random.split(s.key, 5)
     s, ended, ret = real_step(s.replace(key=key), sac.act(s.sac, s.env_state.obs, act_key), step_key)
     s = s.replace(imagined=branch(s, k, branch_key))
-    s, metrics = updates(s, update_key)
+    s, metrics = updates(s, k, update_key)
     return s, (metrics, ended, ret)
 
   def refit_and_steps(s: MBPOState, k: jax.Array):
