@@ -93,9 +93,9 @@ case "$task" in
         --timesteps "${STEPS:-20000000}" --out "$out"; } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; pack ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
-    run=/tmp/mbrl-mbpo; resume=(); [ -f "$run/config.json" ] && resume=(--resume)
-    timeout -s TERM "${LIMIT:-500}" python -m mbrl_jax mbpo halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4} \
-      --out "$run" "${resume[@]}" "$@" 2>&1 | quiet | tee -a "$OUT/mbpo_log.txt"
+    run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
+    [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds
+    timeout -s TERM "${LIMIT:-500}" python -m mbrl_jax mbpo "${what[@]}" --out "$run" "$@" 2>&1 | quiet | tee -a "$OUT/mbpo_log.txt"
     cp -f "$run/metrics.csv" "$OUT/mbpo_metrics.csv" 2>/dev/null
     [ -d "$run/checkpoints/95" ] && echo "mbpo: finished" || echo "mbpo: not finished; run the same command again" ;;
   env-options)

@@ -148,7 +148,7 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
   from mbrl_jax import cli
 
   out = str(runs[1].out)
-  assert cli.main(["mbpo", "sled", "--resume", "--out", out]) == 0
+  assert cli.main(["mbpo", "--resume", "--out", out]) == 0
   printed = capsys.readouterr().out
   assert "seed 0: return" in printed and "seed 1: return" in printed and "metrics.csv" in printed
   for argv, option in (
@@ -156,10 +156,13 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
     (["--real-ratio", "2", "--out", out + "-new"], "argument --real-ratio: must be a number in [0.0, 1.0]"),
     (["--preset", "cpu", "--out", out + "-new"], "argument --preset: must be one of"),
     (["--set", "rollout.schedule=[1,2]", "--out", out + "-new"], "argument --set: rollout.schedule: must be"),
+    (["--resume", "--out", out, "--preset", "mbpo"], "argument --preset"),
   ):
     assert cli.main(["mbpo", "sled", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and option in err[0], err
+  assert cli.main(["mbpo", "--out", out + "-new"]) == 2
+  assert "argument env: needs the env" in capsys.readouterr().err
 
 
 def test_a_full_buffer_keeps_its_rows_when_a_masked_batch_comes():

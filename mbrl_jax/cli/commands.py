@@ -148,18 +148,25 @@ def cmd_mbpo(args, cmd: Command) -> int:
   from mbrl_jax.mbpo import run
 
   fields, cmd.given = typed(args, options.MBPO_OPTIONS)
-  cmd.kind, cmd.base = "mbpo", f"--preset {args.preset}"
+  name = args.preset or "mbpo-cpu"
+  cmd.kind, cmd.base = "mbpo", f"--preset {name}"
   cmd.names = {k: v for k, v in options.NAMES.items() if k != "steps"}  # MBPO's steps is a config field
   if args.resume:  # the saved config and seeds; an option that changes them is refused
     cmd.names = {**cmd.names, "out": "--resume"}
     if args.out is None:
       raise configs.ConfigError("out", "needs --out DIR, the run to continue")
+    if args.preset is not None:
+      raise configs.ConfigError("preset", "is not for --resume: the run continues with its saved config", args.preset)
     config, seeds = run.saved(args.out)
     config, seeds = configs.replace(config, **fields), args.seeds or seeds
+    if args.env not in (None, config.env.name):
+      raise configs.ConfigError("env.name", f"differs from the run's {config.env.name!r}", args.env)
   else:
-    preset = configs.get_mbpo_preset(args.preset, args.env)
+    if args.env is None:
+      raise configs.ConfigError("env.name", "needs the env to run (or --resume --out DIR)")
+    preset = configs.get_mbpo_preset(name, args.env)
     config, seeds = configs.replace(preset, **{**envs.module_fields(args.env, args.env_module), **fields}), args.seeds
-  cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
+  cmd.out = args.out if args.out is not None else api.default_run_dir(config, name)
   result = api.train_mbpo(config, cmd.out, seeds=seeds, resume=args.resume)
   return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
 

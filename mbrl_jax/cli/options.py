@@ -151,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf.add_argument("--run-index", type=int, default=0, help="which run of a sweep program is the expert")
   _add(mbmf, MBMF_OPTIONS, "any MB-MF config field, e.g. critic.rounds=0")
   mbpo = sub.add_parser("mbpo", help="MBPO: SAC on short model rollouts branched from real states")
-  _env_args(mbpo, env_help, preset="mbpo-cpu", presets=configs.MBPO_PRESETS)
+  _env_args(mbpo, env_help + " (with --resume: the run's)", "mbpo-cpu", configs.MBPO_PRESETS, nargs="?")
+  mbpo.set_defaults(preset=None)  # None: not typed (a resume refuses one); the command takes mbpo-cpu
   mbpo.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   mbpo.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   mbpo.add_argument("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)")
