@@ -1,4 +1,4 @@
-"""Frozen, validated configs by job: the schemas of a run (`schemas`), dotted-field changes
+"""Frozen, validated configs by job: the schemas of a run (`schemas`, its planners in `planners`), dotted-field changes
 (`overrides`), named presets and program packing (`presets`), sizes known before allocation
 (`sizes`: step counts), MB-MF's configs (`mbmf`) and MBPO's (`mbpo`). Every rule raises `ConfigError` naming its dotted field.
 
