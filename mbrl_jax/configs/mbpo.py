@@ -172,14 +172,14 @@ class MBPOConfig(Json):
 MBPO = MBPOConfig(
   env=EnvConfig(episode_length=1000), sac=SACConfig(updates_per_step=40), steps=100_000, eval_episodes=5
 )
-# Sized for an hour of the 2-core CPU (docs/RESULTS.md has the timings): 10 SAC updates per step,
-# and a 3-layer model refitted once per epoch, as its fit on 45 k transitions takes a fifth of an
-# epoch there and every 250 steps would take four times that.
+# Sized for under an hour of the 2-core CPU (docs/RESULTS.md has the timings): an epoch's cost there
+# is mostly SAC updates and model rollouts, so 5 updates and 100 rollouts per step, and a 3-layer
+# model refitted once per epoch, as its fit on 45 k transitions takes a fifth of an epoch there.
 MBPO_CPU = MBPOConfig(
   env=EnvConfig(episode_length=1000),
   dynamics=dataclasses.replace(MBPO.dynamics, hidden_sizes=(200, 200, 200), epochs=40),
-  sac=SACConfig(updates_per_step=10),
-  rollout=BranchConfig(model_train_freq=1000),
+  sac=SACConfig(updates_per_step=5),
+  rollout=BranchConfig(rollouts_per_step=100, model_train_freq=1000),
   steps=50_000,
 )
 MBPO_PRESETS = {"mbpo": MBPO, "mbpo-cpu": MBPO_CPU}
