@@ -364,16 +364,21 @@ def train_mbpo(
   out: "Path | str",
   *,
   seeds: Optional[Sequence[int]] = None,
+  vary: "dict | Sequence[str] | None" = None,
   resume: bool = False,
   progress_fn: Optional[ProgressFn] = None,
 ):
-  """Runs MBPO (SAC on branched model rollouts, `mbrl_jax.mbpo`) for every seed of `seeds`
-  (default the config's), packed into one program.
+  """Runs MBPO (SAC on branched model rollouts, `mbrl_jax.mbpo`) for every variant of `vary` and
+  every seed of `seeds` (default the config's), packed into one program.
 
   Args:
     config: an MBPOConfig (`configs.get_mbpo_preset(name, env)`; changes: `replace`) or a preset's name.
-    out: the run directory: new, or with `resume` the run to continue (with its own seeds where
-      `seeds` is None; a config that differs from its saved one is refused, naming the field).
+    out: the run directory: new, or with `resume` the run to continue (with its own seeds and
+      variants where `seeds` and `vary` are None; a config that differs from its saved one is
+      refused, naming the field).
+    vary: {field: [values]} (or ["FIELD=V1,V2", ...]) of the fields a program takes as data
+      (`configs.MBPOConfig.packed_fields()`: SAC's learning_rate, discounting, tau, reward_scaling,
+      real_ratio; the model's learning_rate and predict_delta); another field is refused, naming it.
     progress_fn: progress_fn(epoch, row) after each epoch's checkpoint (0: the random steps): the
       first seed's metrics.csv row, plus `eta_s` (the estimated seconds left) and `epochs`.
   Returns:
@@ -381,4 +386,8 @@ def train_mbpo(
   """
   from mbrl_jax.mbpo import run
 
-  return run.train(config, out, seeds=seeds, resume=resume, progress_fn=progress_fn)
+  if vary is not None and not isinstance(vary, dict):
+    from mbrl_jax import sweep as sweep_lib
+
+    vary = sweep_lib.parse_vary([vary] if isinstance(vary, str) else vary)
+  return run.train(config, out, seeds=seeds, vary=vary, resume=resume, progress_fn=progress_fn)

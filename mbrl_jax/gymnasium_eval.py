@@ -45,10 +45,10 @@ def _mbpo_agent(run_dir: Path, run_index: int) -> Agent:
   from mbrl_jax.mbpo import run as mbpo_run
   from mbrl_jax.mbpo import stages
 
-  config, seeds = mbpo_run.saved(run_dir)
-  if not 0 <= run_index < len(seeds):
-    raise ConfigError("run_index", f"{run_dir} holds {len(seeds)} seed(s)", run_index)
-  state = jax.tree.map(lambda x: x[run_index], mbpo_run.restore_latest(run_dir, config, seeds))
+  config, runs = mbpo_run.saved(run_dir)
+  if not 0 <= run_index < len(runs):
+    raise ConfigError("run_index", f"{run_dir} holds {len(runs)} packed run(s)", run_index)
+  state = jax.tree.map(lambda x: x[run_index], mbpo_run.restore_latest(run_dir, config, runs))
   mbpo = stages.make_mbpo(config)
   env = envs.make_env(config.env)
   low, high = (jnp.asarray(b) for b in envs.action_bounds(env))

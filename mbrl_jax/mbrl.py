@@ -178,8 +178,7 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
   obs_dim, action_dim = envs.observation_size(env), env.action_size
   model = models.make_model(config.dynamics, obs_dim, action_dim)
   trainer = make_trainer(model)
-  episode_length = config.env.episode_length
-  val_fraction = config.dynamics.val_fraction
+  episode_length, val_fraction = config.env.episode_length, config.dynamics.val_fraction
   low, high = envs.action_bounds(env)
   oracle = config.dynamics.kind == "oracle"
 
@@ -219,11 +218,8 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
       nan = jnp.full((), jnp.nan, jnp.float32)
       return state, {"train_loss": nan, "val_loss": nan, "train_steps": jnp.zeros((), jnp.int32)}
     model_state, m = trainer.train(state.model, view, key, state.hparams.learning_rate)
-    return state.replace(model=model_state), {
-      "train_loss": m.train_loss,
-      "val_loss": m.val_loss,
-      "train_steps": m.steps,
-    }
+    metrics = {"train_loss": m.train_loss, "val_loss": m.val_loss, "train_steps": m.steps}
+    return state.replace(model=model_state), metrics
 
   def collect(state: MBRLState, key) -> MPCResult:
     reset_key, rollout_key = jax.random.split(key)

@@ -142,57 +142,63 @@ def make_trainer(model: DynamicsModel) -> Trainer:
       )
       epochs_run = cfg.epochs
     else:
-      final, epoch_loss, epochs_run = _early_stopped(epoch, state, key, x, y, view.val_mask)
+      final, epoch_loss, epochs_run = _early_stopped(model, epoch, state, key, x, y, view.val_mask)
 
     new_params, member_score = model.finish_training(
       state.params.replace(net=final.net, normalizer=norm), x, y, view.val_mask, view.train_weight > 0
     )
-    pred = model.apply_members(new_params, x)  # [E, C, O]
-    if model.config.kind == "pe":  # the losses of the members the planner uses (its elites)
-      pred = pred[new_params.elites]
-    err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
-    train_mask = view.train_weight > 0
-    metrics = TrainMetrics(
-      train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
-      val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
-      epoch_loss=epoch_loss,
-      steps=steps_per_epoch * epochs_run,
-      member_score=member_score,
-    )
-    new_state = ModelState(params=new_params, opt_state=final.opt_state)
-    return new_state, metrics
-
-  def _early_stopped(epoch, state: ModelState, key: jax.Array, x: jax.Array, y: jax.Array, val_mask: jax.Array):
-    """Epochs until no member's loss on a held-out sample improved by 1 % for `patience` epochs
-    (MBPO's early stopping: each member keeps its best epoch's weights; the Adam state is the last
-    epoch's). -> (_EpochCarry, [epochs] losses (NaN after the stop), epochs run)."""
-    val_key, key = jax.random.split(key)
-    cdf = jnp.cumsum(val_mask.astype(jnp.float32))
-    u = jax.random.uniform(val_key, (VAL_SAMPLE,)) * cdf[-1]  # a fixed-size sample: shapes stay static
-    idx = jnp.clip(jnp.searchsorted(cdf, u, side="right", method=_searchsorted_method()), 0, cdf.shape[0] - 1)
-    xv, yv = (jnp.broadcast_to(a[idx], (num_members,) + a[idx].shape) for a in (x, y))
-    has_val = cdf[-1] > 0  # nothing held out: every epoch counts as better
-
-    def score(net):  # [E] mean held-out loss per member
-      return jnp.mean(model.sample_loss(net, xv, yv), axis=-1)
-
-    def run(c):
-      inner, best, best_score, i, since, losses = c
-      inner, loss = epoch(inner, None)
-      new = score(inner.net)
-      better = ~has_val | ((best_score - new) / jnp.abs(best_score) > 0.01)  # MBPO's improvement threshold
-      keep = lambda b, n: jnp.where(better.reshape((-1,) + (1,) * (n.ndim - 1)), n, b)  # noqa: E731
-      since = jnp.where(jnp.any(better), 0, since + 1)
-      best = jax.tree.map(keep, best, inner.net)
-      return inner, best, jnp.where(better, new, best_score), i + 1, since, losses.at[i].set(loss)
-
-    # A while loop, not a cond per epoch: under vmap (packed runs) a cond runs both branches, and
-    # the epochs after the stop would cost as much as those before.
-    running = lambda c: (c[3] < cfg.epochs) & (c[4] < cfg.patience)  # noqa: E731
-    net, zero = state.params.net, jnp.zeros((), jnp.int32)
-    losses = jnp.full((cfg.epochs,), jnp.nan, jnp.float32)
-    start = (_EpochCarry(net, state.opt_state, key), net, score(net), zero, zero, losses)
-    inner, best, _, epochs_run, _, epoch_loss = jax.lax.while_loop(running, run, start)
-    return inner._replace(net=best), epoch_loss, epochs_run
+    metrics = _metrics(model, new_params, x, y, view, epoch_loss, steps_per_epoch * epochs_run, member_score)
+    return ModelState(params=new_params, opt_state=final.opt_state), metrics
 
   return Trainer(init=init, train=train)
+
+
+def _early_stopped(model: DynamicsModel, epoch, state: ModelState, key: jax.Array, x: jax.Array, y: jax.Array, val_mask: jax.Array):  # fmt: skip
+  """Epochs until no member's loss on a held-out sample improved by 1 % for `patience` epochs
+  (MBPO's early stopping: each member keeps its best epoch's weights; the Adam state is the last
+  epoch's). -> (_EpochCarry, [epochs] losses (NaN after the stop), epochs run)."""
+  val_key, key = jax.random.split(key)
+  cfg, num_members = model.config, model.config.ensemble_size
+  cdf = jnp.cumsum(val_mask.astype(jnp.float32))
+  u = jax.random.uniform(val_key, (VAL_SAMPLE,)) * cdf[-1]  # a fixed-size sample: shapes stay static
+  idx = jnp.clip(jnp.searchsorted(cdf, u, side="right", method=_searchsorted_method()), 0, cdf.shape[0] - 1)
+  xv, yv = (jnp.broadcast_to(a[idx], (num_members,) + a[idx].shape) for a in (x, y))
+  has_val = cdf[-1] > 0  # nothing held out: every epoch counts as better
+
+  def score(net):  # [E] mean held-out loss per member
+    return jnp.mean(model.sample_loss(net, xv, yv), axis=-1)
+
+  def run(c):
+    inner, best, best_score, i, since, losses = c
+    inner, loss = epoch(inner, None)
+    new = score(inner.net)
+    better = ~has_val | ((best_score - new) / jnp.abs(best_score) > 0.01)  # MBPO's improvement threshold
+    keep = lambda b, n: jnp.where(better.reshape((-1,) + (1,) * (n.ndim - 1)), n, b)  # noqa: E731
+    since = jnp.where(jnp.any(better), 0, since + 1)
+    best = jax.tree.map(keep, best, inner.net)
+    return inner, best, jnp.where(better, new, best_score), i + 1, since, losses.at[i].set(loss)
+
+  # A while loop, not a cond per epoch: under vmap (packed runs) a cond runs both branches, and
+  # the epochs after the stop would cost as much as those before.
+  running = lambda c: (c[3] < cfg.epochs) & (c[4] < cfg.patience)  # noqa: E731
+  net, zero = state.params.net, jnp.zeros((), jnp.int32)
+  losses = jnp.full((cfg.epochs,), jnp.nan, jnp.float32)
+  start = (_EpochCarry(net, state.opt_state, key), net, score(net), zero, zero, losses)
+  inner, best, _, epochs_run, _, epoch_loss = jax.lax.while_loop(running, run, start)
+  return inner._replace(net=best), epoch_loss, epochs_run
+
+
+def _metrics(model: DynamicsModel, params, x, y, view: TrainingView, epoch_loss, steps, member_score) -> TrainMetrics:
+  """The fitted model's losses on the training and the held-out slots (of its elites, if any)."""
+  pred = model.apply_members(params, x)  # [E, C, O]
+  if model.config.kind == "pe":  # the losses of the members the planner uses (its elites)
+    pred = pred[params.elites]
+  err = jnp.mean(0.5 * jnp.sum(jnp.square(pred - y), axis=-1), axis=0)  # [C]
+  train_mask = view.train_weight > 0
+  return TrainMetrics(
+    train_loss=jnp.sum(jnp.where(train_mask, err, 0.0)) / jnp.maximum(jnp.sum(train_mask), 1),
+    val_loss=jnp.sum(jnp.where(view.val_mask, err, 0.0)) / jnp.sum(view.val_mask),
+    epoch_loss=epoch_loss,
+    steps=steps,
+    member_score=member_score,
+  )

@@ -76,12 +76,31 @@ def test_resume_refuses_another_config(runs, tmp_path):
   assert e.value.field == "out"
 
 
+def test_variants_of_packed_fields_pack_with_the_seeds_and_run_as_alone(runs, tmp_path, capsys):
+  """Two real ratios of seed 0 in one program (the fixture's: two runs) give seed 0's rows of the
+  fixture for its ratio, another curve for the other; a field that shapes the program is refused."""
+  config, whole, _, _ = runs
+  packed = mbrl_jax.train_mbpo(config, tmp_path / "vary", seeds=[0], vary=["sac.real_ratio=0.05,0.5"])
+  assert packed.runs == [{"seed": 0, "sac.real_ratio": 0.05}, {"seed": 0, "sac.real_ratio": 0.5}]
+  keep = lambda rows, i, col: [{k: v for k, v in r.items() if k not in ("time_s", "run", col)} for r in rows if r["run"] == i]  # noqa: E731 # fmt: skip
+  assert keep(packed.history, 0, "sac.real_ratio") == keep(whole.history, 0, "")
+  assert [r["return_mean"] for r in keep(packed.history, 1, "")] != [r["return_mean"] for r in keep(whole.history, 0, "")]  # fmt: skip
+  assert "sac.real_ratio 0.5: return" in run_lib.summary(packed)
+  assert run_lib.saved(packed.out)[1] == packed.runs
+  with pytest.raises(configs.ConfigError) as e:
+    mbrl_jax.train_mbpo(config, tmp_path / "no", vary={"sac.batch_size": [8, 16]})
+  assert e.value.field == "sac.batch_size" and "shapes the program" in str(e.value)
+  with pytest.raises(configs.ConfigError) as e:
+    mbrl_jax.train_mbpo(config, tmp_path / "no", vary={"sac.real_ratio": [0.5, 2.0]})
+  assert e.value.field == "sac.real_ratio"
+
+
 def test_model_rollouts_stop_at_predicted_terminations(runs, sled):
   """From real states, k = 3 steps: a rollout whose step ends it (the sled leaves [-0.3, 0.3]) adds
   that step, with discount 0, and nothing after it."""
   config = runs[0]
   init = run_lib.programs(config)[0]  # the fixture's compiled init, over its two seeds
-  state = jax.tree.map(lambda x: x[0], init(jax.vmap(jax.random.PRNGKey)(jnp.arange(2)))[0])
+  state = jax.tree.map(lambda x: x[0], init(*run_lib._inputs(config, runs[1].runs))[0])
   mbpo = make_mbpo(config)
   m = config.rollout.rollouts_per_step
   empty = state.replace(imagined=buffer.empty(state.imagined.capacity, 2, 1))
@@ -113,21 +132,30 @@ def _steps_lost(d, m: int) -> int:
 def test_the_sac_losses_and_update_are_brax_own():
   """mbpo.sac's losses are brax's `make_losses` functions, and one update is brax's sgd_step:
   the same losses on the same batch and keys."""
+  import optax
+  from brax.training import gradients
   from brax.training.agents.sac import losses as brax_losses
 
-  cfg = configs.SACConfig(hidden_sizes=(8,), batch_size=4)
-  agent = sac.make_sac(cfg, 3, 2)
-  assert all(f.__module__ == brax_losses.__name__ for f in agent.losses)
+  cfg = configs.SACConfig(hidden_sizes=(8,), batch_size=4, discounting=0.9, reward_scaling=2.0)
+  agent, params = sac.make_sac(cfg, 3, 2), sac.sac_params(cfg)
+  assert all(f.__module__ == brax_losses.__name__ for f in agent.losses(params))
   ref = brax_losses.make_losses(agent.networks, cfg.reward_scaling, cfg.discounting, 2)
-  s = agent.observe(agent.init(jax.random.PRNGKey(0)), jnp.ones((5, 3)))
+  s = agent.observe(agent.init(jax.random.PRNGKey(0), params), jnp.ones((5, 3)))
   k = jax.random.split(jax.random.PRNGKey(1), 4)
   batch = sac.Batch(
     jax.random.normal(k[0], (4, 3)), jnp.tanh(jax.random.normal(k[1], (4, 2))), jnp.arange(4.0), jnp.array([1.0, 1, 0, 1]),
     jax.random.normal(k[2], (4, 3)), jnp.array([0.0, 1, 0, 0]),
   )  # fmt: skip
-  _, metrics = agent.update(s, batch, k[3])
+  new, metrics = jax.jit(agent.update)(s, batch, k[3], params)
   key_alpha, key_critic, key_actor = jax.random.split(k[3], 3)
   t, alpha = sac.to_transition(batch), jnp.exp(s.log_alpha)
+  # The critic's step is brax's: optax.adam(learning_rate) on brax's loss (the step size is data here).
+  adam = optax.adam(cfg.learning_rate)
+  _, q_params, _ = gradients.gradient_update_fn(ref[1], adam, pmap_axis_name=None)(
+    s.q_params, s.policy_params, s.normalizer, s.target_q_params, alpha, t, key_critic, optimizer_state=adam.init(s.q_params)
+  )  # fmt: skip
+  for got, want in zip(jax.tree.leaves(new.q_params), jax.tree.leaves(q_params)):
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
   expected = {
     "alpha_loss": ref[0](s.log_alpha, s.policy_params, s.normalizer, t, key_alpha),
     "critic_loss": ref[1](s.q_params, s.policy_params, s.normalizer, s.target_q_params, alpha, t, key_critic),
@@ -157,6 +185,8 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
     (["--preset", "cpu", "--out", out + "-new"], "argument --preset: must be one of"),
     (["--set", "rollout.schedule=[1,2]", "--out", out + "-new"], "argument --set: rollout.schedule: must be"),
     (["--resume", "--out", out, "--preset", "mbpo"], "argument --preset"),
+    (["--vary", "sac.batch_size=8,16", "--out", out + "-new"], "argument --vary: sac.batch_size: shapes the program"),
+    (["--resume", "--out", out, "--seeds", "0", "2"], "argument --seeds: differs from"),
   ):
     assert cli.main(["mbpo", "sled", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -142,7 +142,7 @@ def cmd_mbmf(args, cmd: Command) -> int:
 
 
 def cmd_mbpo(args, cmd: Command) -> int:
-  from mbrl_jax import api, envs
+  from mbrl_jax import api, envs, sweep
 
   setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
   from mbrl_jax.mbpo import run
@@ -151,23 +151,13 @@ def cmd_mbpo(args, cmd: Command) -> int:
   name = args.preset or "mbpo-cpu"
   cmd.kind, cmd.base = "mbpo", f"--preset {name}"
   cmd.names = {k: v for k, v in options.NAMES.items() if k != "steps"}  # MBPO's steps is a config field
-  if args.resume:  # the saved config and seeds; an option that changes them is refused
+  if args.resume:
     cmd.names = {**cmd.names, "out": "--resume"}
-    if args.out is None:
-      raise configs.ConfigError("out", "needs --out DIR, the run to continue")
-    if args.preset is not None:
-      raise configs.ConfigError("preset", "is not for --resume: the run continues with its saved config", args.preset)
-    config, seeds = run.saved(args.out)
-    config, seeds = configs.replace(config, **fields), args.seeds or seeds
-    if args.env not in (None, config.env.name):
-      raise configs.ConfigError("env.name", f"differs from the run's {config.env.name!r}", args.env)
-  else:
-    if args.env is None:
-      raise configs.ConfigError("env.name", "needs the env to run (or --resume --out DIR)")
-    preset = configs.get_mbpo_preset(name, args.env)
-    config, seeds = configs.replace(preset, **{**envs.module_fields(args.env, args.env_module), **fields}), args.seeds
+  modules = envs.module_fields(args.env, args.env_module) if args.env and not args.resume else {}
+  config = run.config_for(args.env, args.preset, {**modules, **fields}, resume=args.resume, out=args.out)
+  cmd.given.update({f: "--vary" for f in sweep.parse_vary(args.vary)})
   cmd.out = args.out if args.out is not None else api.default_run_dir(config, name)
-  result = api.train_mbpo(config, cmd.out, seeds=seeds, resume=args.resume)
+  result = api.train_mbpo(config, cmd.out, seeds=args.seeds, vary=args.vary or None, resume=args.resume)
   return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
 
 
@@ -201,12 +191,5 @@ def cmd_render(args, cmd: Command) -> int:
   return _say("\n".join(map(str, paths)))
 
 
-COMMANDS = {
-  "run": cmd_run,
-  "mbpo": cmd_mbpo,
-  "evaluate": cmd_evaluate,
-  "sweep": cmd_sweep,
-  "mbmf": cmd_mbmf,
-  "mbmf-compare": cmd_mbmf_compare,
-  "render": cmd_render,
-}
+# `cmd_mbmf_compare` is `mbmf-compare`.
+COMMANDS = {name[4:].replace("_", "-"): f for name, f in dict(globals()).items() if name.startswith("cmd_")}

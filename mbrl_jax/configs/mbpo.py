@@ -11,7 +11,7 @@ from mbrl_jax.configs._validate import check as _check
 from mbrl_jax.configs._validate import check_float as _check_float
 from mbrl_jax.configs._validate import check_int as _check_int
 from mbrl_jax.configs.overrides import build
-from mbrl_jax.configs.schemas import DynamicsConfig, EnvConfig, Json, check_seed
+from mbrl_jax.configs.schemas import DynamicsConfig, EnvConfig, Json, check_seed, packed, packed_fields
 
 
 def _widths(obj, field: str) -> None:
@@ -42,13 +42,13 @@ class SACConfig:
   """
 
   hidden_sizes: tuple = (256, 256)
-  learning_rate: float = 3e-4
-  discounting: float = 0.99
-  tau: float = 0.005
+  learning_rate: float = packed(3e-4)
+  discounting: float = packed(0.99)
+  tau: float = packed(0.005)
   batch_size: int = 256
-  reward_scaling: float = 1.0
+  reward_scaling: float = packed(1.0)
   updates_per_step: int = 20
-  real_ratio: float = 0.05
+  real_ratio: float = packed(0.05)
 
   def __post_init__(self):
     _widths(self, "hidden_sizes")
@@ -123,7 +123,7 @@ class MBPOConfig(Json):
   init_steps: int = 5_000
   epoch_length: int = 1_000
   eval_episodes: int = 4
-  seed: int = 0
+  seed: int = packed(0)
 
   def __post_init__(self):
     _check(self.dynamics.kind == "pe", "dynamics.kind", "must be 'pe' (MBPO samples a probabilistic ensemble)", self.dynamics.kind)  # fmt: skip
@@ -144,6 +144,19 @@ class MBPOConfig(Json):
       f"must be a multiple of the {members} elites for propagation {self.dynamics.propagation!r}",
       self.rollout.rollouts_per_step,
     )
+
+  @classmethod
+  def packed_fields(cls) -> dict:
+    """{dotted field: its program value} of the fields a run's program takes as data (marked
+    `packed`): runs that differ only in them pack into one program (mbpo.run)."""
+    return packed_fields(cls)
+
+  def program_config(self) -> "MBPOConfig":
+    """This config with its packed fields at their program values: runs of equal program configs
+    share one compiled program."""
+    from mbrl_jax.configs.overrides import replace
+
+    return replace(self, **self.packed_fields())
 
   @property
   def epochs(self) -> int:

@@ -36,6 +36,18 @@ def packed(default: Any, program_value: Any = None) -> Any:
   return dataclasses.field(default=default, metadata={"packed": value})
 
 
+def packed_fields(cls) -> dict:
+  """{dotted field: its program value} of the fields of the config class `cls` marked `packed`
+  (its own and its groups')."""
+  out = {}
+  for f in dataclasses.fields(cls):
+    if "packed" in f.metadata:
+      out[f.name] = f.metadata["packed"]
+    elif dataclasses.is_dataclass(f.default):
+      out.update({f"{f.name}.{g.name}": g.metadata["packed"] for g in dataclasses.fields(f.default) if "packed" in g.metadata})  # fmt: skip
+  return out
+
+
 ENV_IMPLS = ("jax", "warp")  # MJX implementations (mujoco.mjx.put_model's impl)
 PREDICT_DTYPES = ("float32", "bfloat16", "auto")
 MODEL_KINDS = ("det", "pe", "oracle")
@@ -270,16 +282,7 @@ class MBRLConfig(Json):
 
   @classmethod
   def packed_fields(cls) -> dict:
-    """{dotted field: its program value} of the fields marked `packed`."""
-    out = {}
-    for f in dataclasses.fields(cls):
-      if "packed" in f.metadata:
-        out[f.name] = f.metadata["packed"]
-      elif dataclasses.is_dataclass(f.default):
-        out.update(
-          {f"{f.name}.{g.name}": g.metadata["packed"] for g in dataclasses.fields(f.default) if "packed" in g.metadata}
-        )
-    return out
+    return packed_fields(cls)
 
   def __post_init__(self):
     object.__setattr__(self, "eval_horizons", tuple(self.eval_horizons))

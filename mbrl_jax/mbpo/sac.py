@@ -47,13 +47,26 @@ class Batch(NamedTuple):
   truncation: jax.Array  # [B], 1 where the episode was cut by its time limit (no bootstrap target)
 
 
+class SACParams(NamedTuple):
+  """A run's SAC settings as data (the config fields marked `packed`): scalars, [R] for R packed runs."""
+
+  learning_rate: jax.Array  # Adam step size of the policy and the Q networks
+  discounting: jax.Array
+  tau: jax.Array
+  reward_scaling: jax.Array
+
+
+def sac_params(config: SACConfig) -> SACParams:
+  return SACParams(*(jnp.float32(getattr(config, f)) for f in SACParams._fields))
+
+
 class SAC(NamedTuple):
   networks: Any  # brax's SACNetworks
-  init: Any  # key -> SACState
-  update: Any  # (SACState, Batch, key) -> (SACState, {'critic_loss', 'actor_loss', 'alpha_loss', 'alpha'})
+  init: Any  # (key, SACParams) -> SACState
+  update: Any  # (SACState, Batch, key, SACParams) -> (SACState, {'critic_loss', 'actor_loss', 'alpha_loss', 'alpha'})
   observe: Any  # (SACState, obs [N, O]) -> SACState with the normalizer updated
   act: Any  # (SACState, obs [..., O], key, deterministic: bool) -> action [..., A]
-  losses: Any  # brax's (alpha_loss, critic_loss, actor_loss)
+  losses: Any  # (SACParams) -> brax's (alpha_loss, critic_loss, actor_loss)
 
 
 def to_transition(b: Batch) -> types.Transition:
@@ -71,24 +84,33 @@ def make_sac(config: SACConfig, obs_size: int, action_size: int) -> SAC:
     preprocess_observations_fn=running_statistics.normalize,
     hidden_layer_sizes=config.hidden_sizes,
   )
-  losses = sac_losses.make_losses(nets, config.reward_scaling, config.discounting, action_size)
-  alpha_opt, policy_opt, q_opt = optax.adam(3e-4), optax.adam(config.learning_rate), optax.adam(config.learning_rate)
-  alpha_update = gradients.gradient_update_fn(losses[0], alpha_opt, pmap_axis_name=None)
-  critic_update = gradients.gradient_update_fn(losses[1], q_opt, pmap_axis_name=None)
-  actor_update = gradients.gradient_update_fn(losses[2], policy_opt, pmap_axis_name=None)
+  # The step size lives in the optimizer states and the other settings are traced, so that runs
+  # with different settings share one program (brax's make_losses closes over plain numbers).
+  losses = lambda p: sac_losses.make_losses(nets, p.reward_scaling, p.discounting, action_size)  # noqa: E731
+  # Only the step size is traced: optax.adam's other arguments stay Python numbers, as in brax's.
+  adam = optax.inject_hyperparams(optax.adam, static_args=("b1", "b2", "eps", "eps_root"))(learning_rate=config.learning_rate)  # fmt: skip
+  alpha_opt = optax.adam(3e-4)
 
-  def init(key: jax.Array) -> SACState:
+  def adam_init(params, lr):
+    state = adam.init(params)
+    return state._replace(hyperparams={**state.hyperparams, "learning_rate": jnp.asarray(lr, jnp.float32)})
+
+  def init(key: jax.Array, p: SACParams) -> SACState:
     key_policy, key_q = jax.random.split(key)
     policy_params, q_params = nets.policy_network.init(key_policy), nets.q_network.init(key_q)
     log_alpha = jnp.zeros((), jnp.float32)
     return SACState(
-      policy_params=policy_params, policy_opt=policy_opt.init(policy_params), q_params=q_params,
-      q_opt=q_opt.init(q_params), target_q_params=q_params, log_alpha=log_alpha, alpha_opt=alpha_opt.init(log_alpha),
-      normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
+      policy_params=policy_params, policy_opt=adam_init(policy_params, p.learning_rate), q_params=q_params,
+      q_opt=adam_init(q_params, p.learning_rate), target_q_params=q_params, log_alpha=log_alpha,
+      alpha_opt=alpha_opt.init(log_alpha), normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
     )  # fmt: skip
 
-  def update(s: SACState, batch: Batch, key: jax.Array):
+  def update(s: SACState, batch: Batch, key: jax.Array, p: SACParams):
     """brax's `sgd_step` on one batch."""
+    alpha_loss_fn, critic_loss_fn, actor_loss_fn = losses(p)
+    alpha_update = gradients.gradient_update_fn(alpha_loss_fn, alpha_opt, pmap_axis_name=None)
+    critic_update = gradients.gradient_update_fn(critic_loss_fn, adam, pmap_axis_name=None)
+    actor_update = gradients.gradient_update_fn(actor_loss_fn, adam, pmap_axis_name=None)
     t = to_transition(batch)
     key_alpha, key_critic, key_actor = jax.random.split(key, 3)
     alpha_loss, log_alpha, alpha_state = alpha_update(
@@ -101,7 +123,7 @@ def make_sac(config: SACConfig, obs_size: int, action_size: int) -> SAC:
     actor_loss, policy_params, policy_state = actor_update(
       s.policy_params, s.normalizer, s.q_params, alpha, t, key_actor, optimizer_state=s.policy_opt
     )
-    target = jax.tree.map(lambda x, y: x * (1 - config.tau) + y * config.tau, s.target_q_params, q_params)
+    target = jax.tree.map(lambda x, y: x * (1 - p.tau) + y * p.tau, s.target_q_params, q_params)
     new = s.replace(
       policy_params=policy_params, policy_opt=policy_state, q_params=q_params, q_opt=q_state,
       target_q_params=target, log_alpha=log_alpha, alpha_opt=alpha_state,
