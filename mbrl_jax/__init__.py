@@ -1,7 +1,7 @@
 """mbrl-jax: Nagabandi et al. 2017 (model-based RL with model-free fine-tuning) on MJX, in JAX."""
 
 from mbrl_jax._gl import choose_gl_backend as setup_gl
-from mbrl_jax.api import Result, run_mbmf, run_sweep, saved_config, train, train_mbpo
+from mbrl_jax.api import Result, run_mbmf, run_sweep, saved_config, sweep_mbpo, train, train_mbpo
 from mbrl_jax.configs import (
   PRESETS,
   CEMConfig,
@@ -41,6 +41,7 @@ from mbrl_jax.planning import (
 
 __all__ = [
   "train",
+  "sweep_mbpo",
   "train_mbpo",
   "run_sweep",
   "saved_config",

@@ -359,6 +359,28 @@ def run_mbmf(
     )
 
 
+def sweep_mbpo(
+  config: "configs.MBPOConfig | str",
+  out: "Path | str",
+  *,
+  seeds: Optional[Sequence[int]] = None,
+  vary: "dict | Sequence[str] | None" = None,
+  progress_fn: Optional[ProgressFn] = None,
+) -> list:
+  """Runs (or continues: the same call) MBPO for every variant of `vary` over `seeds`: variants of
+  the fields a program takes as data pack with the seeds into one program (as `train_mbpo`); each
+  combination of the other fields (`sac.updates_per_step`, `rollout.rollouts_per_step`, ...) is a
+  program of its own, run in turn under out/programs/I/. Returns [mbpo.Result] per program;
+  out/summary.md holds every run's last evaluation."""
+  from mbrl_jax.mbpo import run, sweep
+
+  if vary is not None and not isinstance(vary, dict):
+    from mbrl_jax import sweep as sweep_lib
+
+    vary = sweep_lib.parse_vary([vary] if isinstance(vary, str) else vary)
+  return sweep.sweep(run._config(config), out, seeds=seeds, vary=vary, progress_fn=progress_fn)
+
+
 def train_mbpo(
   config: "configs.MBPOConfig | str",
   out: "Path | str",

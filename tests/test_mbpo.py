@@ -95,6 +95,37 @@ def test_variants_of_packed_fields_pack_with_the_seeds_and_run_as_alone(runs, tm
   assert e.value.field == "sac.real_ratio"
 
 
+def test_a_sweep_refuses_a_bad_value_of_a_field_that_shapes_the_program(runs, tmp_path):
+  from mbrl_jax.mbpo import sweep
+
+  config = runs[0]
+  assert sweep.plan_programs(config, {"sac.updates_per_step": [2, 3], "sac.real_ratio": [0.1]}) == [
+    {"sac.updates_per_step": 2}, {"sac.updates_per_step": 3}
+  ]  # fmt: skip
+  for vary, field in (({"sac.updates_per_step": [2, 0]}, "sac.updates_per_step"), ({"sac.nope": [1]}, "sac.nope")):
+    with pytest.raises(configs.ConfigError) as e:
+      mbrl_jax.sweep_mbpo(config, tmp_path / "no", vary=vary)
+    assert e.value.field == field
+  assert not (tmp_path / "no").exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_runs_a_program_per_shape_and_the_same_call_reads_it_back(runs, tmp_path):
+  """G = 2 is the fixture's program (its rows exactly), G = 3 another; the same call again runs nothing."""
+  config, whole, _, _ = runs
+  rows = []
+  results = mbrl_jax.sweep_mbpo(config, tmp_path / "sw", seeds=[0, 1], vary=["sac.updates_per_step=2,3"], progress_fn=lambda e, r: rows.append(r))  # fmt: skip
+  drop = lambda h: [{k: v for k, v in r.items() if k != "time_s"} for r in h]  # noqa: E731
+  assert drop(results[0].history) == drop(whole.history) and results[1].config.sac.updates_per_step == 3
+  assert drop(results[1].history) != drop(whole.history) and {r["program"] for r in rows} == {0, 1}
+  again = mbrl_jax.sweep_mbpo(config, tmp_path / "sw", seeds=[0, 1], vary=["sac.updates_per_step=2,3"])
+  assert [drop(r.history) for r in again] == [drop(r.history) for r in results]
+  assert "sac.updates_per_step=3" in (tmp_path / "sw" / "summary.md").read_text()
+  with pytest.raises(configs.ConfigError) as e:
+    mbrl_jax.sweep_mbpo(config, tmp_path / "sw", seeds=[0, 1], vary=["sac.updates_per_step=2,4"])
+  assert e.value.field == "out"
+
+
 def test_model_rollouts_stop_at_predicted_terminations(runs, sled):
   """From real states, k = 3 steps: a rollout whose step ends it (the sled leaves [-0.3, 0.3]) adds
   that step, with discount 0, and nothing after it."""
@@ -185,7 +216,8 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
     (["--preset", "cpu", "--out", out + "-new"], "argument --preset: must be one of"),
     (["--set", "rollout.schedule=[1,2]", "--out", out + "-new"], "argument --set: rollout.schedule: must be"),
     (["--resume", "--out", out, "--preset", "mbpo"], "argument --preset"),
-    (["--vary", "sac.batch_size=8,16", "--out", out + "-new"], "argument --vary: sac.batch_size: shapes the program"),
+    (["--vary", "sac.nope=8,16", "--out", out + "-new"], "argument --vary: sac.nope: is not a config field"),
+    (["--vary", "sac.batch_size=8,16"], "argument --out: needs --out DIR for a sweep"),
     (["--resume", "--out", out, "--seeds", "0", "2"], "argument --seeds: differs from"),
   ):
     assert cli.main(["mbpo", "sled", *argv]) == 2

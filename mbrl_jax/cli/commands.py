@@ -145,7 +145,7 @@ def cmd_mbpo(args, cmd: Command) -> int:
   from mbrl_jax import api, envs, sweep
 
   setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
-  from mbrl_jax.mbpo import run
+  from mbrl_jax.mbpo import run, stages
 
   fields, cmd.given = typed(args, options.MBPO_OPTIONS)
   name = args.preset or "mbpo-cpu"
@@ -155,9 +155,18 @@ def cmd_mbpo(args, cmd: Command) -> int:
     cmd.names = {**cmd.names, "out": "--resume"}
   modules = envs.module_fields(args.env, args.env_module) if args.env and not args.resume else {}
   config = run.config_for(args.env, args.preset, {**modules, **fields}, resume=args.resume, out=args.out)
-  cmd.given.update({f: "--vary" for f in sweep.parse_vary(args.vary)})
+  vary = sweep.parse_vary(args.vary)
+  cmd.given.update({f: "--vary" for f in vary})
+  cmd.out = args.out
+  if any(f not in stages.PACKED for f in vary):  # programs of their own: a sweep (the same command continues it)
+    if args.out is None:
+      raise configs.ConfigError(
+        "out", "needs --out DIR for a sweep of several programs (the same command continues it)"
+      )
+    results = api.sweep_mbpo(config, cmd.out, seeds=args.seeds, vary=vary)
+    return _outputs("".join(map(run.summary, results)), [Path(cmd.out) / n for n in ("summary.md", "programs")])
   cmd.out = args.out if args.out is not None else api.default_run_dir(config, name)
-  result = api.train_mbpo(config, cmd.out, seeds=args.seeds, vary=args.vary or None, resume=args.resume)
+  result = api.train_mbpo(config, cmd.out, seeds=args.seeds, vary=vary or None, resume=args.resume)
   return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
 
 

@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
   mbpo.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
   mbpo.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   mbpo.add_argument("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)")
-  mbpo.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="variants packed with the seeds: sac.real_ratio=0.05,0.2")  # fmt: skip
+  mbpo.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="variants: sac.real_ratio=0.05,0.2 (packed with the seeds) or of fields that shape the program (a program each)")  # fmt: skip
   _add(mbpo, MBPO_OPTIONS, "any MBPO config field, e.g. rollout.schedule=[20,100,1,15]")
   ev = sub.add_parser("evaluate", help="a run's agent in Gymnasium's own MuJoCo task of its body")
   ev.add_argument("run_dir", help="a run directory (run, mbpo; with --policy STAGE its mbmf/)")
