@@ -359,6 +359,15 @@ def run_mbmf(
     )
 
 
+def _mbpo_vary(vary) -> "dict | None":
+  """`vary` as {field: values}: a dict as given, "FIELD=V1,V2" or a list of them parsed."""
+  if vary is None or isinstance(vary, dict):
+    return vary
+  from mbrl_jax import sweep as sweep_lib
+
+  return sweep_lib.parse_vary([vary] if isinstance(vary, str) else vary)
+
+
 def sweep_mbpo(
   config: "configs.MBPOConfig | str",
   out: "Path | str",
@@ -374,11 +383,7 @@ def sweep_mbpo(
   out/summary.md holds every run's last evaluation."""
   from mbrl_jax.mbpo import run, sweep
 
-  if vary is not None and not isinstance(vary, dict):
-    from mbrl_jax import sweep as sweep_lib
-
-    vary = sweep_lib.parse_vary([vary] if isinstance(vary, str) else vary)
-  return sweep.sweep(run._config(config), out, seeds=seeds, vary=vary, progress_fn=progress_fn)
+  return sweep.sweep(run._config(config), out, seeds=seeds, vary=_mbpo_vary(vary), progress_fn=progress_fn)
 
 
 def train_mbpo(
@@ -408,8 +413,4 @@ def train_mbpo(
   """
   from mbrl_jax.mbpo import run
 
-  if vary is not None and not isinstance(vary, dict):
-    from mbrl_jax import sweep as sweep_lib
-
-    vary = sweep_lib.parse_vary([vary] if isinstance(vary, str) else vary)
-  return run.train(config, out, seeds=seeds, vary=vary, resume=resume, progress_fn=progress_fn)
+  return run.train(config, out, seeds=seeds, vary=_mbpo_vary(vary), resume=resume, progress_fn=progress_fn)
