@@ -1,6 +1,5 @@
 """mbrl-jax: Nagabandi et al. 2017 (model-based RL with model-free fine-tuning) on MJX, in JAX."""
 
-from mbrl_jax._gl import choose_gl_backend as setup_gl
 from mbrl_jax.api import Result, run_mbmf, run_sweep, saved_config, sweep_mbpo, train, train_mbpo
 from mbrl_jax.configs import (
   PRESETS,
@@ -38,6 +37,7 @@ from mbrl_jax.planning import (
   make_planner,
   plan,
 )
+from mbrl_jax.process import choose_gl_backend as setup_gl
 
 __all__ = [
   "train",

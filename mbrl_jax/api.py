@@ -204,6 +204,8 @@ def train(
 
 def saved_config(out: "Path | str") -> MBRLConfig:
   """The config saved in the run directory `out` (ConfigError('out') where it holds none)."""
+  if out is None:
+    raise configs.ConfigError("out", "needs the run directory to continue")
   out = preflight.check_out(out)
   if not (out / "config.json").is_file():
     hint = "; start it without resume" if rundir.run_files(out) else ""
@@ -219,8 +221,6 @@ def saved_config(out: "Path | str") -> MBRLConfig:
 def _resume_config(config, out) -> tuple:
   """(out, config) of a run to continue: the config saved in `out`, or `config` where it differs
   from that only in more `iterations` (the run is extended)."""
-  if out is None:
-    raise configs.ConfigError("out", "resume needs the run directory")
   saved = saved_config(out)
   if config is not None:
     config = _config(config, configs.PRESETS, MBRLConfig)

@@ -189,8 +189,11 @@ class Checkpointer:
 # --- resuming a run directory: the newest intact step, damaged ones set aside ---------------------
 
 
-class ConfigMismatch(ValueError):
-  """The run directory's checkpoints were written with another config."""
+class ConfigMismatch(configs.ConfigError):
+  """The run directory's checkpoints were written with another config (field 'config')."""
+
+  def __init__(self, message: str):
+    super().__init__("config", message)
 
 
 def step_stages(meta: dict, default: mbrl.MBRL) -> mbrl.MBRL:

@@ -50,12 +50,10 @@ class Watch:
 
   Args:
     exit_on_second: a second signal ends the process at once (os._exit(130)).
-    say: where the immediate notice goes (default: stderr).
   """
 
-  def __init__(self, exit_on_second: bool = False, say: Optional[Callable[[str], None]] = None):
+  def __init__(self, exit_on_second: bool = False):
     self.exit_on_second = exit_on_second
-    self.say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     self.stage = "starting"  # what the run is doing now, for the notice
     self.quit_hint: Callable[[], str] = lambda: ""  # how to go on, said when a second signal quits
     self._signum: Optional[int] = None
@@ -100,12 +98,12 @@ class Watch:
       n = self._count
     if count and n == 1:
       again = "; Ctrl-C again to quit at once" if self.exit_on_second else ""
-      self.say(
+      _say(
         f"\n{signal.Signals(signum).name}: stopping once {self.stage} finishes (committed checkpoints are kept{again})"
       )
     elif count and n >= 2 and self.exit_on_second:
       hint = self.quit_hint()
-      self.say(
+      _say(
         f"{signal.Signals(signum).name} again: quitting now; the committed checkpoints are intact"
         + (f"; {hint}" if hint else "")
       )
@@ -207,3 +205,16 @@ def caused_by_interrupt(e: BaseException) -> bool:
     seen.add(id(e))
     e = e.__cause__ or e.__context__
   return False
+
+
+def exit_at_once() -> bool:
+  """Whether a process that stops now should end at once (os._exit) rather than wind down: a
+  background compile that nothing will use would hold the interpreter's exit (and its teardown
+  crashes under a compiling thread), and with several processes JAX's shutdown barrier would wait
+  for the others, which stop at their next collective instead."""
+  compiling = any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate())
+  return compiling or ("jax" in sys.modules and sys.modules["jax"].distributed.is_initialized())
+
+
+def _say(text: str) -> None:  # the immediate notice of a signal
+  print(text, file=sys.stderr, flush=True)

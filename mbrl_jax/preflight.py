@@ -209,11 +209,7 @@ def check_impl(config: MBRLConfig) -> None:
   """MuJoCo Warp only where its package imports (the env would refuse it later, after writing)."""
   from mbrl_jax.envs import core
 
-  if config.env.impl == "warp" and not core.warp_available():
-    raise ConfigError(
-      "env.impl",
-      "'warp' needs MuJoCo Warp (pip install mujoco-warp warp-lang; an NVIDIA GPU), which is not importable here",
-    )
+  core.check_impl(config.env.impl)
 
 
 def check_out(out: "Path | str", field: str = "out") -> Path:

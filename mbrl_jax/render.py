@@ -29,7 +29,7 @@ GL_HINT = (
 
 def check_gl() -> Optional[str]:
   """None if an offscreen context can be made, else a one-line reason with the fix."""
-  from mbrl_jax._gl import choose_gl_backend
+  from mbrl_jax.process import choose_gl_backend
 
   choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   try:
@@ -216,14 +216,18 @@ def render(
   run_dir: "Path | str", policy: str = "mpc", iteration: Optional[int] = None, steps=None, width=320, height=240
 ) -> tuple:
   """An MPC episode (`policy` 'mpc', of `iteration`) or an MB-MF stage's policy, the run directory
-  held (rundir.lock) meanwhile; returns the MP4 and GIF paths."""
+  held (rundir.lock) meanwhile; returns the MP4 and GIF paths (process.NoGL without OpenGL)."""
   import contextlib
 
   from mbrl_jax import rundir
   from mbrl_jax.configs import ConfigError
+  from mbrl_jax.process import NoGL
 
   if policy != "mpc" and iteration is not None:
     raise ConfigError("iteration", "is an MPC episode's: only with policy 'mpc'", iteration)
+  problem = check_gl()
+  if problem:
+    raise NoGL(problem)
   for name, value, low in (
     ("width", width, 16),
     ("height", height, 16),

@@ -108,9 +108,7 @@ def plan_sweep(
   `configs.program_config`. Raises ConfigError naming a bad study ('studies'), seed list ('seeds') or field or value.
   """
   studies = list(STUDIES) if "all" in studies else list(studies)
-  seeds = tuple(int(s) for s in seeds)
-  if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-    raise configs.ConfigError("seeds", "must be distinct integers >= 0", list(seeds))
+  seeds = configs.check_seeds(seeds)
   wanted = [(s, *STUDIES[s]) if s in STUDIES else _unknown_study(s) for s in studies]
   for field, values in (vary or {}).items():
     if field == "seed":

@@ -139,7 +139,7 @@ def test_missing_gl_backend_gives_a_notice_not_a_crash(tmp_path):
   ],
 )
 def test_gl_backend_follows_the_libraries_present(monkeypatch, libs, nvidia, expected):
-  from mbrl_jax import _gl
+  from mbrl_jax import process as _gl
 
   monkeypatch.delenv("MUJOCO_GL", raising=False)
   monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)

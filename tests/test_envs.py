@@ -179,8 +179,8 @@ def test_no_brax_warning_or_mjx_notice_on_a_normal_run():
   """Building and stepping the env, and importing brax's PPO after the CLI's setup, print nothing."""
   code = (
     "import warnings; warnings.simplefilter('always')\n"
-    "from mbrl_jax import cli, configs, envs\n"
-    "cli.setup_jax()\n"
+    "from mbrl_jax import configs, envs, process\n"
+    "process.setup_jax()\n"
     "import brax.training.agents.ppo.train\n"
     "from mbrl_jax import finetune, mbmf\n"
     "envs.make_env(configs.EnvConfig())\n"

@@ -217,7 +217,7 @@ def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, ca
     (["--set", "rollout.schedule=[1,2]", "--out", out + "-new"], "argument --set: rollout.schedule: must be"),
     (["--resume", "--out", out, "--preset", "mbpo"], "argument --preset"),
     (["--vary", "sac.nope=8,16", "--out", out + "-new"], "argument --vary: sac.nope: is not a config field"),
-    (["--vary", "sac.batch_size=8,16"], "argument --out: needs --out DIR for a sweep"),
+    (["--vary", "sac.batch_size=8,16"], "argument --out: needs the sweep's directory"),
     (["--resume", "--out", out, "--seeds", "0", "2"], "argument --seeds: differs from"),
   ):
     assert cli.main(["mbpo", "sled", *argv]) == 2

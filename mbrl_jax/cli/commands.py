@@ -4,37 +4,21 @@ the API and prints what it wrote."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
-import os
 import sys
 from pathlib import Path
 
-from mbrl_jax import configs, distributed, rundir
+from mbrl_jax import configs, rundir
 from mbrl_jax.cli import options
 from mbrl_jax.cli.options import UsageError, typed, usage
-
-
-def setup_jax() -> None:
-  """A command's process-wide settings: JAX's persistent compilation cache (MBRL_JAX_CACHE, empty
-  for none), Orbax's absl lines off the terminal (their errors reach the user as one line), and
-  mujoco.mjx imported first without its notice about the optional Warp backend."""
-  for name in ("absl", "asyncio"):  # asyncio: Orbax's failed writes, reported again at exit
-    logging.getLogger(name).setLevel(logging.CRITICAL)
-  from mbrl_jax.envs import core
-
-  core.import_mjx()
-  import jax
-
-  cache = os.environ.get("MBRL_JAX_CACHE", str(Path.home() / ".cache" / "mbrl_jax" / "xla"))
-  if cache:
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+from mbrl_jax.process import setup_jax
 
 
 @contextlib.contextmanager
 def messages():
   """The library's log records (INFO and up) printed on stdout while a command runs; the logger is
-  as it was afterwards (printed once, here: it does not propagate meanwhile)."""
+  as it was afterwards (it does not propagate meanwhile, so each line prints once)."""
   handler, logger = logging.StreamHandler(sys.stdout), logging.getLogger("mbrl_jax")
   handler.setFormatter(logging.Formatter("%(message)s"))
   saved = logger.level, logger.propagate
@@ -45,16 +29,20 @@ def messages():
     yield
   finally:
     logger.removeHandler(handler)
-    logger.setLevel(saved[0])
-    logger.propagate = saved[1]
+    logger.level, logger.propagate = saved
 
 
+@dataclasses.dataclass
 class Command:
   """What the command in progress writes (`kind`, `out`), for the advice after an interrupt or a
   failure, and what its ConfigErrors become (`given`: field -> the option that gave it; `base`: what
   the other fields came from; `names`: the arguments of fields that are not config fields)."""
 
-  kind, out, given, base, names = "run", None, {}, "", options.NAMES
+  kind: str = "run"
+  out: "str | Path | None" = None
+  given: dict = dataclasses.field(default_factory=dict)
+  base: str = ""
+  names: dict = dataclasses.field(default_factory=lambda: dict(options.NAMES))
 
   def hint(self, error: BaseException | None = None) -> str:
     return rundir.advice(self.out, self.kind, error)
@@ -68,56 +56,48 @@ def _say(text: str) -> int:
   return 0
 
 
-def _outputs(summary: str, paths) -> int:
+def _outputs(summary: str, directory, names, more=()) -> int:
+  paths = [p for p in (Path(directory) / n for n in names) if p.exists()] + list(more)
   return _say(f"\n{summary}\noutputs:\n" + "\n".join(f"  {p}" for p in paths))
 
 
 def cmd_run(args, cmd: Command) -> int:
-  from mbrl_jax import api, checkpoint, render, reporting
+  from mbrl_jax import api, render, reporting
 
   fields, cmd.given = typed(args, options.RUN_OPTIONS)
   cmd.base = f"--preset {args.preset}"
   if args.resume:  # options change the saved config: more --iterations extends the run
-    cmd.names = {**options.NAMES, "out": "--resume", "config": "--resume"}
-    if args.out is None:
-      raise configs.ConfigError("out", "needs --out DIR, the run to continue")
+    cmd.names.update(out="--resume", config="--resume")
     config = configs.replace(api.saved_config(args.out), **fields) if fields else None
   else:
     config = options.resolve_config(args)
-  cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset)
+  cmd.out = args.out if args.out is not None or args.resume else api.default_run_dir(config, args.preset)
   setup_jax()
   progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))  # noqa: E731
-  try:
-    result = api.train(config, cmd.out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
-  except checkpoint.ConfigMismatch as e:
-    raise UsageError(f"argument --resume: {e}")
-  names = (*rundir.RUN_FILES, *(("tensorboard",) if args.tensorboard else ()))
-  outputs = [Path(cmd.out) / n for n in names] + ([] if args.no_render else render.render_last(cmd.out))
-  return _outputs(reporting.summary_table(result.history, result.config.eval_horizons) + "\n", outputs)
+  result = api.train(config, cmd.out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
+  videos = [] if args.no_render else render.render_last(cmd.out)
+  summary = reporting.summary_table(result.history, result.config.eval_horizons) + "\n"
+  return _outputs(summary, cmd.out, (*rundir.RUN_FILES, "tensorboard"), videos)
 
 
 def cmd_sweep(args, cmd: Command) -> int:
-  from mbrl_jax import api, envs, reporting, sweep
+  from mbrl_jax import api, distributed, envs, reporting, sweep
 
-  fields, cmd.given = typed(args, options.RUN_OPTIONS[:1])  # --iterations and --set
-  studies = sweep.STUDIES if "all" in args.studies else [s for s in args.studies if s in sweep.STUDIES]
-  cmd.given.update({sweep.STUDIES[s][0]: "--studies" for s in studies})
   cmd.kind, cmd.out, cmd.base = "sweep", args.out, f"--preset {args.preset}"
-  modules = envs.module_fields(args.env, args.env_module)
-  base = configs.replace(configs.get_preset(args.preset, args.env), **{**modules, **fields})
-  vary = sweep.parse_vary(args.vary)
-  cmd.given.update({f: "--vary" for f in vary})
-  where = {"coordinator": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
-  if args.distributed or any(v is not None for v in where.values()):
-    distributed.initialize(**where)  # before anything starts JAX's backends
+  preset = lambda: configs.get_preset(args.preset, args.env)  # noqa: E731
+  base = options.resolve(args, options.RUN_OPTIONS[:1], preset, lambda: envs.module_fields(args.env, args.env_module))
+  cmd.given = typed(args, options.RUN_OPTIONS[:1])[1]
+  studies = sweep.STUDIES if "all" in args.studies else [s for s in args.studies if s in sweep.STUDIES]
+  cmd.given.update({sweep.STUDIES[s][0]: "--studies" for s in studies} | {f.split("=")[0]: "--vary" for f in args.vary})
+  where = {k: getattr(args, k) for k in ("coordinator", "num_processes", "process_id") if getattr(args, k) is not None}
   setup_jax()
   _say(f"sweep directory: {args.out} (preset {args.preset})")
-  first = lambda i, row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731
+  first = lambda i, row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731  one line per iteration
   try:
     api.run_sweep(
-      base, args.out, studies=args.studies, seeds=args.seeds, vary=vary, time_limit=args.time_limit, devices=args.devices,
-      progress_fn=lambda i, row: first(i, row) and _say(reporting.sweep_progress_line(i, row)),
-      command=" ".join(["python -m mbrl_jax", *sys.argv[1:]]),
+      base, args.out, studies=args.studies, seeds=args.seeds, vary=args.vary, time_limit=args.time_limit,
+      devices=args.devices, progress_fn=lambda i, row: first(i, row) and _say(reporting.sweep_progress_line(i, row)),
+      command=" ".join(["python -m mbrl_jax", *sys.argv[1:]]), distributed=where or args.distributed,
     )  # fmt: skip
   except sweep.TimeUp as e:
     return _say(f"{e}; stopped at a committed checkpoint: the same command continues the sweep")
@@ -125,7 +105,7 @@ def cmd_sweep(args, cmd: Command) -> int:
     return _say(f"process {distributed.process_index()}: done (process 0 writes {args.out}/results)")
   results = Path(args.out) / "results"
   head, runs_table = (results / "summary.md").read_text().split("\n## ")[:2]  # the rest is in the file
-  return _outputs(f"{head}\n## {runs_table}", sorted(results.iterdir()))
+  return _outputs(f"{head}\n## {runs_table}", results, sorted(p.name for p in results.iterdir()))
 
 
 def cmd_mbmf(args, cmd: Command) -> int:
@@ -137,37 +117,31 @@ def cmd_mbmf(args, cmd: Command) -> int:
   setup_jax()
   _say(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output: {cmd.out}")
   rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
-  names = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
-  return _outputs(reporting.mbmf_summary(rows), [Path(cmd.out) / n for n in names if (Path(cmd.out) / n).exists()])
+  return _outputs(
+    reporting.mbmf_summary(rows), cmd.out, ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
+  )
 
 
 def cmd_mbpo(args, cmd: Command) -> int:
-  from mbrl_jax import api, envs, sweep
+  from mbrl_jax import api, envs
 
   setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
-  from mbrl_jax.mbpo import run, stages
+  from mbrl_jax.mbpo import run
 
   fields, cmd.given = typed(args, options.MBPO_OPTIONS)
-  name = args.preset or "mbpo-cpu"
-  cmd.kind, cmd.base = "mbpo", f"--preset {name}"
-  cmd.names = {k: v for k, v in options.NAMES.items() if k != "steps"}  # MBPO's steps is a config field
+  cmd.kind, cmd.out, cmd.base = "mbpo", args.out, f"--preset {args.preset or 'mbpo-cpu'}"
+  del cmd.names["steps"]  # MBPO's steps is a config field
   if args.resume:
-    cmd.names = {**cmd.names, "out": "--resume"}
+    cmd.names["out"] = "--resume"
   modules = envs.module_fields(args.env, args.env_module) if args.env and not args.resume else {}
   config = run.config_for(args.env, args.preset, {**modules, **fields}, resume=args.resume, out=args.out)
-  vary = sweep.parse_vary(args.vary)
-  cmd.given.update({f: "--vary" for f in vary})
-  cmd.out = args.out
-  if any(f not in stages.PACKED for f in vary):  # programs of their own: a sweep (the same command continues it)
-    if args.out is None:
-      raise configs.ConfigError(
-        "out", "needs --out DIR for a sweep of several programs (the same command continues it)"
-      )
-    results = api.sweep_mbpo(config, cmd.out, seeds=args.seeds, vary=vary)
-    return _outputs("".join(map(run.summary, results)), [Path(cmd.out) / n for n in ("summary.md", "programs")])
-  cmd.out = args.out if args.out is not None else api.default_run_dir(config, name)
-  result = api.train_mbpo(config, cmd.out, seeds=args.seeds, vary=vary or None, resume=args.resume)
-  return _outputs(run.summary(result), [Path(cmd.out) / n for n in run.RUN_FILES])
+  cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
+  if {f.split("=")[0] for f in args.vary} - set(configs.MBPOConfig.packed_fields()):  # a program each: a sweep
+    results = api.sweep_mbpo(config, args.out, seeds=args.seeds, vary=args.vary)
+    return _outputs("".join(map(run.summary, results)), args.out, ("summary.md", "programs"))
+  cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset or "mbpo-cpu")
+  result = api.train_mbpo(config, cmd.out, seeds=args.seeds, vary=args.vary or None, resume=args.resume)
+  return _outputs(run.summary(result), cmd.out, run.RUN_FILES)
 
 
 def cmd_evaluate(args, cmd: Command) -> int:
@@ -191,10 +165,6 @@ def cmd_render(args, cmd: Command) -> int:
   from mbrl_jax import render
 
   cmd.kind, cmd.out, cmd.base = "render", args.run_dir, "render"
-  problem = render.check_gl()
-  if problem:
-    print(f"mbrl_jax: error: {problem}", file=sys.stderr)
-    return 1
   setup_jax()
   paths = render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)
   return _say("\n".join(map(str, paths)))

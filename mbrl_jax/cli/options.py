@@ -12,9 +12,9 @@ EXIT_USAGE = 2
 
 
 class Option(NamedTuple):
-  """An option that sets one config field. Its text becomes a value by `configs.parse_value` (JSON,
-  a comma-separated list, a number, else the word) and the config checks it; `choices` maps the
-  words it takes to values; `const` makes it a flag."""
+  """A flag that sets one config field: its text becomes a value by `configs.parse_value` (JSON, a
+  comma-separated list, a number, else the word), or by `choices` (words -> values); `const` makes
+  it a flag without a value. The config checks the value."""
 
   flag: str
   field: str
@@ -83,9 +83,8 @@ NAMES = {
   "run_dir": "run_dir",
   "plan": "--distributed",
 }
-NAMES.update({f: "--" + f.replace("_", "-") for f in "out preset seeds studies vary devices stages run_index".split()})
-NAMES.update({f: "--" + f.replace("_", "-") for f in "steps iteration policy width height time_limit episodes".split()})
-NAMES.update({f: "--" + f.replace("_", "-") for f in "coordinator num_processes process_id".split()})
+_ARGS = "out preset seeds studies vary devices stages run_index steps iteration policy width height time_limit episodes"
+NAMES.update({f: "--" + f.replace("_", "-") for f in (_ARGS + " coordinator num_processes process_id").split()})
 _WHOLE = ("--set", "--vary", "--studies")  # options of many fields: the message keeps the field
 
 
@@ -114,17 +113,21 @@ def _env_args(parser, env_help: str, preset: str = "cpu", presets=configs.PRESET
   parser.add_argument("--preset", default=preset, help=f"one of {', '.join(presets)} (default {preset})")
 
 
+def _run_dir(parser, help: str = "run directory (default runs/ENV-PRESET-sSEED-TIME)") -> None:
+  parser.add_argument("--out", help=help)
+  parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+
+
 def build_parser() -> argparse.ArgumentParser:
   """Every command's arguments. Numbers are read here; their ranges are the library's to check."""
   from mbrl_jax import envs, sweep
 
-  env_help = f"environment: one of {', '.join(envs.names())}"
+  env_help, stages = f"environment: one of {', '.join(envs.names())}", ", ".join(configs.MBMF_STAGES)
   parser = _Parser(prog="python -m mbrl_jax", description="model-based RL on batched MJX bodies")
   sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
   run = sub.add_parser("run", help="run Algorithm 1 (model-based RL with MPC) on an environment")
   _env_args(run, env_help)
-  run.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
-  run.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+  _run_dir(run)
   _add(run, RUN_OPTIONS, "any config field, e.g. planner.iterations=3 dynamics.num_elites=5")
   run.add_argument("--no-render", action="store_true", help="skip the video of the last iteration")
   run.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files to OUT/tensorboard")
@@ -146,22 +149,21 @@ def build_parser() -> argparse.ArgumentParser:
   mbmf = sub.add_parser("mbmf", help="distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch")
   mbmf.add_argument("run_dir", help="a run directory of `run` (config.json and checkpoints/)")
   mbmf.add_argument("--preset", default="cpu", help=f"one of {', '.join(configs.MBMF_PRESETS)} (default cpu)")
-  mbmf.add_argument("--stages", nargs="+", default=list(configs.MBMF_STAGES), metavar="STAGE", help="of distill ppo mf")
+  mbmf.add_argument("--stages", nargs="+", default=list(configs.MBMF_STAGES), metavar="STAGE", help=f"of {stages}")
   mbmf.add_argument("--out", help="output directory (default RUN_DIR/mbmf)")
   mbmf.add_argument("--run-index", type=int, default=0, help="which run of a sweep program is the expert")
   _add(mbmf, MBMF_OPTIONS, "any MB-MF config field, e.g. critic.rounds=0")
   mbpo = sub.add_parser("mbpo", help="MBPO: SAC on short model rollouts branched from real states")
   _env_args(mbpo, env_help + " (with --resume: the run's)", "mbpo-cpu", configs.MBPO_PRESETS, nargs="?")
   mbpo.set_defaults(preset=None)  # None: not typed (a resume refuses one); the command takes mbpo-cpu
-  mbpo.add_argument("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
-  mbpo.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+  _run_dir(mbpo)
   mbpo.add_argument("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)")
   mbpo.add_argument("--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="variants: sac.real_ratio=0.05,0.2 (packed with the seeds) or of fields that shape the program (a program each)")  # fmt: skip
   _add(mbpo, MBPO_OPTIONS, "any MBPO config field, e.g. rollout.schedule=[20,100,1,15]")
   ev = sub.add_parser("evaluate", help="a run's agent in Gymnasium's own MuJoCo task of its body")
   ev.add_argument("run_dir", help="a run directory (run, mbpo; with --policy STAGE its mbmf/)")
   ev.add_argument("--gymnasium", action="store_true", required=True, help="in Gymnasium's task (HalfCheetah-v5, ...)")
-  ev.add_argument("--policy", default="auto", help=f"auto (MBPO's policy, else MPC), mpc, mbpo or {', '.join(configs.MBMF_STAGES)}")  # fmt: skip
+  ev.add_argument("--policy", default="auto", help=f"auto (MBPO's policy, else MPC), mpc, mbpo or {stages}")
   ev.add_argument("--episodes", type=int, default=10, help="episodes (Gymnasium reset seeds SEED, SEED + 1, ...)")
   ev.add_argument("--seed", type=int, default=0)
   ev.add_argument("--run-index", type=int, default=0, help="which packed run (seed) of the directory")
@@ -200,11 +202,10 @@ def usage(e: configs.ConfigError, typed: dict, base: str, names: dict = NAMES) -
 
   if isinstance(e, preflight.Oversize):
     return UsageError(f"argument {next((typed[f] for f in e.fields if f in typed), base)}: {e.message}")
-  got = "" if e.value is configs._validate._MISSING else f" (got {e.value!r})"
   if e.field in names:
-    return UsageError(f"argument {names[e.field]}: {e.message}{got}")
+    return UsageError(f"argument {names[e.field]}: {e.message}{e.got}")
   if e.field in typed and typed[e.field] not in _WHOLE:
-    return UsageError(f"argument {typed[e.field]}: {e.message}{got}")
+    return UsageError(f"argument {typed[e.field]}: {e.message}{e.got}")
   near = {typed[f] for f in typed if f == e.field or e.field.startswith(f + ".") or f.startswith(e.field + ".")}
   flags = sorted(near or set(typed.values()))
   if len(flags) == 1:

@@ -5,7 +5,7 @@
 Everything is re-exported here: `from mbrl_jax import configs; configs.replace(configs.CPU, ...)`.
 """
 
-from mbrl_jax.configs._validate import ConfigError
+from mbrl_jax.configs._validate import ConfigError, check_seeds
 from mbrl_jax.configs.mbmf import (
   LR_SCHEDULES,
   MBMF_PRESETS,
@@ -53,6 +53,7 @@ from mbrl_jax.configs.schemas import (
 from mbrl_jax.configs.sizes import dataset_slots, real_steps
 
 __all__ = [
+  "check_seeds",
   "MBPO_PRESETS",
   "BranchConfig",
   "MBPOConfig",

@@ -18,8 +18,12 @@ class ConfigError(ValueError):
 
   def __init__(self, field: str, message: str, value: Any = _MISSING):
     self.field, self.message, self.value = field, message, value
-    got = "" if value is _MISSING else f" (got {value!r})"
-    super().__init__(f"{field}: {message}{got}")
+    super().__init__(f"{field}: {message}{self.got}")
+
+  @property
+  def got(self) -> str:
+    """' (got VALUE)', or '' where the error has no value."""
+    return "" if self.value is _MISSING else f" (got {self.value!r})"
 
   def within(self, group: str) -> "ConfigError":
     """The same error with its field under `group` (a bare field of a sub-config)."""
@@ -32,6 +36,21 @@ def as_tuple(value: Any) -> Any:
   if isinstance(value, (list, tuple)):
     return tuple(value)
   return (value,) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
+def check_seeds(seeds) -> tuple:
+  """`seeds` as a tuple of distinct integers >= 0 (ConfigError 'seeds' otherwise)."""
+  try:
+    seeds = tuple(int(s) for s in seeds)
+  except (TypeError, ValueError):
+    raise ConfigError("seeds", "must be distinct integers >= 0", seeds) from None
+  check(
+    bool(seeds) and len(set(seeds)) == len(seeds) and min(seeds) >= 0,
+    "seeds",
+    "must be distinct integers >= 0",
+    list(seeds),
+  )
+  return seeds
 
 
 def check(cond: bool, field: str, msg: str, value: Any = _MISSING) -> None:

@@ -173,10 +173,6 @@ class PPOConfig:
     if self.init_std is not None:
       _check_float(self, "init_std", 0.002, 10.0)
 
-  @property
-  def steps_per_update(self) -> int:
-    return self.batch_size * self.num_minibatches * self.unroll_length
-
 
 @dataclasses.dataclass(frozen=True)
 class MBMFConfig(Json):

@@ -323,8 +323,7 @@ class MBRLConfig(Json):
 
   @classmethod
   def from_dict(cls, d: dict) -> "MBRLConfig":
-    """The config `to_dict` wrote; unknown or mistyped fields are ConfigErrors naming them (a run
-    directory of an older 0.x release may be refused so: start it anew)."""
+    """The config `to_dict` wrote; unknown or mistyped fields are ConfigErrors naming them."""
     from mbrl_jax.configs.overrides import build
 
     _check(isinstance(d, dict), "config", "must be a JSON object of config fields", type(d).__name__)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib.util
-import inspect
 import io
 import sys
 from typing import TYPE_CHECKING, Any, Callable, Dict, Optional, Tuple
@@ -20,8 +19,9 @@ import numpy as np
 from flax import struct
 
 from mbrl_jax import small_linalg
+from mbrl_jax.configs import ConfigError
 
-if TYPE_CHECKING:  # configs validates env names against envs.REGISTRY at call time
+if TYPE_CHECKING:
   from mbrl_jax.configs import EnvConfig
 
 
@@ -86,7 +86,7 @@ def import_mjx():
   """
   if "mujoco.mjx" in sys.modules:
     return sys.modules["mujoco.mjx"]
-  from mbrl_jax._gl import choose_gl_backend
+  from mbrl_jax.process import choose_gl_backend
 
   choose_gl_backend()  # before mujoco's first import, which reads MUJOCO_GL
   with contextlib.redirect_stdout(io.StringIO()):
@@ -96,6 +96,15 @@ def import_mjx():
 
 def warp_available() -> bool:
   return importlib.util.find_spec("warp") is not None
+
+
+def check_impl(impl: str) -> None:
+  """MuJoCo Warp only where its package imports (ConfigError 'env.impl' otherwise)."""
+  if impl == "warp" and not warp_available():
+    raise ConfigError(
+      "env.impl",
+      "'warp' needs MuJoCo Warp (pip install mujoco-warp warp-lang; an NVIDIA GPU), which is not importable here",
+    )
 
 
 def apply_options(mj_model, config: EnvConfig) -> None:
@@ -109,37 +118,20 @@ def apply_options(mj_model, config: EnvConfig) -> None:
 
 
 def put_model(mj_model, config: EnvConfig):
-  """The device model of `mj_model` with the config's options, on the config's MJX implementation.
-
-  Raises:
-    ValueError: impl 'warp' where Warp is not importable or this mujoco's MJX has no `impl`.
-  """
+  """The device model of `mj_model` with the config's options, on the config's MJX implementation
+  (ConfigError 'env.impl' for 'warp' where Warp is not importable)."""
   import jax
 
   mjx = import_mjx()
+  check_impl(config.impl)
   apply_options(mj_model, config)
   # This process's own device: MJX's default, jax.devices()[0], is process 0's where there are several.
-  device = {"device": jax.local_devices()[0]} if "device" in inspect.signature(mjx.put_model).parameters else {}
-  if "impl" not in inspect.signature(mjx.put_model).parameters:
-    if config.impl != "jax":
-      raise ValueError(
-        f"env.impl: mujoco {_mujoco_version()}'s MJX has only the JAX implementation (got {config.impl!r})"
-      )
-    return mjx.put_model(mj_model, **device)
-  if config.impl == "warp" and not warp_available():
-    raise ValueError(
-      "env.impl: 'warp' needs NVIDIA Warp (pip install warp-lang) and an NVIDIA GPU; "
-      "warp is not importable here (got 'warp')"
-    )
-  return mjx.put_model(mj_model, impl=config.impl, **device)
+  return mjx.put_model(mj_model, impl=config.impl, device=jax.local_devices()[0])
 
 
 def make_data(mjx_model, impl: str):
   """Zeroed `mjx.Data` for the model (reset fills qpos/qvel and runs `mjx.forward`)."""
-  mjx = import_mjx()
-  if "impl" in inspect.signature(mjx.make_data).parameters:
-    return mjx.make_data(mjx_model, impl=impl)
-  return mjx.make_data(mjx_model)
+  return import_mjx().make_data(mjx_model, impl=impl)
 
 
 def with_small_linalg(fn: Callable) -> Callable:
@@ -150,9 +142,3 @@ def with_small_linalg(fn: Callable) -> Callable:
       return fn(*args)
 
   return wrapped
-
-
-def _mujoco_version() -> str:
-  import mujoco
-
-  return mujoco.__version__

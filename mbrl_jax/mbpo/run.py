@@ -67,9 +67,7 @@ def plan_runs(config: MBPOConfig, seeds: Optional[Sequence[int]] = None, vary: O
   """[{'seed': s, field: value, ...}]: every variant of `vary` ({packed field: [values]}) for every
   seed (default the config's), the variants outermost. ConfigError names a field that is not
   packed, a value its field refuses, or a bad seed list ('seeds')."""
-  seeds = [config.seed] if seeds is None else [int(s) for s in seeds]
-  if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-    raise ConfigError("seeds", "must be distinct integers >= 0", seeds)
+  seeds = list(configs.check_seeds([config.seed] if seeds is None else seeds))
   vary = dict(vary or {})
   for field, values in vary.items():
     if field == "seed":
@@ -273,8 +271,6 @@ def progress_line(epoch: int, total: int, r: dict, eta_s: float) -> str:
 def saved(out: "Path | str") -> tuple:
   """(MBPOConfig, runs) of the MBPO run directory `out` (ConfigError 'out' where it holds none)."""
   out = Path(out)
-  if (out / "seeds.json").is_file() and not (out / "runs.json").is_file():
-    raise ConfigError("out", f"{out} is an MBPO run of an earlier release (seeds.json; CHANGELOG.md): start it anew")
   try:
     return MBPOConfig.from_json((out / "config.json").read_text()), json.loads((out / "runs.json").read_text())
   except OSError:

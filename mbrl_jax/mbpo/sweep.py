@@ -49,6 +49,8 @@ def sweep(
     [run.Result] per program, in the order of programs.json. progress_fn(epoch, row) gets each
     program's rows with 'program' (its index) added.
   """
+  if out is None:
+    raise ConfigError("out", "needs the sweep's directory for programs of their own (the same call continues it)")
   vary = dict(vary or {})
   programs = plan_programs(config, vary)
   packed = {f: v for f, v in vary.items() if f in PACKED} or None
