@@ -205,7 +205,7 @@ def train(
 def saved_config(out: "Path | str") -> MBRLConfig:
   """The config saved in the run directory `out` (ConfigError('out') where it holds none)."""
   if out is None:
-    raise configs.ConfigError("out", "needs the run directory to continue")
+    raise configs.ConfigError("out", "needs the run's directory to continue (--out DIR)")
   out = preflight.check_out(out)
   if not (out / "config.json").is_file():
     hint = "; start it without resume" if rundir.run_files(out) else ""
@@ -320,7 +320,7 @@ def run_sweep(
   lock = rundir.LOCK_NAME if distributed_lib.is_primary() else f"{rundir.LOCK_NAME}.{jax.process_index()}"
   with contextlib.ExitStack() as stack:  # one lock per process, taken on every one or on none
     distributed_lib.agreed(lambda: stack.enter_context(rundir.lock(out, lock)))
-    return sweep_lib.run_plan(plan, out, time_limit, devices, progress_fn=progress, command=command)
+    return sweep_lib.run_plan(plan, out, time_limit=time_limit, devices=devices, progress_fn=progress, command=command)
 
 
 def run_mbmf(

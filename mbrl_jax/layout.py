@@ -83,7 +83,7 @@ class Program(NamedTuple):
   hparams: mbrl.RunParams  # [R_pad] each field
 
   @property
-  def batched(self) -> tuple:
+  def batched(self) -> Stages:
     return batched_stages(self.stages, self.mesh)
 
 

@@ -170,7 +170,9 @@ def _compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state: Any, 
 def compile_program_ahead(program: Program) -> concurrent.futures.Future:
   """Compiles all five of the program's stages on background threads (for the next program of a
   sweep while the current one runs); the Future is done when they are."""
-  init_fn, train_fn, collect_fn, evaluate_fn, aggregate_fn = program.batched
+  stages = program.batched
+  init_fn, train_fn, collect_fn = stages.init, stages.train, stages.collect
+  evaluate_fn, aggregate_fn = stages.evaluate, stages.aggregate
   sharding = run_sharding(program.mesh)
   key_abs = jax.ShapeDtypeStruct(program.keys.shape, program.keys.dtype, sharding=sharding)
   hp_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), program.hparams)
@@ -264,8 +266,8 @@ class _Loop:
     self.ckpt = Checkpointer(self.out_dir / "checkpoints")
 
   def compile(self, state_like) -> None:
-    _, train_fn, collect_fn, evaluate_fn, aggregate_fn = self.program.batched
-    self.compiled.update(_compile_ahead(train_fn, collect_fn, evaluate_fn, aggregate_fn, state_like, self.init_key))
+    s = self.program.batched
+    self.compiled.update(_compile_ahead(s.train, s.collect, s.evaluate, s.aggregate, state_like, self.init_key))
 
   def commit(self, step: int, state, key, histories: list) -> None:
     """Waits for the write to commit: an iteration counts (progress line, metrics.csv) only then."""
@@ -312,7 +314,7 @@ class _Loop:
 
   def start(self, compile_ahead: bool):
     """D_RAND (iteration 0), committed: (state, key, histories)."""
-    init_fn = self.program.batched[0]
+    init_fn = self.program.batched.init
     hparams = layout.place(self.program, self.program.hparams)
     self.out_dir.mkdir(parents=True, exist_ok=True)
     if distributed.is_primary():  # one writer of the run's files (Orbax commits the checkpoints)
@@ -337,7 +339,8 @@ class _Loop:
 
   def iteration(self, it: int, state, key, histories: list):
     """Iteration `it` (>= 1): train, MPC, aggregate; its rows appended to `histories`, committed."""
-    _, train_fn, collect_fn, evaluate_fn, aggregate_fn = self.program.batched
+    stages = self.program.batched
+    train_fn, collect_fn, evaluate_fn, aggregate_fn = stages.train, stages.collect, stages.evaluate, stages.aggregate
     config = self.config
     key, (train_key, collect_key, aggregate_key) = layout.key_chain(self.program.mesh)(key)
     interrupts.at(f"compiling iteration {it}'s programs")

@@ -166,6 +166,7 @@ class SweepProgress(NamedTuple):
 def run_plan(
   plan: Plan,
   out: Path,
+  *,
   time_limit: Optional[float] = None,
   devices: Optional[Sequence[Any]] = None,
   progress_fn: Optional[Callable[[SweepProgress], None]] = None,

@@ -29,7 +29,8 @@ def messages():
     yield
   finally:
     logger.removeHandler(handler)
-    logger.level, logger.propagate = saved
+    logger.setLevel(saved[0])  # setLevel, not the attribute: it clears the child loggers' cached levels
+    logger.propagate = saved[1]
 
 
 @dataclasses.dataclass
@@ -77,13 +78,14 @@ def cmd_run(args, cmd: Command) -> int:
   result = api.train(config, cmd.out, resume=args.resume, progress_fn=progress, tensorboard=args.tensorboard)
   videos = [] if args.no_render else render.render_last(cmd.out)
   summary = reporting.summary_table(result.history, result.config.eval_horizons) + "\n"
-  return _outputs(summary, cmd.out, (*rundir.RUN_FILES, "tensorboard"), videos)
+  return _outputs(summary, cmd.out, rundir.RUN_FILES + (("tensorboard",) if args.tensorboard else ()), videos)
 
 
 def cmd_sweep(args, cmd: Command) -> int:
   from mbrl_jax import api, distributed, envs, reporting, sweep
 
   cmd.kind, cmd.out, cmd.base = "sweep", args.out, f"--preset {args.preset}"
+  cmd.names["config"] = "--out"  # checkpoints of other runs there
   preset = lambda: configs.get_preset(args.preset, args.env)  # noqa: E731
   base = options.resolve(args, options.RUN_OPTIONS[:1], preset, lambda: envs.module_fields(args.env, args.env_module))
   cmd.given = typed(args, options.RUN_OPTIONS[:1])[1]
@@ -127,6 +129,7 @@ def cmd_mbpo(args, cmd: Command) -> int:
 
   setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
   from mbrl_jax.mbpo import run
+  from mbrl_jax.mbpo import sweep as mbpo_sweep
 
   fields, cmd.given = typed(args, options.MBPO_OPTIONS)
   cmd.kind, cmd.out, cmd.base = "mbpo", args.out, f"--preset {args.preset or 'mbpo-cpu'}"
@@ -136,7 +139,7 @@ def cmd_mbpo(args, cmd: Command) -> int:
   modules = envs.module_fields(args.env, args.env_module) if args.env and not args.resume else {}
   config = run.config_for(args.env, args.preset, {**modules, **fields}, resume=args.resume, out=args.out)
   cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
-  if {f.split("=")[0] for f in args.vary} - set(configs.MBPOConfig.packed_fields()):  # a program each: a sweep
+  if mbpo_sweep.has_programs(args.vary):  # fields that shape the program: a program each
     results = api.sweep_mbpo(config, args.out, seeds=args.seeds, vary=args.vary)
     return _outputs("".join(map(run.summary, results)), args.out, ("summary.md", "programs"))
   cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset or "mbpo-cpu")

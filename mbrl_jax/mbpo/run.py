@@ -51,7 +51,7 @@ def config_for(env: Optional[str], preset: Optional[str], overrides: dict, *, re
   refuses a preset and another env; ConfigError names the field."""
   if resume:
     if out is None:
-      raise ConfigError("out", "needs --out DIR, the run to continue")
+      raise ConfigError("out", "needs the run's directory to continue (--out DIR)")
     if preset is not None:
       raise ConfigError("preset", "is not for --resume: the run continues with its saved config", preset)
     config = configs.replace(saved(out)[0], **overrides)

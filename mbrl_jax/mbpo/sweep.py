@@ -35,6 +35,15 @@ def plan_programs(config: MBPOConfig, vary: dict) -> list:
   return programs
 
 
+def has_programs(vary) -> bool:
+  """Whether `vary` ({field: values}, or ["FIELD=V1,V2", ...]) varies a field that is not packed
+  (`stages.PACKED`), so that its variants need programs of their own (`sweep`, not `run.train`)."""
+  from mbrl_jax import sweep as sweep_lib
+
+  fields = vary if isinstance(vary, dict) else sweep_lib.parse_vary(list(vary or []))
+  return any(f not in PACKED for f in fields)
+
+
 def sweep(
   config: MBPOConfig,
   out: "Path | str",
