@@ -3,6 +3,11 @@ import os
 # Tests use one CPU device and the persistent compilation cache of the checkout, so repeated runs
 # of the suite skip most XLA compilation.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite checks behaviour, not speed, and most of its time is XLA compiling tiny programs: LLVM
+# without optimisation compiles them in about half the time (the digits the tests compare are the
+# same: tests/data/rs_regression.npz and the brax equalities hold). Processes the tests start
+# inherit it; `make bench` and the runs themselves keep XLA's default.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax  # noqa: E402
 
