@@ -225,9 +225,6 @@ def render(
 
   if policy != "mpc" and iteration is not None:
     raise ConfigError("iteration", "is an MPC episode's: only with policy 'mpc'", iteration)
-  problem = check_gl()
-  if problem:
-    raise NoGL(problem)
   for name, value, low in (
     ("width", width, 16),
     ("height", height, 16),
@@ -236,6 +233,9 @@ def render(
   ):
     if not (value is None and low == 1) and (not isinstance(value, int) or value < low):
       raise ConfigError(name, f"must be an integer >= {low}", value)
+  problem = check_gl()  # after the arguments' checks: a bad value is exit 2 on any machine
+  if problem:
+    raise NoGL(problem)
   run_dir = Path(run_dir)
   with rundir.lock(run_dir) if run_dir.is_dir() else contextlib.nullcontext():
     if policy == "mpc":
