@@ -276,18 +276,6 @@ def check_plan_dir(plan: Plan, out: Path) -> None:
     raise configs.ConfigError("out", f"{out} is not empty and holds no sweep.json; pick another directory")
 
 
-def read_histories(plan: Plan, out: Path) -> dict:
-  """{run index: history} from the per-run CSVs of a sweep directory (what results/ is made of)."""
-  from mbrl_jax import reporting
-
-  got = {}
-  for i, r in enumerate(plan.runs):
-    f = out / "runs" / r.variant / f"metrics_seed{r.seed}.csv"
-    if f.is_file():
-      got[i] = reporting.read_metrics_csv(f)
-  return got
-
-
 __all__ = [
   "STUDIES",
   "Plan",
@@ -299,7 +287,6 @@ __all__ = [
   "run_plan",
   "write_results",
   "summary",
-  "read_histories",
   "variant_name",
   "check_plan_dir",
   "curve",

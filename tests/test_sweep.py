@@ -11,7 +11,7 @@ import tarfile
 from pathlib import Path
 
 import pytest
-from tiny_runs import PETS_SET, SMALL_SET, captured_logs, time_free
+from tiny_runs import PETS_SET, SMALL_SET, captured_logs, read_histories, time_free
 
 from mbrl_jax import cli, configs, layout, runner, sweep
 
@@ -82,7 +82,7 @@ def swept(tmp_path_factory):
   out = tmp_path_factory.mktemp("sweep") / "s"
   with pytest.raises(sweep.TimeUp):
     sweep.run_plan(PLAN, out, time_limit=0.0)
-  cut = sweep.read_histories(PLAN, out)
+  cut = read_histories(PLAN, out)
   with captured_logs() as logs:
     histories = sweep.run_plan(PLAN, out)
   return out, cut, histories, logs
@@ -192,7 +192,7 @@ def test_two_devices_give_the_same_metrics_with_half_the_runs_on_each(two_device
   assert report["devices"] == 2 and report["mesh"] == 2 and report["padded"] == 6
   assert [s[0] for s in report["shards"]] == [3, 3] and report["global"][0] == 6
   assert "on 2 device(s)" in stdout
-  two = sweep.read_histories(PLAN, out)
+  two = read_histories(PLAN, out)
   for i in range(len(PLAN.runs)):
     _close(time_free(two[i]), time_free(histories[i]))
 

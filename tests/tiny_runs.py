@@ -83,3 +83,11 @@ def captured_logs():
   finally:
     logger.removeHandler(handler)
     logger.setLevel(level)
+
+
+def read_histories(plan, out) -> dict:
+  """{run index: history} from the per-run CSVs of a sweep directory (what results/ is made of)."""
+  from mbrl_jax import reporting
+
+  files = {i: out / "runs" / r.variant / f"metrics_seed{r.seed}.csv" for i, r in enumerate(plan.runs)}
+  return {i: reporting.read_metrics_csv(f) for i, f in files.items() if f.is_file()}
