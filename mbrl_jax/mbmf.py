@@ -80,17 +80,10 @@ class Expert:
 
   def make_labeler(self, samples: int = 1, batch: int = 64):
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model, each the mean of
-    `samples` plans with independent keys (random shooting's chosen first action is noisy: two plans
-    of one state differ by about as much as the expert's actions vary, docs/RESULTS.md)."""
-    c = self.config
-    if c.dynamics.kind == "oracle":
-      raise ValueError(
-        f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
-        "observations do not give; use --dagger-rounds 0"
-      )
-    plan_fn = mbrl.make_model_planner(c, self.mbrl.model)
-    low, high = envs.action_bounds(envs.make_env(c.env))
-    pstate = planning.init_planner_state(c.planner, int(self.state.d_rl.action.shape[-1]), low, high)
+    `samples` plans with independent keys, every plan from the planner's initial state (cold: the
+    states need not be consecutive; `distill.relabel` uses it)."""
+    plan_fn = self.model_planner()
+    pstate = self.initial_planner_state(())
     params = self.state.model.params
 
     def label(x):
@@ -102,6 +95,67 @@ class Expert:
       return jax.lax.map(label, (obs, keys), batch_size=batch)
 
     return labels
+
+  def make_dagger_rollout(self, networks, episodes: int, samples: int = 1, warm: bool = True):
+    """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
+    policy's mode actions, each visited state labelled by the run's planner with its final model (the
+    mean of `samples` plans with independent keys).
+
+    warm: each plan starts from the planner state its previous step left (CEM's shifted mean and
+    elites), as in the MPC episodes that made the expert's data, the planner following the policy's
+    states; False plans every state from the initial state, which a few CEM iterations do not
+    recover from (docs/RESULTS.md measures both)."""
+    env = envs.make_env(self.config.env)
+    plan_fn = self.model_planner()
+    plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
+    act = distill_lib.mode_policy(networks)
+    init = self.initial_planner_state((episodes, samples))
+    model_params = self.state.model.params
+
+    def policy(params, obs, key, planner_state):
+      action = act(params, obs, None, ())[0]
+      keys = jax.random.split(key, (obs.shape[0], samples))
+      labels, next_state, _ = plan_all(model_params, obs, keys, planner_state)
+      return action, next_state if warm else planner_state, jnp.mean(labels, axis=1)
+
+    run = rollout.make_rollout(env, policy, self.config.env.episode_length)
+
+    def dagger_rollout(params, key):
+      out = run(params, _eval_resets(env, key, episodes), init, jax.random.split(key)[1])
+      return _evaluation(out), out.infos
+
+    return dagger_rollout
+
+  def make_mpc_evaluator(self, episodes: int):
+    """evaluate(key) -> Evaluation: the expert itself (the run's planner with its final model, warm
+    started as in its MPC episodes) over the E = `episodes` start states `make_evaluator` draws
+    with `key`, so its return and a policy's compare on the same episodes."""
+    c = self.config
+    env = envs.make_env(c.env)
+    oracle = c.dynamics.kind == "oracle"
+    policy = rollout.batched_planner_policy(mbrl.make_model_planner(c, self.mbrl.model, env))
+    run = rollout.make_rollout(env, policy, c.env.episode_length, observe=(lambda s: s) if oracle else None)
+    init = self.initial_planner_state((episodes,))
+    model_params = self.state.model.params
+
+    def evaluate(key):
+      return _evaluation(run(model_params, _eval_resets(env, key, episodes), init, jax.random.split(key)[1]))
+
+    return evaluate
+
+  def model_planner(self):
+    if self.config.dynamics.kind == "oracle":
+      raise ValueError(
+        f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
+        "observations do not give; use --dagger-rounds 0"
+      )
+    return mbrl.make_model_planner(self.config, self.mbrl.model)
+
+  def initial_planner_state(self, batch: tuple = ()):
+    """The planner's initial state broadcast to `batch` + its shapes."""
+    low, high = envs.action_bounds(envs.make_env(self.config.env))
+    state = planning.init_planner_state(self.config.planner, int(self.state.d_rl.action.shape[-1]), low, high)
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, batch + x.shape), state)
 
 
 class Evaluation(NamedTuple):
@@ -119,18 +173,25 @@ def make_evaluator(env, networks, episode_length: int, episodes: int):
   """Returns evaluate(params: PolicyParams, key) -> Evaluation: E = `episodes` episodes of the
   policy's mode actions from resets drawn with `key`.
 
-  Every MB-MF stage (each distillation round, each PPO and MF evaluation) is scored by this one
-  function with the same key (`eval_key`), so two stages' figures differ only by their policies,
-  never by the evaluator or the start states it drew."""
+  Every MB-MF stage (the expert's MPC, each distillation round, each PPO and MF evaluation) is
+  scored on the start states this function draws with the same key (`eval_key`), so two stages'
+  figures differ only by their policies, never by the evaluator or the start states it drew."""
   run = rollout.make_rollout(env, distill_lib.mode_policy(networks), episode_length)
 
   def evaluate(params, key):
-    reset_key, key = jax.random.split(key)
-    out = run(params, envs.reset_batch(env, reset_key, episodes), (), key)
-    t = out.transitions
-    return Evaluation(rollout.episode_returns(t), t.obs, rollout.alive_mask(t))
+    return _evaluation(run(params, _eval_resets(env, key, episodes), (), jax.random.split(key)[1]))
 
   return evaluate
+
+
+def _eval_resets(env, key, episodes: int):
+  """The evaluator's start states: `episodes` resets drawn with `key`'s first split."""
+  return envs.reset_batch(env, jax.random.split(key)[0], episodes)
+
+
+def _evaluation(out: rollout.Rollout) -> Evaluation:
+  t = out.transitions
+  return Evaluation(rollout.episode_returns(t), t.obs, rollout.alive_mask(t))
 
 
 def eval_key(config: MBMFConfig) -> jax.Array:
@@ -164,22 +225,19 @@ def distill(
   fit = jax.jit(distill_lib.make_fit(dc, networks))
   T = expert.config.env.episode_length
   evaluate = evaluate or jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
-  # The same program where the batch sizes agree (one compilation instead of two).
-  rollout_fn = (
-    evaluate
-    if dc.dagger_episodes == config.eval_episodes
-    else jax.jit(make_evaluator(env, networks, T, dc.dagger_episodes))
-  )
+  rows = [_expert_row(expert, config)] if dc.evaluate_expert else []
+  expert_return = rows[0]["return_mean"] if rows else None
+  for row in rows:
+    on_row(row)
+  dagger = jax.jit(expert.make_dagger_rollout(networks, dc.dagger_episodes, dc.label_samples, dc.warm_labels))
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
-  labeler = jax.jit(expert.make_labeler(dc.label_samples)) if dc.dagger_rounds or dc.relabel else None
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)
-    actions = labeler(obs, relabel_key)
-  rows, dagger_steps = [], 0
-  best = None  # (return, round, params)
+    actions = jax.jit(expert.make_labeler(dc.label_samples))(obs, relabel_key)
+  dagger_steps, best = 0, None  # best: (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
-    fit_key, roll_key, label_key, split_key, key = jax.random.split(key, 5)
+    fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
     ev = evaluate(params, eval_key(config))
     row = {
@@ -193,25 +251,23 @@ def distill(
       "env_steps": expert.env_steps + dagger_steps,
       "time_s": time.perf_counter() - start,
     }
+    if expert_return is not None:
+      row["expert_fraction"] = row["return_mean"] / expert_return if expert_return > 0 else float("nan")
     rows.append(row)
     if best is None or row["return_mean"] > best[0]:
       best = (row["return_mean"], round_, params)
-    logger.info(
-      f"[distill {round_}/{dc.dagger_rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
-      f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
-      f"[{row['return_min']:.1f}, {row['return_max']:.1f}] (MPC expert: {expert.history[-1]['return_mean']:.1f}; "
-      f"{row['time_s']:.0f}s)"
-    )
+    _log_round(row, dc.dagger_rounds, expert, expert_return)
     on_row(row)
     interrupts.check()
     if round_ == dc.dagger_rounds:
       break
-    visited, new_actions, new_val = _dagger_labels(expert, rollout_fn, labeler, params, roll_key, label_key, split_key)
+    visited, new_actions, new_val = _dagger_labels(expert, dagger, params, roll_key, split_key)
     dagger_steps += int(visited.shape[0])
     obs, actions = jnp.concatenate([obs, visited]), jnp.concatenate([actions, new_actions])
     is_val = jnp.concatenate([is_val, new_val])
   for row in rows:
-    row["chosen"] = int(row["round"] == best[1])
+    if row["stage"] == "distill":
+      row["chosen"] = int(row["round"] == best[1])
   if dc.dagger_rounds:
     logger.info(
       f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
@@ -220,13 +276,40 @@ def distill(
   return best[2], rows, dagger_steps
 
 
-def _dagger_labels(expert: Expert, rollout_fn, labeler, params, roll_key, label_key, split_key) -> tuple:
+def _expert_row(expert: Expert, config: MBMFConfig) -> dict:
+  """The MPC expert scored on the evaluator's episodes (`Expert.make_mpc_evaluator`)."""
+  start = time.perf_counter()
+  ev = jax.jit(expert.make_mpc_evaluator(config.eval_episodes))(eval_key(config))
+  row = {"stage": "expert", **evaluation_columns(ev), "env_steps": expert.env_steps}
+  row["time_s"] = time.perf_counter() - start
+  logger.info(
+    f"[expert] the MPC expert (iteration {expert.iteration}) on the evaluator's {config.eval_episodes} episodes: "
+    f"return {row['return_mean']:.1f} [{row['return_min']:.1f}, {row['return_max']:.1f}] ({row['time_s']:.0f}s)"
+  )
+  return row
+
+
+def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
+  versus = (
+    f"{row['expert_fraction']:.0%} of the expert's {expert_return:.1f}"
+    if expert_return is not None
+    else f"the expert's last MPC episode: {expert.history[-1]['return_mean']:.1f}"
+  )
+  logger.info(
+    f"[distill {row['round']}/{rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
+    f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
+    f"[{row['return_min']:.1f}, {row['return_max']:.1f}] ({versus}; {row['time_s']:.0f}s)"
+  )
+
+
+def _dagger_labels(expert: Expert, dagger, params, roll_key, split_key) -> tuple:
   """DAgger: the states the policy visits (of living episodes only) [M, O], the expert's labels
   [M, A], and which go to the held-out split [M]."""
-  ev = rollout_fn(params, roll_key)
-  visited = jnp.asarray(np.asarray(ev.obs)[np.asarray(ev.alive)])
+  ev, labels = dagger(params, roll_key)
+  alive = np.asarray(ev.alive)
+  visited, labels = jnp.asarray(np.asarray(ev.obs)[alive]), jnp.asarray(np.asarray(labels)[alive])
   new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
-  return visited, labeler(visited, label_key), new_val
+  return visited, labels, new_val
 
 
 def abstract_params(env_config, config: MBMFConfig):

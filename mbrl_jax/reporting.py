@@ -169,6 +169,7 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
   fig, ax = plt.subplots(figsize=(6.5, 4), dpi=100)
   styles = {
     "mb": ("o-", "tab:blue", "MB (MPC, per iteration)"),
+    "expert": ("*", "tab:green", "MPC expert on the evaluator's episodes"),
     "distill": ("s", "tab:purple", "distilled policy"),
     "ppo": (".-", "tab:red", "MB-MF (PPO from the distilled policy)"),
     "mf": (".-", "tab:gray", "MF (PPO from scratch)"),
@@ -221,7 +222,7 @@ def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
 def mbmf_summary(rows: Sequence[dict]) -> str:
   """Per MB-MF stage, its last and best return (what `mbmf` prints at its end)."""
   lines = []
-  for stage in ("mb", "distill", "ppo", "mf"):
+  for stage in ("mb", "expert", "distill", "ppo", "mf"):
     part = [r for r in rows if r["stage"] == stage and "return_mean" in r]
     if part:
       best = max(part, key=lambda r: r["return_mean"])

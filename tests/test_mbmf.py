@@ -136,18 +136,50 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
     params, meta = ckpt.restore(ckpt.latest_step(), like)
   finally:
     ckpt.close()
-  assert isinstance(params, distill.PolicyParams) and len(meta["rows"]) == 2
+  assert isinstance(params, distill.PolicyParams)
+  assert [r["stage"] for r in meta["rows"]] == ["expert", "distill", "distill"]
   # two DAgger episodes, each ended by leaving the rail or at the episode's end
   assert 2 <= meta["dagger_steps"] <= 2 * mb.env.episode_length
   # PPO starts from the best round's policy, not the last one's.
-  chosen = [r for r in meta["rows"] if r["chosen"]]
-  assert len(chosen) == 1 and chosen[0]["return_mean"] == max(r["return_mean"] for r in meta["rows"])
+  rounds = meta["rows"][1:]
+  chosen = [r for r in rounds if r["chosen"]]
+  assert len(chosen) == 1 and chosen[0]["return_mean"] == max(r["return_mean"] for r in rounds)
+  expert_return = meta["rows"][0]["return_mean"]
+  assert all(r["expert_fraction"] == pytest.approx(r["return_mean"] / expert_return) for r in rounds)
   # The stages' evaluator, run again on the chosen policy, gives the row's figures (same start states).
   env = envs.make_env(mb.env)
   nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
   evaluate = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, TINY.eval_episodes))
   again = reporting.return_columns(evaluate(params, mbmf.eval_key(TINY))[0])
   assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
+
+
+def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
+  """The DAgger rollout runs the policy exactly as the evaluator does (labelling changes no step),
+  and its labels are the planner's actions in the box; warm and cold labels differ where the
+  planner's state carries over; the expert's MPC starts from the evaluator's start states."""
+  _, _, run, mb = distill_run
+  expert = mbmf.Expert(run)
+  env = envs.make_env(mb.env)
+  nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
+  params = distill.init_params(nets, envs.observation_size(env), jax.random.PRNGKey(0))
+  key, T = jax.random.PRNGKey(7), mb.env.episode_length
+  ev = mbmf.make_evaluator(env, nets, T, 2)(params, key)
+  for planner in ("rs", "cem"):  # the sled's own planner, then CEM, whose state the next plan reads
+    if planner == "cem":
+      expert.config = configs.replace(expert.config, **{"planner": "cem", "planner.num_candidates": 16})
+    labelled = {}
+    for warm in (True, False):
+      ev_d, labels = jax.jit(expert.make_dagger_rollout(nets, 2, warm=warm))(params, key)
+      np.testing.assert_array_equal(np.asarray(ev_d.obs), np.asarray(ev.obs))
+      np.testing.assert_array_equal(np.asarray(ev_d.returns), np.asarray(ev.returns))
+      assert labels.shape == (T, 2, env.action_size) and np.all(np.abs(np.asarray(labels)) <= 1.0)
+      labelled[warm] = np.asarray(labels)
+    np.testing.assert_array_equal(labelled[True][0], labelled[False][0])  # the first plan: the same state
+    # random shooting samples afresh at every step; CEM starts from the state the last plan left
+    assert np.array_equal(labelled[True], labelled[False]) == (planner == "rs"), planner
+  mpc = expert.make_mpc_evaluator(2)(key)
+  np.testing.assert_array_equal(np.asarray(mpc.obs[0]), np.asarray(ev.obs[0]))
 
 
 def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):

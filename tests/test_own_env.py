@@ -33,7 +33,7 @@ def test_an_own_env_runs_trains_and_distils(sled, sled_trained):
   assert episode.qpos.shape[0] == rows[1]["episode_length_mean"] + 1
   np.testing.assert_allclose(episode.replayed_return, rows[1]["return_mean"], rtol=1e-5, atol=1e-4)
   # MB-MF's distillation from it (tests/test_mbmf.py checks what it wrote)
-  assert [r["stage"] for r in mbmf_rows] == ["mb", "mb", "distill", "distill"]
+  assert [r["stage"] for r in mbmf_rows] == ["mb", "mb", "expert", "distill", "distill"]
 
 
 @pytest.mark.slow  # a two-run program of its own

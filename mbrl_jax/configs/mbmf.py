@@ -40,6 +40,11 @@ class DistillConfig:
       random shooting's noisy choices, which is what cloning would fit from endless data.
     relabel: label the expert's recorded states afresh (label_samples plans each) instead of
       cloning the single noisy action the expert took there.
+    warm_labels: DAgger's planner follows the policy's episode, each plan warm started from the
+      previous step's (as the expert's own MPC episodes were); False plans every state from the
+      planner's initial state. docs/RESULTS.md gives the effect of each.
+    evaluate_expert: score the MPC expert itself on the evaluator's episodes first (an `expert`
+      row; each distillation row then carries `expert_fraction`, its return over the expert's).
   """
 
   hidden_sizes: tuple = (256, 256)
@@ -52,6 +57,8 @@ class DistillConfig:
   dagger_episodes: int = 2
   label_samples: int = 1
   relabel: bool = False
+  warm_labels: bool = True
+  evaluate_expert: bool = True
 
   def __post_init__(self):
     for field in ("hidden_sizes", "value_hidden_sizes"):
@@ -65,7 +72,8 @@ class DistillConfig:
       )
     for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples"):
       _check_int(self, field, 1)
-    _check_bool(self, "relabel")
+    for field in ("relabel", "warm_labels", "evaluate_expert"):
+      _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
