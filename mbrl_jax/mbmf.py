@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import checkpoint, configs, envs, finetune, interrupts, mbrl, planning, reporting, rollout, rundir
+from mbrl_jax import checkpoint, configs, envs, finetune, interrupts, mbrl, models, planning, reporting, rollout, rundir
 from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
@@ -96,27 +96,38 @@ class Expert:
 
     return labels
 
-  def make_dagger_rollout(self, networks, episodes: int, samples: int = 1, warm: bool = True):
+  def make_dagger_rollout(self, networks, episodes: int, samples: int = 1, start: str = "warm", beta: float = 0.0):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
     mean of `samples` plans with independent keys).
 
-    warm: each plan starts from the planner state its previous step left (CEM's shifted mean and
-    elites), as in the MPC episodes that made the expert's data, the planner following the policy's
-    states; False plans every state from the initial state, which a few CEM iterations do not
-    recover from (docs/RESULTS.md measures both)."""
+    start (`distill.label_start`), where each label's plan starts: "warm" from the planner state
+    its previous step left (CEM's shifted mean and elites), as in the MPC episodes that made the
+    expert's data, the planner following the policy's states; "cold" from the initial state;
+    "policy" from the policy's own H-step action sequence through the model, so a label is the
+    planner's refinement of what the policy would do (one mode, not the average of several).
+    docs/RESULTS.md measures each. beta: the share of steps (drawn per step and episode) that
+    execute the planner's label instead of the policy's action (DAgger's mixture policy); the
+    episodes' returns are then the mixture's."""
     env = envs.make_env(self.config.env)
     plan_fn = self.model_planner()
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
     model_params = self.state.model.params
+    prior = self._policy_prior(networks) if start == "policy" else None
 
     def policy(params, obs, key, planner_state):
       action = act(params, obs, None, ())[0]
       keys = jax.random.split(key, (obs.shape[0], samples))
+      if prior is not None:  # [E, H, A] -> every sample's mean
+        planner_state = init._replace(mean=jnp.broadcast_to(prior(params, obs)[:, None], init.mean.shape))
       labels, next_state, _ = plan_all(model_params, obs, keys, planner_state)
-      return action, next_state if warm else planner_state, jnp.mean(labels, axis=1)
+      label = jnp.mean(labels, axis=1)
+      if beta > 0:
+        expert_acts = jax.random.uniform(jax.random.fold_in(key, 1), (obs.shape[0], 1)) < beta
+        action = jnp.where(expert_acts, label, action)
+      return action, next_state if start == "warm" else init, label
 
     run = rollout.make_rollout(env, policy, self.config.env.episode_length)
 
@@ -125,6 +136,22 @@ class Expert:
       return _evaluation(out), out.infos
 
     return dagger_rollout
+
+  def _policy_prior(self, networks):
+    """prior(policy_params, obs [E, O]) -> [E, H, A]: the policy's mode actions along its own
+    H-step rollout through the run's model (the planner's mean dynamics)."""
+    dynamics_fn = models.mean_dynamics_fn(self.mbrl.model)
+    act, model_params = distill_lib.mode_policy(networks), self.state.model.params
+    key = jax.random.PRNGKey(0)  # the mean dynamics ignore it
+
+    def prior(params, obs):
+      def step(o, _):
+        a = act(params, o, None, ())[0]
+        return dynamics_fn(model_params, o, a, key), a
+
+      return jnp.swapaxes(jax.lax.scan(step, obs, None, length=self.config.planner.horizon)[1], 0, 1)
+
+    return prior
 
   def make_mpc_evaluator(self, episodes: int):
     """evaluate(key) -> Evaluation: the expert itself (the run's planner with its final model, warm
@@ -229,7 +256,9 @@ def distill(
   expert_return = rows[0]["return_mean"] if rows else None
   for row in rows:
     on_row(row)
-  dagger = jax.jit(expert.make_dagger_rollout(networks, dc.dagger_episodes, dc.label_samples, dc.warm_labels))
+  dagger = jax.jit(
+    expert.make_dagger_rollout(networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta)
+  )
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)

@@ -156,8 +156,8 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
 
 def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
   """The DAgger rollout runs the policy exactly as the evaluator does (labelling changes no step),
-  and its labels are the planner's actions in the box; warm and cold labels differ where the
-  planner's state carries over; the expert's MPC starts from the evaluator's start states."""
+  and its labels are the planner's actions in the box; the label starts differ where the planner
+  reads its state; the expert's MPC starts from the evaluator's start states."""
   _, _, run, mb = distill_run
   expert = mbmf.Expert(run)
   env = envs.make_env(mb.env)
@@ -169,17 +169,23 @@ def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
     if planner == "cem":
       expert.config = configs.replace(expert.config, **{"planner": "cem", "planner.num_candidates": 16})
     labelled = {}
-    for warm in (True, False):
-      ev_d, labels = jax.jit(expert.make_dagger_rollout(nets, 2, warm=warm))(params, key)
+    for start in configs.LABEL_STARTS:
+      ev_d, labels = jax.jit(expert.make_dagger_rollout(nets, 2, start=start))(params, key)
       np.testing.assert_array_equal(np.asarray(ev_d.obs), np.asarray(ev.obs))
       np.testing.assert_array_equal(np.asarray(ev_d.returns), np.asarray(ev.returns))
       assert labels.shape == (T, 2, env.action_size) and np.all(np.abs(np.asarray(labels)) <= 1.0)
-      labelled[warm] = np.asarray(labels)
-    np.testing.assert_array_equal(labelled[True][0], labelled[False][0])  # the first plan: the same state
-    # random shooting samples afresh at every step; CEM starts from the state the last plan left
-    assert np.array_equal(labelled[True], labelled[False]) == (planner == "rs"), planner
+      labelled[start] = np.asarray(labels)
+    np.testing.assert_array_equal(labelled["warm"][0], labelled["cold"][0])  # the first plan: the same state
+    # random shooting samples afresh at every step; CEM starts from the state the last plan left,
+    # or from the policy's own sequence
+    differ = lambda a, b: not np.array_equal(labelled[a], labelled[b])  # noqa: E731
+    assert (differ("warm", "cold"), differ("policy", "cold")) == ((planner == "cem"),) * 2, planner
   mpc = expert.make_mpc_evaluator(2)(key)
   np.testing.assert_array_equal(np.asarray(mpc.obs[0]), np.asarray(ev.obs[0]))
+  # beta = 1: every step executes the expert's label, so the episodes are the expert's own MPC
+  expert_run, labels = jax.jit(expert.make_dagger_rollout(nets, 2, beta=1.0))(params, key)
+  np.testing.assert_allclose(np.asarray(expert_run.returns), np.asarray(mpc.returns), rtol=1e-4, atol=1e-3)
+  np.testing.assert_allclose(np.asarray(expert_run.obs), np.asarray(mpc.obs), rtol=1e-4, atol=1e-3)
 
 
 def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):

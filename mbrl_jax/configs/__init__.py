@@ -7,6 +7,7 @@ Everything is re-exported here: `from mbrl_jax import configs; configs.replace(c
 
 from mbrl_jax.configs._validate import ConfigError, check_seeds
 from mbrl_jax.configs.mbmf import (
+  LABEL_STARTS,
   LR_SCHEDULES,
   MBMF_PRESETS,
   MBMF_STAGES,
@@ -63,6 +64,7 @@ __all__ = [
   "MBMF_PRESETS",
   "get_mbmf_preset",
   "MBMF_STAGES",
+  "LABEL_STARTS",
   "LR_SCHEDULES",
   "CriticConfig",
   "DistillConfig",

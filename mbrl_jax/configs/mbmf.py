@@ -13,6 +13,7 @@ from mbrl_jax.configs._validate import check_int as _check_int
 from mbrl_jax.configs.overrides import build
 from mbrl_jax.configs.schemas import Json, check_seed
 
+LABEL_STARTS = ("warm", "cold", "policy")
 MBMF_STAGES = ("distill", "ppo", "mf")  # distil the expert, fine-tune it with PPO (MB-MF), PPO from scratch (MF)
 
 
@@ -40,9 +41,13 @@ class DistillConfig:
       random shooting's noisy choices, which is what cloning would fit from endless data.
     relabel: label the expert's recorded states afresh (label_samples plans each) instead of
       cloning the single noisy action the expert took there.
-    warm_labels: DAgger's planner follows the policy's episode, each plan warm started from the
-      previous step's (as the expert's own MPC episodes were); False plans every state from the
-      planner's initial state. docs/RESULTS.md gives the effect of each.
+    label_start: where each DAgger label's plan starts: "warm" from the previous step's plan (the
+      planner follows the policy's episode, as the expert's own MPC episodes were made), "cold"
+      from the planner's initial state, "policy" from the policy's own action sequence through
+      the model (a label refines the policy's choice). docs/RESULTS.md gives the effect of each.
+    dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
+      the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
+      policy alone.
     evaluate_expert: score the MPC expert itself on the evaluator's episodes first (an `expert`
       row; each distillation row then carries `expert_fraction`, its return over the expert's).
   """
@@ -57,7 +62,8 @@ class DistillConfig:
   dagger_episodes: int = 2
   label_samples: int = 1
   relabel: bool = False
-  warm_labels: bool = True
+  label_start: str = "warm"
+  dagger_beta: float = 0.0
   evaluate_expert: bool = True
 
   def __post_init__(self):
@@ -72,9 +78,11 @@ class DistillConfig:
       )
     for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples"):
       _check_int(self, field, 1)
-    for field in ("relabel", "warm_labels", "evaluate_expert"):
+    _check(self.label_start in LABEL_STARTS, "label_start", f"must be one of {', '.join(LABEL_STARTS)}", self.label_start)
+    for field in ("relabel", "evaluate_expert"):
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
+    _check_float(self, "dagger_beta", 0.0, 1.0)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
 
