@@ -96,7 +96,9 @@ class Expert:
 
     return labels
 
-  def make_dagger_rollout(self, networks, episodes: int, samples: int = 1, start: str = "warm", beta: float = 0.0):
+  def make_dagger_rollout(
+    self, networks, episodes: int, samples: int = 1, start: str = "warm", beta: float = 0.0, iterations=None
+  ):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
     mean of `samples` plans with independent keys).
@@ -108,9 +110,10 @@ class Expert:
     planner's refinement of what the policy would do (one mode, not the average of several).
     docs/RESULTS.md measures each. beta: the share of steps (drawn per step and episode) that
     execute the planner's label instead of the policy's action (DAgger's mixture policy); the
-    episodes' returns are then the mixture's."""
+    episodes' returns are then the mixture's. iterations: the planner's refinement rounds per
+    label (None: the run's own)."""
     env = envs.make_env(self.config.env)
-    plan_fn = self.model_planner()
+    plan_fn = self.model_planner(iterations)
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
@@ -170,13 +173,21 @@ class Expert:
 
     return evaluate
 
-  def model_planner(self):
-    if self.config.dynamics.kind == "oracle":
+  def model_planner(self, iterations=None):
+    """The run's planner over its final model; `iterations` replaces its refinement rounds (a
+    CEM-family planner's; ConfigError('distill.label_iterations') for random shooting)."""
+    config = self.config
+    if iterations is not None:
+      if not hasattr(config.planner, "iterations"):
+        name = configs.planner_name(config.planner)
+        raise configs.ConfigError("distill.label_iterations", f"the run's planner ({name}) has no iterations", iterations)
+      config = configs.replace(config, **{"planner.iterations": iterations})
+    if config.dynamics.kind == "oracle":
       raise ValueError(
         f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
         "observations do not give; use --dagger-rounds 0"
       )
-    return mbrl.make_model_planner(self.config, self.mbrl.model)
+    return mbrl.make_model_planner(config, self.mbrl.model)
 
   def initial_planner_state(self, batch: tuple = ()):
     """The planner's initial state broadcast to `batch` + its shapes."""
@@ -257,7 +268,9 @@ def distill(
   for row in rows:
     on_row(row)
   dagger = jax.jit(
-    expert.make_dagger_rollout(networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta)
+    expert.make_dagger_rollout(
+      networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta, dc.label_iterations
+    )
   )
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
@@ -414,6 +427,8 @@ def run_stages(
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
   check_stages(stages)
   expert = Expert(run_dir, run_index)
+  if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
+    expert.model_planner(config.distill.label_iterations)
   out = Path(out) if out is not None else expert.run_dir / "mbmf"
   _prepare_out(out, config, expert, run_index, stages)
   env = envs.make_env(expert.config.env)

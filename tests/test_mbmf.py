@@ -229,6 +229,8 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
       "argument --set: ppo.learning_rate_schedule: must be one of none, adaptive_kl",
     ),
     ("critic.episodes=1", "argument --set: critic.episodes"),
+    ("distill.label_iterations=5", "argument --set: distill.label_iterations: the run's planner (rs) has no iterations"),
+    ("distill.label_start=hot", "argument --set: distill.label_start: must be one of warm, cold, policy"),
     ("critic.bogus=1", "argument --set: critic.bogus: is not a field of critic"),
   ):
     assert cli.main(["mbmf", str(run), "--set", bad]) == cli.EXIT_USAGE

@@ -45,6 +45,9 @@ class DistillConfig:
       planner follows the policy's episode, as the expert's own MPC episodes were made), "cold"
       from the planner's initial state, "policy" from the policy's own action sequence through
       the model (a label refines the policy's choice). docs/RESULTS.md gives the effect of each.
+    label_iterations: refinement rounds of each DAgger label's plan (a CEM-family planner's;
+      None: the run's own): a label from the policy's plan can search further than one control
+      step of the warm-started expert does.
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.
@@ -63,6 +66,7 @@ class DistillConfig:
   label_samples: int = 1
   relabel: bool = False
   label_start: str = "warm"
+  label_iterations: Optional[int] = None
   dagger_beta: float = 0.0
   evaluate_expert: bool = True
 
@@ -83,6 +87,8 @@ class DistillConfig:
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
     _check_float(self, "dagger_beta", 0.0, 1.0)
+    if self.label_iterations is not None:
+      _check_int(self, "label_iterations", 1)
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
 
