@@ -20,7 +20,6 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from _script import ScriptParser
 
 from mbrl_jax import configs, envs, mbmf, reporting
@@ -71,7 +70,9 @@ def expert_by_start(expert: mbmf.Expert, config, start: str) -> dict:
   obs_dim = envs.observation_size(env)
   nets = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
   params = distill_lib.init_params(nets, obs_dim, jax.random.PRNGKey(0))  # never acts: beta = 1
-  ev, _ = jax.jit(expert.make_dagger_rollout(nets, config.eval_episodes, start=start, beta=1.0))(params, mbmf.eval_key(config))
+  ev, _ = jax.jit(expert.make_dagger_rollout(nets, config.eval_episodes, start=start, beta=1.0))(
+    params, mbmf.eval_key(config)
+  )
   return mbmf.evaluation_columns(ev)
 
 
@@ -83,7 +84,13 @@ def main() -> None:
   p.add_argument("--preset", default="cpu")
   p.add_argument("--label-episode", type=int, default=None, metavar="ITERATION", help="default: the last; -1 skips")
   p.add_argument("--variant", nargs="+", action="append", default=[], metavar="NAME [FIELD=VALUE ...]")
-  p.add_argument("--expert-starts", nargs="*", default=[], choices=configs.LABEL_STARTS, help="score the expert with its plans started so")
+  p.add_argument(
+    "--expert-starts",
+    nargs="*",
+    default=[],
+    choices=configs.LABEL_STARTS,
+    help="score the expert with its plans started so",
+  )
   args = p.parse_args()
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
@@ -94,15 +101,21 @@ def main() -> None:
   args.out.mkdir(parents=True, exist_ok=True)
   expert = mbmf.Expert(args.mb_dir, args.run_index)
   lines = [f"# Clone study\n\n- command: `{' '.join(['python'] + sys.argv)}`"]
-  lines.append(f"- expert: {args.mb_dir} (iteration {expert.iteration}, last MPC episode {expert.history[-1]['return_mean']:.1f})")
+  lines.append(
+    f"- expert: {args.mb_dir} (iteration {expert.iteration}, last MPC episode {expert.history[-1]['return_mean']:.1f})"
+  )
   if args.label_episode != -1:
     episode = expert.iteration if args.label_episode is None else args.label_episode
     probe = label_probe(expert, episode, jax.random.PRNGKey(0))
-    lines.append(f"- labels of iteration {episode}'s MPC episode: " + ", ".join(f"{k} {v:.4g}" for k, v in probe.items()))
+    lines.append(
+      f"- labels of iteration {episode}'s MPC episode: " + ", ".join(f"{k} {v:.4g}" for k, v in probe.items())
+    )
     print(lines[-1], flush=True)
   for start in args.expert_starts:
     r = expert_by_start(expert, base, start)
-    lines.append(f"- the expert with {start} plans on the evaluator's episodes: {r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]")
+    lines.append(
+      f"- the expert with {start} plans on the evaluator's episodes: {r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
+    )
     print(lines[-1], flush=True)
   rows, expert_row = [], None
   for name, config in variants.items():
@@ -111,13 +124,23 @@ def main() -> None:
     _, out, _ = mbmf.distill(expert, config)
     expert_row = expert_row or next((r for r in out if r["stage"] == "expert"), None)
     rows += [{"variant": name, **r} for r in out if r["stage"] == "distill"]
-    reporting.write_metrics_csv(args.out / "clone_study.csv", ([{"variant": "-", **expert_row}] if expert_row else []) + rows)
+    reporting.write_metrics_csv(
+      args.out / "clone_study.csv", ([{"variant": "-", **expert_row}] if expert_row else []) + rows
+    )
   if expert_row:
-    lines.append(f"- the MPC expert on the evaluator's episodes: {expert_row['return_mean']:.1f} [{expert_row['return_min']:.1f}, {expert_row['return_max']:.1f}]")
-  lines += ["", "| variant | fields | labels | held-out action MSE | return | of the expert |", "| --- | --- | --- | --- | --- | --- |"]
+    lines.append(
+      f"- the MPC expert on the evaluator's episodes: {expert_row['return_mean']:.1f} [{expert_row['return_min']:.1f}, {expert_row['return_max']:.1f}]"
+    )
+  lines += [
+    "",
+    "| variant | fields | labels | held-out action MSE | return | of the expert |",
+    "| --- | --- | --- | --- | --- | --- |",
+  ]
   for v, r in zip(args.variant, rows):
     frac = f"{r['return_mean'] / expert_row['return_mean']:.0%}" if expert_row else "-"
-    lines.append(f"| {v[0]} | {' '.join(v[1:]) or '-'} | {r['samples']} | {r['val_mse']:.4f} | {r['return_mean']:.1f} | {frac} |")
+    lines.append(
+      f"| {v[0]} | {' '.join(v[1:]) or '-'} | {r['samples']} | {r['val_mse']:.4f} | {r['return_mean']:.1f} | {frac} |"
+    )
   (args.out / "clone_study.md").write_text("\n".join(lines) + "\n")
   print("\n".join(lines))
 

@@ -97,7 +97,7 @@ class Expert:
     return labels
 
   def make_dagger_rollout(
-    self, networks, episodes: int, samples: int = 1, start: str = "warm", beta: float = 0.0, iterations=None
+    self, networks, episodes: int, samples: int = 1, start: str = "policy", beta: float = 0.0, iterations=None
   ):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
@@ -118,7 +118,9 @@ class Expert:
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
     model_params = self.state.model.params
-    prior = self._policy_prior(networks) if start == "policy" else None
+    # Random shooting never reads the mean it starts from: no prior to compute.
+    reads_mean = configs.planner_name(self.config.planner) != "rs"
+    prior = self._policy_prior(networks) if start == "policy" and reads_mean else None
 
     def policy(params, obs, key, planner_state):
       action = act(params, obs, None, ())[0]
@@ -180,7 +182,9 @@ class Expert:
     if iterations is not None:
       if not hasattr(config.planner, "iterations"):
         name = configs.planner_name(config.planner)
-        raise configs.ConfigError("distill.label_iterations", f"the run's planner ({name}) has no iterations", iterations)
+        raise configs.ConfigError(
+          "distill.label_iterations", f"the run's planner ({name}) has no iterations", iterations
+        )
       config = configs.replace(config, **{"planner.iterations": iterations})
     if config.dynamics.kind == "oracle":
       raise ValueError(
@@ -267,7 +271,7 @@ def distill(
   expert_return = rows[0]["return_mean"] if rows else None
   for row in rows:
     on_row(row)
-  dagger = jax.jit(
+  dagger = dc.dagger_rounds and jax.jit(
     expert.make_dagger_rollout(
       networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta, dc.label_iterations
     )
@@ -281,18 +285,8 @@ def distill(
     start = time.perf_counter()
     fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
-    ev = evaluate(params, eval_key(config))
-    row = {
-      "stage": "distill",
-      "round": round_,
-      "samples": int(obs.shape[0]),
-      "loss_first": float(m.loss[0]),
-      "loss_last": float(m.loss[-1]),
-      "val_mse": float(m.val_mse),
-      **evaluation_columns(ev),
-      "env_steps": expert.env_steps + dagger_steps,
-      "time_s": time.perf_counter() - start,
-    }
+    row = _round_row(round_, obs.shape[0], m, evaluate(params, eval_key(config)), expert.env_steps + dagger_steps)
+    row["time_s"] = time.perf_counter() - start
     if expert_return is not None:
       row["expert_fraction"] = row["return_mean"] / expert_return if expert_return > 0 else float("nan")
     rows.append(row)
@@ -316,6 +310,19 @@ def distill(
       f"{dc.dagger_rounds + 1} rounds"
     )
   return best[2], rows, dagger_steps
+
+
+def _round_row(round_: int, samples: int, m, ev: Evaluation, env_steps: int) -> dict:
+  return {
+    "stage": "distill",
+    "round": round_,
+    "samples": int(samples),
+    "loss_first": float(m.loss[0]),
+    "loss_last": float(m.loss[-1]),
+    "val_mse": float(m.val_mse),
+    **evaluation_columns(ev),
+    "env_steps": env_steps,
+  }
 
 
 def _expert_row(expert: Expert, config: MBMFConfig) -> dict:

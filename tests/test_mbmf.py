@@ -182,8 +182,8 @@ def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
     assert (differ("warm", "cold"), differ("policy", "cold")) == ((planner == "cem"),) * 2, planner
   mpc = expert.make_mpc_evaluator(2)(key)
   np.testing.assert_array_equal(np.asarray(mpc.obs[0]), np.asarray(ev.obs[0]))
-  # beta = 1: every step executes the expert's label, so the episodes are the expert's own MPC
-  expert_run, labels = jax.jit(expert.make_dagger_rollout(nets, 2, beta=1.0))(params, key)
+  # beta = 1 with warm plans: every step executes the expert's label, so the episodes are its own MPC
+  expert_run, labels = jax.jit(expert.make_dagger_rollout(nets, 2, start="warm", beta=1.0))(params, key)
   np.testing.assert_allclose(np.asarray(expert_run.returns), np.asarray(mpc.returns), rtol=1e-4, atol=1e-3)
   np.testing.assert_allclose(np.asarray(expert_run.obs), np.asarray(mpc.obs), rtol=1e-4, atol=1e-3)
 
@@ -229,7 +229,10 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
       "argument --set: ppo.learning_rate_schedule: must be one of none, adaptive_kl",
     ),
     ("critic.episodes=1", "argument --set: critic.episodes"),
-    ("distill.label_iterations=5", "argument --set: distill.label_iterations: the run's planner (rs) has no iterations"),
+    (
+      "distill.label_iterations=5",
+      "argument --set: distill.label_iterations: the run's planner (rs) has no iterations",
+    ),
     ("distill.label_start=hot", "argument --set: distill.label_start: must be one of warm, cold, policy"),
     ("critic.bogus=1", "argument --set: critic.bogus: is not a field of critic"),
   ):

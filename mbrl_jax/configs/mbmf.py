@@ -41,10 +41,11 @@ class DistillConfig:
       random shooting's noisy choices, which is what cloning would fit from endless data.
     relabel: label the expert's recorded states afresh (label_samples plans each) instead of
       cloning the single noisy action the expert took there.
-    label_start: where each DAgger label's plan starts: "warm" from the previous step's plan (the
-      planner follows the policy's episode, as the expert's own MPC episodes were made), "cold"
-      from the planner's initial state, "policy" from the policy's own action sequence through
-      the model (a label refines the policy's choice). docs/RESULTS.md gives the effect of each.
+    label_start: where each DAgger label's plan starts: "policy" from the policy's own action
+      sequence through the model (a label refines the policy's choice), "warm" from the previous
+      step's plan (the planner follows the policy's episode, as the expert's own MPC episodes were
+      made), "cold" from the planner's initial state. Random shooting reads none of them.
+      docs/RESULTS.md gives the effect of each on a CEM expert.
     label_iterations: refinement rounds of each DAgger label's plan (a CEM-family planner's;
       None: the run's own): a label from the policy's plan can search further than one control
       step of the warm-started expert does.
@@ -65,7 +66,7 @@ class DistillConfig:
   dagger_episodes: int = 2
   label_samples: int = 1
   relabel: bool = False
-  label_start: str = "warm"
+  label_start: str = "policy"
   label_iterations: Optional[int] = None
   dagger_beta: float = 0.0
   evaluate_expert: bool = True
@@ -82,7 +83,9 @@ class DistillConfig:
       )
     for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples"):
       _check_int(self, field, 1)
-    _check(self.label_start in LABEL_STARTS, "label_start", f"must be one of {', '.join(LABEL_STARTS)}", self.label_start)
+    _check(
+      self.label_start in LABEL_STARTS, "label_start", f"must be one of {', '.join(LABEL_STARTS)}", self.label_start
+    )
     for field in ("relabel", "evaluate_expert"):
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
