@@ -154,36 +154,58 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
   assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
 
 
-def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
-  """The DAgger rollout runs the policy exactly as the evaluator does (labelling changes no step),
-  and its labels are the planner's actions in the box; the label starts differ where the planner
-  reads its state; the expert's MPC starts from the evaluator's start states."""
+def _dagger_setup(distill_run, planner: str):
+  """The sled's expert (its planner replaced by a small CEM for `planner` = 'cem'), a random policy,
+  and the evaluator's two episodes of it."""
   _, _, run, mb = distill_run
   expert = mbmf.Expert(run)
+  if planner == "cem":  # a planner whose next plan reads the state the last one left
+    expert.config = configs.replace(expert.config, **{"planner": "cem", "planner.num_candidates": 16})
   env = envs.make_env(mb.env)
   nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
   params = distill.init_params(nets, envs.observation_size(env), jax.random.PRNGKey(0))
-  key, T = jax.random.PRNGKey(7), mb.env.episode_length
-  ev = mbmf.make_evaluator(env, nets, T, 2)(params, key)
-  for planner in ("rs", "cem"):  # the sled's own planner, then CEM, whose state the next plan reads
-    if planner == "cem":
-      expert.config = configs.replace(expert.config, **{"planner": "cem", "planner.num_candidates": 16})
-    labelled = {}
-    for start in configs.LABEL_STARTS:
-      ev_d, labels = jax.jit(expert.make_dagger_rollout(nets, 2, start=start))(params, key)
-      np.testing.assert_array_equal(np.asarray(ev_d.obs), np.asarray(ev.obs))
-      np.testing.assert_array_equal(np.asarray(ev_d.returns), np.asarray(ev.returns))
-      assert labels.shape == (T, 2, env.action_size) and np.all(np.abs(np.asarray(labels)) <= 1.0)
-      labelled[start] = np.asarray(labels)
-    np.testing.assert_array_equal(labelled["warm"][0], labelled["cold"][0])  # the first plan: the same state
-    # random shooting samples afresh at every step; CEM starts from the state the last plan left,
-    # or from the policy's own sequence
-    differ = lambda a, b: not np.array_equal(labelled[a], labelled[b])  # noqa: E731
-    assert (differ("warm", "cold"), differ("policy", "cold")) == ((planner == "cem"),) * 2, planner
-  mpc = expert.make_mpc_evaluator(2)(key)
+  key = jax.random.PRNGKey(7)
+  ev = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, 2))(params, key)
+  return expert, env, nets, params, key, ev
+
+
+def _labelled(expert, nets, params, key, ev, starts, **kw) -> dict:
+  """{start: labels} of DAgger rollouts, each checked to run the policy exactly as the evaluator."""
+  out = {}
+  for start in starts:
+    ev_d, labels = jax.jit(expert.make_dagger_rollout(nets, 2, start=start, **kw))(params, key)
+    np.testing.assert_array_equal(np.asarray(ev_d.obs), np.asarray(ev.obs))
+    np.testing.assert_array_equal(np.asarray(ev_d.returns), np.asarray(ev.returns))
+    assert labels.shape == ev.obs.shape[:2] + (1,) and np.all(np.abs(np.asarray(labels)) <= 1.0)
+    out[start] = np.asarray(labels)
+  return out
+
+
+def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
+  """The DAgger rollout runs the policy exactly as the evaluator does (labelling changes no step),
+  its labels are the planner's actions in the box, and a label planned from the policy's own
+  sequence differs from one warm started from the last plan from the first step on."""
+  expert, _, nets, params, key, ev = _dagger_setup(distill_run, "cem")
+  labelled = _labelled(expert, nets, params, key, ev, ("warm", "policy"))
+  assert not np.array_equal(labelled["warm"][0], labelled["policy"][0])
+
+
+@pytest.mark.slow  # eight rollout compilations: ~80 s on the 2-core CPU
+def test_dagger_label_starts_and_the_expert_on_the_evaluators_episodes(distill_run):
+  """Random shooting reads no start (its three label starts agree); CEM's warm and cold labels
+  agree on the first plan only; a DAgger rollout that executes every warm label is the expert's
+  own MPC on the evaluator's start states."""
+  expert, _, nets, params, key, ev = _dagger_setup(distill_run, "rs")
+  rs = _labelled(expert, nets, params, key, ev, configs.LABEL_STARTS)
+  np.testing.assert_array_equal(rs["warm"], rs["cold"])
+  np.testing.assert_array_equal(rs["policy"], rs["cold"])
+  expert, _, nets, params, key, ev = _dagger_setup(distill_run, "cem")
+  cem = _labelled(expert, nets, params, key, ev, ("warm", "cold"))
+  np.testing.assert_array_equal(cem["warm"][0], cem["cold"][0])
+  assert not np.array_equal(cem["warm"], cem["cold"])
+  mpc = jax.jit(expert.make_mpc_evaluator(2))(key)
   np.testing.assert_array_equal(np.asarray(mpc.obs[0]), np.asarray(ev.obs[0]))
-  # beta = 1 with warm plans: every step executes the expert's label, so the episodes are its own MPC
-  expert_run, labels = jax.jit(expert.make_dagger_rollout(nets, 2, start="warm", beta=1.0))(params, key)
+  expert_run, _ = jax.jit(expert.make_dagger_rollout(nets, 2, start="warm", beta=1.0))(params, key)
   np.testing.assert_allclose(np.asarray(expert_run.returns), np.asarray(mpc.returns), rtol=1e-4, atol=1e-3)
   np.testing.assert_allclose(np.asarray(expert_run.obs), np.asarray(mpc.obs), rtol=1e-4, atol=1e-3)
 
