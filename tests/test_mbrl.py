@@ -16,7 +16,9 @@ from mbrl_jax.checkpoint import Checkpointer
 
 def test_stages_compile_once_per_run(small_trained_with_compiles):
   *_, marks, seen = small_trained_with_compiles  # compilations seen at D_RAND and after each iteration
-  assert marks[1] > marks[0] > 0  # D_RAND, then the first iteration's stages compile
+  # D_RAND's programs, then the first iteration's stages, whose compile-ahead threads may finish
+  # before D_RAND's progress call or after it (timing decides which mark counts them)
+  assert marks[1] >= marks[0] > 0
   assert marks[2:] == [marks[1]] * (len(marks) - 2), marks  # later iterations reuse them
   # The iteration's stages compile ahead on background threads, and the run's calls use those
   # programs: none is traced and lowered again on the main thread.
