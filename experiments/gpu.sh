@@ -100,18 +100,15 @@ case "$task" in
     [ -d "$run/checkpoints/95" ] && echo "mbpo: finished" || echo "mbpo: not finished; run the same command again" ;;
   env-options)
     for name in default options; do
-      set_args=(); [ "$name" = options ] && set_args=(--set env.ls_iterations=4 env.solver_tolerance=1e-5 env.small_linalg=true)
+      set_args=(); [ "$name" = options ] && set_args=(--set env.ls_iterations=4 env.solver_tolerance=1e-5)
       python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-3 4 5} --out "/tmp/mbrl-env-options-$name" "${set_args[@]}" \
         --time-limit "${LIMIT:-250}" 2>&1 | quiet | sed "s/^/[$name] /" | tee -a "$OUT/env_options_log.txt"
       cp -f "/tmp/mbrl-env-options-$name/results/summary.md" "$OUT/${name}_summary.md" 2>/dev/null
     done ;;
   solver)
     timeout 200 python "$here/trace_mjx.py" --batch 30 --steps 100 --trace --top 12 --variants \
-      default ls=4,tol=1e-5 ls=4,tol=1e-5,small-linalg ${EXTRA_VARIANTS:-} 2>&1 | quiet | grep -v "^$" | tee "$OUT/trace.txt"
-    ms() { awk -v v="$1" '$1 == v {print $3}' "$OUT/trace.txt"; }
-    a=$(ms ls=4,tol=1e-5); b=$(ms ls=4,tol=1e-5,small-linalg)
+      default ls=4,tol=1e-5 ${EXTRA_VARIANTS:-} 2>&1 | quiet | grep -v "^$" | tee "$OUT/trace.txt"
     set -- env.ls_iterations=4 env.solver_tolerance=1e-5
-    if [ -n "$b" ] && awk -v a="${a:-1e9}" -v b="$b" 'BEGIN {exit !(b < a)}'; then set -- "$@" env.small_linalg=true; fi
     echo "paper run with: $*" | tee -a "$OUT/trace.txt"
     sweep "${TAG:-solver}" --preset paper --seeds ${SEEDS:-0 1 2} --set planner.unroll=15 "$@" ;;
   bench)

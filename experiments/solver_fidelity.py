@@ -24,11 +24,11 @@ import jax.numpy as jnp
 from mbrl_jax import configs, envs
 
 REFERENCE = configs.EnvConfig(ls_iterations=None, solver_iterations=None)
-VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,small-linalg", "ls=8,tol=1e-5", "ls=4"]
+VARIANTS = ["ls=8 (default)", "ls=8,it=2", "ls=8,it=1", "ls=4,it=1", "ls=8,tol=1e-5", "ls=4"]
 
 
 def make_variant(spec: str) -> configs.EnvConfig:
-  """'ls=N,it=N,tol=X,small-linalg' (any subset, any order; words in parentheses ignored) -> EnvConfig.
+  """'ls=N,it=N,tol=X' (any subset, any order; words in parentheses ignored) -> EnvConfig.
 
   Unnamed settings keep the project's defaults; 'reference' is brax's own (line search 50).
   """
@@ -37,9 +37,6 @@ def make_variant(spec: str) -> configs.EnvConfig:
   fields = {}
   for part in spec.split("(")[0].replace(" ", "").split(","):
     if part in ("default", ""):
-      continue
-    if part == "small-linalg":
-      fields["small_linalg"] = True
       continue
     name, _, value = part.partition("=")
     if name not in ("ls", "it", "tol") or not value:
@@ -86,7 +83,7 @@ def main():
     nargs="+",
     default=VARIANTS,
     metavar="SPEC",
-    help=f"e.g. 'ls=8,it=2' or 'ls=8,tol=1e-5,small-linalg' (default: {VARIANTS})",
+    help=f"e.g. 'ls=8,it=2' or 'ls=8,tol=1e-5' (default: {VARIANTS})",
   )
   args = p.parse_args()
   ref = envs.make_env(REFERENCE)

@@ -1,12 +1,11 @@
 """What one batched MJX HalfCheetah control step runs on the device: kernels, their time, the gaps.
 
-    python experiments/trace_mjx.py --batch 30 --steps 20 --variants default small-linalg tol=1e-6
+    python experiments/trace_mjx.py --batch 30 --steps 20 --variants default ls=4 tol=1e-6
 
 For each variant: times a jitted `lax.scan` of `--steps` random-action control steps (median of
 `--repeats` after compiling), then, with --trace, records one call with `jax.profiler` and sums the
 device's kernels: how many per control step, their busy time per step against the wall time, and
-the kernels taking most time. A variant is `default`, `small-linalg` (the unrolled Cholesky of
-mbrl_jax/small_linalg.py in MJX's solver), or settings `ls=N`, `it=N`, `tol=X` joined by `,`.
+the kernels taking most time. A variant is `default` or settings `ls=N`, `it=N`, `tol=X` joined by `,`.
 
 With --count (any backend; the CPU is fine): how many Newton iterations and line-search steps the
 solver takes per substep, per env and as the batch's maximum, which is what a batched step pays
@@ -117,7 +116,7 @@ def main():
   p.add_argument("--batch", type=int, default=30)
   p.add_argument("--steps", type=int, default=20)
   p.add_argument("--repeats", type=int, default=5)
-  p.add_argument("--variants", nargs="+", default=["default", "small-linalg"])
+  p.add_argument("--variants", nargs="+", default=["default", "ls=4,tol=1e-5"])
   p.add_argument("--trace", action="store_true")
   p.add_argument("--top", type=int, default=25)
   p.add_argument("--count", action="store_true", help="count solver iterations instead of timing")

@@ -162,11 +162,6 @@ class Checkpointer:
       tree = self._manager.item_metadata(step)["state"]
     return sorted((tuple(m.shape), str(m.dtype)) for m in jax.tree.leaves(tree))
 
-  def restore_config(self, step: int) -> MBRLConfig:
-    with _drained_on_failure():
-      out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
-    return MBRLConfig.from_dict(out.config)
-
   def restore_metrics(self, step: int) -> Any:
     with _drained_on_failure():
       out = self._manager.restore(step, args=ocp.args.Composite(metrics=ocp.args.JsonRestore()))

@@ -281,12 +281,8 @@ class _Loop:
     whose configs differ only in more iterations is extended: its D_RL grows to the new capacity."""
     from mbrl_jax import checkpoint
 
-    def saved_runs(step) -> list:
-      saved = self.ckpt.restore_metrics(step)
-      return [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
-
     def stages_of(step):
-      runs = saved_runs(step)
+      runs = _runs(self.ckpt.restore_metrics(step))
       return mbrl.make_mbrl(configs.program_config(runs[0])) if _extends(runs, self.runs) else self.program.stages
 
     restored = checkpoint.restore_newest_intact(self.ckpt, self.program, self.out_dir, stages_of)
@@ -294,7 +290,7 @@ class _Loop:
       logger.info(f"no committed checkpoint in {self.ckpt.directory}: starting the run from the beginning")
       return None
     latest, (state, key), saved = restored
-    runs = [MBRLConfig.from_dict(d) for d in saved["runs"]] if "runs" in saved else list(self.runs)
+    runs = _runs(saved)
     if (runs != list(self.runs) and not _extends(runs, self.runs)) or saved["seeds"] != self.seeds:
       raise checkpoint.ConfigMismatch(
         f"checkpoint in {self.ckpt.directory} holds other runs (seeds {saved['seeds']}, "
@@ -378,6 +374,11 @@ class _Loop:
   def _real(self, metrics: dict) -> dict:
     """The stages' [R_padded, ...] metrics as NumPy arrays of the real runs, [R, ...]."""
     return {k: _host(v)[: self.num_runs] for k, v in metrics.items()}
+
+
+def _runs(saved: dict) -> list:
+  """The run configs that a checkpoint's metadata records."""
+  return [MBRLConfig.from_dict(d) for d in saved["runs"]]
 
 
 def _extends(saved: Sequence[MBRLConfig], runs: Sequence[MBRLConfig]) -> bool:

@@ -119,7 +119,7 @@ def test_solver_trace_counts_and_times_variants():
       "--repeats",
       "1",
       "--variants",
-      "ls=4,tol=1e-5,small-linalg",
+      "ls=4,tol=1e-5",
     ],
     cwd=ROOT,
     capture_output=True,
@@ -127,7 +127,7 @@ def test_solver_trace_counts_and_times_variants():
     timeout=300,
   )
   assert proc.returncode == 0, proc.stderr[-2000:]
-  assert "ls=4,tol=1e-5,small-linalg" in proc.stdout and "ms/step" in proc.stdout
+  assert "ls=4,tol=1e-5" in proc.stdout and "ms/step" in proc.stdout
   proc = subprocess.run(
     [sys.executable, "experiments/trace_mjx.py", "--count", "--batch", "2", "--steps", "3", "--variants", "default"],
     cwd=ROOT,

@@ -84,7 +84,6 @@ def test_overrides_reach_the_config():
       "5",
       "--solver-tolerance",
       "1e-5",
-      "--small-linalg",
     ]
   )
   cfg = cli.resolve_config(args)
@@ -92,8 +91,7 @@ def test_overrides_reach_the_config():
   assert cfg.dynamics.hidden_sizes == (32, 16) and cfg.dynamics.predict_delta is False
   assert cfg.data.aggregate is False and cfg.seed == 3
   assert cfg.env.ls_iterations == 8 and cfg.env.solver_iterations is None and cfg.planner.unroll == 5
-  assert cfg.env.solver_tolerance == 1e-5 and cfg.env.small_linalg is True
-  assert cli.resolve_config(cli.build_parser().parse_args(["run", "halfcheetah"])).env.small_linalg is False
+  assert cfg.env.solver_tolerance == 1e-5
   assert cfg.iterations == cli.configs.PAPER.iterations  # untouched fields come from the preset
   one = cli.build_parser().parse_args(["run", "halfcheetah", "--hidden", "500", "--lr", ".5", "--seed", "+2"])
   cfg = cli.resolve_config(one)

@@ -35,7 +35,6 @@ def test_unknown_preset_names_the_field():
     ({"env.ls_iterations": 0}, "ls_iterations"),
     ({"env.solver_iterations": 1.5}, "solver_iterations"),
     ({"env.solver_tolerance": 0.0}, "solver_tolerance"),
-    ({"env.small_linalg": "yes"}, "small_linalg"),
   ],
 )
 def test_invalid_values_raise_naming_the_field(overrides, field):
@@ -153,7 +152,7 @@ def _field(config, dotted):
   return config
 
 
-def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options(monkeypatch):
+def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options():
   from mbrl_jax import cli
 
   assert configs.ENV_OVERRIDES, "the table has rows"
@@ -169,9 +168,9 @@ def test_env_overrides_apply_to_every_preset_and_yield_to_the_users_options(monk
   env, row = next(iter(configs.ENV_OVERRIDES.items()))
   assert parse(["run", env]) == configs.get_preset("cpu", env)
   assert parse(["run", env, "--horizon", "7"]).planner.horizon == 7  # the user's option wins
-  monkeypatch.setitem(configs.ENV_OVERRIDES, "swimmer", {"planner.horizon": 12})  # a user's own row
-  assert parse(["run", "swimmer"]).planner.horizon == 12
-  assert parse(["run", "swimmer", "--preset", "pets-cpu"]).planner.horizon == 12
+  for table in (configs.ENV_OVERRIDES, configs.ENV_PRESET_OVERRIDES, configs.MBPO_ENV_OVERRIDES):
+    with pytest.raises(TypeError):  # read-only: no process-wide state for one caller to change
+      table["swimmer"] = {"planner.horizon": 12}
 
 
 def test_env_preset_overrides_apply_to_their_preset_only():

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax import configs, envs, preflight, small_linalg
+from mbrl_jax import configs, envs, preflight
 from mbrl_jax.envs import brax_env
 
 N, T = 2, 1000
@@ -114,7 +114,6 @@ def test_options_reach_the_mjx_model():
     ("ls_iterations", 0),
     ("solver_iterations", 1.5),
     ("solver_tolerance", 0.0),
-    ("small_linalg", 1),
   ],
 )
 def test_bad_env_options_name_the_field(field, value):
@@ -123,8 +122,6 @@ def test_bad_env_options_name_the_field(field, value):
 
 
 def test_warp_options_are_checked():
-  with pytest.raises(ValueError, match="small_linalg"):  # the unrolled Cholesky is MJX-JAX's
-    configs.EnvConfig(impl="warp", small_linalg=True)
   if envs.core.warp_available():
     pytest.skip("warp is importable here: impl='warp' builds")
   with pytest.raises(ValueError, match="env.impl.*warp"):
@@ -190,47 +187,6 @@ def test_no_brax_warning_or_mjx_notice_on_a_normal_run():
   printed = out.stdout + out.stderr
   for noise in ("not actively being maintained", "Failed to import warp", "mujoco_warp", "settotalmass"):
     assert noise not in printed
-
-
-def test_small_linalg_matches_jax_cholesky():
-  a = jax.random.normal(jax.random.PRNGKey(1), (3, 9, 9))
-  a = a @ jnp.swapaxes(a, -1, -2) + 0.5 * jnp.eye(9)
-  b = jax.random.normal(jax.random.PRNGKey(2), (9, 2))
-  for lower in (False, True):
-    mine, ref = small_linalg.cho_factor(a, lower=lower)[0], jax.scipy.linalg.cho_factor(a, lower=lower)[0]
-    tri = jnp.tril if lower else jnp.triu
-    np.testing.assert_allclose(mine, tri(ref), rtol=1e-5, atol=1e-5)  # and the other triangle is zero
-    for rhs in (b, b[:, 0]):
-      np.testing.assert_allclose(
-        small_linalg.cho_solve((mine[0], lower), rhs),
-        jax.scipy.linalg.cho_solve((ref[0], lower), rhs),
-        rtol=1e-4,
-        atol=1e-4,
-      )
-  assert bool(jnp.isnan(small_linalg.cholesky_lower(-jnp.eye(9))[0, 0]))  # not PD: NaN, as jax's
-  with small_linalg.patched():
-    with small_linalg.patched():  # nested (or another thread's): the outer block keeps the swap
-      pass
-    assert small_linalg._inside() and jax.scipy.linalg.cho_factor is small_linalg._dispatch_cho_factor
-  assert jax.scipy.linalg.cho_factor is small_linalg._ORIGINAL[0]  # restored outside the block
-
-
-@pytest.mark.slow  # another MJX program; test_small_linalg_matches_jax_cholesky checks the factorization
-def test_small_linalg_env_steps_like_the_library_one(random_rollout):
-  """The unrolled Cholesky is a float-rounding change: the fixture's actions give its states."""
-  env, t = random_rollout
-  fast = envs.make_env(configs.EnvConfig(episode_length=T, small_linalg=True))
-  assert fast.mjx_model.opt.ls_iterations == env.mjx_model.opt.ls_iterations
-  steps = 15
-
-  @jax.jit
-  def roll(actions):
-    state = envs.reset_batch(fast, RESET_KEY, N)  # the fixture's reset
-    return jax.lax.scan(lambda s, a: (envs.step_batch(fast, s, a),) * 2, state, actions)[1].obs
-
-  mine = roll(t.action[:steps])
-  scale = np.std(np.asarray(t.next_obs - t.obs), axis=(0, 1))
-  assert float(np.max(np.abs(np.asarray(mine - t.next_obs[:steps])) / scale)) < 1e-2
 
 
 # --- brax's other locomotion tasks: swimmer, hopper, walker2d, ant, inverted_pendulum ---
@@ -379,28 +335,3 @@ def test_the_planners_objective_is_the_reward_unless_the_env_gives_its_own(paire
   np.testing.assert_allclose(objective, got.reward - 0.1 * x**2, rtol=1e-6)
   assert np.all(objective <= got.reward) and np.all(objective >= 0.9 * got.reward)  # |x| <= 1 m on the rail
   assert np.abs(x).max() <= 1.02
-
-
-def test_small_linalg_reaches_only_the_thread_tracing_inside_it():
-  """The unrolled Cholesky is given to the thread inside `patched()`; another thread tracing at the
-  same time (compile-ahead) keeps jax.scipy's own, and the library's attributes come back after."""
-  import threading
-
-  import jax.scipy.linalg as jsl
-
-  from mbrl_jax import small_linalg
-
-  inside, seen = threading.Event(), {}
-
-  def other():
-    inside.wait()
-    seen["other"] = small_linalg._inside()
-
-  t = threading.Thread(target=other)
-  t.start()
-  with small_linalg.patched():
-    seen["mine"] = small_linalg._inside()
-    inside.set()
-    t.join()
-  assert seen == {"mine": True, "other": False}
-  assert jsl.cho_factor is small_linalg._ORIGINAL[0] and jsl.cho_solve is small_linalg._ORIGINAL[1]

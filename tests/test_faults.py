@@ -228,7 +228,7 @@ def test_two_processes_on_one_directory_leave_one_run(tmp_path):
   assert json.loads((out / "config.json").read_text())["seed"] == winner_seed
   saved = Checkpointer(out / "checkpoints")
   try:
-    assert saved.restore_config(saved.latest_step()).seed == winner_seed
+    assert saved.restore_metrics(saved.latest_step())["seeds"] == [winner_seed]
   finally:
     saved.close()
 

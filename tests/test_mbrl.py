@@ -54,7 +54,7 @@ def test_checkpoint_per_iteration_with_config(small_trained):
   out = small_trained[0]
   ckpt = Checkpointer(out / "checkpoints")
   assert ckpt.all_steps() == list(range(SMALL.iterations + 1))
-  assert ckpt.restore_config(SMALL.iterations) == SMALL
+  assert [configs.MBRLConfig.from_dict(d) for d in ckpt.restore_metrics(SMALL.iterations)["runs"]] == [SMALL]
   ckpt.close()
 
 

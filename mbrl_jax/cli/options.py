@@ -40,7 +40,6 @@ RUN_OPTIONS = (
   O("--ls-iterations", "env.ls_iterations", "cap on MJX line-search iterations (default 8)"),
   O("--solver-iterations", "env.solver_iterations", "cap on MJX solver iterations (default: the model's)"),
   O("--solver-tolerance", "env.solver_tolerance", "MJX solver's early-exit tolerance (default 1e-8)"),
-  O("--small-linalg", "env.small_linalg", "MJX's 9x9 Cholesky as unrolled element-wise ops", const=True),
   O("--seed", "seed", "PRNG seed"),
   O("--random-episodes", "data.random_episodes", "episodes of random actions in D_RAND"),
   O("--mpc-episodes", "data.mpc_episodes", "MPC episodes (batched envs) per iteration"),

@@ -17,7 +17,7 @@ from mbrl_jax.configs.mbmf import (
   PPOConfig,
   get_mbmf_preset,
 )
-from mbrl_jax.configs.mbpo import MBPO_PRESETS, BranchConfig, MBPOConfig, SACConfig, get_mbpo_preset
+from mbrl_jax.configs.mbpo import MBPO_ENV_OVERRIDES, MBPO_PRESETS, BranchConfig, MBPOConfig, SACConfig, get_mbpo_preset
 from mbrl_jax.configs.overrides import build, flat, parse_overrides, parse_value, replace
 from mbrl_jax.configs.presets import (
   CPU,
@@ -55,6 +55,7 @@ from mbrl_jax.configs.sizes import dataset_slots, real_steps
 
 __all__ = [
   "check_seeds",
+  "MBPO_ENV_OVERRIDES",
   "MBPO_PRESETS",
   "BranchConfig",
   "MBPOConfig",

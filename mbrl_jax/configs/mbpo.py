@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from types import MappingProxyType
+from typing import Mapping
 
 from mbrl_jax.configs._validate import ConfigError, as_tuple, group
 from mbrl_jax.configs._validate import check as _check
@@ -212,7 +214,9 @@ def get_mbpo_preset(name: str, env: str | None = None) -> MBPOConfig:
 # What a body changes in every MBPO preset: MBPO's own rollout schedules [epoch_a, epoch_b, k_a, k_b]
 # (its examples/config rows; HalfCheetah and Walker2d keep the default k = 1), longer on the
 # bodies whose models stay accurate for longer.
-MBPO_ENV_OVERRIDES: dict = {
-  "hopper": {"rollout.schedule": [20, 100, 1, 15]},
-  "ant": {"rollout.schedule": [20, 100, 1, 25]},
-}
+MBPO_ENV_OVERRIDES: Mapping[str, dict] = MappingProxyType(
+  {
+    "hopper": {"rollout.schedule": [20, 100, 1, 15]},
+    "ant": {"rollout.schedule": [20, 100, 1, 25]},
+  }
+)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+from typing import Mapping
+
 from mbrl_jax.configs._validate import ConfigError
 from mbrl_jax.configs.overrides import replace
 from mbrl_jax.configs.schemas import CEMConfig, DataConfig, DynamicsConfig, EnvConfig, MBRLConfig, RandomShootingConfig
@@ -94,27 +97,32 @@ def program_config(config: MBRLConfig) -> MBRLConfig:
 
 # What an env changes in every preset, where it needs it (mbrl-lib keeps such rows as per-env
 # override files): applied by `get_preset(name, env)` before the user's own options, so a flag or
-# `--set` still wins. An env without a row runs the presets as they are. A user's registered env
-# may add its row: `configs.ENV_OVERRIDES["sled"] = {"planner.horizon": 20}`.
-ENV_OVERRIDES: dict = {
-  # The pole falls within a few random steps, so D_RAND needs more (short) episodes, and a short
-  # horizon cannot tell a recoverable state from a lost one, even with the simulator as the model
-  # (docs/RESULTS.md has the measurements; mbrl-lib plans 45 steps ahead here).
-  "inverted_pendulum": {"planner.horizon": 30, "data.random_episodes": 200},
-}
+# `--set` still wins. An env without a row runs the presets as they are. The tables are read-only
+# (no process-wide state to change): a user's own env takes its fields through the options,
+# `--set` or `configs.replace`.
+ENV_OVERRIDES: Mapping[str, dict] = MappingProxyType(
+  {
+    # The pole falls within a few random steps, so D_RAND needs more (short) episodes, and a short
+    # horizon cannot tell a recoverable state from a lost one, even with the simulator as the model
+    # (docs/RESULTS.md has the measurements; mbrl-lib plans 45 steps ahead here).
+    "inverted_pendulum": {"planner.horizon": 30, "data.random_episodes": 200},
+  }
+)
 
 # What an env changes in one preset, applied after its ENV_OVERRIDES row.
-ENV_PRESET_OVERRIDES: dict = {
-  # Random shooting did not hold the pole even with the simulator as the model; CEM at 100 x 3 did
-  # (300 of 300 steps on the simulator; 1000 with the learned model and the planner's objective),
-  # and one MPC episode per iteration retrains the model sooner (docs/RESULTS.md).
-  ("inverted_pendulum", "cpu"): {
-    "planner": "cem",
-    "planner.num_candidates": 100,
-    "planner.iterations": 3,
-    "data.mpc_episodes": 1,
-  },
-}
+ENV_PRESET_OVERRIDES: Mapping[tuple, dict] = MappingProxyType(
+  {
+    # Random shooting did not hold the pole even with the simulator as the model; CEM at 100 x 3 did
+    # (300 of 300 steps on the simulator; 1000 with the learned model and the planner's objective),
+    # and one MPC episode per iteration retrains the model sooner (docs/RESULTS.md).
+    ("inverted_pendulum", "cpu"): {
+      "planner": "cem",
+      "planner.num_candidates": 100,
+      "planner.iterations": 3,
+      "data.mpc_episodes": 1,
+    },
+  }
+)
 
 
 def get_preset(name: str, env: str | None = None) -> MBRLConfig:

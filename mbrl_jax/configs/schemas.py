@@ -75,8 +75,6 @@ class EnvConfig:
       after the search has converged, so the cap sets the simulator's latency (docs/BENCHMARKS.md
       measures its speed and how far it moves the episodes). MuJoCo Playground caps it likewise.
     solver_tolerance: MJX solver's early-exit tolerance; None keeps MuJoCo's 1e-8.
-    small_linalg: run MJX's Cholesky factor/solve of the 9x9 mass matrix and Newton Hessian as
-      unrolled element-wise ops (mbrl_jax/small_linalg.py) instead of library calls.
   """
 
   name: str = "halfcheetah"
@@ -86,7 +84,6 @@ class EnvConfig:
   solver_iterations: Optional[int] = None
   ls_iterations: Optional[int] = 8
   solver_tolerance: Optional[float] = None
-  small_linalg: bool = False
 
   def __post_init__(self):
     # A registered name: checked where the registry is looked up (envs.get_spec), so that configs
@@ -105,9 +102,6 @@ class EnvConfig:
         _check_int(self, field, 1)
     if self.solver_tolerance is not None:
       _check_float(self, "solver_tolerance", 0.0, 1.0, low_open=True)
-    check_bool(self, "small_linalg")
-    # the unrolled Cholesky replaces jax.scipy calls that only the JAX implementation makes
-    _check(not (self.small_linalg and self.impl != "jax"), "small_linalg", "needs env.impl 'jax'", self.small_linalg)
 
 
 @group("dynamics")

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 from flax import struct
 
-from mbrl_jax import small_linalg
 from mbrl_jax.configs import ConfigError
 
 if TYPE_CHECKING:
@@ -132,13 +131,3 @@ def put_model(mj_model, config: EnvConfig):
 def make_data(mjx_model, impl: str):
   """Zeroed `mjx.Data` for the model (reset fills qpos/qvel and runs `mjx.forward`)."""
   return import_mjx().make_data(mjx_model, impl=impl)
-
-
-def with_small_linalg(fn: Callable) -> Callable:
-  """`fn` traced with mbrl_jax.small_linalg's unrolled Cholesky in place of jax.scipy's."""
-
-  def wrapped(*args):
-    with small_linalg.patched():
-      return fn(*args)
-
-  return wrapped

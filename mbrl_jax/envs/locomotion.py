@@ -308,9 +308,7 @@ def make_env(
   action_size: int,
   action_box=None,
 ) -> Env:
-  """The `core.Env` of a task's reset and step (traced with the unrolled Cholesky if configured)."""
-  if config.small_linalg:
-    reset, step = core.with_small_linalg(reset), core.with_small_linalg(step)
+  """The `core.Env` of a task's reset and step."""
   return Env(
     name=name,
     reset=reset,
