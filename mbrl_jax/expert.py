@@ -4,6 +4,7 @@ evaluator's episodes (`mbrl_jax.mbmf` runs the stages)."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -32,6 +33,12 @@ def evaluation(out: rollout.Rollout) -> Evaluation:
   return Evaluation(rollout.episode_returns(t), t.obs, rollout.alive_mask(t))
 
 
+def refines(planner) -> bool:
+  """Whether the planner refines a sampling distribution over rounds from a mean that a caller can
+  set (CEM, iCEM, MPPI); random shooting samples afresh at every step and reads no mean."""
+  return hasattr(planner, "iterations")
+
+
 class Expert:
   """A finished MB run: its config, stages, and one run's final state (`index` into the runs a
   directory of `run` or a sweep program holds; 0 = the first)."""
@@ -57,11 +64,15 @@ class Expert:
       ckpt.close()
     if not 0 <= index < len(meta["seeds"]):
       raise configs.ConfigError("run_index", f"{index}: {self.run_dir} holds {len(meta['seeds'])} run(s)")
-    if "runs" in meta:  # a sweep program: the chosen run's own config (its seed and packed fields)
-      self.config = MBRLConfig.from_dict(meta["runs"][index])
+    self.config = MBRLConfig.from_dict(meta["runs"][index])  # its seed and packed fields
     self.seed = meta["seeds"][index]
     self.history = meta["histories"][index]
     self.state = jax.tree.map(lambda x: x[index], state)
+
+  @functools.cached_property
+  def env(self) -> envs.Env:
+    """The run's env, built once for every program of this expert."""
+    return envs.make_env(self.config.env)
 
   @property
   def env_steps(self) -> int:
@@ -112,15 +123,13 @@ class Expert:
     execute the planner's label instead of the policy's action (DAgger's mixture policy); the
     episodes' returns are then the mixture's. iterations: the planner's refinement rounds per
     label (None: the run's own)."""
-    env = envs.make_env(self.config.env)
+    env = self.env
     plan_fn = self.model_planner(iterations)
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
     model_params = self.state.model.params
-    # Random shooting never reads the mean it starts from: no prior to compute.
-    reads_mean = configs.planner_name(self.config.planner) != "rs"
-    prior = self._policy_prior(networks) if start == "policy" and reads_mean else None
+    prior = self._policy_prior(networks) if start == "policy" and refines(self.config.planner) else None
 
     def policy(params, obs, key, planner_state):
       action = act(params, obs, None, ())[0]
@@ -162,8 +171,7 @@ class Expert:
     """evaluate(key) -> Evaluation: the expert itself (the run's planner with its final model, warm
     started as in its MPC episodes) over the E = `episodes` start states `make_evaluator` draws
     with `key`, so its return and a policy's compare on the same episodes."""
-    c = self.config
-    env = envs.make_env(c.env)
+    c, env = self.config, self.env
     oracle = c.dynamics.kind == "oracle"
     policy = rollout.batched_planner_policy(mbrl.make_model_planner(c, self.mbrl.model, env))
     run = rollout.make_rollout(env, policy, c.env.episode_length, observe=(lambda s: s) if oracle else None)
@@ -180,7 +188,7 @@ class Expert:
     CEM-family planner's; ConfigError('distill.label_iterations') for random shooting)."""
     config = self.config
     if iterations is not None:
-      if not hasattr(config.planner, "iterations"):
+      if not refines(config.planner):
         name = configs.planner_name(config.planner)
         raise configs.ConfigError(
           "distill.label_iterations", f"the run's planner ({name}) has no iterations", iterations
@@ -195,6 +203,6 @@ class Expert:
 
   def initial_planner_state(self, batch: tuple = ()):
     """The planner's initial state broadcast to `batch` + its shapes."""
-    low, high = envs.action_bounds(envs.make_env(self.config.env))
+    low, high = envs.action_bounds(self.env)
     state = planning.init_planner_state(self.config.planner, int(self.state.d_rl.action.shape[-1]), low, high)
     return jax.tree.map(lambda x: jnp.broadcast_to(x, batch + x.shape), state)

@@ -76,7 +76,7 @@ def distill(
   The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
   `interrupts.check()` is called (a safe point)."""
   dc = config.distill
-  env = envs.make_env(expert.config.env)
+  env = expert.env
   obs_dim, action_dim = envs.observation_size(env), env.action_size
   networks = distill_lib.make_networks(dc, obs_dim, action_dim)
   key = jax.random.PRNGKey(config.seed)
@@ -181,9 +181,9 @@ def _dagger_labels(expert: Expert, dagger, params, roll_key, split_key) -> tuple
 
 def abstract_params(env_config, config: MBMFConfig):
   """The PolicyParams structure (shapes only) a stage's checkpoint holds."""
-  env = envs.make_env(env_config)
-  obs_dim = envs.observation_size(env)
-  networks = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
+  spec = envs.get_spec(env_config.name, env_config.module)  # the sizes, without building the env
+  obs_dim = spec.observation_size
+  networks = distill_lib.make_networks(config.distill, obs_dim, spec.action_size)
   return jax.eval_shape(lambda k: distill_lib.init_params(networks, obs_dim, k), jax.random.PRNGKey(0))
 
 
@@ -256,7 +256,7 @@ def run_stages(
     expert.model_planner(config.distill.label_iterations)
   out = Path(out) if out is not None else expert.run_dir / "mbmf"
   _prepare_out(out, config, expert, run_index, stages)
-  env = envs.make_env(expert.config.env)
+  env = expert.env
   T = expert.config.env.episode_length
   like = abstract_params(expert.config.env, config)
   # One compiled evaluator scores every stage (make_evaluator).
