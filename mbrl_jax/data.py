@@ -97,17 +97,18 @@ def add(ds: Dataset, t: Transitions, key: jax.Array, val_fraction: float) -> Dat
   is_val = jax.random.uniform(key, (m,)) < val_fraction
   count = m
   if t.alive is not None:
-    # The live transitions first, in their order; the slots after them are written but not counted
-    # (size and cursor advance by the live ones), so they are never sampled and the next add
-    # overwrites them.
+    # The live transitions first, in their order; size and cursor advance by the live ones. The
+    # dead ones go to an index past the end, which the scatter drops: in a full ring the slots
+    # after the live ones still hold counted transitions.
     count = jnp.sum(t.alive.astype(jnp.int32))
     order = jnp.argsort(~t.alive, stable=True)
     t = jax.tree.map(lambda x: x[order], t._replace(alive=None))
+    idx = jnp.where(jnp.arange(m) < count, idx, ds.capacity)
   return ds.replace(
-    obs=ds.obs.at[idx].set(t.obs),
-    action=ds.action.at[idx].set(t.action),
-    next_obs=ds.next_obs.at[idx].set(t.next_obs),
-    is_val=ds.is_val.at[idx].set(is_val),
+    obs=ds.obs.at[idx].set(t.obs, mode="drop"),
+    action=ds.action.at[idx].set(t.action, mode="drop"),
+    next_obs=ds.next_obs.at[idx].set(t.next_obs, mode="drop"),
+    is_val=ds.is_val.at[idx].set(is_val, mode="drop"),
     size=jnp.minimum(ds.size + count, ds.capacity).astype(jnp.int32),
     cursor=((ds.cursor + count) % ds.capacity).astype(jnp.int32),
   )

@@ -24,6 +24,14 @@ def test_add_fills_then_wraps_without_changing_shapes():
   np.testing.assert_array_equal(ds.next_obs[:, 0], [5.5, 6.5, 2.5, 3.5, 4.5])
 
 
+def test_a_full_ring_keeps_its_transitions_when_a_masked_batch_comes():
+  """A terminating body's dead steps are dropped, not written over counted transitions."""
+  ds = data.add(data.empty(4, 3, 2), _transitions(0, 4), jax.random.PRNGKey(0), 0.0)  # full
+  ds = data.add(ds, _transitions(10, 3)._replace(alive=jnp.array([False, True, False])), jax.random.PRNGKey(1), 0.0)
+  assert int(ds.size) == 4 and int(ds.cursor) == 1
+  np.testing.assert_array_equal(ds.obs[:, 0], [11, 1, 2, 3])
+
+
 def test_add_is_jittable_and_clear_keeps_capacity():
   ds = jax.jit(data.add, static_argnums=3)(data.empty(8, 3, 2), _transitions(0, 4), jax.random.PRNGKey(0), 0.5)
   cleared = data.clear(ds)
