@@ -171,10 +171,8 @@ class Expert:
     """evaluate(key) -> Evaluation: the expert itself (the run's planner with its final model, warm
     started as in its MPC episodes) over the E = `episodes` start states `make_evaluator` draws
     with `key`, so its return and a policy's compare on the same episodes."""
-    c, env = self.config, self.env
-    oracle = c.dynamics.kind == "oracle"
-    policy = rollout.batched_planner_policy(mbrl.make_model_planner(c, self.mbrl.model, env))
-    run = rollout.make_rollout(env, policy, c.env.episode_length, observe=(lambda s: s) if oracle else None)
+    env = self.env
+    run = mbrl.make_mpc_rollout(self.config, self.mbrl.model, env)
     init = self.initial_planner_state((episodes,))
     model_params = self.state.model.params
 

@@ -166,6 +166,15 @@ def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
   return planning.make_planner(config.planner, dynamics_fn, reward_fn, termination_fn)
 
 
+def make_mpc_rollout(config: MBRLConfig, model: DynamicsModel, env):
+  """rollout(model_params, env_state [N], planner_state [N], key) -> rollout.Rollout: N MPC episodes
+  of the run's planner over `model`, as Algorithm 1 collects them (MB-MF scores its expert so)."""
+  # The oracle plans from the simulator state itself, a learned model from the observation.
+  observe = (lambda s: s) if config.dynamics.kind == "oracle" else None
+  policy = rollout.batched_planner_policy(make_model_planner(config, model, env))
+  return rollout.make_rollout(env, policy, config.env.episode_length, observe=observe)
+
+
 @functools.lru_cache(maxsize=16)
 def make_mbrl(config: MBRLConfig) -> MBRL:
   """Builds Algorithm 1's stages for `config` (cached: one set of functions, hence one compile, per config).
@@ -182,12 +191,8 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
   low, high = envs.action_bounds(env)
   oracle = config.dynamics.kind == "oracle"
 
-  plan_fn = make_model_planner(config, model, env)
   random_rollout = rollout.make_rollout(env, rollout.random_policy(action_dim, low, high), episode_length)
-  # The oracle plans from the simulator state itself, a learned model from the observation.
-  mpc_rollout = rollout.make_rollout(
-    env, rollout.batched_planner_policy(plan_fn), episode_length, observe=(lambda s: s) if oracle else None
-  )
+  mpc_rollout = make_mpc_rollout(config, model, env)
 
   default_hparams = run_params(config)
 
