@@ -14,8 +14,8 @@
 #   envs             every registered body at the paper and pets presets, 3 seeds each (env table)
 #   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M)
 #   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
-#   env-options      MJX defaults against line search 4 + tolerance 1e-5 + unrolled Cholesky, 3 seeds
-#   solver           MJX step traces per solver setting, then a paper run with the faster
+#   env-options      MJX defaults against line search 4 + tolerance 1e-5, 3 seeds
+#   solver           MJX step traces per solver setting, then a paper run at line search 4 + tolerance 1e-5
 #   bench            make bench's GPU grid (and the training profile) into $OUT/bench.txt
 #   profile          where an MPC control step goes (MJX step / planner) at 1, 30, 1024 envs
 #   scaling          the sweep over 1, 2, 4, 8 GPUs (multi-GPU kinds), one process
