@@ -41,6 +41,11 @@ STUDIES = {
 }
 
 
+def study_fields(studies: Sequence[str]) -> list:
+  """The fields that the named studies (or "all") vary; `plan_sweep` names an unknown study."""
+  return [STUDIES[s][0] for s in (STUDIES if "all" in studies else studies) if s in STUDIES]
+
+
 class Run(NamedTuple):
   variant: str  # directory name under runs/
   seed: int
@@ -182,7 +187,7 @@ def run_plan(
   """
   import jax
 
-  from mbrl_jax import distributed, interrupts, layout, precision, runner
+  from mbrl_jax import distributed, interrupts, layout, runner
 
   out = Path(out)
   check_plan_dir(plan, out)
@@ -192,17 +197,7 @@ def run_plan(
     rundir.write_text(out / "sweep.json", plan.to_json() + "\n")
   start = time.perf_counter()
   histories: dict = {}
-  programs = []
-  for name, idx in plan.programs:  # the predict dtype: as recorded by a started program, else decided now
-    saved = out / "programs" / name / "config.json"
-    runs = [plan.runs[i].config for i in idx]
-    if saved.is_file():
-      dtype = MBRLConfig.from_json(saved.read_text()).dynamics.predict_dtype
-    else:
-      dtype = precision.resolve(runs[0]).dynamics.predict_dtype
-    dtype = distributed.from_primary(dtype, configs.PREDICT_DTYPES)  # 'auto' measures: one process decides
-    runs = [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
-    programs.append((name, idx, runs))
+  programs = [(name, idx, _program_configs(plan, out, name, idx)) for name, idx in plan.programs]
   ahead = None
   for p, (name, idx, runs) in enumerate(programs):
     pdir = out / "programs" / name
@@ -247,6 +242,21 @@ def run_plan(
   return histories
 
 
+def _program_configs(plan: Plan, out: Path, name: str, idx: Sequence[int]) -> list:
+  """The configs of a program's runs, with the predict dtype that a started program recorded, else
+  the one decided now ('auto' measures, so one process decides for all)."""
+  from mbrl_jax import distributed, precision
+
+  saved = out / "programs" / name / "config.json"
+  runs = [plan.runs[i].config for i in idx]
+  if saved.is_file():
+    dtype = MBRLConfig.from_json(saved.read_text()).dynamics.predict_dtype
+  else:
+    dtype = precision.resolve(runs[0]).dynamics.predict_dtype
+  dtype = distributed.from_primary(dtype, configs.PREDICT_DTYPES)
+  return [configs.replace(c, **{"dynamics.predict_dtype": dtype}) for c in runs]
+
+
 def _without_iterations(plan_json: dict) -> str:
   drop = lambda c: {k: v for k, v in c.items() if k != "iterations"}
   runs = [{**r, "config": drop(r["config"])} for r in plan_json["runs"]]
@@ -278,6 +288,7 @@ def check_plan_dir(plan: Plan, out: Path) -> None:
 
 __all__ = [
   "STUDIES",
+  "study_fields",
   "Plan",
   "Run",
   "Study",

@@ -1,5 +1,5 @@
 """The commands of `python -m mbrl_jax`: each resolves its config through the options table, calls
-the API and prints what it wrote."""
+the API and prints what it wrote. ConfigErrors go up to `cli.main`, which names the option."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 from mbrl_jax import configs, rundir
-from mbrl_jax.cli import options
-from mbrl_jax.cli.options import UsageError, typed, usage
+from mbrl_jax.cli.options import UsageError, resolve_config, typed, usage
+from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS, SWEEP_OPTIONS
 from mbrl_jax.process import setup_jax
 
 
@@ -43,7 +43,7 @@ class Command:
   out: "str | Path | None" = None
   given: dict = dataclasses.field(default_factory=dict)
   base: str = ""
-  names: dict = dataclasses.field(default_factory=lambda: dict(options.NAMES))
+  names: dict = dataclasses.field(default_factory=lambda: dict(ARGUMENTS))
 
   def hint(self, error: BaseException | None = None) -> str:
     return rundir.advice(self.out, self.kind, error)
@@ -65,13 +65,12 @@ def _outputs(summary: str, directory, names, more=()) -> int:
 def cmd_run(args, cmd: Command) -> int:
   from mbrl_jax import api, render, reporting
 
-  fields, cmd.given = typed(args, options.RUN_OPTIONS)
-  cmd.base = f"--preset {args.preset}"
   if args.resume:  # options change the saved config: more --iterations extends the run
+    fields, cmd.given = typed(args, RUN_OPTIONS)
     cmd.names.update(out="--resume", config="--resume")
     config = configs.replace(api.saved_config(args.out), **fields) if fields else None
   else:
-    config = options.resolve_config(args)
+    config = resolve_config(args, cmd)
   cmd.out = args.out if args.out is not None or args.resume else api.default_run_dir(config, args.preset)
   setup_jax()
   progress = lambda i, row: _say(reporting.progress_line(i, row["iterations"], row, row["eta_s"]))  # noqa: E731
@@ -84,21 +83,19 @@ def cmd_run(args, cmd: Command) -> int:
 def cmd_sweep(args, cmd: Command) -> int:
   from mbrl_jax import api, distributed, envs, reporting, sweep
 
-  cmd.kind, cmd.out, cmd.base = "sweep", args.out, f"--preset {args.preset}"
-  cmd.names["config"] = "--out"  # checkpoints of other runs there
-  preset = lambda: configs.get_preset(args.preset, args.env)  # noqa: E731
-  base = options.resolve(args, options.RUN_OPTIONS[:1], preset, lambda: envs.module_fields(args.env, args.env_module))
-  cmd.given = typed(args, options.RUN_OPTIONS[:1])[1]
-  studies = sweep.STUDIES if "all" in args.studies else [s for s in args.studies if s in sweep.STUDIES]
-  cmd.given.update({sweep.STUDIES[s][0]: "--studies" for s in studies} | {f.split("=")[0]: "--vary" for f in args.vary})
+  fields, cmd.given = typed(args, SWEEP_OPTIONS)
+  cmd.kind, cmd.out, cmd.base, cmd.names["config"] = "sweep", args.out, f"--preset {args.preset}", "--out"
+  base = configs.replace(configs.get_preset(args.preset, args.env), **{**envs.module_fields(args.env, args.env_module), **fields})  # fmt: skip
+  cmd.given.update({field: "--studies" for field in sweep.study_fields(args.studies)})
+  cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
   where = {k: getattr(args, k) for k in ("coordinator", "num_processes", "process_id") if getattr(args, k) is not None}
   setup_jax()
   _say(f"sweep directory: {args.out} (preset {args.preset})")
-  first = lambda i, row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731  one line per iteration
+  first = lambda row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731  one line per iteration
   try:
     api.run_sweep(
       base, args.out, studies=args.studies, seeds=args.seeds, vary=args.vary, time_limit=args.time_limit,
-      devices=args.devices, progress_fn=lambda i, row: first(i, row) and _say(reporting.sweep_progress_line(i, row)),
+      devices=args.devices, progress_fn=lambda i, row: first(row) and _say(reporting.sweep_progress_line(i, row)),
       command=" ".join(["python -m mbrl_jax", *sys.argv[1:]]), distributed=where or args.distributed,
     )  # fmt: skip
   except sweep.TimeUp as e:
@@ -113,33 +110,29 @@ def cmd_sweep(args, cmd: Command) -> int:
 def cmd_mbmf(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting
 
-  config = options.resolve(args, options.MBMF_OPTIONS, lambda: configs.get_mbmf_preset(args.preset))
-  cmd.kind, cmd.out = "mbmf", args.out or str(Path(args.run_dir) / "mbmf")
-  cmd.given, cmd.base = typed(args, options.MBMF_OPTIONS)[1], f"--preset {args.preset}"
+  fields, cmd.given = typed(args, MBMF_OPTIONS)
+  cmd.kind, cmd.out, cmd.base = "mbmf", args.out or str(Path(args.run_dir) / "mbmf"), f"--preset {args.preset}"
+  config = configs.replace(configs.get_mbmf_preset(args.preset), **fields)
   setup_jax()
   _say(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output: {cmd.out}")
   rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
-  return _outputs(
-    reporting.mbmf_summary(rows), cmd.out, ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
-  )
+  files = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
+  return _outputs(reporting.mbmf_summary(rows), cmd.out, files)
 
 
 def cmd_mbpo(args, cmd: Command) -> int:
   from mbrl_jax import api, envs
 
   setup_jax()  # first: mbrl_jax.mbpo imports brax, which imports mujoco.mjx
-  from mbrl_jax.mbpo import run
-  from mbrl_jax.mbpo import sweep as mbpo_sweep
+  from mbrl_jax.mbpo import run, sweep
 
-  fields, cmd.given = typed(args, options.MBPO_OPTIONS)
+  fields, cmd.given = typed(args, MBPO_OPTIONS)
   cmd.kind, cmd.out, cmd.base = "mbpo", args.out, f"--preset {args.preset or 'mbpo-cpu'}"
-  del cmd.names["steps"]  # MBPO's steps is a config field
-  if args.resume:
-    cmd.names["out"] = "--resume"
+  cmd.names["out"] = "--resume" if args.resume else "--out"
   modules = envs.module_fields(args.env, args.env_module) if args.env and not args.resume else {}
   config = run.config_for(args.env, args.preset, {**modules, **fields}, resume=args.resume, out=args.out)
   cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
-  if mbpo_sweep.has_programs(args.vary):  # fields that shape the program: a program each
+  if sweep.has_programs(args.vary):  # fields that shape the program: a program each
     results = api.sweep_mbpo(config, args.out, seeds=args.seeds, vary=args.vary)
     return _outputs("".join(map(run.summary, results)), args.out, ("summary.md", "programs"))
   cmd.out = args.out if args.out is not None else api.default_run_dir(config, args.preset or "mbpo-cpu")

@@ -1,10 +1,11 @@
 """Frozen, validated configs by job: the schemas of a run (`schemas`, its planners in `planners`), dotted-field changes
 (`overrides`), named presets and program packing (`presets`), sizes known before allocation
-(`sizes`: step counts), MB-MF's configs (`mbmf`) and MBPO's (`mbpo`). Every rule raises `ConfigError` naming its dotted field.
+(`sizes`: step counts), MB-MF's configs (`mbmf`) and MBPO's (`mbpo`), and the command line's table of flags and the fields they set (`options`). Every rule raises `ConfigError` naming its dotted field.
 
 Everything is re-exported here: `from mbrl_jax import configs; configs.replace(configs.CPU, ...)`.
 """
 
+from mbrl_jax.configs import options
 from mbrl_jax.configs._validate import ConfigError, check_seeds
 from mbrl_jax.configs.mbmf import (
   LABEL_STARTS,
@@ -54,6 +55,7 @@ from mbrl_jax.configs.schemas import (
 from mbrl_jax.configs.sizes import dataset_slots, real_steps
 
 __all__ = [
+  "options",
   "check_seeds",
   "MBPO_ENV_OVERRIDES",
   "MBPO_PRESETS",
