@@ -1,3 +1,6 @@
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -52,6 +55,10 @@ def test_configs_is_a_leaf_and_the_registry_checks_env_names():
       names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
       names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
       assert not [n for n in names if n.startswith("mbrl_jax") and not n.startswith("mbrl_jax.configs")], path
+  # ... and importing it loads no body (the package's own names load on first use).
+  probe = "import sys, mbrl_jax.configs; print(sorted(m for m in sys.modules if m.startswith('mbrl_jax.')))"
+  loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+  assert "mbrl_jax.configs" in loaded and "mbrl_jax.envs" not in loaded and "mbrl_jax.api" not in loaded, loaded
   config = configs.replace(configs.CPU, **{"env.name": "humanoid"})
   with pytest.raises(configs.ConfigError, match="env.name: unknown environment") as e:
     envs.get_spec(config.env.name)

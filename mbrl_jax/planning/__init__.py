@@ -53,7 +53,7 @@ def plan(
   Args:
     config: static; a planner config (its type picks the planner).
     dynamics_fn: static; (params, obs [N, O], action [N, A], key) -> next obs [N, O], e.g.
-      `models.make_dynamics_fn(model)`; a key-less (params, obs, action) also works.
+      `models.make_dynamics_fn(model)`.
     reward_fn: static; (obs [N, O], action [N, A], next_obs [N, O]) -> [N].
     params: pytree passed to `dynamics_fn`.
     obs: [O] current observation (or the env state, for the oracle).
