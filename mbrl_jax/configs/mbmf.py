@@ -237,8 +237,11 @@ class MBMFConfig(Json):
 
 # CPU: minutes on 2 cores. GPU: brax's HalfCheetah PPO settings (2048 envs, 50 M steps).
 MBMF_PRESETS = {
-  # DAgger rounds, a fitted critic and PPO's std set to 0.3: docs/RESULTS.md gives what each changed.
-  "cpu": MBMFConfig(distill=DistillConfig(dagger_rounds=2, dagger_episodes=4), ppo=PPOConfig(init_std=0.3)),
+  # The last 8 iterations' episodes, DAgger rounds, a fitted critic and PPO's std set to 0.3:
+  # docs/RESULTS.md gives what each changed.
+  "cpu": MBMFConfig(
+    distill=DistillConfig(last_iterations=8, dagger_rounds=2, dagger_episodes=4), ppo=PPOConfig(init_std=0.3)
+  ),
   # Its std stays at 0.2: 0.3 was measured on the CPU preset's PPO only (2 experts, 6 seeds).
   "paper": MBMFConfig(
     distill=DistillConfig(dagger_rounds=2, dagger_episodes=10),
