@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mbrl_jax import configs, rundir
 from mbrl_jax.cli.options import UsageError, resolve_config, typed, usage
-from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS, SWEEP_OPTIONS
+from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS
 from mbrl_jax.process import setup_jax
 
 
@@ -81,11 +81,10 @@ def cmd_run(args, cmd: Command) -> int:
 
 
 def cmd_sweep(args, cmd: Command) -> int:
-  from mbrl_jax import api, distributed, envs, reporting, sweep
+  from mbrl_jax import api, distributed, reporting, sweep
 
-  fields, cmd.given = typed(args, SWEEP_OPTIONS)
-  cmd.kind, cmd.out, cmd.base, cmd.names["config"] = "sweep", args.out, f"--preset {args.preset}", "--out"
-  base = configs.replace(configs.get_preset(args.preset, args.env), **{**envs.module_fields(args.env, args.env_module), **fields})  # fmt: skip
+  cmd.kind, cmd.out, cmd.names["config"] = "sweep", args.out, "--out"
+  base = resolve_config(args, cmd)  # the preset, --iterations and --set; the variants come later
   cmd.given.update({field: "--studies" for field in sweep.study_fields(args.studies)})
   cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
   where = {k: getattr(args, k) for k in ("coordinator", "num_processes", "process_id") if getattr(args, k) is not None}
