@@ -154,3 +154,9 @@ def evaluate(run_dir: "Path | str", *, policy: str = "auto", episodes: int = 10,
   r = np.asarray(returns)
   return {"task": TASKS[agent.env.name][0], "policy": agent.kind, "returns": returns, "lengths": lengths,
           "return_mean": float(r.mean()), "return_std": float(r.std())}  # fmt: skip
+
+
+def describe(result: dict, run_dir: "Path | str") -> str:
+  """`evaluate`'s result as one line: task, agent, mean return and spread, episode lengths."""
+  r, lengths = result, f"episode lengths {min(result['lengths'])}-{max(result['lengths'])}"
+  return f"{r['task']}, {r['policy']} of {run_dir}: return {r['return_mean']:.1f} +- {r['return_std']:.1f} over {len(r['returns'])} episodes ({lengths})"  # fmt: skip

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 from mbrl_jax import configs, rundir
-from mbrl_jax.cli.options import UsageError, resolve_config, typed, usage
-from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS
+from mbrl_jax.cli.options import resolve_config, typed
+from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS, blame
 from mbrl_jax.process import setup_jax
 
 
@@ -48,8 +48,8 @@ class Command:
   def hint(self, error: BaseException | None = None) -> str:
     return rundir.advice(self.out, self.kind, error)
 
-  def usage(self, e: configs.ConfigError) -> UsageError:
-    return usage(e, self.given, self.base, self.names)
+  def usage(self, e: configs.ConfigError) -> str:
+    return blame(e, self.given, self.base, self.names)
 
 
 def _say(text: str) -> int:
@@ -145,8 +145,7 @@ def cmd_evaluate(args, cmd: Command) -> int:
   from mbrl_jax import gymnasium_eval
 
   r = gymnasium_eval.evaluate(args.run_dir, policy=args.policy, episodes=args.episodes, seed=args.seed, run_index=args.run_index)  # fmt: skip
-  lengths = f"episode lengths {min(r['lengths'])}-{max(r['lengths'])}"
-  return _say(f"{r['task']}, {r['policy']} of {args.run_dir}: return {r['return_mean']:.1f} +- {r['return_std']:.1f} over {len(r['returns'])} episodes ({lengths})")  # fmt: skip
+  return _say(gymnasium_eval.describe(r, args.run_dir))
 
 
 def cmd_mbmf_compare(args, cmd: Command) -> int:

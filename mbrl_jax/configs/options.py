@@ -1,14 +1,19 @@
-"""The one table of options: each flag of `python -m mbrl_jax` and the config field it sets.
+"""The one table of the command line: each command of `python -m mbrl_jax`, its arguments, the
+flags that set config fields (`Option`) and those that do not (`Arg`).
 
-The command line builds its parser from these rows and hands the values to `configs.replace`, which
-checks them; a ConfigError names a field, and `ARGUMENTS` plus the rows give the option to blame.
+The command line builds its parser from `COMMANDS`; `read` turns what was typed into config fields,
+which `configs.replace` checks; a ConfigError names a field, and `blame` names the option behind it.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
-from mbrl_jax.configs.overrides import parse_value
+from mbrl_jax.configs._validate import ConfigError
+from mbrl_jax.configs.mbmf import MBMF_PRESETS, MBMF_STAGES
+from mbrl_jax.configs.mbpo import MBPO_PRESETS
+from mbrl_jax.configs.overrides import parse_overrides, parse_value
+from mbrl_jax.configs.presets import PRESETS
 from mbrl_jax.configs.schemas import MODEL_KINDS, PLANNER_NAMES, PREDICT_DTYPES, PROPAGATIONS
 
 
@@ -80,13 +85,138 @@ MBPO_OPTIONS = (
   O("--eval-episodes", "eval_episodes", "episodes behind each evaluation"),
   O("--seed", "seed", "PRNG seed (--seeds packs several)"),
 )
-# The argument behind each field that the library names in a ConfigError but is no config field.
-_ARGS = "out preset seeds studies vary devices stages run_index steps iteration policy width height time_limit episodes"
+
+
+class Arg(NamedTuple):
+  """An argument that sets no config field: argparse's `names` and keywords (`kw`). A help text may
+  name {envs} and {studies}, which the parser fills from the registries above the configs."""
+
+  names: tuple
+  kw: dict
+
+  @property
+  def dest(self) -> str:
+    return self.kw.get("dest") or self.names[0].lstrip("-").replace("-", "_")
+
+  @property
+  def shown(self) -> str:
+    """How a message names it: the flag, or a positional argument's metavar."""
+    return self.kw.get("metavar", self.names[0]) if not self.names[0].startswith("-") else self.names[0]
+
+
+def A(*names: str, **kw: Any) -> Arg:
+  return Arg(names, kw)
+
+
+def _set(example: str) -> Arg:
+  return A("--set", nargs="+", default=[], metavar="FIELD=VALUE", help=f"{example} (after the options)")
+
+
+def _presets(presets, default) -> Arg:
+  return A("--preset", default=default, help=f"one of {', '.join(presets)} (default {default or 'mbpo-cpu'})")
+
+
+_ENV, _STAGES = "environment: one of {envs}", ", ".join(MBMF_STAGES)
+_MODULE = A("--env-module", action="append", default=[], metavar="MODULE", help="a module whose import registers envs (repeatable; also MBRL_JAX_ENV_MODULES=M1,M2)")  # fmt: skip
+_OUT = A("--out", help="run directory (default runs/ENV-PRESET-sSEED-TIME)")
+_RESUME = A("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+_VARY = "a study of a field: planner.horizon=5,10"
+# command -> (its help, its arguments in order); `python -m mbrl_jax COMMAND --help` shows them.
+COMMANDS = {
+  "run": ("run Algorithm 1 (model-based RL with MPC) on an environment", (
+    A("env", help=_ENV), _MODULE, _presets(PRESETS, "cpu"), _OUT, _RESUME,
+    *RUN_OPTIONS, _set("any config field, e.g. planner.iterations=3"),
+    A("--no-render", action="store_true", help="skip the video of the last iteration"),
+    A("--tensorboard", action="store_true", help="also write TensorBoard event files to OUT/tensorboard"),
+  )),
+  "sweep": ("variants x seeds packed into programs over the devices; the same command resumes", (
+    A("env", nargs="?", default="halfcheetah", help=_ENV), _MODULE, _presets(PRESETS, "cpu"),
+    A("--out", required=True, help="sweep directory (the same command continues it)"),
+    A("--studies", nargs="+", default=[], metavar="STUDY", help="{studies} or all"),
+    A("--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help=_VARY),
+    A("--seeds", type=int, nargs="+", default=[0], help="seeds of every variant"),
+    A("--time-limit", type=float, metavar="SECONDS", help="stop (committed) past this wall time"),
+    A("--devices", type=int, metavar="N", help="shard over the first N devices (default all)"),
+    *SWEEP_OPTIONS, _set("config fields for every run"),
+    A("--distributed", action="store_true", help="one process of several (jax.distributed; docs/SWEEPS.md)"),
+    A("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address"),
+    A("--num-processes", type=int, metavar="N", help="with --distributed: processes in the job"),
+    A("--process-id", type=int, metavar="I", help="with --distributed: this process, 0..N-1"),
+  )),
+  "mbmf": ("distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch", (
+    A("run_dir", help="a run directory of `run` (config.json and checkpoints/)"), _presets(MBMF_PRESETS, "cpu"),
+    A("--stages", nargs="+", default=list(MBMF_STAGES), metavar="STAGE", help=f"of {_STAGES}"),
+    A("--out", help="output directory (default RUN_DIR/mbmf)"),
+    A("--run-index", type=int, default=0, help="which run of a sweep program is the expert"),
+    *MBMF_OPTIONS, _set("any MB-MF config field, e.g. critic.rounds=0"),
+  )),
+  "mbpo": ("MBPO: SAC on short model rollouts branched from real states", (
+    A("env", nargs="?", help=_ENV + " (with --resume: the run's)"), _MODULE, _presets(MBPO_PRESETS, None), _OUT, _RESUME,
+    A("--seeds", type=int, nargs="+", help="seeds packed into one program (default: --seed)"),
+    A("--vary", nargs="+", default=[], metavar="FIELD=V1,V2", help="variants: sac.real_ratio=0.05,0.2 (packed with the seeds) or of fields that shape the program (a program each)"),  # fmt: skip
+    *MBPO_OPTIONS, _set("any MBPO config field, e.g. rollout.schedule=[20,100,1,15]"),
+  )),
+  "evaluate": ("a run's agent in Gymnasium's own MuJoCo task of its body", (
+    A("run_dir", help="a run directory (run, mbpo; with --policy STAGE its mbmf/)"),
+    A("--gymnasium", action="store_true", required=True, help="in Gymnasium's task (HalfCheetah-v5, ...)"),
+    A("--policy", default="auto", help=f"auto (MBPO's policy, else MPC), mpc, mbpo or {_STAGES}"),
+    A("--episodes", type=int, default=10, help="episodes (Gymnasium reset seeds SEED, SEED + 1, ...)"),
+    A("--seed", type=int, default=0),
+    A("--run-index", type=int, default=0, help="which packed run (seed) of the directory"),
+  )),
+  "mbmf-compare": ("(also `mbmf compare`) MF's real steps to each MB-MF return, over seeds", (
+    A("dirs", nargs="+", metavar="MBMF_DIR", help="MB-MF directories (metrics.csv), one per seed"),
+  )),
+  "render": ("an MP4 and a GIF of a run's MPC episode or an MB-MF policy", (
+    A("run_dir", help="a run directory (with config.json and checkpoints/)"),
+    A("--iteration", type=int, help="which iteration's episode (default: the last)"),
+    A("--policy", default="mpc", choices=("mpc",) + MBMF_STAGES, help="mpc or an MB-MF stage"),
+    A("--steps", type=int, help="render only the first STEPS control steps"),
+    A("--width", type=int, default=320),
+    A("--height", type=int, default=240),
+  )),
+}  # fmt: skip
+# The argument behind each name that the library gives a ConfigError but that is no config field
+# (evaluate's --seed is left out: `seed` is a config field, which --set may give).
 ARGUMENTS = {
+  **{
+    a.dest: a.shown
+    for _, args in COMMANDS.values()
+    for a in args
+    if isinstance(a, Arg) and a.dest not in ("set", "seed")
+  },
   "env.name": "env",
   "env.module": "--env-module",
-  "dirs": "MBMF_DIR",
-  "run_dir": "run_dir",
   "plan": "--distributed",
-  **{f: "--" + f.replace("_", "-") for f in (_ARGS + " coordinator num_processes process_id").split()},
+  "override": "--set",
 }
+_WHOLE = ("--set", "--vary", "--studies")  # options of many fields: a message keeps the field
+
+
+def read(values: Mapping[str, Any], options: Sequence[Option], sets: Sequence[str] = ()) -> tuple:
+  """What was typed as config fields: ({field: value}, {field: the option that gave it}), from the
+  options' values (`values`: dest -> text, None where not typed) and --set's FIELD=VALUE strings."""
+  typed = [(o, values[o.dest]) for o in options if values.get(o.dest) is not None]
+  try:
+    fields = parse_overrides(sets)
+  except ConfigError as e:
+    raise ConfigError("override", str(e)) from None
+  given = {**{o.field: o.flag for o, _ in typed}, **{f: "--set" for f in fields}}
+  return {**{o.field: o.value(v) for o, v in typed}, **fields}, given
+
+
+def blame(e: ConfigError, given: Mapping[str, str], base: str, names: Mapping[str, str] = ARGUMENTS) -> str:
+  """A ConfigError as one line naming the option behind it: the option typed for its field (`given`:
+  field -> option), else its argument (`names`), else the options that the rule involves, else the
+  preset (`base`) that the other fields came from. A size error (`e.fields`) names its first typed field."""
+  if hasattr(e, "fields"):
+    return f"argument {next((given[f] for f in e.fields if f in given), base)}: {e.message}"
+  if e.field in given and given[e.field] not in _WHOLE:
+    return f"argument {given[e.field]}: {e.message}{e.got}"
+  if e.field in names:
+    return f"argument {names[e.field]}: {e.message}{e.got}"
+  near = {given[f] for f in given if f == e.field or e.field.startswith(f + ".") or f.startswith(e.field + ".")}
+  flags = sorted(near or set(given.values()))
+  if len(flags) == 1:
+    return f"argument {flags[0]}: {e}"
+  return f"argument {base}{' with ' + ', '.join(flags) if flags else ''}: {e}"
