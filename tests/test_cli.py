@@ -98,6 +98,24 @@ def test_overrides_reach_the_config():
   assert cfg.dynamics.hidden_sizes == (500,) and cfg.dynamics.learning_rate == 0.5 and cfg.seed == 2
 
 
+def test_the_parser_is_the_table_of_commands():
+  """Each command takes exactly its table row's arguments, and every Option sets a config field."""
+  from mbrl_jax.configs import options
+
+  sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices
+  assert list(sub) == list(options.COMMANDS)
+  for name, (_, arguments) in options.COMMANDS.items():
+    dests = {a.dest for a in sub[name]._actions} - {"help"}
+    assert dests == {a.dest for a in arguments}, name
+  preset = cli.configs.PRESETS["cpu"]
+  for o in options.RUN_OPTIONS:  # a dotted field of the run's config (replace refuses any other)
+    group, _, leaf = o.field.rpartition(".")
+    assert hasattr(getattr(preset, group) if group else preset, leaf), o.flag
+  given = {"planner.horizon": "--horizon", "seed": "--set"}
+  e = cli.configs.ConfigError("seed", "must be an integer", -1)
+  assert options.blame(e, given, "--preset cpu") == "argument --set: seed: must be an integer (got -1)"
+
+
 def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
   proc = subprocess.run(
     [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--candidates", "0", "--out", str(tmp_path / "r")],
