@@ -82,10 +82,17 @@ class Expert:
     return int(row.get("real_steps", configs.real_steps(self.config, self.iteration)))
 
   def latest_mpc_data(self, iterations: int):
-    """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes."""
+    """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes.
+
+    D_RL stores only the steps that an episode lived, so a terminating body's iteration adds fewer
+    rows than `mpc_episodes * episode_length`: the history's real steps say how many."""
     d = self.state.d_rl
-    per_iteration = self.config.data.mpc_episodes * self.config.env.episode_length
-    n = min(int(d.size), iterations * per_iteration)
+    steps = [row.get("real_steps") for row in self.history[: self.iteration + 1]]
+    if None not in steps and len(steps) == self.iteration + 1:
+      n = steps[-1] - steps[max(0, self.iteration - iterations)]
+    else:  # a history without real steps: every episode lasted its full length
+      n = iterations * self.config.data.mpc_episodes * self.config.env.episode_length
+    n = min(int(d.size), int(n))
     idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
     return d.obs[idx], d.action[idx], d.is_val[idx]
 

@@ -210,6 +210,25 @@ def test_dagger_label_starts_and_the_expert_on_the_evaluators_episodes(distill_r
   np.testing.assert_allclose(np.asarray(expert_run.obs), np.asarray(mpc.obs), rtol=1e-4, atol=1e-3)
 
 
+def test_the_latest_mpc_data_of_a_terminating_body_is_its_last_iterations_rows():
+  """D_RL keeps only the steps an episode lived: the last N iterations are the rows that their real
+  steps added, not N full-length episodes' worth (which would reach into earlier iterations)."""
+  from types import SimpleNamespace
+
+  from mbrl_jax.expert import Expert
+
+  rows = np.arange(100)  # D_RL's rows in the order they came: 30, 25 and 40 live steps by iteration
+  d = SimpleNamespace(size=95, cursor=95, capacity=100, obs=rows, action=rows, is_val=rows % 2 == 0)
+  config = SimpleNamespace(data=SimpleNamespace(mpc_episodes=1), env=SimpleNamespace(episode_length=50))
+  history = [{"real_steps": s} for s in (1000, 1030, 1055, 1095)]
+  fake = SimpleNamespace(state=SimpleNamespace(d_rl=d), config=config, history=history, iteration=3)
+  np.testing.assert_array_equal(Expert.latest_mpc_data(fake, 1)[0], np.arange(55, 95))
+  np.testing.assert_array_equal(Expert.latest_mpc_data(fake, 2)[0], np.arange(30, 95))
+  np.testing.assert_array_equal(Expert.latest_mpc_data(fake, 9)[0], np.arange(95))  # all there is
+  fake.history = [{}] * 4  # no real steps recorded: full-length episodes, at most D_RL's size
+  np.testing.assert_array_equal(Expert.latest_mpc_data(fake, 1)[0], np.arange(45, 95))
+
+
 def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
   """label_samples plans per label: two labellings of the same states (other keys) differ less."""
   _, _, run, _ = distill_run
