@@ -4,7 +4,6 @@ evaluator's episodes (`mbrl_jax.mbmf` runs the stages)."""
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -69,10 +68,10 @@ class Expert:
     self.history = meta["histories"][index]
     self.state = jax.tree.map(lambda x: x[index], state)
 
-  @functools.cached_property
+  @property
   def env(self) -> envs.Env:
-    """The run's env, built once for every program of this expert."""
-    return envs.make_env(self.config.env)
+    """The run's env: the one its stages were built with."""
+    return self.mbrl.env
 
   @property
   def env_steps(self) -> int:

@@ -86,6 +86,7 @@ class MBRL(NamedTuple):
   """Pure stage functions; jit them at the call site."""
 
   model: DynamicsModel
+  env: envs.Env  # the body the stages simulate (built once here; MB-MF's expert reuses it)
   # Each stage's metrics are a dict named as metrics.csv's columns ([N] per episode, else scalars).
   init: Callable  # (key, RunParams = the config's) -> (MBRLState, D_RAND's episode_metrics and sizes)
   blank: Callable  # (key, RunParams = the config's) -> init's MBRLState before D_RAND (its types, no simulation)
@@ -252,7 +253,9 @@ def make_mbrl(config: MBRLConfig) -> MBRL:
     state = state.replace(d_rl=d_rl, iteration=state.iteration + 1)
     return state, dataset_sizes(state)
 
-  return MBRL(model=model, init=init, blank=blank, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate)
+  return MBRL(
+    model=model, env=env, init=init, blank=blank, train=train, collect=collect, evaluate=evaluate, aggregate=aggregate
+  )
 
 
 def root_keys(seeds: Sequence[int]) -> jax.Array:
