@@ -8,7 +8,18 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-  "mbrl_jax.api": ("train", "sweep_mbpo", "train_mbpo", "run_sweep", "saved_config", "run_mbmf", "Result"),
+  "mbrl_jax.api": (
+    "train",
+    "sweep_mbpo",
+    "train_mbpo",
+    "run_sweep",
+    "saved_config",
+    "run_mbmf",
+    "evaluate",
+    "render",
+    "compare_mbmf",
+    "Result",
+  ),  # fmt: skip
   "mbrl_jax.configs": (
     "replace",
     "ConfigError",

@@ -414,3 +414,39 @@ def train_mbpo(
   from mbrl_jax.mbpo import run
 
   return run.train(config, out, seeds=seeds, vary=_mbpo_vary(vary), resume=resume, progress_fn=progress_fn)
+
+
+def evaluate(run_dir: "Path | str", *, policy: str = "auto", episodes: int = 10, seed: int = 0, run_index: int = 0) -> dict:  # fmt: skip
+  """A run's agent for `episodes` episodes in Gymnasium's own MuJoCo task of its body
+  (`HalfCheetah-v5`, ...; reset seeds seed, seed + 1, ...), to set beside published tables.
+
+  Args:
+    run_dir: a directory of `train` or `train_mbpo`, or with `policy` an MB-MF stage, `run_dir/mbmf`'s.
+    policy: 'auto' (MBPO's policy, else the MPC planner with its final model), 'mpc', 'mbpo' or an
+      MB-MF stage ('distill', 'ppo', 'mf').
+    run_index: which packed run (seed) of the directory.
+  Returns:
+    {'task', 'policy', 'returns' [episodes], 'lengths' [episodes], 'return_mean', 'return_std'}.
+  """
+  from mbrl_jax import gymnasium_eval
+
+  return gymnasium_eval.evaluate(run_dir, policy=policy, episodes=episodes, seed=seed, run_index=run_index)
+
+
+def render_video(
+  run_dir: "Path | str", *, policy: str = "mpc", iteration: Optional[int] = None, steps: Optional[int] = None,
+  width: int = 320, height: int = 240,
+) -> tuple:  # fmt: skip
+  """An MP4 and a GIF of a run's MPC episode (`policy` 'mpc', of `iteration`, default the last) or
+  of an MB-MF stage's policy, written under run_dir/videos; returns their paths."""
+  from mbrl_jax import render as render_lib
+
+  return render_lib.render(run_dir, policy, iteration, steps, width, height)
+
+
+def compare_mbmf(dirs: Sequence["Path | str"]) -> dict:
+  """MF's real steps to reach each point of the seed-mean MB-MF curve, and their ratio, from MB-MF
+  output directories (one per seed; `mbmf_compare.compare_curves`)."""
+  from mbrl_jax import mbmf_compare
+
+  return mbmf_compare.compare_dirs(dirs)

@@ -116,6 +116,17 @@ def test_the_parser_is_the_table_of_commands():
   assert options.blame(e, given, "--preset cpu") == "argument --set: seed: must be an integer (got -1)"
 
 
+def test_no_top_level_name_hides_a_module():
+  """`from mbrl_jax import render` must stay the module: a lazy top-level name of the same spelling
+  would shadow it (the package's __getattr__ answers first)."""
+  import pkgutil
+
+  import mbrl_jax
+
+  modules = {m.name for m in pkgutil.iter_modules(mbrl_jax.__path__)}
+  assert not modules & set(mbrl_jax.__all__)
+
+
 def test_module_entry_point_exits_2_in_a_real_process(tmp_path):
   proc = subprocess.run(
     [sys.executable, "-m", "mbrl_jax", "run", "halfcheetah", "--candidates", "0", "--out", str(tmp_path / "r")],

@@ -142,25 +142,25 @@ def cmd_mbpo(args, cmd: Command) -> int:
 def cmd_evaluate(args, cmd: Command) -> int:
   cmd.kind, cmd.out, cmd.base = "evaluate", args.run_dir, "evaluate"
   setup_jax()
-  from mbrl_jax import gymnasium_eval
+  from mbrl_jax import api, gymnasium_eval
 
-  r = gymnasium_eval.evaluate(args.run_dir, policy=args.policy, episodes=args.episodes, seed=args.seed, run_index=args.run_index)  # fmt: skip
+  r = api.evaluate(args.run_dir, policy=args.policy, episodes=args.episodes, seed=args.seed, run_index=args.run_index)  # fmt: skip
   return _say(gymnasium_eval.describe(r, args.run_dir))
 
 
 def cmd_mbmf_compare(args, cmd: Command) -> int:
-  from mbrl_jax import mbmf_compare
+  from mbrl_jax import api, mbmf_compare
 
   cmd.base = "MBMF_DIR"
-  return _say(mbmf_compare.format_comparison(mbmf_compare.compare_dirs(args.dirs)))
+  return _say(mbmf_compare.format_comparison(api.compare_mbmf(args.dirs)))
 
 
 def cmd_render(args, cmd: Command) -> int:
-  from mbrl_jax import render
+  from mbrl_jax import api
 
   cmd.kind, cmd.out, cmd.base = "render", args.run_dir, "render"
   setup_jax()
-  paths = render.render(args.run_dir, args.policy, args.iteration, args.steps, args.width, args.height)
+  paths = api.render_video(args.run_dir, policy=args.policy, iteration=args.iteration, steps=args.steps, width=args.width, height=args.height)  # fmt: skip
   return _say("\n".join(map(str, paths)))
 
 
