@@ -16,10 +16,10 @@ _EXPORTS = {
     "saved_config",
     "run_mbmf",
     "evaluate",
-    "render",
+    "render_video",
     "compare_mbmf",
     "Result",
-  ),  # fmt: skip
+  ),
   "mbrl_jax.configs": (
     "replace",
     "ConfigError",
