@@ -4,11 +4,14 @@
 this project imports mujoco (the CLI's start, env construction, rendering). A program that imports
 mujoco or brax itself before mbrl_jax should call `mbrl_jax.setup_gl()` first (or set MUJOCO_GL)
 to render. `setup_jax`: what the CLI sets for a command (the compilation cache, quiet absl).
+`printed_logs`: the library's log records on stdout while a block runs, as the CLI shows them.
 """
 
+import contextlib
 import ctypes.util
 import logging
 import os
+import sys
 from pathlib import Path
 
 
@@ -52,3 +55,23 @@ def setup_jax() -> None:
   if cache:
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+@contextlib.contextmanager
+def printed_logs():
+  """The library's log records (INFO and up: progress lines, notices) printed on stdout, bare, while
+  the block runs, as the CLI prints them (`with mbrl_jax.process.printed_logs(): mbrl_jax.train(...)`
+  in a notebook); the logger is as it was afterwards (it does not propagate meanwhile, so each
+  line prints once)."""
+  handler, logger = logging.StreamHandler(sys.stdout), logging.getLogger("mbrl_jax")
+  handler.setFormatter(logging.Formatter("%(message)s"))
+  saved = logger.level, logger.propagate
+  logger.addHandler(handler)
+  logger.setLevel(logging.INFO)
+  logger.propagate = False
+  try:
+    yield
+  finally:
+    logger.removeHandler(handler)
+    logger.setLevel(saved[0])  # setLevel, not the attribute: it clears the child loggers' cached levels
+    logger.propagate = saved[1]

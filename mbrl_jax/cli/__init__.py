@@ -14,7 +14,7 @@ import traceback
 from typing import Optional, Sequence
 
 from mbrl_jax import configs, distributed, interrupts, process, rundir
-from mbrl_jax.cli.commands import COMMANDS, Command, messages
+from mbrl_jax.cli.commands import COMMANDS, Command
 from mbrl_jax.cli.options import EXIT_USAGE, UsageError, build_parser, resolve_config
 
 __all__ = ["EXIT_USAGE", "Command", "UsageError", "build_parser", "configs", "main", "resolve_config"]
@@ -28,7 +28,7 @@ def main(argv: Optional[Sequence[str]] = None, exiting: bool = False) -> int:
   cmd, watch = Command(), interrupts.Watch(exit_on_second=exiting)
   watch.quit_hint = cmd.hint
   with contextlib.ExitStack() as stack:
-    stack.enter_context(messages())
+    stack.enter_context(process.printed_logs())
     stack.enter_context(watch)
     try:
       argv = list(sys.argv[1:] if argv is None else argv)

@@ -3,9 +3,7 @@ the API and prints what it wrote. ConfigErrors go up to `cli.main`, which names 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import logging
 import sys
 from pathlib import Path
 
@@ -13,24 +11,6 @@ from mbrl_jax import configs, rundir
 from mbrl_jax.cli.options import resolve_config, typed
 from mbrl_jax.configs.options import ARGUMENTS, MBMF_OPTIONS, MBPO_OPTIONS, RUN_OPTIONS, blame
 from mbrl_jax.process import setup_jax
-
-
-@contextlib.contextmanager
-def messages():
-  """The library's log records (INFO and up) printed on stdout while a command runs; the logger is
-  as it was afterwards (it does not propagate meanwhile, so each line prints once)."""
-  handler, logger = logging.StreamHandler(sys.stdout), logging.getLogger("mbrl_jax")
-  handler.setFormatter(logging.Formatter("%(message)s"))
-  saved = logger.level, logger.propagate
-  logger.addHandler(handler)
-  logger.setLevel(logging.INFO)
-  logger.propagate = False
-  try:
-    yield
-  finally:
-    logger.removeHandler(handler)
-    logger.setLevel(saved[0])  # setLevel, not the attribute: it clears the child loggers' cached levels
-    logger.propagate = saved[1]
 
 
 @dataclasses.dataclass
