@@ -116,6 +116,19 @@ def test_the_parser_is_the_table_of_commands():
   assert options.blame(e, given, "--preset cpu") == "argument --set: seed: must be an integer (got -1)"
 
 
+def test_printed_logs_prints_the_librarys_lines_and_leaves_the_logger_as_it_was(capsys):
+  import logging
+
+  from mbrl_jax import process
+
+  logger = logging.getLogger("mbrl_jax")
+  before = logger.level, logger.propagate, list(logger.handlers)
+  with process.printed_logs():
+    logging.getLogger("mbrl_jax.runner").info("[iter 1/8] return 70.2")
+  assert capsys.readouterr().out == "[iter 1/8] return 70.2\n"
+  assert (logger.level, logger.propagate, list(logger.handlers)) == before
+
+
 def test_no_top_level_name_hides_a_module():
   """`from mbrl_jax import render` must stay the module: a lazy top-level name of the same spelling
   would shadow it (the package's __getattr__ answers first)."""
