@@ -176,15 +176,12 @@ COMMANDS = {
     A("--height", type=int, default=240),
   )),
 }  # fmt: skip
-# The argument behind each name that the library gives a ConfigError but that is no config field
-# (evaluate's --seed is left out: `seed` is a config field, which --set may give).
+# The argument behind each name that the library gives a ConfigError but that is no config field.
+# Left out: `seed` (evaluate's --seed) and `env` (the positional env sets `env.name`), which are
+# also a config field and a group of fields that --set may give.
+_FIELDS = ("set", "seed", "env")
 ARGUMENTS = {
-  **{
-    a.dest: a.shown
-    for _, args in COMMANDS.values()
-    for a in args
-    if isinstance(a, Arg) and a.dest not in ("set", "seed")
-  },
+  **{a.dest: a.shown for _, args in COMMANDS.values() for a in args if isinstance(a, Arg) and a.dest not in _FIELDS},
   "env.name": "env",
   "env.module": "--env-module",
   "plan": "--distributed",
