@@ -433,10 +433,7 @@ def evaluate(run_dir: "Path | str", *, policy: str = "auto", episodes: int = 10,
   return gymnasium_eval.evaluate(run_dir, policy=policy, episodes=episodes, seed=seed, run_index=run_index)
 
 
-def render_video(
-  run_dir: "Path | str", *, policy: str = "mpc", iteration: Optional[int] = None, steps: Optional[int] = None,
-  width: int = 320, height: int = 240,
-) -> tuple:  # fmt: skip
+def render_video(run_dir: "Path | str", *, policy: str = "mpc", iteration: Optional[int] = None, steps: Optional[int] = None, width: int = 320, height: int = 240) -> tuple:  # fmt: skip
   """An MP4 and a GIF of a run's MPC episode (`policy` 'mpc', of `iteration`, default the last) or
   of an MB-MF stage's policy, written under run_dir/videos; returns their paths."""
   from mbrl_jax import render as render_lib
