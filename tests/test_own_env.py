@@ -68,6 +68,7 @@ def _random_rollout(config, stop_when_all_ended=True):
   return roll(None, envs.reset_batch(env, jax.random.PRNGKey(0), 3), (), jax.random.PRNGKey(1))
 
 
+@pytest.mark.slow  # a rollout program of its own; the run above checks lengths and real steps by default
 def test_a_random_rollout_stops_counting_after_done(sled):
   out = _random_rollout(sled)
   alive = np.asarray(out.transitions.alive)  # [T, N]
@@ -81,7 +82,7 @@ def test_a_random_rollout_stops_counting_after_done(sled):
   np.testing.assert_array_equal(np.asarray(out.qpos[ran + 1 :]), np.asarray(out.qpos[ran:-1]))  # stood still
 
 
-@pytest.mark.slow  # a second rollout program
+@pytest.mark.slow  # a second rollout program of its own
 def test_a_rollout_stopped_with_its_last_episode_has_the_full_scans_steps(sled):
   out, full = _random_rollout(sled), _random_rollout(sled, stop_when_all_ended=False)
   alive = np.asarray(out.transitions.alive)
@@ -230,3 +231,24 @@ def test_an_env_built_under_another_name_looks_up_its_own_entry(sled):
     assert env.name == "sled-named-halfcheetah" and envs.terminates(env)
   finally:
     envs.REGISTRY.pop("sled-named-halfcheetah")
+
+
+def test_a_spec_is_checked_once_however_often_it_is_registered(sled):
+  """Tracing a body's reset and step takes seconds: a spec that passed the checks (a module
+  imported again registers the same one) is not traced again, under any name; a changed one is."""
+  spec = envs.REGISTRY[sled.env.name]
+  built = []
+  counted = spec._replace(make=lambda c: built.append(c.name) or spec.make(c))
+  try:
+    envs.register("sled-counted", counted)
+    envs.register("sled-counted", counted, replace=True)
+    envs.register("sled-counted-too", counted)
+    assert built == ["sled-counted"]
+    with pytest.raises(mbrl_jax.ConfigError, match="spec.observation_size"):
+      envs.register("sled-counted", counted._replace(observation_size=3), replace=True)
+    assert envs.REGISTRY["sled-counted"] is counted
+  finally:
+    envs.REGISTRY.pop("sled-counted", None)
+    envs.REGISTRY.pop("sled-counted-too", None)
+  envs.register("halfcheetah-again", envs.REGISTRY["halfcheetah"])  # a built-in spec: known good, no trace
+  envs.REGISTRY.pop("halfcheetah-again")

@@ -11,6 +11,7 @@ learned model predicts observations, not simulator state. brax's PPO gets an env
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from typing import Callable, NamedTuple
@@ -108,6 +109,9 @@ def names() -> tuple:
 
 
 BUILTIN = tuple(REGISTRY)  # the bodies this package ships
+# Specs that passed check_spec (the built-in ones are known good): tracing a body's reset and step
+# takes seconds, and a module imported again (a resume, mbmf, render) registers the same spec again.
+_CHECKED = set(REGISTRY.values())
 ENTRY_POINTS = "mbrl_jax.envs"  # installed packages' envs: each entry point's module registers them
 _loaded_entry_points = False
 
@@ -221,7 +225,14 @@ def register(name: str, spec: EnvSpec, replace: bool = False) -> None:
     raise ValueError(f"register: name must be a non-empty string (got {name!r})")
   if name in REGISTRY and not replace:
     raise ValueError(f"register: {name!r} is already registered; pass replace=True to replace it")
-  check_spec(name, spec)
+  try:
+    known = spec in _CHECKED
+  except TypeError:  # a field that cannot be hashed: the spec is checked every time
+    known = False
+  if not known:
+    check_spec(name, spec)
+    with contextlib.suppress(TypeError):
+      _CHECKED.add(spec)
   REGISTRY[name] = spec
 
 
