@@ -181,6 +181,7 @@ def _labelled(expert, nets, params, key, ev, starts, **kw) -> dict:
   return out
 
 
+@pytest.mark.slow  # two labelling rollouts of their own; the fixture's DAgger round labels by default
 def test_dagger_labels_follow_the_policys_own_episodes(distill_run):
   """The DAgger rollout runs the policy exactly as the evaluator does (labelling changes no step),
   its labels are the planner's actions in the box, and a label planned from the policy's own

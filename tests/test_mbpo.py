@@ -1,5 +1,6 @@
 """MBPO at a tiny size on the sled (a body that terminates): an end-to-end run of two packed seeds,
-its exact resume, rollouts that stop at predicted terminations, and SAC losses that are brax's."""
+its exact resume and rollouts that stop at predicted terminations (`-m slow`), and SAC losses that
+are brax's."""
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,10 @@ from mbrl_jax.mbpo import buffer, make_mbpo, sac
 from mbrl_jax.mbpo import run as run_lib
 
 pytestmark = pytest.mark.xdist_group("mbpo")  # one worker: the compilations are shared
+# The tests of a whole run compile its three programs (init, epoch, evaluate: over a minute with a
+# cold cache on the 2-core CPU), so they run under `make test-slow`; the default suite keeps the
+# parts each program is built from (SAC's losses, the model's stopping, the buffer, the schedule).
+end_to_end = pytest.mark.slow
 
 
 def tiny(env: str, preset=configs.get_mbpo_preset) -> configs.MBPOConfig:
@@ -47,6 +52,7 @@ def runs(sled, tmp_path_factory):
   return config, whole, resumed, calls
 
 
+@end_to_end
 def test_a_run_of_two_packed_seeds_writes_its_rows_and_learns_on_model_data(runs):
   config, whole, _, calls = runs
   rows = whole.history
@@ -60,12 +66,14 @@ def test_a_run_of_two_packed_seeds_writes_its_rows_and_learns_on_model_data(runs
   assert (whole.out / "metrics.csv").is_file() and (whole.out / "config.json").is_file()
 
 
+@end_to_end
 def test_a_resumed_run_equals_the_uninterrupted_one(runs):
   _, whole, resumed, _ = runs
   drop = lambda rows: [{k: v for k, v in r.items() if k != "time_s"} for r in rows]  # noqa: E731
   assert drop(resumed.history) == drop(whole.history)
 
 
+@end_to_end
 def test_resume_refuses_another_config(runs, tmp_path):
   config, whole, _, _ = runs
   with pytest.raises(configs.ConfigError) as e:
@@ -76,6 +84,7 @@ def test_resume_refuses_another_config(runs, tmp_path):
   assert e.value.field == "out"
 
 
+@end_to_end
 def test_variants_of_packed_fields_pack_with_the_seeds_and_run_as_alone(runs, tmp_path, capsys):
   """Two real ratios of seed 0 in one program (the fixture's: two runs) give seed 0's rows of the
   fixture for its ratio, another curve for the other; a field that shapes the program is refused."""
@@ -95,10 +104,10 @@ def test_variants_of_packed_fields_pack_with_the_seeds_and_run_as_alone(runs, tm
   assert e.value.field == "sac.real_ratio"
 
 
-def test_a_sweep_refuses_a_bad_value_of_a_field_that_shapes_the_program(runs, tmp_path):
+def test_a_sweep_refuses_a_bad_value_of_a_field_that_shapes_the_program(sled, tmp_path):
   from mbrl_jax.mbpo import sweep
 
-  config = runs[0]
+  config = tiny(sled.env.name)
   assert sweep.plan_programs(config, {"sac.updates_per_step": [2, 3], "sac.real_ratio": [0.1]}) == [
     {"sac.updates_per_step": 2}, {"sac.updates_per_step": 3}
   ]  # fmt: skip
@@ -126,6 +135,7 @@ def test_a_sweep_runs_a_program_per_shape_and_the_same_call_reads_it_back(runs, 
   assert e.value.field == "out"
 
 
+@end_to_end
 def test_model_rollouts_stop_at_predicted_terminations(runs, sled):
   """From real states, k = 3 steps: a rollout whose step ends it (the sled leaves [-0.3, 0.3]) adds
   that step, with discount 0, and nothing after it."""
@@ -203,6 +213,7 @@ def test_the_rollout_schedule_is_mbpo_s():
   assert ks == [1, 1, 8, 15, 15]
 
 
+@end_to_end
 def test_the_cli_resumes_a_finished_run_and_names_the_option_it_refuses(runs, capsys):
   from mbrl_jax import cli
 
