@@ -245,11 +245,9 @@ def _rollout_with_resets(env, key, actions):
 
 
 # Each comparison compiles two MJX programs (ours and brax's: 10-47 s each with a cold cache on the
-# 2-core CPU); the default suite keeps the one that terminates fastest, `make test-slow` runs all.
-@pytest.fixture(
-  scope="module",
-  params=[n if n == "inverted_pendulum" else pytest.param(n, marks=pytest.mark.slow) for n in LOCOMOTION],
-)
+# 2-core CPU), so `make test-slow` runs them; the default suite compares HalfCheetah's with brax's
+# (test_same_steps_as_brax_halfcheetah) and checks the terminations in tests/test_terminations.py.
+@pytest.fixture(scope="module", params=[pytest.param(n, marks=pytest.mark.slow) for n in LOCOMOTION])
 def paired(request):
   """(name, ours, brax's): the same random actions and reset keys through our env and brax's."""
   name = request.param

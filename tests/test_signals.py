@@ -39,9 +39,11 @@ def _start(out, *extra):
   )
 
 
-# SIGKILL is slow-marked: test_mbrl's in-process interruption already resumes exactly; SIGTERM + SIGINT
-# exercise the signal handling itself.
-@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", pytest.param("SIGKILL", marks=pytest.mark.slow)])
+# A process of its own traces every program again (~50 s with the cache warm on the 2-core CPU), so
+# these run under `make test-slow`; by default the real handler takes Ctrl-C in process at each stage
+# (test_ctrl_c_at_each_stage_...).
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGTERM then SIGINT", "SIGKILL"])
 def test_a_signal_after_a_checkpoint_then_resume_gives_the_uninterrupted_metrics(finished, tmp_path, sig):
   """A real process signalled right after D_RAND's checkpoint committed, while the iteration's
   programs compile on background threads (where a lost Ctrl-C once let a run exit 0)."""
