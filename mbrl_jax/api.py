@@ -303,8 +303,8 @@ def run_sweep(
 
   plan, out = distributed_lib.agreed(checked)
   distributed_lib.check_same(plan.to_json(), "sweep plan", "plan")
-  logger.info(
-    f"sweep: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
+  logger.info(  # after every check: a refused sweep prints its one error line only
+    f"sweep {out}: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
     f"in {len(plan.programs)} program(s), on {len(devices or jax.devices())} {jax.devices()[0].platform} device(s)"
   )
 

@@ -178,7 +178,9 @@ def test_a_sweep_stops_at_its_time_limit_and_the_same_command_finishes_it(finish
   out = tmp_path / "seeds"
   argv = ["sweep", "--seeds", "0", "--out", str(out), "--iterations", "2", "--set", *SMALL_SET]
   assert cli.main(argv + ["--time-limit", "0"]) == 0
-  assert "the same command continues" in capsys.readouterr().out and not (out / "finished").exists()
+  printed = capsys.readouterr().out
+  assert f"sweep {out}: 1 runs (1 variants x 1 seeds) in 1 program(s)" in printed  # where, once checked
+  assert "the same command continues" in printed and not (out / "finished").exists()
   assert cli.main(argv + ["--time-limit", "0"]) == 0  # one more iteration per call
   assert cli.main(argv) == 0
   assert "resumed from" in capsys.readouterr().out and (out / "finished").exists()

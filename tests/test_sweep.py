@@ -159,9 +159,10 @@ def test_cli_sweep_refuses_bad_arguments_in_one_line(tmp_path, capsys):
   for extra, option in cases:
     out = tmp_path / "o"
     assert cli.main(["sweep", "--out", str(out), *extra]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    printed = capsys.readouterr()
+    err = printed.err.strip().splitlines()
     assert len(err) == 1 and option in err[0], (extra, err)
-    assert not out.exists()
+    assert printed.out == "" and not out.exists()  # nothing said of a sweep that never starts
 
 
 CHECK_SHARDS = """

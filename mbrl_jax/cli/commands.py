@@ -69,7 +69,6 @@ def cmd_sweep(args, cmd: Command) -> int:
   cmd.given.update({f.split("=")[0]: "--vary" for f in args.vary})
   where = {k: getattr(args, k) for k in ("coordinator", "num_processes", "process_id") if getattr(args, k) is not None}
   setup_jax()
-  _say(f"sweep directory: {args.out} (preset {args.preset})")
   first = lambda row: row["run_in_program"] == 0 and distributed.is_primary()  # noqa: E731  one line per iteration
   try:
     api.run_sweep(
