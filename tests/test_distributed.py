@@ -67,6 +67,7 @@ def test_a_plan_that_differs_between_processes_is_refused_before_any_step(tmp_pa
   assert not (tmp_path / "sw" / "programs").exists()
 
 
+@pytest.mark.slow  # two more processes tracing a sweep; the test above keeps one refusal in the default suite
 def test_a_refusal_on_one_process_ends_the_others_in_one_line(tmp_path):
   """Process 1 alone refuses its arguments (more devices than there are): process 0 does not wait
   for it in a collective but exits too, saying so."""
