@@ -218,7 +218,8 @@ def terminates(env_or_name) -> bool:
 
 def register(name: str, spec: EnvSpec, replace: bool = False) -> None:
   """Adds an env to REGISTRY (every command, preset and config check then knows `name`). A name
-  already registered (a built-in body's too) is refused unless `replace=True`, as gymnasium does."""
+  already registered (a built-in body's too) is refused unless `replace=True`, as gymnasium does.
+  A spec is checked (`check_spec`) the first time this process registers it, not again."""
   if not isinstance(spec, EnvSpec):
     raise TypeError(f"register: spec must be an EnvSpec (got {type(spec).__name__})")
   if not name or not isinstance(name, str):
