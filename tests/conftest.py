@@ -4,8 +4,8 @@ import os
 # of the suite skip most XLA compilation.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The suite checks behaviour, not speed, and most of its time is XLA compiling tiny programs: LLVM
-# without optimisation compiles them in about half the time, and without its expensive passes a
-# further ~20 % (MBPO's programs: 33 s -> 26 s). The digits the tests compare are the same
+# without optimisation compiles them in about half the time, and without its expensive passes
+# faster still (CHANGELOG.md, 2026-12-18, has the measurement). The digits the tests compare are the same
 # (tests/data/rs_regression.npz and the brax equalities hold). Processes the tests start inherit
 # it; `make bench` and the runs themselves keep XLA's default.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
