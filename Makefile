@@ -10,6 +10,12 @@ ARGS ?=
 # Test workers (pytest-xdist, files grouped by the programs they compile: tests/conftest.py): the
 # suite is mostly XLA compilation, which is single-threaded, so 2 workers use both of CI's 2 cores.
 JOBS ?= 2
+# uv installs the lock in parallel and compiles its bytecode on every core: a fresh venv in less than
+# half pip's time (CHANGELOG.md, 2026-12-23). Where uv cannot reach the index (it does not read
+# pip.conf), pip installs the same lock.
+UV := uv==0.13.15
+UV_PIP := $(BIN)/python -m uv pip install -q --python $(BIN)/python --compile-bytecode
+PIP := $(BIN)/python -m pip install -q --disable-pip-version-check
 
 .PHONY: venv lint test test-slow run-halfcheetah run-inverted-pendulum run-halfcheetah-paper run-pets-cpu run-pets-cpu-50k run-pets run-mbpo-cpu mbmf bench ablations clean
 
@@ -19,9 +25,9 @@ $(STAMP): requirements.lock pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: no Python >= 3.11 found (set PYTHON=...)"; exit 1; }
 	@echo "setting up $(VENV) with $(PYTHON)"
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --disable-pip-version-check -r requirements.lock
-	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . \
-	  || $(BIN)/python -m pip install -q --disable-pip-version-check --no-deps -e .
+	$(PIP) $(UV) && $(UV_PIP) -r requirements.lock \
+	  && $(UV_PIP) --no-deps -e . || { echo "uv could not install; pip instead"; $(PIP) -r requirements.lock \
+	  && { $(PIP) --no-deps --no-build-isolation -e . || $(PIP) --no-deps -e .; }; }
 	@touch $(STAMP)
 
 # `make test` checks the formatting and lint first (ruff, configured in pyproject.toml).
