@@ -24,7 +24,8 @@ set -u
 here=$(dirname "$0")
 task=${1:?usage: gpu.sh TASK [ARGS...] (see the list at the top of this file)}; shift
 export PYTHONUNBUFFERED=1
-quiet() { grep -vE "Warning|warn|settotalmass"; }
+# line-buffered: a call cut by its time limit keeps every line logged before the cut
+quiet() { grep --line-buffered -vE "Warning|warn|settotalmass"; }
 
 sweep() {  # sweep TAG SWEEP-ARGS...: one call's worth of a resumable sweep
   local tag=$1; shift
@@ -87,11 +88,17 @@ case "$task" in
     pack() { tar czf "$OUT/mbmf.tgz" --ignore-failed-read -C /tmp mbrl-mbmf mbrl-mb/results 2>/dev/null; }
     ( while sleep 30; do pack; done ) &
     pid=$!
+    start=$(date +%s)
+    # Each run's stages go one at a time, a stage only where it fits in what is left of $LIMIT
+    # ($STAGE_S: PPO's 20 M steps took 261 s on an H100, docs/RESULTS.md).
+    left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
     { python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" &&
-      [ -f "$mb/finished" ] &&
+      [ -f "$mb/finished" ] && [ "$(left)" -gt 0 ] &&
       python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset paper \
-        --timesteps "${STEPS:-20000000}" --out "$out"; } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
-    kill "$pid"; pack ;;
+        --timesteps "${STEPS:-20000000}" --out "$out" --stage-s "${STAGE_S:-300}" --time-limit "$(left)"
+    } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
+    kill "$pid"; pack
+    [ -f "$out/finished" ] && echo "mbmf: finished" || echo "mbmf: not finished; run the same command again" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds

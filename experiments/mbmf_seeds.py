@@ -10,17 +10,37 @@ Writes OUT/run<I>/ (the `mbmf` command's directory per run), OUT/summary.md (per
 expert, MB-MF's return at its first PPO evaluation and at the end, MF's, the real steps MF needs to
 reach MB-MF's start and their ratio; then `mbmf compare` of the seeds' mean curves) and OUT/mbmf_seeds.png (return against real env steps, log x,
 mean with the min-max band over seeds). Finished stages are reused, so the same command continues.
+
+With `--time-limit S`, each run's stages (distill, ppo, mf) run one at a time, and a stage that has
+not finished before starts only if the longest stage so far (at least `--stage-s`) fits in what is
+left of S; otherwise the script stops with "not finished" (exit 0), for the next call to continue.
+OUT/finished marks a study whose every stage finished.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 from _script import ScriptParser
 
 from mbrl_jax import cli, mbmf_compare, reporting
+from mbrl_jax.checkpoint import Checkpointer
+
+STAGES = ("distill", "ppo", "mf")
+
+
+def committed(out: Path, stage: str) -> bool:
+  """Whether OUT/stage holds a committed checkpoint (the mbmf command reuses it)."""
+  if not (out / stage).is_dir():
+    return False
+  ckpt = Checkpointer(out / stage)
+  try:
+    return ckpt.latest_step() is not None
+  finally:
+    ckpt.close()
 
 
 def summary(table: dict, command: str) -> str:
@@ -56,14 +76,25 @@ def main() -> None:
   p.add_argument("--preset", default="cpu")
   p.add_argument("--timesteps", type=int, default=None, help="PPO env steps per PPO stage")
   p.add_argument("--extra", nargs="*", default=[], help="more `mbmf` options, e.g. --extra --num-evals 10")
+  p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop before a stage that would not fit")
+  p.add_argument(
+    "--stage-s", type=float, default=0.0, metavar="S", help="with --time-limit: the least a stage is expected to take"
+  )
   args = p.parse_args()
   if len(set(args.runs)) != len(args.runs) or min(args.runs) < 0:
     p.error(f"--runs: must be distinct integers >= 0 (got {args.runs})")
+  if args.time_limit is not None and args.time_limit <= 0:
+    p.error(f"--time-limit: must be > 0 (got {args.time_limit})")
+  if args.stage_s < 0:
+    p.error(f"--stage-s: must be >= 0 (got {args.stage_s})")
   command = " ".join(["python"] + sys.argv)
+  start, longest = time.monotonic(), args.stage_s
+  args.out.mkdir(parents=True, exist_ok=True)
+  (args.out / "finished").unlink(missing_ok=True)
   rows_by_seed = {}
   for index in args.runs:
     out = args.out / f"run{index}"
-    argv = [
+    base = [
       "mbmf",
       str(args.mb_dir),
       "--run-index",
@@ -77,8 +108,20 @@ def main() -> None:
       *args.extra,
     ]
     if args.timesteps is not None:
-      argv += ["--timesteps", str(args.timesteps)]
-    code = cli.main(argv)
+      base += ["--timesteps", str(args.timesteps)]
+    for stage in STAGES if args.time_limit is not None else ():
+      if committed(out, stage):
+        continue
+      left = args.time_limit - (time.monotonic() - start)
+      if longest > left:
+        print(f"not finished: run {index}'s {stage} stage may take {longest:.0f} s, {left:.0f} s are left")
+        return
+      began = time.monotonic()
+      code = cli.main(base + ["--stages", stage])
+      if code != 0:
+        raise SystemExit(code)
+      longest = max(longest, time.monotonic() - began)
+    code = cli.main(base)  # every stage (reused where the loop ran them): the run's whole metrics.csv
     if code != 0:
       raise SystemExit(code)
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
@@ -86,6 +129,7 @@ def main() -> None:
     curves = mbmf_compare.format_comparison(mbmf_compare.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds
     (args.out / "summary.md").write_text(summary(table, command) + "\n" + curves + "\n")
     reporting.plot_mbmf_seeds(args.out / "mbmf_seeds.png", rows_by_seed, "MB, MB-MF and MF")
+  (args.out / "finished").touch()
   print((args.out / "summary.md").read_text())
 
 

@@ -2,6 +2,8 @@
 stage pipeline runs end to end from a finished Algorithm-1 run (tiny sizes)."""
 
 import json
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +16,7 @@ from tiny_runs import captured_logs
 from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
 from mbrl_jax.checkpoint import Checkpointer
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY = MBMF  # one DAgger round of two episodes, a PPO of a few hundred steps
 
 
@@ -358,3 +361,28 @@ def test_brax_steps_is_what_brax_ran():
   cpu = configs.MBMF_PRESETS["cpu"]
   assert finetune.brax_steps(cpu.ppo) == 512_000
   assert finetune.brax_steps(configs.replace(cpu, **{"ppo.num_timesteps": 1000}).ppo) == 25_600
+
+
+def test_the_seed_study_stops_before_a_stage_that_would_not_fit(distill_run, tmp_path, monkeypatch, capsys):
+  """experiments/mbmf_seeds.py --time-limit (gpu.sh's mbmf task, one device call at a time): a
+  stage not yet committed starts only if it fits in what is left; a committed one is skipped."""
+  import shutil
+
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import mbmf_seeds
+
+  out, _, run, _ = distill_run
+  study = tmp_path / "study"
+  argv = ["mbmf_seeds.py", str(run), "--runs", "0", "--out", str(study), "--time-limit", "1", "--stage-s", "10"]
+  monkeypatch.setattr(sys, "argv", argv)
+  mbmf_seeds.main()
+  assert capsys.readouterr().out.startswith("not finished: run 0's distill stage may take 10 s, 1 s are left")
+  assert sorted(p.name for p in study.iterdir()) == []  # nothing ran, and no `finished`
+  shutil.copytree(out / "distill", study / "run0" / "distill")  # a committed distillation
+  mbmf_seeds.main()
+  assert capsys.readouterr().out.startswith("not finished: run 0's ppo stage")
+  assert not (study / "finished").exists()
+  monkeypatch.setattr(sys, "argv", argv[:-4] + ["--time-limit", "0"])
+  with pytest.raises(SystemExit):
+    mbmf_seeds.main()
+  assert "--time-limit: must be > 0" in capsys.readouterr().err
