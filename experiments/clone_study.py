@@ -63,14 +63,15 @@ def label_probe(expert: mbmf.Expert, episode: int, key) -> dict:
   return out
 
 
-def expert_by_start(expert: mbmf.Expert, config, start: str) -> dict:
+def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None) -> dict:
   """The MPC expert on the evaluator's episodes with every plan started as `start` (a DAgger
-  rollout that executes every label, `beta` = 1): how good the expert that labels DAgger's states is."""
+  rollout that executes every label, `beta` = 1), with `iterations` refinement rounds per plan
+  (None: the run's own): how good the expert that labels DAgger's states is."""
   env = envs.make_env(expert.config.env)
   obs_dim = envs.observation_size(env)
   nets = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
   params = distill_lib.init_params(nets, obs_dim, jax.random.PRNGKey(0))  # never acts: beta = 1
-  ev, _ = jax.jit(expert.make_dagger_rollout(nets, config.eval_episodes, start=start, beta=1.0))(
+  ev, _ = jax.jit(expert.make_dagger_rollout(nets, config.eval_episodes, start=start, beta=1.0, iterations=iterations))(
     params, mbmf.eval_key(config)
   )
   return mbmf.evaluation_columns(ev)
@@ -91,9 +92,20 @@ def main() -> None:
     choices=configs.LABEL_STARTS,
     help="score the expert with its plans started so",
   )
+  p.add_argument(
+    "--expert-iterations",
+    type=int,
+    nargs="+",
+    default=[None],
+    metavar="N",
+    help="with --expert-starts: the planner's refinement rounds per plan (default: the run's own)",
+  )
+  p.add_argument("--eval-episodes", type=int, default=None, help="the evaluator's episodes (default: the preset's)")
   args = p.parse_args()
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
+  if args.eval_episodes is not None:
+    base = configs.replace(base, eval_episodes=args.eval_episodes)
   try:
     variants = {v[0]: configs.replace(base, **configs.parse_overrides(v[1:])) for v in args.variant}
   except configs.ConfigError as e:
@@ -112,11 +124,13 @@ def main() -> None:
     )
     print(lines[-1], flush=True)
   for start in args.expert_starts:
-    r = expert_by_start(expert, base, start)
-    lines.append(
-      f"- the expert with {start} plans on the evaluator's episodes: {r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
-    )
-    print(lines[-1], flush=True)
+    for n in args.expert_iterations:
+      r = expert_by_start(expert, base, start, n)
+      rounds = f", {n} rounds per plan" if n else ""
+      lines.append(
+        f"- the expert with {start} plans{rounds} on the evaluator's episodes: {r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
+      )
+      print(lines[-1], flush=True)
   rows, expert_row = [], None
   for name, config in variants.items():
     if expert_row is not None:  # one expert evaluation serves every variant (the same evaluator)
