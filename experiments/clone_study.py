@@ -102,6 +102,10 @@ def main() -> None:
   )
   p.add_argument("--eval-episodes", type=int, default=None, help="the evaluator's episodes (default: the preset's)")
   args = p.parse_args()
+  if any(n is not None and n < 1 for n in args.expert_iterations):
+    p.error(f"--expert-iterations: must be integers >= 1 (got {args.expert_iterations})")
+  if args.expert_iterations != [None] and not args.expert_starts:
+    p.error("--expert-iterations: needs --expert-starts")
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
   if args.eval_episodes is not None:
@@ -125,10 +129,14 @@ def main() -> None:
     print(lines[-1], flush=True)
   for start in args.expert_starts:
     for n in args.expert_iterations:
-      r = expert_by_start(expert, base, start, n)
-      rounds = f", {n} rounds per plan" if n else ""
+      try:
+        r = expert_by_start(expert, base, start, n)
+      except configs.ConfigError as e:  # e.g. rounds for random shooting, which has none
+        p.error(f"--expert-iterations: {e.message}")
+      rounds = f", {n} rounds per plan" if n is not None else ""
       lines.append(
-        f"- the expert with {start} plans{rounds} on the evaluator's episodes: {r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
+        f"- the expert with {start} plans{rounds} on the evaluator's episodes: "
+        f"{r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
       )
       print(lines[-1], flush=True)
   rows, expert_row = [], None

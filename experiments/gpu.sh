@@ -90,15 +90,16 @@ case "$task" in
     pid=$!
     start=$(date +%s)
     # Each run's stages go one at a time, a stage only where it fits in what is left of $LIMIT
-    # ($STAGE_S: PPO's 20 M steps took 261 s on an H100, docs/RESULTS.md).
+    # (on an H100 distillation took ~50 s and PPO's 20 M steps 261 s, docs/RESULTS.md).
     left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
     { python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" &&
       [ -f "$mb/finished" ] && [ "$(left)" -gt 0 ] &&
       python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset paper \
-        --timesteps "${STEPS:-20000000}" --out "$out" --stage-s "${STAGE_S:-300}" --time-limit "$(left)"
+        --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$(left)"
     } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; pack
-    [ -f "$out/finished" ] && echo "mbmf: finished" || echo "mbmf: not finished; run the same command again" ;;
+    { [ -f "$out/finished" ] && echo "mbmf: finished" || echo "mbmf: not finished; run the same command again"; } |
+      tee -a "$OUT/mbmf_log.txt" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds

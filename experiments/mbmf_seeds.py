@@ -8,13 +8,15 @@ from scratch with the same settings, and the seeds are compared.
 
 Writes OUT/run<I>/ (the `mbmf` command's directory per run), OUT/summary.md (per seed: the MPC
 expert, MB-MF's return at its first PPO evaluation and at the end, MF's, the real steps MF needs to
-reach MB-MF's start and their ratio; then `mbmf compare` of the seeds' mean curves) and OUT/mbmf_seeds.png (return against real env steps, log x,
-mean with the min-max band over seeds). Finished stages are reused, so the same command continues.
+reach MB-MF's start and their ratio; then `mbmf compare` of the seeds' mean curves) and
+OUT/mbmf_seeds.png (return against real env steps, log x, mean with the min-max band over seeds).
+Finished stages are reused, so the same command continues.
 
-With `--time-limit S`, each run's stages (distill, ppo, mf) run one at a time, and a stage that has
-not finished before starts only if the longest stage so far (at least `--stage-s`) fits in what is
-left of S; otherwise the script stops with "not finished" (exit 0), for the next call to continue.
-OUT/finished marks a study whose every stage finished.
+With `--time-limit S` (from the script's start), each run's stages (distill, ppo, mf) run one at a
+time, and a stage not yet committed starts only if its expected time fits in what is left: the
+longest that stage took so far in this call, at least its `--stage-s` (e.g. `--stage-s distill=60
+ppo=300 mf=300`). Otherwise the script stops with "not finished" (exit 0), for the next call to go
+on. OUT/finished marks a study whose every stage finished.
 """
 
 from __future__ import annotations
@@ -26,21 +28,57 @@ from pathlib import Path
 import numpy as np
 from _script import ScriptParser
 
-from mbrl_jax import cli, mbmf_compare, reporting
-from mbrl_jax.checkpoint import Checkpointer
-
-STAGES = ("distill", "ppo", "mf")
+from mbrl_jax import cli, mbmf, mbmf_compare, reporting
 
 
-def committed(out: Path, stage: str) -> bool:
-  """Whether OUT/stage holds a committed checkpoint (the mbmf command reuses it)."""
-  if not (out / stage).is_dir():
-    return False
-  ckpt = Checkpointer(out / stage)
-  try:
-    return ckpt.latest_step() is not None
-  finally:
-    ckpt.close()
+class Budget:
+  """What is left of a time limit, and how long each stage is expected to take."""
+
+  def __init__(self, limit_s, floors: dict):
+    self.limit_s, self.start, self.expected = limit_s, time.monotonic(), dict(floors)
+
+  def fits(self, stage: str) -> bool:
+    return self.limit_s is None or self.expected.get(stage, 0.0) <= self.left()
+
+  def left(self) -> float:
+    return self.limit_s - (time.monotonic() - self.start)
+
+  def ran(self, stage: str, seconds: float) -> None:
+    self.expected[stage] = max(self.expected.get(stage, 0.0), seconds)
+
+
+def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
+  """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`; False where it stopped."""
+  if budget.limit_s is not None:  # one stage at a time, each only where it fits
+    for stage in mbmf.STAGES:
+      if stage in mbmf.committed_stages(out):
+        continue
+      if not budget.fits(stage):
+        expected, left = budget.expected.get(stage, 0.0), budget.left()
+        print(f"not finished: run {index}'s {stage} stage may take {expected:.0f} s, {left:.0f} s are left")
+        return False
+      began = time.monotonic()
+      code = cli.main(base + ["--stages", stage])
+      if code != 0:
+        raise SystemExit(code)
+      budget.ran(stage, time.monotonic() - began)
+  code = cli.main(base)  # every stage (reused where they ran above): the run's whole metrics.csv
+  if code != 0:
+    raise SystemExit(code)
+  return True
+
+
+def stage_floors(items: list) -> dict:
+  """{stage: seconds} of `--stage-s STAGE=S ...` (ValueError naming the bad item)."""
+  floors = {}
+  for item in items:
+    name, _, value = item.partition("=")
+    if name not in mbmf.STAGES or not value:
+      raise ValueError(f"{item!r} is not STAGE=SECONDS with STAGE one of {', '.join(mbmf.STAGES)}")
+    floors[name] = float(value)
+    if floors[name] < 0:
+      raise ValueError(f"{item!r}: seconds must be >= 0")
+  return floors
 
 
 def summary(table: dict, command: str) -> str:
@@ -77,53 +115,28 @@ def main() -> None:
   p.add_argument("--timesteps", type=int, default=None, help="PPO env steps per PPO stage")
   p.add_argument("--extra", nargs="*", default=[], help="more `mbmf` options, e.g. --extra --num-evals 10")
   p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop before a stage that would not fit")
-  p.add_argument(
-    "--stage-s", type=float, default=0.0, metavar="S", help="with --time-limit: the least a stage is expected to take"
-  )
+  p.add_argument("--stage-s", nargs="+", default=[], metavar="STAGE=S", help="with --time-limit: a stage's least time")
   args = p.parse_args()
   if len(set(args.runs)) != len(args.runs) or min(args.runs) < 0:
     p.error(f"--runs: must be distinct integers >= 0 (got {args.runs})")
   if args.time_limit is not None and args.time_limit <= 0:
     p.error(f"--time-limit: must be > 0 (got {args.time_limit})")
-  if args.stage_s < 0:
-    p.error(f"--stage-s: must be >= 0 (got {args.stage_s})")
+  try:
+    budget = Budget(args.time_limit, stage_floors(args.stage_s))
+  except ValueError as e:
+    p.error(f"--stage-s: {e}")
   command = " ".join(["python"] + sys.argv)
-  start, longest = time.monotonic(), args.stage_s
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)
   rows_by_seed = {}
   for index in args.runs:
     out = args.out / f"run{index}"
-    base = [
-      "mbmf",
-      str(args.mb_dir),
-      "--run-index",
-      str(index),
-      "--seed",
-      str(index),
-      "--preset",
-      args.preset,
-      "--out",
-      str(out),
-      *args.extra,
-    ]
+    base = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
+    base += ["--out", str(out), *args.extra]
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]
-    for stage in STAGES if args.time_limit is not None else ():
-      if committed(out, stage):
-        continue
-      left = args.time_limit - (time.monotonic() - start)
-      if longest > left:
-        print(f"not finished: run {index}'s {stage} stage may take {longest:.0f} s, {left:.0f} s are left")
-        return
-      began = time.monotonic()
-      code = cli.main(base + ["--stages", stage])
-      if code != 0:
-        raise SystemExit(code)
-      longest = max(longest, time.monotonic() - began)
-    code = cli.main(base)  # every stage (reused where the loop ran them): the run's whole metrics.csv
-    if code != 0:
-      raise SystemExit(code)
+    if not run_seed(base, out, budget, index):
+      return
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
     table = mbmf_compare.compare(rows_by_seed)
     curves = mbmf_compare.format_comparison(mbmf_compare.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds

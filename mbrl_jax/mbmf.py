@@ -313,6 +313,23 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
     rundir.write_text(saved_config, config.to_json() + "\n")
 
 
+def committed_stages(out: Path) -> tuple:
+  """The stages of the MB-MF directory `out` whose checkpoint has committed (`run_stages` reuses
+  them instead of running them again), in STAGES order."""
+  from mbrl_jax.checkpoint import Checkpointer
+
+  done = []
+  for name in STAGES:
+    if (Path(out) / name).is_dir():
+      ckpt = Checkpointer(Path(out) / name)
+      try:
+        if ckpt.latest_step() is not None:
+          done.append(name)
+      finally:
+        ckpt.close()
+  return tuple(done)
+
+
 def _stage(out: Path, name: str, config: MBMFConfig, like, fn) -> tuple:
   """(params, metrics) of stage `name`: its checkpoint in out/name where one committed, else fn()'s, saved."""
   from mbrl_jax.checkpoint import Checkpointer

@@ -2,6 +2,7 @@
 stage pipeline runs end to end from a finished Algorithm-1 run (tiny sizes)."""
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -365,24 +366,28 @@ def test_brax_steps_is_what_brax_ran():
 
 def test_the_seed_study_stops_before_a_stage_that_would_not_fit(distill_run, tmp_path, monkeypatch, capsys):
   """experiments/mbmf_seeds.py --time-limit (gpu.sh's mbmf task, one device call at a time): a
-  stage not yet committed starts only if it fits in what is left; a committed one is skipped."""
-  import shutil
-
+  stage not yet committed starts only if its expected time fits in what is left; a committed one
+  is skipped."""
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import mbmf_seeds
 
   out, _, run, _ = distill_run
   study = tmp_path / "study"
-  argv = ["mbmf_seeds.py", str(run), "--runs", "0", "--out", str(study), "--time-limit", "1", "--stage-s", "10"]
-  monkeypatch.setattr(sys, "argv", argv)
+  argv = ["mbmf_seeds.py", str(run), "--runs", "0", "--out", str(study), "--time-limit", "1"]
+  monkeypatch.setattr(sys, "argv", argv + ["--stage-s", "distill=10", "ppo=20"])
   mbmf_seeds.main()
   assert capsys.readouterr().out.startswith("not finished: run 0's distill stage may take 10 s, 1 s are left")
   assert sorted(p.name for p in study.iterdir()) == []  # nothing ran, and no `finished`
   shutil.copytree(out / "distill", study / "run0" / "distill")  # a committed distillation
+  assert mbmf.committed_stages(study / "run0") == ("distill",)
   mbmf_seeds.main()
-  assert capsys.readouterr().out.startswith("not finished: run 0's ppo stage")
+  assert capsys.readouterr().out.startswith("not finished: run 0's ppo stage may take 20 s")
   assert not (study / "finished").exists()
-  monkeypatch.setattr(sys, "argv", argv[:-4] + ["--time-limit", "0"])
-  with pytest.raises(SystemExit):
-    mbmf_seeds.main()
-  assert "--time-limit: must be > 0" in capsys.readouterr().err
+  for bad, said in (
+    (["--time-limit", "0"], "--time-limit: must be > 0"),
+    (["--stage-s", "sac=3"], "--stage-s: 'sac=3'"),
+  ):
+    monkeypatch.setattr(sys, "argv", argv + bad)
+    with pytest.raises(SystemExit):
+      mbmf_seeds.main()
+    assert said in capsys.readouterr().err
