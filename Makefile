@@ -26,7 +26,7 @@ $(STAMP): requirements.lock pyproject.toml
 	@echo "setting up $(VENV) with $(PYTHON)"
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP) $(UV) && $(UV_PIP) -r requirements.lock \
-	  && $(UV_PIP) --no-deps -e . || { echo "uv could not install; pip instead"; $(PIP) -r requirements.lock \
+	  && $(UV_PIP) --no-deps --no-build-isolation -e . || { echo "uv could not install; pip instead"; $(PIP) -r requirements.lock \
 	  && { $(PIP) --no-deps --no-build-isolation -e . || $(PIP) --no-deps -e .; }; }
 	@touch $(STAMP)
 
