@@ -21,6 +21,7 @@ on. OUT/finished marks a study whose every stage finished.
 
 from __future__ import annotations
 
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -113,7 +114,8 @@ def main() -> None:
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--preset", default="cpu")
   p.add_argument("--timesteps", type=int, default=None, help="PPO env steps per PPO stage")
-  p.add_argument("--extra", nargs="*", default=[], help="more `mbmf` options, e.g. --extra --num-evals 10")
+  # One string: argparse would read `--extra --num-evals 10` as options of this script.
+  p.add_argument("--extra", default="", help='more `mbmf` options in one string, e.g. --extra="--num-evals 10"')
   p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop before a stage that would not fit")
   p.add_argument("--stage-s", nargs="+", default=[], metavar="STAGE=S", help="with --time-limit: a stage's least time")
   args = p.parse_args()
@@ -132,7 +134,7 @@ def main() -> None:
   for index in args.runs:
     out = args.out / f"run{index}"
     base = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
-    base += ["--out", str(out), *args.extra]
+    base += ["--out", str(out), *shlex.split(args.extra)]
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]
     if not run_seed(base, out, budget, index):
