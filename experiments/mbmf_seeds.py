@@ -39,7 +39,7 @@ class Budget:
     self.limit_s, self.start, self.expected = limit_s, time.monotonic(), dict(floors)
 
   def fits(self, stage: str) -> bool:
-    return self.limit_s is None or self.expected.get(stage, 0.0) <= self.left()
+    return self.expected.get(stage, 0.0) <= self.left()
 
   def left(self) -> float:
     return self.limit_s - (time.monotonic() - self.start)
