@@ -83,18 +83,27 @@ case "$task" in
         pack
       done
     done ;;
-  mbmf)
-    mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf; mkdir -p "$out"
-    pack() { tar czf "$OUT/mbmf.tgz" --ignore-failed-read -C /tmp mbrl-mbmf mbrl-mb/results 2>/dev/null; }
+  mbmf)  # STATE=PATH: an earlier call's mbmf.tgz, carried into the working tree, to go on from
+    mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf
+    # The study outlasts one session's device time, so each call returns its state in $OUT/mbmf.tgz.
+    if [ -n "${STATE:-}" ] && [ ! -d "$out" ]; then tar xzf "$STATE" -C /tmp || exit 1; fi
+    mkdir -p "$out"
+    pack() {  # the MB sweep keeps each checkpoints/'s newest step only: what mbmf reads and a resume needs
+      local old
+      old=$(cd /tmp && find mbrl-mb -type d -name checkpoints 2>/dev/null | while read -r c; do
+        ls -d "$c"/*/ 2>/dev/null | sed 's:/$::' | sort -V | head -n -1; done)
+      tar czf "$OUT/mbmf.tgz.part" --ignore-failed-read $(printf -- "--exclude=%s " $old) -C /tmp mbrl-mbmf mbrl-mb \
+        2>/dev/null && mv -f "$OUT/mbmf.tgz.part" "$OUT/mbmf.tgz"
+    }
     ( while sleep 30; do pack; done ) &
     pid=$!
     start=$(date +%s)
     # Each run's stages go one at a time, a stage only where it fits in what is left of $LIMIT
     # (on an H100 distillation took ~50 s and PPO's 20 M steps 261 s, docs/RESULTS.md).
     left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
-    { python -m mbrl_jax sweep --preset paper --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" &&
+    { python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&
       [ -f "$mb/finished" ] && [ "$(left)" -gt 0 ] &&
-      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset paper \
+      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs $(seq 0 $(( $(wc -w <<< "${SEEDS:-0 1 2}") - 1 ))) --preset "${PRESET:-paper}" \
         --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$(left)"
     } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; pack

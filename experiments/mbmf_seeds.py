@@ -15,8 +15,8 @@ Finished stages are reused, so the same command continues.
 With `--time-limit S` (from the script's start), each run's stages (distill, ppo, mf) run one at a
 time, and a stage not yet committed starts only if its expected time fits in what is left: the
 longest that stage took so far in this call, at least its `--stage-s` (e.g. `--stage-s distill=60
-ppo=300 mf=300`). Otherwise the script stops with "not finished" (exit 0), for the next call to go
-on. OUT/finished marks a study whose every stage finished.
+ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
+still tried; the script then exits 0 without OUT/finished, for the next call to go on. OUT/finished marks a study whose every stage finished.
 """
 
 from __future__ import annotations
@@ -49,20 +49,29 @@ class Budget:
 
 
 def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
-  """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`; False where it stopped."""
+  """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`; False where some are left.
+
+  A stage that does not fit is left for the next call and the later ones are still tried (MF
+  does not need MB-MF's stages), so one device call fills its time."""
   if budget.limit_s is not None:  # one stage at a time, each only where it fits
     for stage in mbmf.STAGES:
-      if stage in mbmf.committed_stages(out):
+      done = mbmf.committed_stages(out)
+      if stage in done:
+        continue
+      if stage == "ppo" and "distill" not in done:
+        print(f"not finished: run {index}'s ppo stage waits for its distill stage")
         continue
       if not budget.fits(stage):
         expected, left = budget.expected.get(stage, 0.0), budget.left()
         print(f"not finished: run {index}'s {stage} stage may take {expected:.0f} s, {left:.0f} s are left")
-        return False
+        continue
       began = time.monotonic()
       code = cli.main(base + ["--stages", stage])
       if code != 0:
         raise SystemExit(code)
       budget.ran(stage, time.monotonic() - began)
+    if len(mbmf.committed_stages(out)) < len(mbmf.STAGES):
+      return False
   code = cli.main(base)  # every stage (reused where they ran above): the run's whole metrics.csv
   if code != 0:
     raise SystemExit(code)
@@ -130,7 +139,7 @@ def main() -> None:
   command = " ".join(["python"] + sys.argv)
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)
-  rows_by_seed = {}
+  rows_by_seed, complete = {}, True
   for index in args.runs:
     out = args.out / f"run{index}"
     base = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
@@ -138,14 +147,16 @@ def main() -> None:
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]
     if not run_seed(base, out, budget, index):
-      return
+      complete = False
+      continue
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
     table = mbmf_compare.compare(rows_by_seed)
     curves = mbmf_compare.format_comparison(mbmf_compare.compare_curves(rows_by_seed))  # = `mbmf compare` of the seeds
     (args.out / "summary.md").write_text(summary(table, command) + "\n" + curves + "\n")
     reporting.plot_mbmf_seeds(args.out / "mbmf_seeds.png", rows_by_seed, "MB, MB-MF and MF")
-  (args.out / "finished").touch()
-  print((args.out / "summary.md").read_text())
+  if complete:
+    (args.out / "finished").touch()
+    print((args.out / "summary.md").read_text())
 
 
 if __name__ == "__main__":

@@ -364,24 +364,30 @@ def test_brax_steps_is_what_brax_ran():
   assert finetune.brax_steps(configs.replace(cpu, **{"ppo.num_timesteps": 1000}).ppo) == 25_600
 
 
-def test_the_seed_study_stops_before_a_stage_that_would_not_fit(distill_run, tmp_path, monkeypatch, capsys):
+def test_the_seed_study_leaves_a_stage_that_would_not_fit(distill_run, tmp_path, monkeypatch, capsys):
   """experiments/mbmf_seeds.py --time-limit (gpu.sh's mbmf task, one device call at a time): a
-  stage not yet committed starts only if its expected time fits in what is left; a committed one
-  is skipped."""
+  stage not yet committed starts only if its expected time fits in what is left, PPO only after
+  its distillation; a committed one is skipped, and one left does not stop the others."""
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import mbmf_seeds
 
   out, _, run, _ = distill_run
   study = tmp_path / "study"
   argv = ["mbmf_seeds.py", str(run), "--runs", "0", "--out", str(study), "--time-limit", "1"]
-  monkeypatch.setattr(sys, "argv", argv + ["--stage-s", "distill=10", "ppo=20"])
+  monkeypatch.setattr(sys, "argv", argv + ["--stage-s", "distill=10", "ppo=20", "mf=30"])
   mbmf_seeds.main()
-  assert capsys.readouterr().out.startswith("not finished: run 0's distill stage may take 10 s, 1 s are left")
+  said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]  # what is left varies
+  assert said == [
+    "not finished: run 0's distill stage may take 10 s",
+    "not finished: run 0's ppo stage waits for its distill stage",
+    "not finished: run 0's mf stage may take 30 s",
+  ]
   assert sorted(p.name for p in study.iterdir()) == []  # nothing ran, and no `finished`
   shutil.copytree(out / "distill", study / "run0" / "distill")  # a committed distillation
   assert mbmf.committed_stages(study / "run0") == ("distill",)
   mbmf_seeds.main()
-  assert capsys.readouterr().out.startswith("not finished: run 0's ppo stage may take 20 s")
+  said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
+  assert said == ["not finished: run 0's ppo stage may take 20 s", "not finished: run 0's mf stage may take 30 s"]
   assert not (study / "finished").exists()
   for bad, said in (
     (["--time-limit", "0"], "--time-limit: must be > 0"),
