@@ -72,10 +72,17 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
       budget.ran(stage, time.monotonic() - began)
     if len(mbmf.committed_stages(out)) < len(mbmf.STAGES):
       return False
-  code = cli.main(base)  # every stage (reused where they ran above): the run's whole metrics.csv
-  if code != 0:
-    raise SystemExit(code)
+  if not has_every_stage(out / "metrics.csv"):  # each stage's call writes every committed stage's rows
+    code = cli.main(base)  # every stage (reused where they ran before)
+    if code != 0:
+      raise SystemExit(code)
   return True
+
+
+def has_every_stage(path: Path) -> bool:
+  """Whether the metrics.csv at `path` holds rows of every MB-MF stage (a call cut between its
+  stage's commit and the file's write leaves one out)."""
+  return path.is_file() and set(mbmf.STAGES) <= {r["stage"] for r in reporting.read_metrics_csv(path)}
 
 
 def stage_floors(items: list) -> dict:

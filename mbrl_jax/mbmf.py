@@ -159,6 +159,8 @@ def _expert_row(expert: Expert, config: MBMFConfig) -> dict:
 def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
   versus = (
     f"{row['expert_fraction']:.0%} of the expert's {expert_return:.1f}"
+    if expert_return is not None and expert_return > 0  # a share of a return <= 0 means nothing
+    else f"the expert's {expert_return:.1f}"
     if expert_return is not None
     else f"the expert's last MPC episode: {expert.history[-1]['return_mean']:.1f}"
   )
@@ -241,8 +243,9 @@ def run_stages(
   run_index: int = 0,
   progress_fn: Optional[Callable[[int, dict], None]] = None,
 ) -> list:
-  """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns every
-  metrics row, also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
+  """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns the
+  metrics rows of the MB stage and of every committed MB-MF stage (also those an earlier call ran),
+  also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
 
   Raises ConfigError if OUT already holds another MB-MF config, or a stage needs one not yet run.
   Inside an entered `interrupts.Watch`, a signal stops at the next distillation round or PPO
@@ -278,6 +281,9 @@ def run_stages(
     )
   if "mf" in stages:
     results["mf"] = _stage(out, "mf", config, like, lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate))
+  for name in committed_stages(out):  # those an earlier call ran: metrics.csv holds every committed stage
+    if name not in results:
+      results[name] = _stage(out, name, config, like, None)
   rows = _mb_rows(expert) + [r for name in STAGES if name in results for r in results[name][1]["rows"]]
   reporting.write_metrics_csv(out / "metrics.csv", rows)
   reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
@@ -331,7 +337,8 @@ def committed_stages(out: Path) -> tuple:
 
 
 def _stage(out: Path, name: str, config: MBMFConfig, like, fn) -> tuple:
-  """(params, metrics) of stage `name`: its checkpoint in out/name where one committed, else fn()'s, saved."""
+  """(params, metrics) of stage `name`: its checkpoint in out/name where one committed, else fn()'s,
+  saved (fn None: only a committed one is read)."""
   from mbrl_jax.checkpoint import Checkpointer
 
   ckpt = Checkpointer(out / name)
