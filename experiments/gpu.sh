@@ -112,7 +112,9 @@ case "$task" in
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds
-    timeout -s TERM "${LIMIT:-500}" python -m mbrl_jax mbpo "${what[@]}" --out "$run" "$@" 2>&1 | quiet | tee -a "$OUT/mbpo_log.txt"
+    # --foreground: without it timeout signals python and then its whole process group, and a
+    # second SIGTERM that lands apart from the first quits at once, losing the epoch under way
+    timeout --foreground -s TERM "${LIMIT:-500}" python -m mbrl_jax mbpo "${what[@]}" --out "$run" "$@" 2>&1 | quiet | tee -a "$OUT/mbpo_log.txt"
     cp -f "$run/metrics.csv" "$OUT/mbpo_metrics.csv" 2>/dev/null
     [ -d "$run/checkpoints/95" ] && echo "mbpo: finished" || echo "mbpo: not finished; run the same command again" ;;
   env-options)

@@ -2,13 +2,15 @@
 its exact resume and rollouts that stop at predicted terminations (`-m slow`), and SAC losses that
 are brax's."""
 
+import signal
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import mbrl_jax
-from mbrl_jax import configs
+from mbrl_jax import configs, interrupts
 from mbrl_jax.mbpo import buffer, make_mbpo, sac
 from mbrl_jax.mbpo import run as run_lib
 
@@ -38,16 +40,14 @@ def runs(sled, tmp_path_factory):
   calls = []
   whole = mbrl_jax.train_mbpo(config, tmp_path_factory.mktemp("mbpo") / "whole", seeds=[0, 1], progress_fn=lambda e, r: calls.append((e, r)))  # fmt: skip
 
-  class Stop(Exception):
-    pass
-
-  def stop(e, row):
+  def stop(e, row):  # SIGTERM once epoch 1 has committed: the run stops at its next safe point
     if e == 1:
-      raise Stop
+      signal.raise_signal(signal.SIGTERM)
 
   out = tmp_path_factory.mktemp("mbpo") / "cut"
-  with pytest.raises(Stop):
+  with pytest.raises(interrupts.Interrupted) as stopped, interrupts.Watch():
     mbrl_jax.train_mbpo(config, out, seeds=[0, 1], progress_fn=stop)
+  assert stopped.value.stage == "epoch 1"  # what the notice names (not "starting")
   resumed = mbrl_jax.train_mbpo(config, out, seeds=[0, 1], resume=True)
   return config, whole, resumed, calls
 

@@ -195,13 +195,14 @@ def _loop(config: MBPOConfig, out: Path, runs: list, resume: bool, progress_fn) 
       logger.info(f"resuming {out} after epoch {step} of {config.epochs}")
     else:
       logger.info(f"mbpo: {config.env.name}, {config.steps} real steps, {_describe(runs)}; run directory {out}")
+      interrupts.at("the random steps")
       start = time.perf_counter()
       state, metrics = init(keys, hparams)
       history = _rows(config, 0, runs, metrics, evaluate(state, eval_keys), time.perf_counter() - start)
       step = _commit(ckpt, 0, state, config, history, out, progress_fn, 0.0)
     times = []
     for e in range(step + 1, config.epochs + 1):
-      interrupts.check()
+      interrupts.at(f"epoch {e}")  # what a signal's notice says is being finished
       start = time.perf_counter()
       state, metrics = epoch(state)
       rows = _rows(config, e, runs, metrics, evaluate(state, eval_keys), 0.0)
