@@ -304,8 +304,9 @@ def run_sweep(
   plan, out = distributed_lib.agreed(checked)
   distributed_lib.check_same(plan.to_json(), "sweep plan", "plan")
   logger.info(  # after every check: a refused sweep prints its one error line only
-    f"sweep {out}: {len(plan.runs)} runs ({len(plan.runs) // len(plan.seeds)} variants x {len(plan.seeds)} seeds) "
-    f"in {len(plan.programs)} program(s), on {len(devices or jax.devices())} {jax.devices()[0].platform} device(s)"
+    f"sweep {out}: {_count(len(plan.runs), 'run')} ({_count(len(plan.runs) // len(plan.seeds), 'variant')} x "
+    f"{_count(len(plan.seeds), 'seed')}) in {_count(len(plan.programs), 'program')}, on "
+    f"{_count(len(devices or jax.devices()), jax.devices()[0].platform + ' device')}"
   )
 
   def progress(p):
@@ -447,3 +448,8 @@ def compare_mbmf(dirs: Sequence["Path | str"]) -> dict:
   from mbrl_jax import mbmf_compare
 
   return mbmf_compare.compare_dirs(dirs)
+
+
+def _count(n: int, noun: str) -> str:
+  """'1 run', '3 runs'."""
+  return f"{n} {noun}{'' if n == 1 else 's'}"
