@@ -248,6 +248,17 @@ def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
   assert gap[8] <= 0.5 * gap[1] + 1e-9, gap  # the mean of 8 draws: 1/8 of one draw's variance
 
 
+@pytest.mark.slow  # the whole pipeline's fixture
+def test_a_stage_asked_alone_writes_every_committed_stages_rows(mbmf_run, mb_run):
+  """`mbmf --stages mf` where distill and ppo committed before: metrics.csv keeps their rows (the
+  seed study runs one stage per call and reads the file after the last)."""
+  out, rows = mbmf_run
+  again = mbmf.run_stages(mb_run, TINY, stages=("mf",), out=out)
+  drop = lambda rows: [{k: v for k, v in r.items() if k != "time_s"} for r in rows]  # noqa: E731
+  assert drop(again) == drop(rows)
+  assert [r["stage"] for r in reporting.read_metrics_csv(out / "metrics.csv")] == [r["stage"] for r in rows]
+
+
 def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
   out, rows, run, _ = distill_run
   with captured_logs() as logs:
