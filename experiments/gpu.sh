@@ -12,7 +12,8 @@
 #   paper            the paper preset over $SEEDS (default 0 1 2)
 #   ablations        the report's five ablations at the paper preset over 5 seeds (55 runs, packed)
 #   envs             every registered body at the paper and pets presets, 3 seeds each (env table)
-#   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M)
+#   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M);
+#                    its state comes back as $OUT/mbmf.tgz, and STATE=that file (carried) goes on from it
 #   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
 #   env-options      MJX defaults against line search 4 + tolerance 1e-5, 3 seeds
 #   solver           MJX step traces per solver setting, then a paper run at line search 4 + tolerance 1e-5
