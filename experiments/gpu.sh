@@ -86,28 +86,32 @@ case "$task" in
     done ;;
   mbmf)  # STATE=PATH: an earlier call's mbmf.tgz, carried into the working tree, to go on from
     mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf
-    # The study outlasts one session's device time, so each call returns its state in $OUT/mbmf.tgz.
+    # The study outlasts one session's device time, so each call returns its MB-MF stages in
+    # $OUT/mbmf.tgz (~1 MB a seed). The MB sweep's checkpoints (tens of MB a seed: its data) do not fit
+    # what comes back, so a fresh machine runs the sweep again first; `mbmf` refuses a seed's stages
+    # if that sweep's expert is not the one they were made from (its returns, expert.json).
     if [ -n "${STATE:-}" ] && [ ! -d "$out" ]; then tar xzf "$STATE" -C /tmp || exit 1; fi
     mkdir -p "$out"
-    pack() {  # the MB sweep keeps each checkpoints/'s newest step only: what mbmf reads and a resume needs
-      local old
-      old=$(cd /tmp && find mbrl-mb -type d -name checkpoints 2>/dev/null | while read -r c; do
-        ls -d "$c"/*/ 2>/dev/null | sed 's:/$::' | sort -V | head -n -1; done)
-      tar czf "$OUT/mbmf.tgz.part" --ignore-failed-read $(printf -- "--exclude=%s " $old) -C /tmp mbrl-mbmf mbrl-mb \
-        2>/dev/null && mv -f "$OUT/mbmf.tgz.part" "$OUT/mbmf.tgz"
+    pack() {  # the sweep's results apart: a sweep directory with them alone is refused as not empty
+      tar czf "$OUT/mbmf.tgz.part" -C /tmp mbrl-mbmf 2>/dev/null &&
+        mv -f "$OUT/mbmf.tgz.part" "$OUT/mbmf.tgz" || rm -f "$OUT/mbmf.tgz.part"
+      cp -f "$mb/results/summary.md" "$OUT/mb_summary.md" 2>/dev/null
+      cp -f "$mb/results/runs.tgz" "$OUT/mb_runs.tgz" 2>/dev/null
     }
-    ( while sleep 30; do pack; done ) &
+    # a TERM ends the loop between packs (wait is interruptible; a tar under way finishes first)
+    ( trap exit TERM; while sleep 30 & wait $!; do pack; done ) &
     pid=$!
     start=$(date +%s)
     # Each run's stages go one at a time, a stage only where it fits in what is left of $LIMIT
     # (on an H100 distillation took ~50 s and PPO's 20 M steps 261 s, docs/RESULTS.md).
     left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
-    { python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds ${SEEDS:-0 1 2} --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&
-      [ -f "$mb/finished" ] && [ "$(left)" -gt 0 ] &&
-      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs $(seq 0 $(( $(wc -w <<< "${SEEDS:-0 1 2}") - 1 ))) --preset "${PRESET:-paper}" \
-        --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$(left)"
+    # ARGS go to the sweep: other ones than the first call's change its plan, which it then refuses.
+    { python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds 0 1 2 --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&
+      [ -f "$mb/finished" ] && limit=$(left) && [ "$limit" -gt 0 ] &&
+      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset "${PRESET:-paper}" \
+        --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$limit"
     } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
-    kill "$pid"; pack
+    kill "$pid"; wait "$pid" 2>/dev/null; pack
     { [ -f "$out/finished" ] && echo "mbmf: finished" || echo "mbmf: not finished; run the same command again"; } |
       tee -a "$OUT/mbmf_log.txt" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it

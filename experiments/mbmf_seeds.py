@@ -16,7 +16,8 @@ With `--time-limit S` (from the script's start), each run's stages (distill, ppo
 time, and a stage not yet committed starts only if its expected time fits in what is left: the
 longest that stage took so far in this call, at least its `--stage-s` (e.g. `--stage-s distill=60
 ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
-still tried; the script then exits 0 without OUT/finished, for the next call to go on. OUT/finished marks a study whose every stage finished.
+still tried; the script then exits 0 without OUT/finished, for the next call to go on.
+OUT/finished marks a study whose every stage finished.
 """
 
 from __future__ import annotations
@@ -72,17 +73,12 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
       budget.ran(stage, time.monotonic() - began)
     if len(mbmf.committed_stages(out)) < len(mbmf.STAGES):
       return False
-  if not has_every_stage(out / "metrics.csv"):  # each stage's call writes every committed stage's rows
-    code = cli.main(base)  # every stage (reused where they ran before)
-    if code != 0:
-      raise SystemExit(code)
+  # Every stage, reused where they ran before: `mbmf` checks once more that OUT holds this config's
+  # stages of this expert, and writes the run's metrics.csv.
+  code = cli.main(base)
+  if code != 0:
+    raise SystemExit(code)
   return True
-
-
-def has_every_stage(path: Path) -> bool:
-  """Whether the metrics.csv at `path` holds rows of every MB-MF stage (a call cut between its
-  stage's commit and the file's write leaves one out)."""
-  return path.is_file() and set(mbmf.STAGES) <= {r["stage"] for r in reporting.read_metrics_csv(path)}
 
 
 def stage_floors(items: list) -> dict:
@@ -132,7 +128,9 @@ def main() -> None:
   p.add_argument("--timesteps", type=int, default=None, help="PPO env steps per PPO stage")
   # One string: argparse would read `--extra --num-evals 10` as options of this script.
   p.add_argument("--extra", default="", help='more `mbmf` options in one string, e.g. --extra="--num-evals 10"')
-  p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop before a stage that would not fit")
+  p.add_argument(
+    "--time-limit", type=float, default=None, metavar="S", help="leave a stage that would not fit for the next call"
+  )
   p.add_argument("--stage-s", nargs="+", default=[], metavar="STAGE=S", help="with --time-limit: a stage's least time")
   args = p.parse_args()
   if len(set(args.runs)) != len(args.runs) or min(args.runs) < 0:

@@ -297,6 +297,9 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
   expert_id = {"run": expert.config.to_dict(), "run_index": run_index, "iteration": int(expert.iteration)}
+  # Its returns (to 6 digits, as metrics.csv has them) tell the expert from a rerun of its config
+  # whose sums differ (another device).
+  expert_id["returns"] = [float(f"{float(h['return_mean']):.6g}") for h in expert.history]
   expert_id = json.loads(json.dumps(expert_id, sort_keys=True))  # as read back (tuples become lists)
   if saved_config.is_file():
     try:
@@ -305,11 +308,17 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
       raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
     if saved != config:
       raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); use another --out")
-    if not saved_expert.is_file() or json.loads(saved_expert.read_text()) != expert_id:
+    saved = json.loads(saved_expert.read_text()) if saved_expert.is_file() else None
+    if saved is not None and "returns" not in saved:  # written before the returns were recorded
+      saved = {**saved, "returns": expert_id["returns"]}
+    if saved != expert_id:
+      differs = saved is not None and {**saved, "returns": None} == {**expert_id, "returns": None}
       raise configs.ConfigError(
         "out",
         f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at iteration "
-        f"{expert.iteration}); use another --out",
+        f"{expert.iteration}"
+        + ("; the same config, but its MB returns differ from those the stages were made from" if differs else "")
+        + "); use another --out",
       )
   elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
     raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")

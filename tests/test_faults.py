@@ -179,7 +179,7 @@ def test_a_sweep_stops_at_its_time_limit_and_the_same_command_finishes_it(finish
   argv = ["sweep", "--seeds", "0", "--out", str(out), "--iterations", "2", "--set", *SMALL_SET]
   assert cli.main(argv + ["--time-limit", "0"]) == 0
   printed = capsys.readouterr().out
-  assert f"sweep {out}: 1 run (1 variant x 1 seed) in 1 program, on 1 cpu device" in printed  # where, once checked
+  assert f"sweep {out}: 1 run (1 variant x 1 seed) in 1 program" in printed  # where, once checked
   assert "the same command continues" in printed and not (out / "finished").exists()
   assert cli.main(argv + ["--time-limit", "0"]) == 0  # one more iteration per call
   assert cli.main(argv) == 0

@@ -255,7 +255,7 @@ def test_a_stage_asked_alone_writes_every_committed_stages_rows(mbmf_run, mb_run
   out, rows = mbmf_run
   again = mbmf.run_stages(mb_run, TINY, stages=("mf",), out=out)
   drop = lambda rows: [{k: v for k, v in r.items() if k != "time_s"} for r in rows]  # noqa: E731
-  assert drop(again) == drop(rows)
+  np.testing.assert_equal(drop(again), drop(rows))  # NaN where a share of the expert means nothing
   assert [r["stage"] for r in reporting.read_metrics_csv(out / "metrics.csv")] == [r["stage"] for r in rows]
 
 
@@ -267,6 +267,22 @@ def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
   assert [r["return_mean"] for r in again] == [r["return_mean"] for r in rows]
   with pytest.raises(ValueError, match="another MB-MF config"):
     mbmf.run_stages(run, configs.replace(TINY, seed=1), stages=("distill",), out=out)
+
+
+def test_stages_of_the_same_config_but_other_mb_returns_are_refused(distill_run, tmp_path):
+  """expert.json records the expert's returns: a rerun of its MB stage whose sums differ (another
+  device; gpu.sh's mbmf task runs the sweep again on a fresh machine) is not taken for it. A
+  directory written before the returns were recorded is still reused."""
+  out, _, run, _ = distill_run
+  copy = tmp_path / "distill"
+  shutil.copytree(out, copy, ignore=shutil.ignore_patterns(".lock"))
+  saved = json.loads((copy / "expert.json").read_text())
+  assert len(saved["returns"]) == 2  # D_RAND's iteration and the sled run's one
+  (copy / "expert.json").write_text(json.dumps({k: v for k, v in saved.items() if k != "returns"}))
+  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the older form: reused
+  (copy / "expert.json").write_text(json.dumps({**saved, "returns": [r + 1 for r in saved["returns"]]}))
+  with pytest.raises(configs.ConfigError, match="MB returns differ"):
+    mbmf.run_stages(run, TINY, stages=("distill",), out=copy)
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
