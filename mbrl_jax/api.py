@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
-from mbrl_jax import configs, preflight, rundir
+from mbrl_jax import configs, preflight, reporting, rundir
 from mbrl_jax.configs import MBMFConfig, MBRLConfig
 
 logger = logging.getLogger(__name__)
@@ -110,8 +110,6 @@ def check_fresh(out: Path, config: MBRLConfig) -> bool:
 
 def _writers(out: Path, title: str, tensorboard: bool):
   """(on_rows(history), close()): metrics.csv, reward.png and TensorBoard scalars after each step."""
-  from mbrl_jax import reporting
-
   writer = None
   if tensorboard:
     from tensorboardX import SummaryWriter
@@ -304,9 +302,9 @@ def run_sweep(
   plan, out = distributed_lib.agreed(checked)
   distributed_lib.check_same(plan.to_json(), "sweep plan", "plan")
   logger.info(  # after every check: a refused sweep prints its one error line only
-    f"sweep {out}: {_count(len(plan.runs), 'run')} ({_count(len(plan.runs) // len(plan.seeds), 'variant')} x "
-    f"{_count(len(plan.seeds), 'seed')}) in {_count(len(plan.programs), 'program')}, on "
-    f"{_count(len(devices or jax.devices()), jax.devices()[0].platform + ' device')}"
+    f"sweep {out}: {reporting.count(len(plan.runs), 'run')} ({reporting.count(len(plan.runs) // len(plan.seeds), 'variant')} x "
+    f"{reporting.count(len(plan.seeds), 'seed')}) in {reporting.count(len(plan.programs), 'program')}, on "
+    f"{reporting.count(len(devices or jax.devices()), jax.devices()[0].platform + ' device')}"
   )
 
   def progress(p):
@@ -448,8 +446,3 @@ def compare_mbmf(dirs: Sequence["Path | str"]) -> dict:
   from mbrl_jax import mbmf_compare
 
   return mbmf_compare.compare_dirs(dirs)
-
-
-def _count(n: int, noun: str) -> str:
-  """'1 run', '3 runs'."""
-  return f"{n} {noun}{'' if n == 1 else 's'}"

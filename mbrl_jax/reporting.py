@@ -45,6 +45,11 @@ def read_metrics_csv(path: Path) -> list:
     return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
+def count(n: int, noun: str) -> str:
+  """'1 run', '3 runs': a count in a log line."""
+  return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _fmt(v):
   return f"{v:.6g}" if isinstance(v, float) else v
 
