@@ -301,10 +301,11 @@ def run_sweep(
 
   plan, out = distributed_lib.agreed(checked)
   distributed_lib.check_same(plan.to_json(), "sweep plan", "plan")
+  n = reporting.count
   logger.info(  # after every check: a refused sweep prints its one error line only
-    f"sweep {out}: {reporting.count(len(plan.runs), 'run')} ({reporting.count(len(plan.runs) // len(plan.seeds), 'variant')} x "
-    f"{reporting.count(len(plan.seeds), 'seed')}) in {reporting.count(len(plan.programs), 'program')}, on "
-    f"{reporting.count(len(devices or jax.devices()), jax.devices()[0].platform + ' device')}"
+    f"sweep {out}: {n(len(plan.runs), 'run')} ({n(len(plan.runs) // len(plan.seeds), 'variant')} x "
+    f"{n(len(plan.seeds), 'seed')}) in {n(len(plan.programs), 'program')}, on "
+    f"{n(len(devices or jax.devices()), jax.devices()[0].platform + ' device')}"
   )
 
   def progress(p):

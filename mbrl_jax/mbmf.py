@@ -297,9 +297,9 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
   expert_id = {"run": expert.config.to_dict(), "run_index": run_index, "iteration": int(expert.iteration)}
-  # Its returns (to 6 digits, as metrics.csv has them) tell the expert from a rerun of its config
-  # whose sums differ (another device).
-  expert_id["returns"] = [float(f"{float(h['return_mean']):.6g}") for h in expert.history]
+  # Its returns (to 6 digits, as metrics.csv has them; text, so that a NaN equals itself) tell the
+  # expert from a rerun of its config whose sums differ (another device).
+  expert_id["returns"] = [f"{float(h['return_mean']):.6g}" for h in expert.history]
   expert_id = json.loads(json.dumps(expert_id, sort_keys=True))  # as read back (tuples become lists)
   if saved_config.is_file():
     try:

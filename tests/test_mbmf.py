@@ -280,7 +280,7 @@ def test_stages_of_the_same_config_but_other_mb_returns_are_refused(distill_run,
   assert len(saved["returns"]) == 2  # D_RAND's iteration and the sled run's one
   (copy / "expert.json").write_text(json.dumps({k: v for k, v in saved.items() if k != "returns"}))
   mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the older form: reused
-  (copy / "expert.json").write_text(json.dumps({**saved, "returns": [r + 1 for r in saved["returns"]]}))
+  (copy / "expert.json").write_text(json.dumps({**saved, "returns": ["0"] + saved["returns"][1:]}))
   with pytest.raises(configs.ConfigError, match="MB returns differ"):
     mbmf.run_stages(run, TINY, stages=("distill",), out=copy)
 
