@@ -157,13 +157,12 @@ def _expert_row(expert: Expert, config: MBMFConfig) -> dict:
 
 
 def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
-  versus = (
-    f"{row['expert_fraction']:.0%} of the expert's {expert_return:.1f}"
-    if expert_return is not None and expert_return > 0  # a share of a return <= 0 means nothing
-    else f"the expert's {expert_return:.1f}"
-    if expert_return is not None
-    else f"the expert's last MPC episode: {expert.history[-1]['return_mean']:.1f}"
-  )
+  if expert_return is None:
+    versus = f"the expert's last MPC episode: {expert.history[-1]['return_mean']:.1f}"
+  elif expert_return > 0:
+    versus = f"{row['expert_fraction']:.0%} of the expert's {expert_return:.1f}"
+  else:  # a share of a return <= 0 means nothing
+    versus = f"the expert's {expert_return:.1f}"
   logger.info(
     f"[distill {row['round']}/{rounds}] {row['samples']} expert labels, NLL {row['loss_first']:.3f} -> "
     f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
