@@ -88,8 +88,9 @@ case "$task" in
     mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf
     # The study outlasts one session's device time, so each call returns its MB-MF stages in
     # $OUT/mbmf.tgz (~1 MB a seed). The MB sweep's checkpoints (tens of MB a seed: its data) do not fit
-    # what comes back, so a fresh machine runs the sweep again first; `mbmf` refuses a seed's stages
-    # if that sweep's expert is not the one they were made from (its returns, expert.json).
+    # what comes back, so a fresh machine runs the sweep again first. On another card its returns
+    # differ; a seed whose distillation committed goes on from the expert it recorded (expert.json),
+    # and one not yet distilled is distilled from the new sweep's.
     if [ -n "${STATE:-}" ] && [ ! -d "$out" ]; then tar xzf "$STATE" -C /tmp || exit 1; fi
     mkdir -p "$out"
     pack() {  # the sweep's results apart: a sweep directory with them alone is refused as not empty

@@ -4,6 +4,7 @@ evaluator's episodes (`mbrl_jax.mbmf` runs the stages)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import NamedTuple
 
@@ -79,6 +80,29 @@ class Expert:
     counts the steps its episodes lasted, as metrics.csv's real_steps)."""
     row = self.history[self.iteration] if self.iteration < len(self.history) else {}
     return int(row.get("real_steps", configs.real_steps(self.config, self.iteration)))
+
+  def mb_rows(self) -> list:
+    """The MB stage's metrics rows: the run's returns against its real steps."""
+    return [
+      {
+        "stage": "mb",
+        "iteration": h["iteration"],
+        "env_steps": int(h.get("real_steps", configs.real_steps(self.config, h["iteration"]))),
+        "return_mean": h["return_mean"],
+        "return_min": h["return_min"],
+        "return_max": h["return_max"],
+      }
+      for h in self.history
+    ]
+
+  def record(self, run_index: int) -> dict:
+    """What an MB-MF directory's expert.json records of it: which expert it is (its run's config,
+    index and iteration), its MB returns (6 digits as text, as metrics.csv has them, so that a NaN
+    equals itself), and what the stages after distillation read of it (real steps, MB rows)."""
+    record = {"run": self.config.to_dict(), "run_index": run_index, "iteration": int(self.iteration)}
+    record["returns"] = [f"{float(h['return_mean']):.6g}" for h in self.history]
+    record.update(env_steps=self.env_steps, mb_rows=self.mb_rows())
+    return json.loads(json.dumps(record, sort_keys=True))  # as read back (tuples become lists)
 
   def latest_mpc_data(self, iterations: int):
     """(obs [M, O], actions [M, A], is_val [M]) of the last `iterations` iterations' MPC episodes.

@@ -257,7 +257,7 @@ def run_stages(
   if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
     expert.model_planner(config.distill.label_iterations)
   out = Path(out) if out is not None else expert.run_dir / "mbmf"
-  _prepare_out(out, config, expert, run_index, stages)
+  record = _prepare_out(out, config, expert, run_index, stages)
   env = expert.env
   T = expert.config.env.episode_length
   like = abstract_params(expert.config.env, config)
@@ -274,7 +274,7 @@ def run_stages(
     results["distill"] = _stage(out, "distill", config, like, run_distill)
   if "ppo" in stages:
     init, meta = results["distill"]
-    offset = expert.env_steps + int(meta["dagger_steps"])
+    offset = record["env_steps"] + int(meta["dagger_steps"])
     results["ppo"] = _stage(
       out, "ppo", config, like, lambda: ppo_stage(env, config, T, init, offset, "ppo", on_row, evaluate)
     )
@@ -283,48 +283,65 @@ def run_stages(
   for name in committed_stages(out):  # those an earlier call ran: metrics.csv holds every committed stage
     if name not in results:
       results[name] = _stage(out, name, config, like, None)
-  rows = _mb_rows(expert) + [r for name in STAGES if name in results for r in results[name][1]["rows"]]
+  rows = record["mb_rows"] + [r for name in STAGES if name in results for r in results[name][1]["rows"]]
   reporting.write_metrics_csv(out / "metrics.csv", rows)
   reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
   return rows
 
 
-def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, stages) -> None:
+def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, stages) -> dict:
   """Checks, before anything is written, that `out` is new or holds this config's stages of this
-  expert (ConfigError 'out') and that the stages asked can run ('stages'); then records both."""
+  expert (ConfigError 'out') and that the stages asked can run ('stages'); records both, and
+  returns the expert record (`Expert.record`) that the stages go on from.
+
+  A rerun of the expert's MB config whose returns differ (other float sums: another device, as
+  when gpu.sh's mbmf task runs its sweep again on a fresh machine) is the same expert to the stages
+  that do not read it: once distillation has committed, the later stages go on from the recorded
+  expert; before, the record becomes the rerun (MF never reads the expert)."""
   if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
-  expert_id = {"run": expert.config.to_dict(), "run_index": run_index, "iteration": int(expert.iteration)}
-  # Its returns (to 6 digits, as metrics.csv has them; text, so that a NaN equals itself) tell the
-  # expert from a rerun of its config whose sums differ (another device).
-  expert_id["returns"] = [f"{float(h['return_mean']):.6g}" for h in expert.history]
-  expert_id = json.loads(json.dumps(expert_id, sort_keys=True))  # as read back (tuples become lists)
-  if saved_config.is_file():
-    try:
-      saved = MBMFConfig.from_dict(json.loads(saved_config.read_text()))
-    except (ValueError, TypeError) as e:  # ConfigError and JSON errors are ValueErrors
-      raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
-    if saved != config:
-      raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); use another --out")
-    saved = json.loads(saved_expert.read_text()) if saved_expert.is_file() else None
-    if saved is not None and "returns" not in saved:  # written before the returns were recorded
-      saved = {**saved, "returns": expert_id["returns"]}
-    if saved != expert_id:
-      differs = saved is not None and {**saved, "returns": None} == {**expert_id, "returns": None}
-      raise configs.ConfigError(
-        "out",
-        f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at iteration "
-        f"{expert.iteration}"
-        + ("; the same config, but its MB returns differ from those the stages were made from" if differs else "")
-        + "); use another --out",
-      )
-  elif out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
-    raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")
-  else:
+  record = expert.record(run_index)
+  if not saved_config.is_file():
+    if out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
+      raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    rundir.write_text(saved_expert, json.dumps(expert_id, sort_keys=True) + "\n")
+    rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
     rundir.write_text(saved_config, config.to_json() + "\n")
+    return record
+  try:
+    saved = MBMFConfig.from_dict(json.loads(saved_config.read_text()))
+  except (ValueError, TypeError) as e:  # ConfigError and JSON errors are ValueErrors
+    raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
+  if saved != config:
+    raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); use another --out")
+  saved = json.loads(saved_expert.read_text()) if saved_expert.is_file() else {}
+  who = ("run", "run_index", "iteration")
+  if any(saved.get(k) != record[k] for k in who):
+    raise configs.ConfigError(
+      "out",
+      f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at "
+      f"iteration {expert.iteration}); use another --out",
+    )
+  if saved.get("returns", record["returns"]) == record["returns"]:  # older records hold no returns
+    if saved != record:  # an older record: now with what a rerun's stages would read
+      rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
+    return record
+  if "distill" not in committed_stages(out):
+    logger.info(f"[mbmf] {out}: the expert is a rerun of its MB config (other returns) and no stage read it yet")
+    rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
+    return record
+  if "mb_rows" not in saved:
+    raise configs.ConfigError(
+      "out",
+      f"{out}'s stages were made from another run of this MB config (its MB returns differ), and its "
+      "expert.json is of an older form that does not record that run's rows; use another --out",
+    )
+  logger.info(
+    f"[mbmf] {out}: the expert is a rerun of its MB config whose returns differ; the stages go on from "
+    "the run they were distilled from (expert.json), and metrics.csv's MB rows are that run's"
+  )
+  return saved
 
 
 def committed_stages(out: Path) -> tuple:
@@ -361,21 +378,6 @@ def _stage(out: Path, name: str, config: MBMFConfig, like, fn) -> tuple:
   finally:
     ckpt.close()
   return params, metrics
-
-
-def _mb_rows(expert: Expert) -> list:
-  """The MB stage's rows: the expert run's returns against its real steps."""
-  return [
-    {
-      "stage": "mb",
-      "iteration": h["iteration"],
-      "env_steps": int(h.get("real_steps", configs.real_steps(expert.config, h["iteration"]))),
-      "return_mean": h["return_mean"],
-      "return_min": h["return_min"],
-      "return_max": h["return_max"],
-    }
-    for h in expert.history
-  ]
 
 
 def fit_critic(env, config: MBMFConfig, episode_length: int, init):

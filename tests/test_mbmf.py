@@ -269,20 +269,42 @@ def test_finished_stages_are_reused_and_other_configs_refused(distill_run):
     mbmf.run_stages(run, configs.replace(TINY, seed=1), stages=("distill",), out=out)
 
 
-def test_stages_of_the_same_config_but_other_mb_returns_are_refused(distill_run, tmp_path):
-  """expert.json records the expert's returns: a rerun of its MB stage whose sums differ (another
-  device; gpu.sh's mbmf task runs the sweep again on a fresh machine) is not taken for it. A
-  directory written before the returns were recorded is still reused."""
+def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_run, tmp_path):
+  """expert.json records the expert's returns and what the later stages read of it: a rerun of its
+  MB stage whose sums differ (another device; gpu.sh's mbmf task runs the sweep again on a fresh
+  machine) goes on from the recorded run once distillation has committed, and replaces the record
+  before; another expert is refused, as is a rerun where an older record lacks the MB rows."""
   out, _, run, _ = distill_run
   copy = tmp_path / "distill"
   shutil.copytree(out, copy, ignore=shutil.ignore_patterns(".lock"))
-  saved = json.loads((copy / "expert.json").read_text())
-  assert len(saved["returns"]) == 2  # D_RAND's iteration and the sled run's one
-  (copy / "expert.json").write_text(json.dumps({k: v for k, v in saved.items() if k != "returns"}))
-  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the older form: reused
-  (copy / "expert.json").write_text(json.dumps({**saved, "returns": ["0"] + saved["returns"][1:]}))
-  with pytest.raises(configs.ConfigError, match="MB returns differ"):
+  path = copy / "expert.json"
+  record = json.loads(path.read_text())
+  assert len(record["returns"]) == len(record["mb_rows"]) == 2  # D_RAND's iteration and the sled run's one
+  path.write_text(json.dumps({k: v for k, v in record.items() if k not in ("returns", "mb_rows")}))
+  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the oldest form: reused, and completed
+  assert json.loads(path.read_text()) == record
+  first = {**record["mb_rows"][0], "return_mean": 0.0}  # the run distilled from, as the rerun's MB rows are not
+  path.write_text(
+    json.dumps({**record, "returns": ["0"] + record["returns"][1:], "mb_rows": [first] + record["mb_rows"][1:]})
+  )
+  with captured_logs() as logs:
+    rows = mbmf.run_stages(run, TINY, stages=("distill",), out=copy)
+  assert any("go on from the run they were distilled from" in line for line in logs)
+  assert rows[0] == first and reporting.read_metrics_csv(copy / "metrics.csv")[0]["return_mean"] == 0.0
+  del record["mb_rows"]
+  path.write_text(json.dumps({**record, "returns": ["0"] + record["returns"][1:]}))
+  with pytest.raises(configs.ConfigError, match="older form"):
     mbmf.run_stages(run, TINY, stages=("distill",), out=copy)
+  expert = mbmf.Expert(run)
+  fresh = tmp_path / "fresh"  # no stage committed: the record becomes the rerun
+  fresh.mkdir()
+  (fresh / "config.json").write_text(TINY.to_json())
+  (fresh / "expert.json").write_text(json.dumps({**record, "returns": ["0"] * 2}))
+  assert mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",)) == expert.record(0)
+  assert json.loads((fresh / "expert.json").read_text()) == expert.record(0)
+  (fresh / "expert.json").write_text(json.dumps({**expert.record(0), "iteration": 0}))
+  with pytest.raises(configs.ConfigError, match="another expert"):
+    mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",))
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
