@@ -16,7 +16,8 @@ With `--time-limit S` (from the script's start), each run's stages (distill, ppo
 time, and a stage not yet committed starts only if its expected time fits in what is left: the
 longest that stage took so far in this call, at least its `--stage-s` (e.g. `--stage-s distill=60
 ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
-still tried; the script then exits 0 without OUT/finished, for the next call to go on.
+still tried; the script then exits 0 without OUT/finished, for the next call to go on. A run whose
+`mbmf` fails (its message says why) does not stop the others; the script then exits with its code.
 OUT/finished marks a study whose every stage finished.
 """
 
@@ -49,8 +50,9 @@ class Budget:
     self.expected[stage] = max(self.expected.get(stage, 0.0), seconds)
 
 
-def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
-  """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`; False where some are left.
+def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
+  """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`: 0 when all are done, -1 where
+  some are left, else the exit code of the `mbmf` that failed.
 
   A stage that does not fit is left for the next call and the later ones are still tried (MF
   does not need MB-MF's stages), so one device call fills its time."""
@@ -69,16 +71,13 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> bool:
       began = time.monotonic()
       code = cli.main(base + ["--stages", stage])
       if code != 0:
-        raise SystemExit(code)
+        return code
       budget.ran(stage, time.monotonic() - began)
     if len(mbmf.committed_stages(out)) < len(mbmf.STAGES):
-      return False
+      return -1
   # Every stage, reused where they ran before: `mbmf` checks once more that OUT holds this config's
   # stages of this expert, and writes the run's metrics.csv.
-  code = cli.main(base)
-  if code != 0:
-    raise SystemExit(code)
-  return True
+  return cli.main(base)
 
 
 def stage_floors(items: list) -> dict:
@@ -144,14 +143,18 @@ def main() -> None:
   command = " ".join(["python"] + sys.argv)
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)
-  rows_by_seed, complete = {}, True
+  rows_by_seed, complete, failed = {}, True, 0
   for index in args.runs:
     out = args.out / f"run{index}"
     base = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
     base += ["--out", str(out), *shlex.split(args.extra)]
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]
-    if not run_seed(base, out, budget, index):
+    code = run_seed(base, out, budget, index)
+    if code > 0:  # mbmf said why; the other runs still go on, so that one call fills its time
+      print(f"not finished: run {index}'s mbmf exited {code}")
+      failed = failed or code
+    if code != 0:
       complete = False
       continue
     rows_by_seed[index] = reporting.read_metrics_csv(out / "metrics.csv")
@@ -162,6 +165,8 @@ def main() -> None:
   if complete:
     (args.out / "finished").touch()
     print((args.out / "summary.md").read_text())
+  if failed:
+    raise SystemExit(failed)
 
 
 if __name__ == "__main__":

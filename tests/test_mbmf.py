@@ -438,6 +438,16 @@ def test_the_seed_study_leaves_a_stage_that_would_not_fit(distill_run, tmp_path,
   said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
   assert said == ["not finished: run 0's ppo stage may take 20 s", "not finished: run 0's mf stage may take 30 s"]
   assert not (study / "finished").exists()
+  monkeypatch.setattr(sys, "argv", [*argv[:2], "--runs", "1", "0", *argv[4:], "--stage-s", "ppo=20", "mf=30"])
+  with pytest.raises(SystemExit) as e:  # run 1 is not in the sled's run: refused, and run 0 still tried
+    mbmf_seeds.main()
+  said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
+  assert said[-3:] == [
+    "not finished: run 1's mbmf exited 2",
+    "not finished: run 0's ppo stage may take 20 s",
+    "not finished: run 0's mf stage may take 30 s",
+  ]
+  assert e.value.code == cli.EXIT_USAGE and not (study / "finished").exists()
   for bad, said in (
     (["--time-limit", "0"], "--time-limit: must be > 0"),
     (["--stage-s", "sac=3"], "--stage-s: 'sac=3'"),
