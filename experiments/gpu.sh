@@ -113,8 +113,9 @@ case "$task" in
         --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$limit"
     } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; wait "$pid" 2>/dev/null; pack
-    { [ -f "$out/finished" ] && echo "mbmf: finished" || echo "mbmf: not finished; run the same command again"; } |
-      tee -a "$OUT/mbmf_log.txt" ;;
+    if [ -f "$out/finished" ]; then echo "mbmf: finished"
+    elif grep -q "'s mbmf exited" "$OUT/mbmf_log.txt"; then echo "mbmf: not finished: a run's mbmf failed (its error above)"
+    else echo "mbmf: not finished; run the same command again"; fi | tee -a "$OUT/mbmf_log.txt" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from _script import ScriptParser
 
-from mbrl_jax import cli, mbmf, mbmf_compare, reporting
+from mbrl_jax import cli, interrupts, mbmf, mbmf_compare, reporting
 
 
 class Budget:
@@ -151,6 +151,8 @@ def main() -> None:
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]
     code = run_seed(base, out, budget, index)
+    if code == interrupts.EXIT_CODE:  # a signal (Ctrl-C, the device's time limit) stops the study
+      raise SystemExit(code)
     if code > 0:  # mbmf said why; the other runs still go on, so that one call fills its time
       print(f"not finished: run {index}'s mbmf exited {code}")
       failed = failed or code

@@ -323,15 +323,18 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
       f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at "
       f"iteration {expert.iteration}); use another --out",
     )
-  if saved.get("returns", record["returns"]) == record["returns"]:  # older records hold no returns
-    if saved != record:  # an older record: now with what a rerun's stages would read
+  text = lambda returns: [f"{float(r):.6g}" for r in returns]  # noqa: E731 (older records: floats)
+  if "returns" not in saved:  # the oldest records: taken for this expert, and left as they are
+    return record
+  if text(saved["returns"]) == record["returns"]:
+    if json.dumps(saved, sort_keys=True) != json.dumps(record, sort_keys=True):  # an older form: completed
       rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
     return record
   if "distill" not in committed_stages(out):
     logger.info(f"[mbmf] {out}: the expert is a rerun of its MB config (other returns) and no stage read it yet")
     rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
     return record
-  if "mb_rows" not in saved:
+  if not {"env_steps", "mb_rows"} <= saved.keys():
     raise configs.ConfigError(
       "out",
       f"{out}'s stages were made from another run of this MB config (its MB returns differ), and its "

@@ -281,7 +281,11 @@ def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_ru
   record = json.loads(path.read_text())
   assert len(record["returns"]) == len(record["mb_rows"]) == 2  # D_RAND's iteration and the sled run's one
   path.write_text(json.dumps({k: v for k, v in record.items() if k not in ("returns", "mb_rows")}))
-  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the oldest form: reused, and completed
+  oldest = path.read_text()
+  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # the oldest form: reused, left as it is
+  assert path.read_text() == oldest
+  path.write_text(json.dumps({k: v for k, v in record.items() if k != "mb_rows"}))
+  mbmf.run_stages(run, TINY, stages=("distill",), out=copy)  # returns, no MB rows: the same run, completed
   assert json.loads(path.read_text()) == record
   first = {**record["mb_rows"][0], "return_mean": 0.0}  # the run distilled from, as the rerun's MB rows are not
   path.write_text(
@@ -442,7 +446,7 @@ def test_the_seed_study_leaves_a_stage_that_would_not_fit(distill_run, tmp_path,
   with pytest.raises(SystemExit) as e:  # run 1 is not in the sled's run: refused, and run 0 still tried
     mbmf_seeds.main()
   said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
-  assert said[-3:] == [
+  assert said[0].startswith("mbrl-jax mbmf: ") and said[1:] == [  # the first: mbmf's line for run 1
     "not finished: run 1's mbmf exited 2",
     "not finished: run 0's ppo stage may take 20 s",
     "not finished: run 0's mf stage may take 30 s",
