@@ -302,11 +302,12 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
   saved_config, saved_expert = out / "config.json", out / "expert.json"
   record = expert.record(run_index)
+  write = lambda r: rundir.write_text(saved_expert, json.dumps(r, sort_keys=True) + "\n")  # noqa: E731
   if not saved_config.is_file():
     if out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
       raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
+    write(record)
     rundir.write_text(saved_config, config.to_json() + "\n")
     return record
   try:
@@ -328,11 +329,11 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
     return record
   if text(saved["returns"]) == record["returns"]:
     if json.dumps(saved, sort_keys=True) != json.dumps(record, sort_keys=True):  # an older form: completed
-      rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
+      write(record)
     return record
   if "distill" not in committed_stages(out):
     logger.info(f"[mbmf] {out}: the expert is a rerun of its MB config (other returns) and no stage read it yet")
-    rundir.write_text(saved_expert, json.dumps(record, sort_keys=True) + "\n")
+    write(record)
     return record
   if not {"env_steps", "mb_rows"} <= saved.keys():
     raise configs.ConfigError(

@@ -220,7 +220,7 @@ def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
     ret = np.array([[p[i]["return_mean"] for i in range(n)] for p in parts])
     # several MB-MF seeds may share one expert: its curve is then one run, not N seeds
     runs = len({tuple((r["env_steps"], r["return_mean"]) for r in p) for p in parts})
-    ax.plot(steps, ret.mean(axis=0), fmt, color=color, label=f"{label}, {runs} seed{'' if runs == 1 else 's'}")
+    ax.plot(steps, ret.mean(axis=0), fmt, color=color, label=f"{label}, {count(runs, 'seed')}")
     ax.fill_between(steps, ret.min(axis=0), ret.max(axis=0), color=color, alpha=0.15)
   ax.set_xscale("symlog", linthresh=1e4)  # MF's first evaluation is at 0 steps
   _finish(fig, ax, path, "real env steps", title)
