@@ -88,9 +88,9 @@ case "$task" in
     mb=/tmp/mbrl-mb; out=/tmp/mbrl-mbmf
     # The study outlasts one session's device time, so each call returns its MB-MF stages in
     # $OUT/mbmf.tgz (~1 MB a seed). The MB sweep's checkpoints (tens of MB a seed: its data) do not fit
-    # what comes back, so a fresh machine runs the sweep again first. On another card its returns
-    # differ; a seed whose distillation committed goes on from the expert it recorded (expert.json),
-    # and one not yet distilled is distilled from the new sweep's.
+    # what comes back, so a fresh machine runs the sweep again first while a run has not distilled.
+    # On another card its returns differ; a seed whose distillation committed goes on from the
+    # expert it recorded (expert.json), and one not yet distilled is distilled from the new sweep's.
     if [ -n "${STATE:-}" ] && [ ! -d "$out" ]; then tar xzf "$STATE" -C /tmp || exit 1; fi
     mkdir -p "$out"
     pack() {  # the sweep's results apart: a sweep directory with them alone is refused as not empty
@@ -106,10 +106,16 @@ case "$task" in
     # Each run's stages go one at a time, a stage only where it fits in what is left of $LIMIT
     # (on an H100 distillation took ~50 s and PPO's 20 M steps 261 s, docs/RESULTS.md).
     left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
+    # Once every run has distilled, the later stages read only what each run's expert.json recorded,
+    # so the sweep is not run again (mbmf_seeds.py without its MB directory).
+    distilled() { python -c "import sys; from mbrl_jax import mbmf
+sys.exit(any('distill' not in mbmf.committed_stages('$out/run%d' % i) for i in (0, 1, 2)))"; }
     # ARGS go to the sweep: other ones than the first call's change its plan, which it then refuses.
-    { python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds 0 1 2 --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&
-      [ -f "$mb/finished" ] && limit=$(left) && [ "$limit" -gt 0 ] &&
-      python "$here/mbmf_seeds.py" "$mb/programs/baseline" --runs 0 1 2 --preset "${PRESET:-paper}" \
+    { if distilled; then echo "mbmf: every run has distilled; the MB sweep is not needed"; expert=()
+      else python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds 0 1 2 --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&
+        [ -f "$mb/finished" ] && expert=("$mb/programs/baseline"); fi &&
+      limit=$(left) && [ "$limit" -gt 0 ] &&
+      python "$here/mbmf_seeds.py" "${expert[@]}" --runs 0 1 2 --preset "${PRESET:-paper}" \
         --timesteps "${STEPS:-20000000}" --out "$out" --stage-s ${STAGE_S:-distill=90 ppo=320 mf=300} --time-limit "$limit"
     } 2>&1 | quiet | tee -a "$OUT/mbmf_log.txt"
     kill "$pid"; wait "$pid" 2>/dev/null; pack

@@ -19,6 +19,10 @@ ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line a
 still tried; the script then exits 0 without OUT/finished, for the next call to go on. A run whose
 `mbmf` fails (its message says why) does not stop the others; the script then exits with its code.
 OUT/finished marks a study whose every stage finished.
+
+Without MB_DIR, each run goes on from the expert that OUT/run<I> recorded (the `mbmf` command given
+an MB-MF directory): only once every run's distillation has committed, so that a fresh machine with
+the study's state (gpu.sh's mbmf task) need not run the MB sweep again.
 """
 
 from __future__ import annotations
@@ -120,7 +124,7 @@ def summary(table: dict, command: str) -> str:
 
 def main() -> None:
   p = ScriptParser(description=__doc__.split("\n")[0])
-  p.add_argument("mb_dir", type=Path, help="a finished MB directory (config.json and checkpoints/)")
+  p.add_argument("mb_dir", type=Path, nargs="?", help="a finished MB directory (config.json and checkpoints/)")
   p.add_argument("--runs", type=int, nargs="+", default=[0], help="indices of its runs to use as experts")
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--preset", default="cpu")
@@ -140,13 +144,18 @@ def main() -> None:
     budget = Budget(args.time_limit, stage_floors(args.stage_s))
   except ValueError as e:
     p.error(f"--stage-s: {e}")
+  if args.mb_dir is None:
+    waiting = [i for i in args.runs if "distill" not in mbmf.committed_stages(args.out / f"run{i}")]
+    if waiting:
+      p.error(f"mb_dir: needed until every run has distilled (runs {waiting} have not, in {args.out})")
   command = " ".join(["python"] + sys.argv)
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)
   rows_by_seed, complete, failed = {}, True, 0
   for index in args.runs:
     out = args.out / f"run{index}"
-    base = ["mbmf", str(args.mb_dir), "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
+    expert = str(args.mb_dir) if args.mb_dir is not None else str(out)  # else its recorded expert
+    base = ["mbmf", expert, "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
     base += ["--out", str(out), *shlex.split(args.extra)]
     if args.timesteps is not None:
       base += ["--timesteps", str(args.timesteps)]

@@ -323,19 +323,28 @@ def run_sweep(
     return sweep_lib.run_plan(plan, out, time_limit=time_limit, devices=devices, progress_fn=progress, command=command)
 
 
+def default_mbmf_out(run_dir: "Path | str") -> Path:
+  """Where `run_mbmf` writes by default: RUN/mbmf, or an MB-MF directory given as the run itself."""
+  from mbrl_jax.expert import RecordedExpert
+
+  return Path(run_dir) if RecordedExpert.is_record(Path(run_dir)) else Path(run_dir) / "mbmf"
+
+
 def run_mbmf(
   run_dir: "Path | str",
   config: "MBMFConfig | str | None" = None,
   *,
   stages: Sequence[str] = ("distill", "ppo", "mf"),
   out: "Path | str | None" = None,
-  run_index: int = 0,
+  run_index: Optional[int] = None,
   progress_fn: Optional[ProgressFn] = None,
 ) -> list:
   """MB-MF from a finished run: distil its MPC expert, fine-tune with PPO, and PPO from scratch (MF).
 
   Args:
-    run_dir: a directory of `train` (or one program of a sweep, `run_index` picking the run).
+    run_dir: a directory of `train` (or one program of a sweep, `run_index` picking the run; default
+      0), or an MB-MF directory whose distillation has committed: its later stages go on in place
+      from the expert it recorded, without the MB run (`run_index`, if given, must be the recorded).
     config: MBMFConfig or a preset's name (default: `configs.MBMF_PRESETS['cpu']`).
     out: output directory (default run_dir/mbmf); finished stages there are reused.
     progress_fn: progress_fn(real env steps, row) after each distillation round and PPO evaluation.
@@ -347,9 +356,12 @@ def run_mbmf(
   config = _config(config or "cpu", configs.MBMF_PRESETS, MBMFConfig)
   mbmf_lib.check_stages(stages)
   run_dir = Path(run_dir)
-  if not (run_dir / "config.json").is_file() or not (run_dir / "checkpoints").is_dir():
-    raise configs.ConfigError("run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/)")
-  out = preflight.check_out(out if out is not None else run_dir / "mbmf")
+  recorded = mbmf_lib.RecordedExpert.is_record(run_dir)
+  if not (run_dir / "config.json").is_file() or not (recorded or (run_dir / "checkpoints").is_dir()):
+    raise configs.ConfigError(
+      "run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/) nor an MB-MF one"
+    )
+  out = preflight.check_out(out if out is not None else default_mbmf_out(run_dir))
   with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
     held.enter_context(rundir.lock(run_dir))
     if not out.resolve().is_relative_to(run_dir.resolve()):

@@ -65,6 +65,7 @@ class Expert:
     if not 0 <= index < len(meta["seeds"]):
       raise configs.ConfigError("run_index", f"{index}: {self.run_dir} holds {len(meta['seeds'])} run(s)")
     self.config = MBRLConfig.from_dict(meta["runs"][index])  # its seed and packed fields
+    self.index = index
     self.seed = meta["seeds"][index]
     self.history = meta["histories"][index]
     self.state = jax.tree.map(lambda x: x[index], state)
@@ -234,3 +235,51 @@ class Expert:
     low, high = envs.action_bounds(self.env)
     state = planning.init_planner_state(self.config.planner, int(self.state.d_rl.action.shape[-1]), low, high)
     return jax.tree.map(lambda x: jnp.broadcast_to(x, batch + x.shape), state)
+
+
+RECORD_NAME = "expert.json"  # what an MB-MF directory records of its expert (`Expert.record`)
+
+
+class RecordedExpert:
+  """The expert as an MB-MF directory recorded it (`Expert.record`): what the stages after
+  distillation read of it (its config and env, real steps, MB rows), without its run's checkpoints.
+  A directory whose distillation has committed goes on from it where the MB run is not at hand (a
+  fresh machine before its MB sweep ran again, gpu.sh's mbmf task); distillation itself reads the
+  run, so it is refused here (`mbmf.run_stages`)."""
+
+  def __init__(self, mbmf_dir: Path, index: "int | None" = None):
+    self.run_dir = Path(mbmf_dir)
+    path = self.run_dir / RECORD_NAME
+    try:
+      self.saved = json.loads(path.read_text())
+      self.config = MBRLConfig.from_dict(self.saved["run"])
+      self.index, self.iteration = int(self.saved["run_index"]), int(self.saved["iteration"])
+      missing = [k for k in ("returns", "env_steps", "mb_rows") if k not in self.saved]
+    except (OSError, ValueError, TypeError, KeyError) as e:  # ConfigError and JSON errors are ValueErrors
+      raise configs.ConfigError("run_dir", f"{path} is not an expert record ({e!r})") from None
+    if missing:
+      raise configs.ConfigError("run_dir", f"{path} is of an older form without {missing}: give the MB run instead")
+    if index is not None and index != self.index:
+      raise configs.ConfigError("run_index", f"{index}: {path} records run {self.index}")
+    self._env = None
+
+  @staticmethod
+  def is_record(run_dir: Path) -> bool:
+    """Whether `run_dir` is an MB-MF directory (its expert's record) rather than an MB run."""
+    return (Path(run_dir) / RECORD_NAME).is_file() and not (Path(run_dir) / "checkpoints").exists()
+
+  @property
+  def env(self) -> envs.Env:
+    if self._env is None:
+      self._env = envs.make_env(self.config.env)
+    return self._env
+
+  @property
+  def env_steps(self) -> int:
+    return int(self.saved["env_steps"])
+
+  def mb_rows(self) -> list:
+    return list(self.saved["mb_rows"])
+
+  def record(self, run_index: "int | None" = None) -> dict:
+    return dict(self.saved)

@@ -27,7 +27,7 @@ from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax import expert as expert_lib
 from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
-from mbrl_jax.expert import Evaluation, Expert
+from mbrl_jax.expert import Evaluation, Expert, RecordedExpert
 
 logger = logging.getLogger(__name__)
 
@@ -239,12 +239,16 @@ def run_stages(
   config: MBMFConfig,
   stages=STAGES,
   out: Optional[Path] = None,
-  run_index: int = 0,
+  run_index: Optional[int] = None,
   progress_fn: Optional[Callable[[int, dict], None]] = None,
 ) -> list:
   """Runs the requested stages (a finished stage's checkpoint is reused, not rerun); returns the
   metrics rows of the MB stage and of every committed MB-MF stage (also those an earlier call ran),
   also written to OUT/metrics.csv and drawn in OUT/mbmf.png (OUT = RUN/mbmf by default).
+
+  RUN is an MB run (`run_index`: which of its runs, default 0), or an MB-MF directory whose
+  expert.json records its expert (`RecordedExpert`): that one goes on in place (OUT = RUN) with the
+  stages that do not read the MB run, all but an uncommitted distillation.
 
   Raises ConfigError if OUT already holds another MB-MF config, or a stage needs one not yet run.
   Inside an entered `interrupts.Watch`, a signal stops at the next distillation round or PPO
@@ -253,11 +257,19 @@ def run_stages(
   """
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
   check_stages(stages)
-  expert = Expert(run_dir, run_index)
-  if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
-    expert.model_planner(config.distill.label_iterations)
-  out = Path(out) if out is not None else expert.run_dir / "mbmf"
-  record = _prepare_out(out, config, expert, run_index, stages)
+  if RecordedExpert.is_record(run_dir):
+    expert = RecordedExpert(run_dir, run_index)
+    out = _in_place(expert.run_dir, out)
+    if "distill" in stages and "distill" not in committed_stages(out):
+      raise configs.ConfigError(
+        "stages", f"{run_dir} is an MB-MF directory: distill reads the MB run's checkpoints, so give that run"
+      )
+  else:
+    expert = Expert(run_dir, run_index or 0)
+    if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
+      expert.model_planner(config.distill.label_iterations)
+    out = Path(out) if out is not None else expert.run_dir / "mbmf"
+  record = _prepare_out(out, config, expert, expert.index, stages)
   env = expert.env
   T = expert.config.env.episode_length
   like = abstract_params(expert.config.env, config)
@@ -287,6 +299,13 @@ def run_stages(
   reporting.write_metrics_csv(out / "metrics.csv", rows)
   reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
   return rows
+
+
+def _in_place(mbmf_dir: Path, out: Optional[Path]) -> Path:
+  """An MB-MF directory given as the run goes on where it is (ConfigError 'out' for another)."""
+  if out is not None and Path(out).resolve() != Path(mbmf_dir).resolve():
+    raise configs.ConfigError("out", f"{out}: an MB-MF directory given as the run ({mbmf_dir}) goes on in place")
+  return Path(mbmf_dir)
 
 
 def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, stages) -> dict:

@@ -14,7 +14,7 @@ from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 from tiny_runs import captured_logs
 
-from mbrl_jax import cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
+from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
 from mbrl_jax.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -309,6 +309,50 @@ def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_ru
   (fresh / "expert.json").write_text(json.dumps({**expert.record(0), "iteration": 0}))
   with pytest.raises(configs.ConfigError, match="another expert"):
     mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",))
+
+
+def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_path, monkeypatch, capsys):
+  """Given an MB-MF directory instead of the MB run, `mbmf` goes on in place from the expert that
+  its expert.json records, without the run's checkpoints (a fresh machine, gpu.sh's mbmf task),
+  once distillation has committed; so does the seed study without its MB directory."""
+  out, rows, run, _ = distill_run
+  study = tmp_path / "study"
+  copy = study / "run0"
+  shutil.copytree(out, copy, ignore=shutil.ignore_patterns(".lock", "metrics.csv", "mbmf.png"))
+  assert api.default_mbmf_out(copy) == copy and api.default_mbmf_out(run) == run / "mbmf"
+  again = api.run_mbmf(copy, TINY, stages=("distill",), run_index=0)
+  assert (copy / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+  assert len(again) == len(rows) and [r["stage"] for r in again] == [r["stage"] for r in rows]
+  for bad, field in (
+    (dict(run_index=1), "run_index"),  # the record's run is 0
+    (dict(out=tmp_path / "elsewhere"), "out"),  # in place only
+  ):
+    with pytest.raises(configs.ConfigError) as e:
+      api.run_mbmf(copy, TINY, stages=("distill",), **bad)
+    assert e.value.field == field
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import mbmf_seeds
+
+  argv = ["mbmf_seeds.py", "--runs", "0", "--out", str(study), "--time-limit", "1", "--stage-s", "ppo=20", "mf=30"]
+  monkeypatch.setattr(sys, "argv", argv)
+  mbmf_seeds.main()  # distilled: the later stages would go on from the record, were there time
+  said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
+  assert said == ["not finished: run 0's ppo stage may take 20 s", "not finished: run 0's mf stage may take 30 s"]
+  monkeypatch.setattr(sys, "argv", [*argv[:2], "0", "1", *argv[3:]])
+  with pytest.raises(SystemExit):  # run 1 has not distilled: the MB directory is needed
+    mbmf_seeds.main()
+  assert "mb_dir: needed until every run has distilled (runs [1] have not" in capsys.readouterr().err
+  fresh = tmp_path / "fresh"  # a record whose distillation has not committed: distill reads the run
+  fresh.mkdir()
+  for name in ("config.json", "expert.json"):
+    shutil.copy(out / name, fresh / name)
+  with pytest.raises(configs.ConfigError, match="distill reads the MB run") as e:
+    api.run_mbmf(fresh, TINY, stages=("distill",))
+  assert e.value.field == "stages"
+  (fresh / "expert.json").write_text("{}")
+  with pytest.raises(configs.ConfigError, match="not an expert record") as e:
+    api.run_mbmf(fresh, TINY, stages=("mf",))
+  assert e.value.field == "run_dir"
 
 
 def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):

@@ -89,7 +89,7 @@ def cmd_mbmf(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting
 
   fields, cmd.given = typed(args, MBMF_OPTIONS)
-  cmd.kind, cmd.out, cmd.base = "mbmf", args.out or str(Path(args.run_dir) / "mbmf"), f"--preset {args.preset}"
+  cmd.kind, cmd.out, cmd.base = "mbmf", args.out or str(api.default_mbmf_out(args.run_dir)), f"--preset {args.preset}"
   config = configs.replace(configs.get_mbmf_preset(args.preset), **fields)
   setup_jax()
   _say(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output: {cmd.out}")

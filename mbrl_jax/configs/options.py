@@ -144,10 +144,11 @@ COMMANDS = {
     A("--process-id", type=int, metavar="I", help="with --distributed: this process, 0..N-1"),
   )),
   "mbmf": ("distil a run's MPC expert, fine-tune it with PPO (MB-MF), and PPO from scratch", (
-    A("run_dir", help="a run directory of `run` (config.json and checkpoints/)"), _presets(MBMF_PRESETS, "cpu"),
+    A("run_dir", help="a run directory of `run` (config.json and checkpoints/), or an MB-MF one to go on from its recorded expert"),  # fmt: skip
+    _presets(MBMF_PRESETS, "cpu"),
     A("--stages", nargs="+", default=list(MBMF_STAGES), metavar="STAGE", help=f"of {_STAGES}"),
-    A("--out", help="output directory (default RUN_DIR/mbmf)"),
-    A("--run-index", type=int, default=0, help="which run of a sweep program is the expert"),
+    A("--out", help="output directory (default RUN_DIR/mbmf; an MB-MF RUN_DIR itself)"),
+    A("--run-index", type=int, help="which run of a sweep program is the expert (default 0)"),
     *MBMF_OPTIONS, _set("any MB-MF config field, e.g. critic.rounds=0"),
   )),
   "mbpo": ("MBPO: SAC on short model rollouts branched from real states", (
