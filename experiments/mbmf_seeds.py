@@ -12,10 +12,10 @@ reach MB-MF's start and their ratio; then `mbmf compare` of the seeds' mean curv
 OUT/mbmf_seeds.png (return against real env steps, log x, mean with the min-max band over seeds).
 Finished stages are reused, so the same command continues.
 
-With `--time-limit S` (from the script's start), each run's stages (distill, ppo, mf) run one at a
-time, and a stage not yet committed starts only if its expected time fits in what is left: the
-longest that stage took so far in this call, at least its `--stage-s` (e.g. `--stage-s distill=60
-ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
+With `--time-limit S` (from the script's start), every run distils first (distillation alone reads
+MB_DIR), then each run's other stages (ppo, mf) run one at a time. A stage not yet committed starts
+only if its expected time fits in what is left: the longest that stage took so far in this call, at
+least its `--stage-s` (e.g. `--stage-s distill=60 ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
 still tried; the script then exits 0 without OUT/finished, for the next call to go on. A run whose
 `mbmf` fails (its message says why) does not stop the others; the script then exits with its code.
 OUT/finished marks a study whose every stage finished.
@@ -82,6 +82,36 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
   # Every stage, reused where they ran before: `mbmf` checks once more that OUT holds this config's
   # stages of this expert, and writes the run's metrics.csv.
   return cli.main(base)
+
+
+def mbmf_argv(args, index: int) -> list:
+  """The `mbmf` command line of run `index` (its expert: the MB directory's run, else the one that
+  OUT/run<I> recorded)."""
+  out = args.out / f"run{index}"
+  expert = str(args.mb_dir) if args.mb_dir is not None else str(out)
+  base = ["mbmf", expert, "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
+  base += ["--out", str(out), *shlex.split(args.extra)]
+  return base + (["--timesteps", str(args.timesteps)] if args.timesteps is not None else [])
+
+
+def distill_first(args, budget: Budget) -> dict:
+  """Distils every run that has not, where it fits, before any run's later stages: distillation
+  alone reads the MB directory, so once every run has distilled a fresh machine goes on without
+  running the MB sweep again (gpu.sh's mbmf task). Returns {run: exit code} of those that failed
+  (run_seed's pass reports a distillation left for want of time)."""
+  failed = {}
+  for index in args.runs:
+    if "distill" in mbmf.committed_stages(args.out / f"run{index}") or not budget.fits("distill"):
+      continue
+    began = time.monotonic()
+    code = cli.main(mbmf_argv(args, index) + ["--stages", "distill"])
+    if code == interrupts.EXIT_CODE:
+      raise SystemExit(code)
+    if code:
+      failed[index] = code
+    else:
+      budget.ran("distill", time.monotonic() - began)
+  return failed
 
 
 def stage_floors(items: list) -> dict:
@@ -152,14 +182,10 @@ def main() -> None:
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)
   rows_by_seed, complete, failed = {}, True, 0
+  distilled = distill_first(args, budget) if args.mb_dir is not None and budget.limit_s is not None else {}
   for index in args.runs:
     out = args.out / f"run{index}"
-    expert = str(args.mb_dir) if args.mb_dir is not None else str(out)  # else its recorded expert
-    base = ["mbmf", expert, "--run-index", str(index), "--seed", str(index), "--preset", args.preset]
-    base += ["--out", str(out), *shlex.split(args.extra)]
-    if args.timesteps is not None:
-      base += ["--timesteps", str(args.timesteps)]
-    code = run_seed(base, out, budget, index)
+    code = distilled.get(index) or run_seed(mbmf_argv(args, index), out, budget, index)
     if code == interrupts.EXIT_CODE:  # a signal (Ctrl-C, the device's time limit) stops the study
       raise SystemExit(code)
     if code > 0:  # mbmf said why; the other runs still go on, so that one call fills its time

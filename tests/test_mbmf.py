@@ -311,6 +311,37 @@ def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_ru
     mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",))
 
 
+def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
+  """mbmf_seeds.py --time-limit distils every run before any run's later stages (distillation alone
+  reads the MB directory), so that a call that runs the MB sweep again leaves every run distilled;
+  a run whose distillation fails is reported once and the others go on."""
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import mbmf_seeds
+
+  done, calls = {}, []
+
+  def fake_mbmf(argv):  # commits the stages asked, fails run 2's distillation, and exits 3 when
+    out = argv[argv.index("--out") + 1]  # asked for every stage (no metrics.csv to summarize here)
+    stages = argv[argv.index("--stages") + 1 :] if "--stages" in argv else []
+    calls.append((Path(out).name, *stages))
+    if not stages or (out.endswith("run2") and "distill" in stages):
+      return 3 if not stages else 2
+    done.setdefault(out, set()).update(stages)
+    return 0
+
+  monkeypatch.setattr(mbmf_seeds.cli, "main", fake_mbmf)
+  monkeypatch.setattr(mbmf_seeds.mbmf, "committed_stages", lambda out: tuple(done.get(str(out), ())))
+  done[str(tmp_path / "run1")] = {"distill"}
+  argv = ["mbmf_seeds.py", str(tmp_path / "mb"), "--runs", "0", "1", "2", "--out", str(tmp_path), "--time-limit", "1e6"]
+  monkeypatch.setattr(sys, "argv", argv)
+  with pytest.raises(SystemExit) as e:
+    mbmf_seeds.main()
+  assert e.value.code == 3
+  assert calls[:2] == [("run0", "distill"), ("run2", "distill")]  # run 1 had distilled
+  assert calls[2:] == [("run0", "ppo"), ("run0", "mf"), ("run0",), ("run1", "ppo"), ("run1", "mf"), ("run1",)]
+  assert capsys.readouterr().out.splitlines() == [f"not finished: run {i}'s mbmf exited {c}" for i, c in ((0, 3), (1, 3), (2, 2))]  # fmt: skip
+
+
 def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_path, monkeypatch, capsys):
   """Given an MB-MF directory instead of the MB run, `mbmf` goes on in place from the expert that
   its expert.json records, without the run's checkpoints (a fresh machine, gpu.sh's mbmf task),
