@@ -200,7 +200,10 @@ def load_policy(mbmf_dir: Path, stage: str):
       "policy", f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)"
     )
   config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
-  env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
+  if (mbmf_dir / expert_lib.RECORD_NAME).is_file():  # wherever --out put it
+    env_config = MBRLConfig.from_dict(json.loads((mbmf_dir / expert_lib.RECORD_NAME).read_text())["run"]).env
+  else:  # the oldest directories, RUN/mbmf without a record
+    env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
   ckpt = Checkpointer(mbmf_dir / stage)
   try:
     step = ckpt.latest_step()

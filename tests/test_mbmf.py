@@ -354,6 +354,9 @@ def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_pat
   again = api.run_mbmf(copy, TINY, stages=("distill",), run_index=0)
   assert (copy / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
   assert len(again) == len(rows) and [r["stage"] for r in again] == [r["stage"] for r in rows]
+  _, params = mbmf.load_policy(copy, "distill")  # its env from the record: no run above it
+  _, saved = mbmf.load_policy(out, "distill")
+  assert jax.tree.all(jax.tree.map(lambda a, b: np.array_equal(a, b), params, saved))
   for bad, field in (
     (dict(run_index=1), "run_index"),  # the record's run is 0
     (dict(out=tmp_path / "elsewhere"), "out"),  # in place only
