@@ -15,9 +15,10 @@ Finished stages are reused, so the same command continues.
 With `--time-limit S` (from the script's start), every run distils first (distillation alone reads
 MB_DIR), then each run's other stages (ppo, mf) run one at a time. A stage not yet committed starts
 only if its expected time fits in what is left: the longest that stage took so far in this call, at
-least its `--stage-s` (e.g. `--stage-s distill=60 ppo=300 mf=300`). A stage that does not fit is left with a "not finished" line and the others are
-still tried; the script then exits 0 without OUT/finished, for the next call to go on. A run whose
-`mbmf` fails (its message says why) does not stop the others; the script then exits with its code.
+least its `--stage-s` (e.g. `--stage-s distill=60 ppo=300 mf=300`). A stage that does not fit is
+left with a "not finished" line and the others are still tried; the script then exits 0 without
+OUT/finished, for the next call to go on. A run whose `mbmf` fails (its message says why) does not
+stop the others; the script then exits with its code.
 OUT/finished marks a study whose every stage finished.
 
 Without MB_DIR, each run goes on from the expert that OUT/run<I> recorded (the `mbmf` command given
@@ -154,7 +155,8 @@ def summary(table: dict, command: str) -> str:
 
 def main() -> None:
   p = ScriptParser(description=__doc__.split("\n")[0])
-  p.add_argument("mb_dir", type=Path, nargs="?", help="a finished MB directory (config.json and checkpoints/)")
+  mb_help = "a finished MB directory (config.json and checkpoints/); optional once every run has distilled"
+  p.add_argument("mb_dir", type=Path, nargs="?", help=mb_help)
   p.add_argument("--runs", type=int, nargs="+", default=[0], help="indices of its runs to use as experts")
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--preset", default="cpu")

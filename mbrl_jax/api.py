@@ -325,9 +325,7 @@ def run_sweep(
 
 def default_mbmf_out(run_dir: "Path | str") -> Path:
   """Where `run_mbmf` writes by default: RUN/mbmf, or an MB-MF directory given as the run itself."""
-  from mbrl_jax.expert import RecordedExpert
-
-  return Path(run_dir) if RecordedExpert.is_record(Path(run_dir)) else Path(run_dir) / "mbmf"
+  return Path(run_dir) if rundir.is_mbmf_dir(run_dir) else Path(run_dir) / "mbmf"
 
 
 def run_mbmf(
@@ -343,10 +341,12 @@ def run_mbmf(
 
   Args:
     run_dir: a directory of `train` (or one program of a sweep, `run_index` picking the run; default
-      0), or an MB-MF directory whose distillation has committed: its later stages go on in place
-      from the expert it recorded, without the MB run (`run_index`, if given, must be the recorded).
+      0), or an MB-MF directory: it goes on in place from the expert it recorded, without the MB
+      run, in every stage but an uncommitted distillation (`run_index`, if given, must be the
+      recorded one).
     config: MBMFConfig or a preset's name (default: `configs.MBMF_PRESETS['cpu']`).
-    out: output directory (default run_dir/mbmf); finished stages there are reused.
+    out: output directory (default run_dir/mbmf, an MB-MF run_dir itself); finished stages there
+      are reused.
     progress_fn: progress_fn(real env steps, row) after each distillation round and PPO evaluation.
   Returns:
     Every metrics row (stage mb, distill, ppo, mf), as in out/metrics.csv.
@@ -356,13 +356,16 @@ def run_mbmf(
   config = _config(config or "cpu", configs.MBMF_PRESETS, MBMFConfig)
   mbmf_lib.check_stages(stages)
   run_dir = Path(run_dir)
-  recorded = mbmf_lib.RecordedExpert.is_record(run_dir)
+  recorded = rundir.is_mbmf_dir(run_dir)
   if not (run_dir / "config.json").is_file() or not (recorded or (run_dir / "checkpoints").is_dir()):
     raise configs.ConfigError(
       "run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/) nor an MB-MF one"
     )
+  out = mbmf_lib.in_place_out(run_dir, out) if recorded else out  # before a lock writes anything
   out = preflight.check_out(out if out is not None else default_mbmf_out(run_dir))
   with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
+    if recorded and (run_dir.parent / "checkpoints").is_dir():  # RUN/mbmf: excludes `mbmf RUN` too
+      held.enter_context(rundir.lock(run_dir.parent))
     held.enter_context(rundir.lock(run_dir))
     if not out.resolve().is_relative_to(run_dir.resolve()):
       held.enter_context(rundir.lock(out))

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import checkpoint, configs, envs, mbrl, models, planning, rollout
+from mbrl_jax import checkpoint, configs, envs, mbrl, models, planning, rollout, rundir
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.configs import MBRLConfig
 
@@ -237,9 +237,6 @@ class Expert:
     return jax.tree.map(lambda x: jnp.broadcast_to(x, batch + x.shape), state)
 
 
-RECORD_NAME = "expert.json"  # what an MB-MF directory records of its expert (`Expert.record`)
-
-
 class RecordedExpert:
   """The expert as an MB-MF directory recorded it (`Expert.record`): what the stages after
   distillation read of it (its config and env, real steps, MB rows), without its run's checkpoints.
@@ -249,7 +246,7 @@ class RecordedExpert:
 
   def __init__(self, mbmf_dir: Path, index: "int | None" = None):
     self.run_dir = Path(mbmf_dir)
-    path = self.run_dir / RECORD_NAME
+    path = self.run_dir / rundir.EXPERT_RECORD
     try:
       self.saved = json.loads(path.read_text())
       self.config = MBRLConfig.from_dict(self.saved["run"])
@@ -262,11 +259,6 @@ class RecordedExpert:
     if index is not None and index != self.index:
       raise configs.ConfigError("run_index", f"{index}: {path} records run {self.index}")
     self._env = None
-
-  @staticmethod
-  def is_record(run_dir: Path) -> bool:
-    """Whether `run_dir` is an MB-MF directory (its expert's record) rather than an MB run."""
-    return (Path(run_dir) / RECORD_NAME).is_file() and not (Path(run_dir) / "checkpoints").exists()
 
   @property
   def env(self) -> envs.Env:

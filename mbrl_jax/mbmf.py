@@ -189,7 +189,7 @@ def abstract_params(env_config, config: MBMFConfig):
 
 
 def load_policy(mbmf_dir: Path, stage: str):
-  """(MBMFConfig, PolicyParams) of a finished stage in an MB-MF directory (RUN/mbmf)."""
+  """(MBMFConfig, PolicyParams) of a finished stage in an MB-MF directory (RUN/mbmf or another `--out`)."""
   from mbrl_jax.checkpoint import Checkpointer
 
   mbmf_dir = Path(mbmf_dir)
@@ -200,8 +200,8 @@ def load_policy(mbmf_dir: Path, stage: str):
       "policy", f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)"
     )
   config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
-  if (mbmf_dir / expert_lib.RECORD_NAME).is_file():  # wherever --out put it
-    env_config = MBRLConfig.from_dict(json.loads((mbmf_dir / expert_lib.RECORD_NAME).read_text())["run"]).env
+  if (mbmf_dir / rundir.EXPERT_RECORD).is_file():  # wherever --out put it
+    env_config = MBRLConfig.from_dict(json.loads((mbmf_dir / rundir.EXPERT_RECORD).read_text())["run"]).env
   else:  # the oldest directories, RUN/mbmf without a record
     env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
   ckpt = Checkpointer(mbmf_dir / stage)
@@ -260,10 +260,10 @@ def run_stages(
   """
   on_row = (lambda row: progress_fn(int(row["env_steps"]), dict(row))) if progress_fn else (lambda row: None)
   check_stages(stages)
-  if RecordedExpert.is_record(run_dir):
+  if rundir.is_mbmf_dir(run_dir):
     expert = RecordedExpert(run_dir, run_index)
-    out = _in_place(expert.run_dir, out)
-    if "distill" in stages and "distill" not in committed_stages(out):
+    out = in_place_out(expert.run_dir, out)
+    if {"distill", "ppo"} & set(stages) and "distill" not in committed_stages(out):  # ppo would distil first
       raise configs.ConfigError(
         "stages", f"{run_dir} is an MB-MF directory: distill reads the MB run's checkpoints, so give that run"
       )
@@ -304,14 +304,14 @@ def run_stages(
   return rows
 
 
-def _in_place(mbmf_dir: Path, out: Optional[Path]) -> Path:
-  """An MB-MF directory given as the run goes on where it is (ConfigError 'out' for another)."""
+def in_place_out(mbmf_dir: Path, out: Optional[Path]) -> Path:
+  """The output of an MB-MF directory given as the run: itself (ConfigError 'out' for another)."""
   if out is not None and Path(out).resolve() != Path(mbmf_dir).resolve():
     raise configs.ConfigError("out", f"{out}: an MB-MF directory given as the run ({mbmf_dir}) goes on in place")
   return Path(mbmf_dir)
 
 
-def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, stages) -> dict:
+def _prepare_out(out: Path, config: MBMFConfig, expert: "Expert | RecordedExpert", run_index: int, stages) -> dict:
   """Checks, before anything is written, that `out` is new or holds this config's stages of this
   expert (ConfigError 'out') and that the stages asked can run ('stages'); records both, and
   returns the expert record (`Expert.record`) that the stages go on from.
@@ -322,7 +322,7 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
   expert; before, the record becomes the rerun (MF never reads the expert)."""
   if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():
     raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
-  saved_config, saved_expert = out / "config.json", out / "expert.json"
+  saved_config, saved_expert = out / "config.json", out / rundir.EXPERT_RECORD
   record = expert.record(run_index)
   write = lambda r: rundir.write_text(saved_expert, json.dumps(r, sort_keys=True) + "\n")  # noqa: E731
   if not saved_config.is_file():
@@ -337,7 +337,8 @@ def _prepare_out(out: Path, config: MBMFConfig, expert: Expert, run_index: int, 
   except (ValueError, TypeError) as e:  # ConfigError and JSON errors are ValueErrors
     raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
   if saved != config:
-    raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); use another --out")
+    fix = "give the preset and options it was made with" if isinstance(expert, RecordedExpert) else "use another --out"
+    raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); {fix}")
   saved = json.loads(saved_expert.read_text()) if saved_expert.is_file() else {}
   who = ("run", "run_index", "iteration")
   if any(saved.get(k) != record[k] for k in who):

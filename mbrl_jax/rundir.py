@@ -19,6 +19,12 @@ from typing import Callable, Iterator
 
 LOCK_NAME = ".lock"
 RUN_FILES = ("config.json", "metrics.csv", "reward.png", "checkpoints")
+EXPERT_RECORD = "expert.json"  # what an MB-MF directory records of its expert (`expert.Expert.record`)
+
+
+def is_mbmf_dir(directory: Path) -> bool:
+  """Whether `directory` is an MB-MF directory (its expert's record, no MB checkpoints of its own)."""
+  return (Path(directory) / EXPERT_RECORD).is_file() and not (Path(directory) / "checkpoints").exists()
 
 
 class Busy(Exception):

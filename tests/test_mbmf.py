@@ -14,7 +14,7 @@ from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 from tiny_runs import captured_logs
 
-from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting
+from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting, rundir
 from mbrl_jax.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -364,6 +364,13 @@ def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_pat
     with pytest.raises(configs.ConfigError) as e:
       api.run_mbmf(copy, TINY, stages=("distill",), **bad)
     assert e.value.field == field
+  assert not (tmp_path / "elsewhere").exists()  # refused before a lock made it
+  with pytest.raises(configs.ConfigError, match="give the preset and options it was made with"):
+    api.run_mbmf(copy, "cpu", stages=("mf",))
+  (tmp_path / "mb" / "checkpoints").mkdir(parents=True)  # RUN/mbmf also excludes `mbmf RUN`
+  shutil.copytree(copy, tmp_path / "mb" / "mbmf")
+  with rundir.lock(tmp_path / "mb"), pytest.raises(rundir.Busy):
+    api.run_mbmf(tmp_path / "mb" / "mbmf", TINY, stages=("distill",))
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import mbmf_seeds
 
@@ -380,9 +387,11 @@ def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_pat
   fresh.mkdir()
   for name in ("config.json", "expert.json"):
     shutil.copy(out / name, fresh / name)
-  with pytest.raises(configs.ConfigError, match="distill reads the MB run") as e:
-    api.run_mbmf(fresh, TINY, stages=("distill",))
-  assert e.value.field == "stages"
+  (fresh / "distill").mkdir()  # as an interrupted distillation leaves it: PPO would distil first
+  for stages in (("distill",), ("ppo",)):
+    with pytest.raises(configs.ConfigError, match="distill reads the MB run") as e:
+      api.run_mbmf(fresh, TINY, stages=stages)
+    assert e.value.field == "stages"
   (fresh / "expert.json").write_text("{}")
   with pytest.raises(configs.ConfigError, match="not an expert record") as e:
     api.run_mbmf(fresh, TINY, stages=("mf",))
