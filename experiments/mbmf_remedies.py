@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from _script import ScriptParser
 
-from mbrl_jax import configs, envs, mbmf, reporting
+from mbrl_jax import configs, envs, mbmf, mbmf_dir, reporting
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.checkpoint import Checkpointer
 
@@ -92,7 +92,7 @@ def main() -> None:
     saved = configs.MBMFConfig.from_dict(json.loads((args.distilled / "config.json").read_text()))
     ckpt = Checkpointer(args.distilled / "distill")
     try:
-      init, _ = ckpt.restore(ckpt.latest_step(), mbmf.abstract_params(expert.config.env, saved))
+      init, _ = ckpt.restore(ckpt.latest_step(), mbmf_dir.abstract_params(expert.config.env, saved))
     finally:
       ckpt.close()
     distill_rows = [r for r in reporting.read_metrics_csv(args.distilled / "metrics.csv") if r["stage"] == "distill"]

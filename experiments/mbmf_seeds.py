@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from _script import ScriptParser
 
-from mbrl_jax import cli, interrupts, mbmf, mbmf_compare, reporting
+from mbrl_jax import cli, interrupts, mbmf, mbmf_compare, mbmf_dir, reporting
 
 
 class Budget:
@@ -63,7 +63,7 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
   does not need MB-MF's stages), so one device call fills its time."""
   if budget.limit_s is not None:  # one stage at a time, each only where it fits
     for stage in mbmf.STAGES:
-      done = mbmf.committed_stages(out)
+      done = mbmf_dir.committed_stages(out)
       if stage in done:
         continue
       if stage == "ppo" and "distill" not in done:
@@ -78,7 +78,7 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
       if code != 0:
         return code
       budget.ran(stage, time.monotonic() - began)
-    if len(mbmf.committed_stages(out)) < len(mbmf.STAGES):
+    if len(mbmf_dir.committed_stages(out)) < len(mbmf.STAGES):
       return -1
   # Every stage, reused where they ran before: `mbmf` checks once more that OUT holds this config's
   # stages of this expert, and writes the run's metrics.csv.
@@ -102,7 +102,7 @@ def distill_first(args, budget: Budget) -> dict:
   (run_seed's pass reports a distillation left for want of time)."""
   failed = {}
   for index in args.runs:
-    if "distill" in mbmf.committed_stages(args.out / f"run{index}") or not budget.fits("distill"):
+    if "distill" in mbmf_dir.committed_stages(args.out / f"run{index}") or not budget.fits("distill"):
       continue
     began = time.monotonic()
     code = cli.main(mbmf_argv(args, index) + ["--stages", "distill"])
@@ -177,7 +177,7 @@ def main() -> None:
   except ValueError as e:
     p.error(f"--stage-s: {e}")
   if args.mb_dir is None:
-    waiting = [i for i in args.runs if "distill" not in mbmf.committed_stages(args.out / f"run{i}")]
+    waiting = [i for i in args.runs if "distill" not in mbmf_dir.committed_stages(args.out / f"run{i}")]
     if waiting:
       p.error(f"mb_dir: needed until every run has distilled (runs {waiting} have not, in {args.out})")
   command = " ".join(["python"] + sys.argv)

@@ -323,11 +323,6 @@ def run_sweep(
     return sweep_lib.run_plan(plan, out, time_limit=time_limit, devices=devices, progress_fn=progress, command=command)
 
 
-def default_mbmf_out(run_dir: "Path | str") -> Path:
-  """Where `run_mbmf` writes by default: RUN/mbmf, or an MB-MF directory given as the run itself."""
-  return Path(run_dir) if rundir.is_mbmf_dir(run_dir) else Path(run_dir) / "mbmf"
-
-
 def run_mbmf(
   run_dir: "Path | str",
   config: "MBMFConfig | str | None" = None,
@@ -355,16 +350,12 @@ def run_mbmf(
 
   config = _config(config or "cpu", configs.MBMF_PRESETS, MBMFConfig)
   mbmf_lib.check_stages(stages)
+  from mbrl_jax import mbmf_dir
+
   run_dir = Path(run_dir)
-  recorded = rundir.is_mbmf_dir(run_dir)
-  if not (run_dir / "config.json").is_file() or not (recorded or (run_dir / "checkpoints").is_dir()):
-    raise configs.ConfigError(
-      "run_dir", f"{run_dir} is not a run directory (needs config.json and checkpoints/) nor an MB-MF one"
-    )
-  out = mbmf_lib.in_place_out(run_dir, out) if recorded else out  # before a lock writes anything
-  out = preflight.check_out(out if out is not None else default_mbmf_out(run_dir))
+  out = preflight.check_out(mbmf_dir.output_of(run_dir, out))  # before a lock writes anything
   with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
-    if recorded and (run_dir.parent / "checkpoints").is_dir():  # RUN/mbmf: excludes `mbmf RUN` too
+    if rundir.is_mbmf_dir(run_dir) and (run_dir.parent / "checkpoints").is_dir():  # RUN/mbmf: excludes `mbmf RUN` too
       held.enter_context(rundir.lock(run_dir.parent))
     held.enter_context(rundir.lock(run_dir))
     if not out.resolve().is_relative_to(run_dir.resolve()):

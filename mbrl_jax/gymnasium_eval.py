@@ -75,9 +75,9 @@ def _mpc_agent(run_dir: Path, run_index: int) -> Agent:
 
 
 def _mbmf_agent(run_dir: Path, stage: str) -> Agent:
-  from mbrl_jax import distill, mbmf
+  from mbrl_jax import distill, mbmf_dir
 
-  config, params = mbmf.load_policy(run_dir / "mbmf", stage)
+  config, params = mbmf_dir.load_policy(run_dir / "mbmf", stage)
   env_config = configs.MBRLConfig.from_json((run_dir / "config.json").read_text()).env
   env = envs.make_env(env_config)
   policy = distill.mode_policy(distill.make_networks(config.distill, envs.observation_size(env), env.action_size))

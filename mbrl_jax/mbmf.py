@@ -12,7 +12,6 @@ paper's figures) and RUN/mbmf/mbmf.png draws them.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -22,11 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax import configs, envs, finetune, interrupts, reporting, rollout, rundir
+from mbrl_jax import configs, envs, finetune, interrupts, mbmf_dir, reporting, rollout, rundir
 from mbrl_jax import critic as critic_lib
 from mbrl_jax import distill as distill_lib
 from mbrl_jax import expert as expert_lib
-from mbrl_jax.configs import MBMF_STAGES, MBMFConfig, MBRLConfig
+from mbrl_jax.configs import MBMF_STAGES, MBMFConfig
 from mbrl_jax.expert import Evaluation, Expert, RecordedExpert
 
 logger = logging.getLogger(__name__)
@@ -180,41 +179,6 @@ def _dagger_labels(expert: Expert, dagger, params, roll_key, split_key) -> tuple
   return visited, labels, new_val
 
 
-def abstract_params(env_config, config: MBMFConfig):
-  """The PolicyParams structure (shapes only) a stage's checkpoint holds."""
-  spec = envs.get_spec(env_config.name, env_config.module)  # the sizes, without building the env
-  obs_dim = spec.observation_size
-  networks = distill_lib.make_networks(config.distill, obs_dim, spec.action_size)
-  return jax.eval_shape(lambda k: distill_lib.init_params(networks, obs_dim, k), jax.random.PRNGKey(0))
-
-
-def load_policy(mbmf_dir: Path, stage: str):
-  """(MBMFConfig, PolicyParams) of a finished stage in an MB-MF directory (RUN/mbmf or another `--out`)."""
-  from mbrl_jax.checkpoint import Checkpointer
-
-  mbmf_dir = Path(mbmf_dir)
-  if stage not in STAGES:
-    raise configs.ConfigError("policy", f"must be one of {STAGES}", stage)
-  if not (mbmf_dir / "config.json").is_file() or not (mbmf_dir / stage).is_dir():
-    raise configs.ConfigError(
-      "policy", f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)"
-    )
-  config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
-  if (mbmf_dir / rundir.EXPERT_RECORD).is_file():  # wherever --out put it
-    env_config = MBRLConfig.from_dict(json.loads((mbmf_dir / rundir.EXPERT_RECORD).read_text())["run"]).env
-  else:  # the oldest directories, RUN/mbmf without a record
-    env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
-  ckpt = Checkpointer(mbmf_dir / stage)
-  try:
-    step = ckpt.latest_step()
-    if step is None:
-      raise configs.ConfigError("policy", f"{mbmf_dir / stage} holds no checkpoint")
-    params, _ = ckpt.restore(step, abstract_params(env_config, config))
-  finally:
-    ckpt.close()
-  return config, params
-
-
 def policy_episode(env_config, config: MBMFConfig, params, key: jax.Array):
   """One episode of the policy's mode actions: (return, qpos [T + 1, nq])."""
   env = envs.make_env(env_config)
@@ -262,8 +226,8 @@ def run_stages(
   check_stages(stages)
   if rundir.is_mbmf_dir(run_dir):
     expert = RecordedExpert(run_dir, run_index)
-    out = in_place_out(expert.run_dir, out)
-    if {"distill", "ppo"} & set(stages) and "distill" not in committed_stages(out):  # ppo would distil first
+    out = mbmf_dir.in_place_out(expert.run_dir, out)
+    if {"distill", "ppo"} & set(stages) and "distill" not in mbmf_dir.committed_stages(out):  # ppo would distil first
       raise configs.ConfigError(
         "stages", f"{run_dir} is an MB-MF directory: distill reads the MB run's checkpoints, so give that run"
       )
@@ -272,10 +236,10 @@ def run_stages(
     if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
       expert.model_planner(config.distill.label_iterations)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
-  record = _prepare_out(out, config, expert, expert.index, stages)
+  record = mbmf_dir.prepare(out, config, expert, expert.index, stages)
   env = expert.env
   T = expert.config.env.episode_length
-  like = abstract_params(expert.config.env, config)
+  like = mbmf_dir.abstract_params(expert.config.env, config)
   # One compiled evaluator scores every stage (make_evaluator).
   networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   evaluate = jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
@@ -286,125 +250,24 @@ def run_stages(
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   if "distill" in stages or "ppo" in stages:
-    results["distill"] = _stage(out, "distill", config, like, run_distill)
+    results["distill"] = mbmf_dir.stage(out, "distill", config, like, run_distill)
   if "ppo" in stages:
     init, meta = results["distill"]
     offset = record["env_steps"] + int(meta["dagger_steps"])
-    results["ppo"] = _stage(
+    results["ppo"] = mbmf_dir.stage(
       out, "ppo", config, like, lambda: ppo_stage(env, config, T, init, offset, "ppo", on_row, evaluate)
     )
   if "mf" in stages:
-    results["mf"] = _stage(out, "mf", config, like, lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate))
-  for name in committed_stages(out):  # those an earlier call ran: metrics.csv holds every committed stage
+    results["mf"] = mbmf_dir.stage(
+      out, "mf", config, like, lambda: ppo_stage(env, config, T, None, 0, "mf", on_row, evaluate)
+    )
+  for name in mbmf_dir.committed_stages(out):  # those an earlier call ran: metrics.csv holds every committed stage
     if name not in results:
-      results[name] = _stage(out, name, config, like, None)
+      results[name] = mbmf_dir.stage(out, name, config, like, None)
   rows = record["mb_rows"] + [r for name in STAGES if name in results for r in results[name][1]["rows"]]
   reporting.write_metrics_csv(out / "metrics.csv", rows)
   reporting.plot_mbmf(out / "mbmf.png", rows, f"{expert.config.env.name}: MB, MB-MF and MF")
   return rows
-
-
-def in_place_out(mbmf_dir: Path, out: Optional[Path]) -> Path:
-  """The output of an MB-MF directory given as the run: itself (ConfigError 'out' for another)."""
-  if out is not None and Path(out).resolve() != Path(mbmf_dir).resolve():
-    raise configs.ConfigError("out", f"{out}: an MB-MF directory given as the run ({mbmf_dir}) goes on in place")
-  return Path(mbmf_dir)
-
-
-def _prepare_out(out: Path, config: MBMFConfig, expert: "Expert | RecordedExpert", run_index: int, stages) -> dict:
-  """Checks, before anything is written, that `out` is new or holds this config's stages of this
-  expert (ConfigError 'out') and that the stages asked can run ('stages'); records both, and
-  returns the expert record (`Expert.record`) that the stages go on from.
-
-  A rerun of the expert's MB config whose returns differ (other float sums: another device, as
-  when gpu.sh's mbmf task runs its sweep again on a fresh machine) is the same expert to the stages
-  that do not read it: once distillation has committed, the later stages go on from the recorded
-  expert; before, the record becomes the rerun (MF never reads the expert)."""
-  if "ppo" in stages and "distill" not in stages and not (out / "distill").exists():
-    raise configs.ConfigError("stages", "ppo fine-tunes the distilled policy: run stage distill first")
-  saved_config, saved_expert = out / "config.json", out / rundir.EXPERT_RECORD
-  record = expert.record(run_index)
-  write = lambda r: rundir.write_text(saved_expert, json.dumps(r, sort_keys=True) + "\n")  # noqa: E731
-  if not saved_config.is_file():
-    if out.is_dir() and any(p.name != rundir.LOCK_NAME for p in out.iterdir()):
-      raise configs.ConfigError("out", f"{out} is not empty and holds no MB-MF config; use another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    write(record)
-    rundir.write_text(saved_config, config.to_json() + "\n")
-    return record
-  try:
-    saved = MBMFConfig.from_dict(json.loads(saved_config.read_text()))
-  except (ValueError, TypeError) as e:  # ConfigError and JSON errors are ValueErrors
-    raise configs.ConfigError("out", f"{saved_config} is not an MB-MF config ({e}); use another --out") from None
-  if saved != config:
-    fix = "give the preset and options it was made with" if isinstance(expert, RecordedExpert) else "use another --out"
-    raise configs.ConfigError("out", f"{out} holds another MB-MF config ({saved_config}); {fix}")
-  saved = json.loads(saved_expert.read_text()) if saved_expert.is_file() else {}
-  who = ("run", "run_index", "iteration")
-  if any(saved.get(k) != record[k] for k in who):
-    raise configs.ConfigError(
-      "out",
-      f"{out} holds MB-MF stages of another expert (not run {run_index} of {expert.run_dir} at "
-      f"iteration {expert.iteration}); use another --out",
-    )
-  text = lambda returns: [f"{float(r):.6g}" for r in returns]  # noqa: E731 (older records: floats)
-  if "returns" not in saved:  # the oldest records: taken for this expert, and left as they are
-    return record
-  if text(saved["returns"]) == record["returns"]:
-    if json.dumps(saved, sort_keys=True) != json.dumps(record, sort_keys=True):  # an older form: completed
-      write(record)
-    return record
-  if "distill" not in committed_stages(out):
-    logger.info(f"[mbmf] {out}: the expert is a rerun of its MB config (other returns) and no stage read it yet")
-    write(record)
-    return record
-  if not {"env_steps", "mb_rows"} <= saved.keys():
-    raise configs.ConfigError(
-      "out",
-      f"{out}'s stages were made from another run of this MB config (its MB returns differ), and its "
-      "expert.json is of an older form that does not record that run's rows; use another --out",
-    )
-  logger.info(
-    f"[mbmf] {out}: the expert is a rerun of its MB config whose returns differ; the stages go on from "
-    "the run they were distilled from (expert.json), and metrics.csv's MB rows are that run's"
-  )
-  return saved
-
-
-def committed_stages(out: Path) -> tuple:
-  """The stages of the MB-MF directory `out` whose checkpoint has committed (`run_stages` reuses
-  them instead of running them again), in STAGES order."""
-  from mbrl_jax.checkpoint import Checkpointer
-
-  done = []
-  for name in STAGES:
-    if (Path(out) / name).is_dir():
-      ckpt = Checkpointer(Path(out) / name)
-      try:
-        if ckpt.latest_step() is not None:
-          done.append(name)
-      finally:
-        ckpt.close()
-  return tuple(done)
-
-
-def _stage(out: Path, name: str, config: MBMFConfig, like, fn) -> tuple:
-  """(params, metrics) of stage `name`: its checkpoint in out/name where one committed, else fn()'s,
-  saved (fn None: only a committed one is read)."""
-  from mbrl_jax.checkpoint import Checkpointer
-
-  ckpt = Checkpointer(out / name)
-  try:
-    step = ckpt.latest_step()
-    if step is not None:
-      params, metrics = ckpt.restore(step, like)
-      logger.info(f"[{name}] reusing {ckpt.directory} (step {step})")
-    else:
-      params, metrics = fn()
-      ckpt.save(0 if name == "distill" else config.ppo.num_timesteps, params, config, metrics)
-  finally:
-    ckpt.close()
-  return params, metrics
 
 
 def fit_critic(env, config: MBMFConfig, episode_length: int, init):

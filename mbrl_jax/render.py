@@ -195,11 +195,11 @@ def render_policy(
   (mode actions); returns their paths."""
   import jax
 
-  from mbrl_jax import envs, mbmf
+  from mbrl_jax import envs, mbmf, mbmf_dir
 
   run_dir = Path(run_dir)
   env_config = _run_config(run_dir, steps).env
-  config, params = mbmf.load_policy(run_dir / "mbmf", stage)
+  config, params = mbmf_dir.load_policy(run_dir / "mbmf", stage)
   ret, qpos = mbmf.policy_episode(env_config, config, params, jax.random.PRNGKey(seed))
   logger.info(f"{stage} policy episode (seed {seed}): return {float(ret):.1f}")
   qpos = np.asarray(qpos)[: (steps + 1) if steps else None]

@@ -14,7 +14,7 @@ from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 from tiny_runs import captured_logs
 
-from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, reporting, rundir
+from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, mbmf_dir, reporting, rundir
 from mbrl_jax.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,7 +134,7 @@ def test_mbmf_writes_every_stage(mbmf_run):
 def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
   out, rows, _, mb = distill_run
   assert [r["stage"] for r in rows].count("distill") == TINY.distill.dagger_rounds + 1
-  like = mbmf.abstract_params(mb.env, TINY)
+  like = mbmf_dir.abstract_params(mb.env, TINY)
   ckpt = Checkpointer(out / "distill")
   try:
     params, meta = ckpt.restore(ckpt.latest_step(), like)
@@ -304,11 +304,11 @@ def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_ru
   fresh.mkdir()
   (fresh / "config.json").write_text(TINY.to_json())
   (fresh / "expert.json").write_text(json.dumps({**record, "returns": ["0"] * 2}))
-  assert mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",)) == expert.record(0)
+  assert mbmf_dir.prepare(fresh, TINY, expert, 0, ("distill",)) == expert.record(0)
   assert json.loads((fresh / "expert.json").read_text()) == expert.record(0)
   (fresh / "expert.json").write_text(json.dumps({**expert.record(0), "iteration": 0}))
   with pytest.raises(configs.ConfigError, match="another expert"):
-    mbmf._prepare_out(fresh, TINY, expert, 0, ("distill",))
+    mbmf_dir.prepare(fresh, TINY, expert, 0, ("distill",))
 
 
 def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
@@ -330,7 +330,7 @@ def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
     return 0
 
   monkeypatch.setattr(mbmf_seeds.cli, "main", fake_mbmf)
-  monkeypatch.setattr(mbmf_seeds.mbmf, "committed_stages", lambda out: tuple(done.get(str(out), ())))
+  monkeypatch.setattr(mbmf_seeds.mbmf_dir, "committed_stages", lambda out: tuple(done.get(str(out), ())))
   done[str(tmp_path / "run1")] = {"distill"}
   argv = ["mbmf_seeds.py", str(tmp_path / "mb"), "--runs", "0", "1", "2", "--out", str(tmp_path), "--time-limit", "1e6"]
   monkeypatch.setattr(sys, "argv", argv)
@@ -350,12 +350,12 @@ def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_pat
   study = tmp_path / "study"
   copy = study / "run0"
   shutil.copytree(out, copy, ignore=shutil.ignore_patterns(".lock", "metrics.csv", "mbmf.png"))
-  assert api.default_mbmf_out(copy) == copy and api.default_mbmf_out(run) == run / "mbmf"
+  assert mbmf_dir.output_of(copy, None) == copy and mbmf_dir.output_of(run, None) == run / "mbmf"
   again = api.run_mbmf(copy, TINY, stages=("distill",), run_index=0)
   assert (copy / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
   assert len(again) == len(rows) and [r["stage"] for r in again] == [r["stage"] for r in rows]
-  _, params = mbmf.load_policy(copy, "distill")  # its env from the record: no run above it
-  _, saved = mbmf.load_policy(out, "distill")
+  _, params = mbmf_dir.load_policy(copy, "distill")  # its env from the record: no run above it
+  _, saved = mbmf_dir.load_policy(out, "distill")
   assert jax.tree.all(jax.tree.map(lambda a, b: np.array_equal(a, b), params, saved))
   for bad, field in (
     (dict(run_index=1), "run_index"),  # the record's run is 0
@@ -524,7 +524,7 @@ def test_the_seed_study_leaves_a_stage_that_would_not_fit(distill_run, tmp_path,
   ]
   assert sorted(p.name for p in study.iterdir()) == []  # nothing ran, and no `finished`
   shutil.copytree(out / "distill", study / "run0" / "distill")  # a committed distillation
-  assert mbmf.committed_stages(study / "run0") == ("distill",)
+  assert mbmf_dir.committed_stages(study / "run0") == ("distill",)
   mbmf_seeds.main()
   said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
   assert said == ["not finished: run 0's ppo stage may take 20 s", "not finished: run 0's mf stage may take 30 s"]

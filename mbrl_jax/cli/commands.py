@@ -89,9 +89,13 @@ def cmd_mbmf(args, cmd: Command) -> int:
   from mbrl_jax import api, reporting
 
   fields, cmd.given = typed(args, MBMF_OPTIONS)
-  cmd.kind, cmd.out, cmd.base = "mbmf", args.out or str(api.default_mbmf_out(args.run_dir)), f"--preset {args.preset}"
+  cmd.kind, cmd.base = "mbmf", f"--preset {args.preset}"
   config = configs.replace(configs.get_mbmf_preset(args.preset), **fields)
   setup_jax()
+  from mbrl_jax import mbmf, mbmf_dir  # after setup_jax: they import MJX
+
+  mbmf.check_stages(args.stages)  # as run_mbmf orders its checks: the stages, then the directories
+  cmd.out = str(mbmf_dir.output_of(Path(args.run_dir), args.out or None))
   _say(f"mbrl-jax mbmf: {args.run_dir}, preset {args.preset}, stages {' '.join(args.stages)}; output: {cmd.out}")
   rows = api.run_mbmf(args.run_dir, config, stages=args.stages, out=cmd.out, run_index=args.run_index)
   files = ("config.json", "metrics.csv", "mbmf.png", *configs.MBMF_STAGES)
