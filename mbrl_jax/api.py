@@ -347,11 +347,10 @@ def run_mbmf(
     Every metrics row (stage mb, distill, ppo, mf), as in out/metrics.csv.
   """
   from mbrl_jax import mbmf as mbmf_lib
+  from mbrl_jax import mbmf_dir
 
   config = _config(config or "cpu", configs.MBMF_PRESETS, MBMFConfig)
   mbmf_lib.check_stages(stages)
-  from mbrl_jax import mbmf_dir
-
   run_dir = Path(run_dir)
   out = preflight.check_out(mbmf_dir.output_of(run_dir, out))  # before a lock writes anything
   with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
