@@ -239,7 +239,8 @@ class Expert:
 
 class RecordedExpert:
   """The expert as an MB-MF directory recorded it (`Expert.record`): what the stages after
-  distillation read of it (its config and env, real steps, MB rows), without its run's checkpoints.
+  distillation read of it (its config, its env, and in `record()` its real steps and MB rows),
+  without its run's checkpoints.
   A directory whose distillation has committed goes on from it where the MB run is not at hand (a
   fresh machine before its MB sweep ran again, gpu.sh's mbmf task); distillation itself reads the
   run, so it is refused here (`mbmf.run_stages`)."""
@@ -258,20 +259,7 @@ class RecordedExpert:
       raise configs.ConfigError("run_dir", f"{path} is of an older form without {missing}: give the MB run instead")
     if index is not None and index != self.index:
       raise configs.ConfigError("run_index", f"{index}: {path} records run {self.index}")
-    self._env = None
-
-  @property
-  def env(self) -> envs.Env:
-    if self._env is None:
-      self._env = envs.make_env(self.config.env)
-    return self._env
-
-  @property
-  def env_steps(self) -> int:
-    return int(self.saved["env_steps"])
-
-  def mb_rows(self) -> list:
-    return list(self.saved["mb_rows"])
+    self.env = envs.make_env(self.config.env)
 
   def record(self, run_index: "int | None" = None) -> dict:
     return dict(self.saved)
