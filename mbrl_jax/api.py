@@ -335,13 +335,10 @@ def run_mbmf(
   """MB-MF from a finished run: distil its MPC expert, fine-tune with PPO, and PPO from scratch (MF).
 
   Args:
-    run_dir: a directory of `train` (or one program of a sweep, `run_index` picking the run; default
-      0), or an MB-MF directory: it goes on in place from the expert it recorded, without the MB
-      run, in every stage but an uncommitted distillation (`run_index`, if given, must be the
-      recorded one).
+    run_dir: a directory of `train` (or a sweep's program, `run_index` picking the run, default 0),
+      or an MB-MF directory, which goes on in place from its recorded expert (`mbmf.run_stages`).
     config: MBMFConfig or a preset's name (default: `configs.MBMF_PRESETS['cpu']`).
-    out: output directory (default run_dir/mbmf, an MB-MF run_dir itself); finished stages there
-      are reused.
+    out: output directory (default run_dir/mbmf, or an MB-MF run_dir); finished stages are reused.
     progress_fn: progress_fn(real env steps, row) after each distillation round and PPO evaluation.
   Returns:
     Every metrics row (stage mb, distill, ppo, mf), as in out/metrics.csv.
@@ -353,12 +350,9 @@ def run_mbmf(
   mbmf_lib.check_stages(stages)
   run_dir = Path(run_dir)
   out = preflight.check_out(mbmf_dir.output_of(run_dir, out))  # before a lock writes anything
-  with contextlib.ExitStack() as held:  # the run directory, and the output directory if elsewhere
-    if rundir.is_mbmf_dir(run_dir) and (run_dir.parent / "checkpoints").is_dir():  # RUN/mbmf: excludes `mbmf RUN` too
-      held.enter_context(rundir.lock(run_dir.parent))
-    held.enter_context(rundir.lock(run_dir))
-    if not out.resolve().is_relative_to(run_dir.resolve()):
-      held.enter_context(rundir.lock(out))
+  with contextlib.ExitStack() as held:
+    for directory in mbmf_dir.owned(run_dir, out):
+      held.enter_context(rundir.lock(directory))
     return mbmf_lib.run_stages(
       run_dir, config, stages=tuple(stages), out=out, run_index=run_index, progress_fn=progress_fn
     )

@@ -37,6 +37,15 @@ def output_of(run_dir: Path, out: Optional[Path]) -> Path:
   return Path(out) if out is not None else run_dir / "mbmf"
 
 
+def owned(run_dir: Path, out: Path) -> list:
+  """The directories whose lock `mbmf RUN` holds while it runs: RUN; OUT where it lies elsewhere;
+  and RUN's MB run where RUN is its RUN/mbmf, so that `mbmf RUN/mbmf` never runs beside `mbmf RUN`."""
+  run_dir, out = Path(run_dir), Path(out)
+  owners = [run_dir.parent] if rundir.is_mbmf_dir(run_dir) and (run_dir.parent / "checkpoints").is_dir() else []
+  owners.append(run_dir)
+  return owners + ([] if out.resolve().is_relative_to(run_dir.resolve()) else [out])
+
+
 def abstract_params(env_config, config: MBMFConfig):
   """The PolicyParams structure (shapes only) a stage's checkpoint holds."""
   spec = envs.get_spec(env_config.name, env_config.module)  # the sizes, without building the env
