@@ -18,7 +18,8 @@ only if its expected time fits in what is left: the longest that stage took so f
 least its `--stage-s` (e.g. `--stage-s distill=60 ppo=300 mf=300`). A stage that does not fit is
 left with a "not finished" line and the others are still tried; the script then exits 0 without
 OUT/finished, for the next call to go on. A run whose `mbmf` fails (its message says why) does not
-stop the others; the script then exits with its code.
+stop the others, and one whose distillation failed still runs its MF; the script then exits with
+its code.
 OUT/finished marks a study whose every stage finished.
 
 Without MB_DIR, each run goes on from the expert that OUT/run<I> recorded (the `mbmf` command given
@@ -55,16 +56,17 @@ class Budget:
     self.expected[stage] = max(self.expected.get(stage, 0.0), seconds)
 
 
-def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
+def run_seed(base: list, out: Path, budget: Budget, index: int, failed: int = 0) -> int:
   """Runs one seed's stages (cli `mbmf` argv `base`) within `budget`: 0 when all are done, -1 where
-  some are left, else the exit code of the `mbmf` that failed.
+  some are left, else the exit code of the `mbmf` that failed (`failed`: its distillation's, in
+  distill_first this call, which is not tried again).
 
   A stage that does not fit is left for the next call and the later ones are still tried (MF
   does not need MB-MF's stages), so one device call fills its time."""
   if budget.limit_s is not None:  # one stage at a time, each only where it fits
     for stage in mbmf.STAGES:
       done = mbmf_dir.committed_stages(out)
-      if stage in done:
+      if stage in done or (failed and stage == "distill"):
         continue
       if stage == "ppo" and "distill" not in done:
         print(f"not finished: run {index}'s ppo stage waits for its distill stage")
@@ -78,6 +80,8 @@ def run_seed(base: list, out: Path, budget: Budget, index: int) -> int:
       if code != 0:
         return code
       budget.ran(stage, time.monotonic() - began)
+    if failed:
+      return failed
     if len(mbmf_dir.committed_stages(out)) < len(mbmf.STAGES):
       return -1
   # Every stage, reused where they ran before: `mbmf` checks once more that OUT holds this config's
@@ -187,7 +191,7 @@ def main() -> None:
   distilled = distill_first(args, budget) if args.mb_dir is not None and budget.limit_s is not None else {}
   for index in args.runs:
     out = args.out / f"run{index}"
-    code = distilled.get(index) or run_seed(mbmf_argv(args, index), out, budget, index)
+    code = run_seed(mbmf_argv(args, index), out, budget, index, distilled.get(index, 0))
     if code == interrupts.EXIT_CODE:  # a signal (Ctrl-C, the device's time limit) stops the study
       raise SystemExit(code)
     if code > 0:  # mbmf said why; the other runs still go on, so that one call fills its time

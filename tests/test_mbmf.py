@@ -314,7 +314,7 @@ def test_a_rerun_of_the_experts_config_goes_on_from_the_run_distilled(distill_ru
 def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
   """mbmf_seeds.py --time-limit distils every run before any run's later stages (distillation alone
   reads the MB directory), so that a call that runs the MB sweep again leaves every run distilled;
-  a run whose distillation fails is reported once and the others go on."""
+  a run whose distillation fails is reported once, still runs its MF, and the others go on."""
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import mbmf_seeds
 
@@ -338,8 +338,10 @@ def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
     mbmf_seeds.main()
   assert e.value.code == 3
   assert calls[:2] == [("run0", "distill"), ("run2", "distill")]  # run 1 had distilled
-  assert calls[2:] == [("run0", "ppo"), ("run0", "mf"), ("run0",), ("run1", "ppo"), ("run1", "mf"), ("run1",)]
-  assert capsys.readouterr().out.splitlines() == [f"not finished: run {i}'s mbmf exited {c}" for i, c in ((0, 3), (1, 3), (2, 2))]  # fmt: skip
+  assert calls[2:] == [("run0", "ppo"), ("run0", "mf"), ("run0",), ("run1", "ppo"), ("run1", "mf"), ("run1",), ("run2", "mf")]  # fmt: skip
+  exited = [f"not finished: run {i}'s mbmf exited {c}" for i, c in ((0, 3), (1, 3))]
+  waits = ["not finished: run 2's ppo stage waits for its distill stage", "not finished: run 2's mbmf exited 2"]
+  assert capsys.readouterr().out.splitlines() == exited + waits
 
 
 def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_path, monkeypatch, capsys):
