@@ -74,8 +74,9 @@ def mean_curve(rows_by_seed: dict, stage: str):
   return steps.mean(axis=0), ret.mean(axis=0), ret.min(axis=0), ret.max(axis=0)
 
 
-def compare_curves(rows_by_seed: dict) -> dict:
-  """The seed-mean MB-MF curve against the seed-mean MF curve (`run_mbmf` rows per seed).
+def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -> dict:
+  """The seed-mean MB-MF curve against the seed-mean MF curve (`run_mbmf` rows per seed; MF's from
+  `mf_rows_by_seed` where given, e.g. one MF baseline for MB-MF runs of several experts).
 
   Returns {"points": [{env_steps, mbmf_return, mf_steps_to_reach, ratio}], "mf_final",
   "mf_final_steps", "mbmf_steps_to_mf_final", "fraction_of_mf_steps", "clone", "lowest_after_clone"}:
@@ -84,7 +85,7 @@ def compare_curves(rows_by_seed: dict) -> dict:
   needed to reach MF's final return, as a fraction of MF's (Nagabandi et al.: a third to a fifth),
   and the lowest MB-MF return after its first evaluation (the clone's) against the clone's."""
   ms, mr, _, _ = mean_curve(rows_by_seed, "ppo")
-  fs, fr, _, _ = mean_curve(rows_by_seed, "mf")
+  fs, fr, _, _ = mean_curve(rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed, "mf")
   points = []
   for s, r in zip(ms, mr):
     reach = _steps_to_reach(fs, fr, r)
@@ -94,6 +95,7 @@ def compare_curves(rows_by_seed: dict) -> dict:
   to_final = _steps_to_reach(ms, mr, fr[-1])
   return {
     "seeds": len(rows_by_seed),
+    "mf_seeds": len(rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed),
     "points": points,
     "mf_final": float(fr[-1]),
     "mf_final_steps": int(fs[-1]),
@@ -106,8 +108,9 @@ def compare_curves(rows_by_seed: dict) -> dict:
 
 def format_comparison(c: dict) -> str:
   """`compare_curves` as the text `mbmf compare` prints (a Markdown table and three lines)."""
+  mf_seeds = f" (MF's over {c['mf_seeds']})" if c["mf_seeds"] != c["seeds"] else ""
   lines = [
-    f"MB-MF against MF, the mean over {c['seeds']} seed(s), real env steps (MB-MF's include the MB stage's):",
+    f"MB-MF against MF, the mean over {c['seeds']} seed(s){mf_seeds}, real env steps (MB-MF's include the MB stage's):",
     "",
     "| MB-MF real steps | MB-MF return | MF's real steps to reach it | ratio |",
     "| --- | --- | --- | --- |",
@@ -132,18 +135,24 @@ def format_comparison(c: dict) -> str:
   return "\n".join(lines)
 
 
-def compare_dirs(dirs: Sequence) -> dict:
-  """`compare_curves` of MB-MF output directories, one per seed; ConfigError('dirs') naming a
-  directory without metrics.csv or without a ppo or mf stage."""
+def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None) -> dict:
+  """`compare_curves` of MB-MF output directories, one per seed, against MF's stages in them or in
+  `mf_dirs` (one per MF seed); ConfigError('dirs' or 'mf') naming a directory without metrics.csv
+  or without the ppo or mf stage it is read for."""
+  mbmf_rows = _read_dirs(dirs, ("ppo",) if mf_dirs else ("ppo", "mf"), "dirs")
+  return compare_curves(mbmf_rows, _read_dirs(mf_dirs, ("mf",), "mf") if mf_dirs else None)
+
+
+def _read_dirs(dirs: Sequence, stages: tuple, field: str) -> dict:
   from mbrl_jax import configs, reporting
 
-  rows_by_seed = {}
+  rows_by_dir = {}
   for d in map(Path, dirs):
     if not (d / "metrics.csv").is_file():
-      raise configs.ConfigError("dirs", f"{d} holds no metrics.csv (an output directory of `mbmf`)")
+      raise configs.ConfigError(field, f"{d} holds no metrics.csv (an output directory of `mbmf`)")
     rows = reporting.read_metrics_csv(d / "metrics.csv")
-    for stage in ("ppo", "mf"):
+    for stage in stages:
       if not any(r["stage"] == stage for r in rows):
-        raise configs.ConfigError("dirs", f"{d} has no {stage} evaluations (run its stage {stage} first)")
-    rows_by_seed[str(d)] = rows
-  return compare_curves(rows_by_seed)
+        raise configs.ConfigError(field, f"{d} has no {stage} evaluations (run its stage {stage} first)")
+    rows_by_dir[str(d)] = rows
+  return rows_by_dir

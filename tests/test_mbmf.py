@@ -496,6 +496,20 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   assert "| 36000 | 400.0 | 175000 | 4.86 |" in out and "0.79 of MF's 300000" in out
   assert cli.main(["mbmf", "compare", str(tmp_path)]) == 2  # no metrics.csv there: one line, exit 2
   assert "holds no metrics.csv" in capsys.readouterr().err
+  # MF from other directories (one baseline for several experts): here a faster MF of 1 seed
+  (tmp_path / "mf").mkdir()
+  fast = [{"stage": "mf", "env_steps": k * 100_000, "return_mean": r} for k, r in enumerate([0.0, 800.0])]
+  reporting.write_metrics_csv(tmp_path / "mf" / "metrics.csv", fast)
+  c = api.compare_mbmf(dirs, mf_dirs=[tmp_path / "mf"])
+  assert c["mf_seeds"] == 1 and c["mf_final"] == 800.0 and c["points"][0]["mf_steps_to_reach"] == 50_000
+  assert cli.main(["mbmf", "compare", *dirs, "--mf", str(tmp_path / "mf")]) == 0
+  assert "the mean over 2 seed(s) (MF's over 1)" in capsys.readouterr().out
+  with pytest.raises(configs.ConfigError) as e:  # the MF directories need an mf stage, not a ppo one
+    api.compare_mbmf([tmp_path / "mf"], mf_dirs=dirs)
+  assert e.value.field == "dirs" and "no ppo evaluations" in str(e.value)
+  with pytest.raises(configs.ConfigError) as e:
+    api.compare_mbmf(dirs, mf_dirs=[tmp_path])
+  assert e.value.field == "mf"
 
 
 def test_brax_steps_is_what_brax_ran():
