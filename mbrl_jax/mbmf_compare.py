@@ -135,12 +135,21 @@ def format_comparison(c: dict) -> str:
   return "\n".join(lines)
 
 
-def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None) -> dict:
+def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optional[Path] = None) -> dict:
   """`compare_curves` of MB-MF output directories, one per seed, against MF's stages in them or in
   `mf_dirs` (one per MF seed); ConfigError('dirs' or 'mf') naming a directory without metrics.csv
-  or without the ppo or mf stage it is read for."""
+  or without the ppo or mf stage it is read for. `plot`: a PNG of the curves (mean and band)."""
+  from mbrl_jax import reporting
+
   mbmf_rows = _read_dirs(dirs, ("ppo",) if mf_dirs else ("ppo", "mf"), "dirs")
-  return compare_curves(mbmf_rows, _read_dirs(mf_dirs, ("mf",), "mf") if mf_dirs else None)
+  mf_rows = _read_dirs(mf_dirs, ("mf",), "mf") if mf_dirs else None
+  if plot is not None:
+    curves = mbmf_rows
+    if mf_rows is not None:  # each stage from its own directories
+      curves = {("mbmf", d): [r for r in rows if r["stage"] != "mf"] for d, rows in mbmf_rows.items()}
+      curves.update({("mf", d): [r for r in rows if r["stage"] == "mf"] for d, rows in mf_rows.items()})
+    reporting.plot_mbmf_seeds(Path(plot), curves, "MB, MB-MF and MF")
+  return compare_curves(mbmf_rows, mf_rows)
 
 
 def _read_dirs(dirs: Sequence, stages: tuple, field: str) -> dict:

@@ -502,7 +502,8 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   reporting.write_metrics_csv(tmp_path / "mf" / "metrics.csv", fast)
   c = api.compare_mbmf(dirs, mf_dirs=[tmp_path / "mf"])
   assert c["mf_seeds"] == 1 and c["mf_final"] == 800.0 and c["points"][0]["mf_steps_to_reach"] == 50_000
-  assert cli.main(["mbmf", "compare", *dirs, "--mf", str(tmp_path / "mf")]) == 0
+  assert cli.main(["mbmf", "compare", *dirs, "--mf", str(tmp_path / "mf"), "--plot", str(tmp_path / "c.png")]) == 0
+  assert (tmp_path / "c.png").stat().st_size > 0
   assert "the mean over 2 seed(s) (MF's over 1)" in capsys.readouterr().out
   with pytest.raises(configs.ConfigError) as e:  # the MF directories need an mf stage, not a ppo one
     api.compare_mbmf([tmp_path / "mf"], mf_dirs=dirs)

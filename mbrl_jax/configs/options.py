@@ -168,6 +168,7 @@ COMMANDS = {
   "mbmf-compare": ("(also `mbmf compare`) MF's real steps to each MB-MF return, over seeds", (
     A("dirs", nargs="+", metavar="MBMF_DIR", help="MB-MF directories (metrics.csv), one per seed"),
     A("--mf", nargs="+", metavar="DIR", help="MF's curve from these MB-MF directories' mf stages, not DIRS'"),
+    A("--plot", metavar="PNG", help="also draw MB, MB-MF and MF against real steps (mean and band over seeds)"),
   )),
   "render": ("an MP4 and a GIF of a run's MPC episode or an MB-MF policy", (
     A("run_dir", help="a run directory (with config.json and checkpoints/)"),
