@@ -18,8 +18,8 @@ only if its expected time fits in what is left: the longest that stage took so f
 least its `--stage-s` (e.g. `--stage-s distill=60 ppo=300 mf=300`). A stage that does not fit is
 left with a "not finished" line and the others are still tried; the script then exits 0 without
 OUT/finished, for the next call to go on. A run whose `mbmf` fails (its message says why) does not
-stop the others, and one whose distillation failed still runs its MF; the script then exits with
-its code.
+stop the others, and one whose distillation failed in that first pass still runs its MF; the
+script then exits with the first failure's code.
 OUT/finished marks a study whose every stage finished.
 
 Without MB_DIR, each run goes on from the expert that OUT/run<I> recorded (the `mbmf` command given
@@ -63,13 +63,15 @@ def run_seed(base: list, out: Path, budget: Budget, index: int, failed: int = 0)
 
   A stage that does not fit is left for the next call and the later ones are still tried (MF
   does not need MB-MF's stages), so one device call fills its time."""
+  assert not failed or budget.limit_s is not None, "a failed distillation comes from distill_first's pass"
   if budget.limit_s is not None:  # one stage at a time, each only where it fits
     for stage in mbmf.STAGES:
       done = mbmf_dir.committed_stages(out)
       if stage in done or (failed and stage == "distill"):
         continue
       if stage == "ppo" and "distill" not in done:
-        print(f"not finished: run {index}'s ppo stage waits for its distill stage")
+        why = f", which failed (exit {failed})" if failed else ""
+        print(f"not finished: run {index}'s ppo stage waits for its distill stage{why}")
         continue
       if not budget.fits(stage):
         expected, left = budget.expected.get(stage, 0.0), budget.left()

@@ -440,7 +440,9 @@ def render_video(run_dir: "Path | str", *, policy: str = "mpc", iteration: Optio
   return render_lib.render(run_dir, policy, iteration, steps, width, height)
 
 
-def compare_mbmf(dirs: Sequence["Path | str"], mf_dirs: Optional[Sequence["Path | str"]] = None, plot=None) -> dict:
+def compare_mbmf(
+  dirs: Sequence["Path | str"], *, mf_dirs: Optional[Sequence] = None, plot: Optional[Path] = None
+) -> dict:
   """MF's real steps to reach each point of the seed-mean MB-MF curve, and their ratio, from MB-MF
   output directories (one per seed), MF's from theirs or `mf_dirs`; `plot`: a PNG of the curves."""
   from mbrl_jax import mbmf_compare

@@ -78,7 +78,8 @@ def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -
   """The seed-mean MB-MF curve against the seed-mean MF curve (`run_mbmf` rows per seed; MF's from
   `mf_rows_by_seed` where given, e.g. one MF baseline for MB-MF runs of several experts).
 
-  Returns {"points": [{env_steps, mbmf_return, mf_steps_to_reach, ratio}], "mf_final",
+  Returns {"seeds", "mf_seeds" (how many of each), "mf_apart" (MF from `mf_rows_by_seed`), "points": [{env_steps, mbmf_return,
+  mf_steps_to_reach, ratio}], "mf_final",
   "mf_final_steps", "mbmf_steps_to_mf_final", "fraction_of_mf_steps", "clone", "lowest_after_clone"}:
   for each MB-MF evaluation, the real steps the MF curve needed to reach its return (linear between
   MF's evaluations; None if it never did) and their ratio to MB-MF's own; then the real steps MB-MF
@@ -96,6 +97,7 @@ def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -
   return {
     "seeds": len(rows_by_seed),
     "mf_seeds": len(rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed),
+    "mf_apart": mf_rows_by_seed is not None,
     "points": points,
     "mf_final": float(fr[-1]),
     "mf_final_steps": int(fs[-1]),
@@ -108,7 +110,7 @@ def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -
 
 def format_comparison(c: dict) -> str:
   """`compare_curves` as the text `mbmf compare` prints (a Markdown table and three lines)."""
-  mf_seeds = f" (MF's over {c['mf_seeds']})" if c["mf_seeds"] != c["seeds"] else ""
+  mf_seeds = f" (MF's over {c['mf_seeds']} other directories)" if c.get("mf_apart") else ""
   lines = [
     f"MB-MF against MF, the mean over {c['seeds']} seed(s){mf_seeds}, real env steps (MB-MF's include the MB stage's):",
     "",
@@ -137,12 +139,24 @@ def format_comparison(c: dict) -> str:
 
 def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optional[Path] = None) -> dict:
   """`compare_curves` of MB-MF output directories, one per seed, against MF's stages in them or in
-  `mf_dirs` (one per MF seed); ConfigError('dirs' or 'mf') naming a directory without metrics.csv
-  or without the ppo or mf stage it is read for. `plot`: a PNG of the curves (mean and band)."""
-  from mbrl_jax import reporting
+  `mf_dirs` (one per MF seed); `plot`: a PNG of the curves (mean and band). ConfigError('dirs',
+  'mf' or 'plot') naming a directory given twice, without metrics.csv, without the stage it is read
+  for or with MF evaluated at other steps than the others (another budget or evaluation count: the
+  mean is taken by evaluation), or a plot whose directory does not exist."""
+  from mbrl_jax import configs, reporting
 
+  if plot is not None and not Path(plot).parent.is_dir():
+    raise configs.ConfigError("plot", f"{Path(plot).parent} is not a directory", str(plot))
+  if mf_dirs is not None and not mf_dirs:
+    raise configs.ConfigError("mf", "give at least one directory (None: MF's stages of the MB-MF directories)")
   mbmf_rows = _read_dirs(dirs, ("ppo",) if mf_dirs else ("ppo", "mf"), "dirs")
   mf_rows = _read_dirs(mf_dirs, ("mf",), "mf") if mf_dirs else None
+  grids = {d: [r["env_steps"] for r in rows if r["stage"] == "mf"] for d, rows in (mf_rows or mbmf_rows).items()}
+  first = next(iter(grids))
+  for d, grid in grids.items():
+    if grid != grids[first]:
+      field = "dirs" if mf_rows is None else "mf"
+      raise configs.ConfigError(field, f"{d} evaluates MF at {grid}, {first} at {grids[first]} (real steps)")
   if plot is not None:
     curves = mbmf_rows
     if mf_rows is not None:  # each stage from its own directories
@@ -153,10 +167,13 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
 
 
 def _read_dirs(dirs: Sequence, stages: tuple, field: str) -> dict:
+  """{directory: its metrics.csv rows}, each with every one of `stages` (ConfigError(field) else)."""
   from mbrl_jax import configs, reporting
 
   rows_by_dir = {}
   for d in map(Path, dirs):
+    if str(d) in rows_by_dir:
+      raise configs.ConfigError(field, f"{d} is given twice (one directory per seed)")
     if not (d / "metrics.csv").is_file():
       raise configs.ConfigError(field, f"{d} holds no metrics.csv (an output directory of `mbmf`)")
     rows = reporting.read_metrics_csv(d / "metrics.csv")

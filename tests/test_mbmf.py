@@ -340,7 +340,10 @@ def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
   assert calls[:2] == [("run0", "distill"), ("run2", "distill")]  # run 1 had distilled
   assert calls[2:] == [("run0", "ppo"), ("run0", "mf"), ("run0",), ("run1", "ppo"), ("run1", "mf"), ("run1",), ("run2", "mf")]  # fmt: skip
   exited = [f"not finished: run {i}'s mbmf exited {c}" for i, c in ((0, 3), (1, 3))]
-  waits = ["not finished: run 2's ppo stage waits for its distill stage", "not finished: run 2's mbmf exited 2"]
+  waits = [
+    "not finished: run 2's ppo stage waits for its distill stage, which failed (exit 2)",
+    "not finished: run 2's mbmf exited 2",
+  ]
   assert capsys.readouterr().out.splitlines() == exited + waits
 
 
@@ -504,13 +507,22 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   assert c["mf_seeds"] == 1 and c["mf_final"] == 800.0 and c["points"][0]["mf_steps_to_reach"] == 50_000
   assert cli.main(["mbmf", "compare", *dirs, "--mf", str(tmp_path / "mf"), "--plot", str(tmp_path / "c.png")]) == 0
   assert (tmp_path / "c.png").stat().st_size > 0
-  assert "the mean over 2 seed(s) (MF's over 1)" in capsys.readouterr().out
-  with pytest.raises(configs.ConfigError) as e:  # the MF directories need an mf stage, not a ppo one
-    api.compare_mbmf([tmp_path / "mf"], mf_dirs=dirs)
-  assert e.value.field == "dirs" and "no ppo evaluations" in str(e.value)
-  with pytest.raises(configs.ConfigError) as e:
-    api.compare_mbmf(dirs, mf_dirs=[tmp_path])
-  assert e.value.field == "mf"
+  assert "the mean over 2 seed(s) (MF's over 1 other directories)" in capsys.readouterr().out
+  (tmp_path / "mf2").mkdir()  # MF of another budget: its evaluations fall at other steps
+  reporting.write_metrics_csv(tmp_path / "mf2" / "metrics.csv", [{**r, "env_steps": 2 * r["env_steps"]} for r in fast])
+  for dirs_, kw, field, says in (
+    ([tmp_path / "mf"], dict(mf_dirs=dirs), "dirs", "no ppo evaluations"),  # DIRS need PPO, --mf's MF
+    (dirs, dict(mf_dirs=[tmp_path]), "mf", "holds no metrics.csv"),
+    (dirs, dict(mf_dirs=[]), "mf", "at least one"),
+    (dirs, dict(mf_dirs=[tmp_path / "mf", tmp_path / "mf"]), "mf", "given twice"),
+    (dirs, dict(mf_dirs=[tmp_path / "mf", tmp_path / "mf2"]), "mf", "evaluates MF at"),
+    (dirs, dict(plot=tmp_path / "no" / "c.png"), "plot", "is not a directory"),
+  ):
+    with pytest.raises(configs.ConfigError, match=says) as e:
+      api.compare_mbmf(dirs_, **kw)
+    assert e.value.field == field
+  assert cli.main(["mbmf", "compare", *dirs, "--mf", str(tmp_path / "mf"), str(tmp_path / "mf2")]) == 2
+  assert "--mf" in capsys.readouterr().err  # the CLI's line names the option
 
 
 def test_brax_steps_is_what_brax_ran():

@@ -135,7 +135,7 @@ def cmd_mbmf_compare(args, cmd: Command) -> int:
   from mbrl_jax import api, mbmf_compare
 
   cmd.base = "MBMF_DIR"
-  return _say(mbmf_compare.format_comparison(api.compare_mbmf(args.dirs, args.mf, args.plot)))
+  return _say(mbmf_compare.format_comparison(api.compare_mbmf(args.dirs, mf_dirs=args.mf, plot=args.plot)))
 
 
 def cmd_render(args, cmd: Command) -> int:
