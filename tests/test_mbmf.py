@@ -563,6 +563,8 @@ def test_the_seed_study_leaves_a_stage_that_would_not_fit(distill_run, tmp_path,
     mbmf_seeds.main()
   said = [line.split(",")[0] for line in capsys.readouterr().out.splitlines()]
   assert said[0].startswith("mbrl-jax mbmf: ") and said[1:] == [  # the first: mbmf's line for run 1
+    "not finished: run 1's ppo stage waits for its distill stage",  # which failed: its MF is still tried
+    "not finished: run 1's mf stage may take 30 s",
     "not finished: run 1's mbmf exited 2",
     "not finished: run 0's ppo stage may take 20 s",
     "not finished: run 0's mf stage may take 30 s",
