@@ -78,15 +78,16 @@ def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -
   """The seed-mean MB-MF curve against the seed-mean MF curve (`run_mbmf` rows per seed; MF's from
   `mf_rows_by_seed` where given, e.g. one MF baseline for MB-MF runs of several experts).
 
-  Returns {"seeds", "mf_seeds" (how many of each), "mf_apart" (MF from `mf_rows_by_seed`), "points": [{env_steps, mbmf_return,
-  mf_steps_to_reach, ratio}], "mf_final",
-  "mf_final_steps", "mbmf_steps_to_mf_final", "fraction_of_mf_steps", "clone", "lowest_after_clone"}:
+  Returns {"seeds", "mf_seeds" (how many of each), "mf_apart" (MF from `mf_rows_by_seed`),
+  "points": [{env_steps, mbmf_return, mf_steps_to_reach, ratio}], "mf_final", "mf_final_steps",
+  "mbmf_steps_to_mf_final", "fraction_of_mf_steps", "clone", "lowest_after_clone"}:
   for each MB-MF evaluation, the real steps the MF curve needed to reach its return (linear between
   MF's evaluations; None if it never did) and their ratio to MB-MF's own; then the real steps MB-MF
   needed to reach MF's final return, as a fraction of MF's (Nagabandi et al.: a third to a fifth),
   and the lowest MB-MF return after its first evaluation (the clone's) against the clone's."""
+  mf_rows = rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed
   ms, mr, _, _ = mean_curve(rows_by_seed, "ppo")
-  fs, fr, _, _ = mean_curve(rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed, "mf")
+  fs, fr, _, _ = mean_curve(mf_rows, "mf")
   points = []
   for s, r in zip(ms, mr):
     reach = _steps_to_reach(fs, fr, r)
@@ -96,7 +97,7 @@ def compare_curves(rows_by_seed: dict, mf_rows_by_seed: Optional[dict] = None) -
   to_final = _steps_to_reach(ms, mr, fr[-1])
   return {
     "seeds": len(rows_by_seed),
-    "mf_seeds": len(rows_by_seed if mf_rows_by_seed is None else mf_rows_by_seed),
+    "mf_seeds": len(mf_rows),
     "mf_apart": mf_rows_by_seed is not None,
     "points": points,
     "mf_final": float(fr[-1]),
