@@ -120,11 +120,12 @@ class Expert:
     idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
     return d.obs[idx], d.action[idx], d.is_val[idx]
 
-  def make_labeler(self, samples: int = 1, batch: int = 64):
+  def make_labeler(self, samples: int = 1, batch: int = 64, iterations=None):
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model, each the mean of
     `samples` plans with independent keys, every plan from the planner's initial state (cold: the
-    states need not be consecutive; `distill.relabel` uses it)."""
-    plan_fn = self.model_planner()
+    states need not be consecutive; `distill.relabel` uses it), with `iterations` refinement
+    rounds per plan (None: the run's own; `model_planner`)."""
+    plan_fn = self.model_planner(iterations)
     pstate = self.initial_planner_state(())
     params = self.state.model.params
 

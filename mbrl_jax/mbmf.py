@@ -58,6 +58,29 @@ def eval_key(config: MBMFConfig) -> jax.Array:
   return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5E)
 
 
+RELABEL_CHUNK = 512  # states per relabelling call: a progress line and a safe point between calls
+
+
+def relabel(expert: Expert, dc, obs, key) -> jax.Array:
+  """The expert's recorded states obs [M, O] labelled afresh ([M, A]): each label the mean of
+  `dc.label_samples` cold plans of `dc.label_iterations` rounds (`Expert.make_labeler`).
+
+  A label of many CEM rounds costs seconds on a CPU, so the states go in chunks of RELABEL_CHUNK,
+  each logged and followed by `interrupts.check()`. The last chunk is padded to the chunk's size
+  (one compiled program), and chunk i's key is `fold_in(key, i)`."""
+  labels = jax.jit(expert.make_labeler(dc.label_samples, iterations=dc.label_iterations))
+  m, out, start = obs.shape[0], [], time.perf_counter()
+  for i, lo in enumerate(range(0, m, RELABEL_CHUNK)):
+    chunk = obs[lo : lo + RELABEL_CHUNK]
+    pad = RELABEL_CHUNK - chunk.shape[0]
+    chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[-1:], (pad,) + chunk.shape[1:])]) if pad else chunk
+    out.append(jax.block_until_ready(labels(chunk, jax.random.fold_in(key, i)))[: RELABEL_CHUNK - pad])
+    done = lo + RELABEL_CHUNK - pad
+    logger.info(f"[distill] relabelled {done}/{m} states ({time.perf_counter() - start:.0f} s)")
+    interrupts.check()
+  return jnp.concatenate(out)
+
+
 def distill(
   expert: Expert,
   config: MBMFConfig,
@@ -96,7 +119,7 @@ def distill(
   obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)
-    actions = jax.jit(expert.make_labeler(dc.label_samples))(obs, relabel_key)
+    actions = relabel(expert, dc, obs, relabel_key)
   dagger_steps, best = 0, None  # best: (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
@@ -233,7 +256,8 @@ def run_stages(
       )
   else:
     expert = Expert(run_dir, run_index or 0)
-    if config.distill.dagger_rounds and "distill" in stages:  # the labeller builds: its errors before any file
+    labels = config.distill.dagger_rounds or config.distill.relabel
+    if labels and "distill" in stages:  # the labeller builds: its errors before any file
       expert.model_planner(config.distill.label_iterations)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
   record = mbmf_dir.prepare(out, config, expert, expert.index, stages)

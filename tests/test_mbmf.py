@@ -248,6 +248,25 @@ def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
   assert gap[8] <= 0.5 * gap[1] + 1e-9, gap  # the mean of 8 draws: 1/8 of one draw's variance
 
 
+def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypatch):
+  """`distill.relabel` labels the states chunk by chunk (the last one padded), each chunk as the
+  labeller labels it alone with its folded key, with `label_iterations` CEM rounds per plan."""
+  expert, *_ = _dagger_setup(distill_run, "cem")
+  obs = expert.latest_mpc_data(1)[0][:7]
+  monkeypatch.setattr(mbmf, "RELABEL_CHUNK", 3)
+  dc = configs.replace(TINY, **{"distill.relabel": True, "distill.label_iterations": 1}).distill
+  key = jax.random.PRNGKey(3)
+  with captured_logs() as logs:
+    got = np.asarray(mbmf.relabel(expert, dc, obs, key))
+  assert got.shape == (7, 1) and any("relabelled 7/7 states" in line for line in logs)
+  one_round = jax.jit(expert.make_labeler(iterations=1))
+  np.testing.assert_allclose(got[3:6], one_round(obs[3:6], jax.random.fold_in(key, 1)), rtol=1e-5, atol=1e-6)
+  padded = jnp.concatenate([obs[6:], obs[6:], obs[6:]])
+  np.testing.assert_allclose(got[6:], one_round(padded, jax.random.fold_in(key, 2))[:1], rtol=1e-5, atol=1e-6)
+  own_rounds = np.asarray(jax.jit(expert.make_labeler())(obs[:3], jax.random.fold_in(key, 0)))
+  assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
+
+
 @pytest.mark.slow  # the whole pipeline's fixture
 def test_a_stage_asked_alone_writes_every_committed_stages_rows(mbmf_run, mb_run):
   """`mbmf --stages mf` where distill and ppo committed before: metrics.csv keeps their rows (the

@@ -46,9 +46,10 @@ class DistillConfig:
       step's plan (the planner follows the policy's episode, as the expert's own MPC episodes were
       made), "cold" from the planner's initial state. Random shooting reads none of them.
       docs/RESULTS.md gives the effect of each on a CEM expert.
-    label_iterations: refinement rounds of each DAgger label's plan (a CEM-family planner's;
-      None: the run's own): a label from the policy's plan can search further than one control
-      step of the warm-started expert does.
+    label_iterations: refinement rounds of each DAgger or `relabel` label's plan (a CEM-family
+      planner's; None: the run's own): a label from the policy's plan can search further than one
+      control step of the warm-started expert does, and a cold plan needs more rounds than a warm
+      one to be as good (docs/RESULTS.md).
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.
