@@ -39,8 +39,9 @@ class DistillConfig:
     dagger_episodes: policy episodes per DAgger round (a batch of envs).
     label_samples: plans averaged into each expert label (DAgger's and `relabel`'s): the mean of
       random shooting's noisy choices, which is what cloning would fit from endless data.
-    relabel: label the expert's recorded states afresh (label_samples plans each) instead of
-      cloning the single noisy action the expert took there.
+    relabel: label the expert's recorded states afresh (label_samples cold plans of
+      label_iterations rounds each) instead of cloning the single noisy action the expert took
+      there. docs/RESULTS.md measures it for random shooting and for a CEM expert.
     label_start: where each DAgger label's plan starts: "policy" from the policy's own action
       sequence through the model (a label refines the policy's choice), "warm" from the previous
       step's plan (the planner follows the policy's episode, as the expert's own MPC episodes were
