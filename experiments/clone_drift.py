@@ -1,0 +1,80 @@
+"""Whether a distilled policy leaves the states it was cloned on: its actions against fresh cold
+plans of the run's planner on the expert's recorded states, and on the states of the policy's own
+evaluator episodes.
+
+    python experiments/clone_drift.py runs/pets-cpu-s0 runs/relabel30 --iterations 30
+
+MB_DIR is the expert's MB run; MBMF_DIR holds the distilled policy (`mbmf --stages distill`), whose
+labels were cold plans of `--iterations` rounds (`distill.relabel`). Three sets of states: every
+8th of the expert's last MPC episode, the first 64 steps of the policy's first evaluator episode,
+and every 15th step after them. Each row: the mean squared difference per action dimension between
+the policy's mode action and one cold plan's first action, the plans' variance over the set, the
+mean |action| of each, and the mean squared distance from each state to the nearest state of the
+expert's last episode. Prints the evaluator's returns and a table.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+from _script import ScriptParser
+
+from mbrl_jax import distill as distill_lib
+from mbrl_jax import envs, mbmf, mbmf_dir
+
+
+def drift_rows(expert: mbmf.Expert, mbmf_path: Path, iterations: int, key) -> tuple:
+  """(the evaluator's returns [E], {set name: row}) for the distilled policy of `mbmf_path`."""
+  config, params = mbmf_dir.load_policy(mbmf_path, "distill")
+  env = expert.env
+  nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
+  T = expert.config.env.episode_length
+  ev = jax.jit(mbmf.make_evaluator(env, nets, T, config.eval_episodes))(params, mbmf.eval_key(config))
+  label = jax.jit(expert.make_labeler(iterations=iterations))
+  recorded = np.asarray(expert.latest_mpc_data(1)[0][:T])  # the last episode's states, in order
+  sets = {
+    "the expert's last episode, every 8th state": recorded[::8],
+    "the policy's episode 0, steps 0-63": np.asarray(ev.obs[:64, 0]),
+    "the policy's episode 0, every 15th step after": np.asarray(ev.obs[64::15, 0]),
+  }
+  rows = {}
+  for name, obs in sets.items():
+    plans, acts = np.asarray(label(obs, key)), np.asarray(act(params, obs))
+    nearest = np.sum(np.square(obs[:, None] - recorded[None]), axis=-1).min(axis=1)
+    rows[name] = {
+      "states": obs.shape[0],
+      "policy_vs_plan_mse": float(np.mean(np.square(acts - plans))),
+      "plan_var": float(np.mean(np.var(plans, axis=0))),
+      "plan_abs": float(np.mean(np.abs(plans))),
+      "policy_abs": float(np.mean(np.abs(acts))),
+      "nearest_sq_distance": float(np.mean(nearest)),
+    }
+  return np.asarray(ev.returns), rows
+
+
+def main() -> None:
+  p = ScriptParser(description=__doc__.split("\n")[0])
+  p.add_argument("mb_dir", type=Path, help="the expert's finished MB directory")
+  p.add_argument("mbmf_dir", type=Path, help="an MB-MF directory with a finished distill stage")
+  p.add_argument("--iterations", type=int, required=True, help="the cold plans' CEM rounds")
+  p.add_argument("--run-index", type=int, default=0)
+  args = p.parse_args()
+  if args.iterations < 1:
+    p.error(f"--iterations: must be an integer >= 1 (got {args.iterations})")
+  expert = mbmf.Expert(args.mb_dir, args.run_index)
+  returns, rows = drift_rows(expert, args.mbmf_dir, args.iterations, jax.random.PRNGKey(11))
+  print(f"the policy on the evaluator's episodes: {', '.join(f'{r:.1f}' for r in returns)} (mean {returns.mean():.1f})")
+  print(
+    "| states | n | policy vs plan MSE | plans' variance | mean abs plan | mean abs policy | sq. distance to the expert's |"
+  )
+  print("| --- | --- | --- | --- | --- | --- | --- |")
+  for name, r in rows.items():
+    cells = (r["policy_vs_plan_mse"], r["plan_var"], r["plan_abs"], r["policy_abs"], r["nearest_sq_distance"])
+    print(f"| {name} | {r['states']} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+
+
+if __name__ == "__main__":
+  main()
