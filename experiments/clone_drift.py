@@ -5,9 +5,9 @@ evaluator episodes.
     python experiments/clone_drift.py runs/pets-cpu-s0 runs/relabel30 --iterations 30
 
 MB_DIR is the expert's MB run; MBMF_DIR holds the distilled policy (`mbmf --stages distill`), whose
-labels were cold plans of `--iterations` rounds (`distill.relabel`). Three sets of states: every
-8th of the expert's last MPC episode, the first 64 steps of the policy's first evaluator episode,
-and every 15th step after them. Each row: the mean squared difference per action dimension between
+labels were cold plans of `--iterations` rounds (`distill.relabel`; default: the run's own). Three sets of states: every
+8th of the expert's last MPC episode, the first 64 steps (half of a shorter episode) of the
+policy's first evaluator episode, and every 15th step after them. Each row: the mean squared difference per action dimension between
 the policy's mode action and one cold plan's first action, the plans' variance over the set, the
 mean |action| of each, and the mean squared distance from each state to the nearest state of the
 expert's last episode. Prints the evaluator's returns and a table.
@@ -35,10 +35,11 @@ def drift_rows(expert: mbmf.Expert, mbmf_path: Path, iterations: int, key) -> tu
   ev = jax.jit(mbmf.make_evaluator(env, nets, T, config.eval_episodes))(params, mbmf.eval_key(config))
   label = jax.jit(expert.make_labeler(iterations=iterations))
   recorded = np.asarray(expert.latest_mpc_data(1)[0][:T])  # the last episode's states, in order
+  early = min(64, T // 2)  # a short episode (the tests' bodies) keeps both of the policy's sets
   sets = {
     "the expert's last episode, every 8th state": recorded[::8],
-    "the policy's episode 0, steps 0-63": np.asarray(ev.obs[:64, 0]),
-    "the policy's episode 0, every 15th step after": np.asarray(ev.obs[64::15, 0]),
+    f"the policy's episode 0, steps 0-{early - 1}": np.asarray(ev.obs[:early, 0]),
+    "the policy's episode 0, every 15th step after": np.asarray(ev.obs[early::15, 0]),
   }
   rows = {}
   for name, obs in sets.items():
@@ -59,10 +60,10 @@ def main() -> None:
   p = ScriptParser(description=__doc__.split("\n")[0])
   p.add_argument("mb_dir", type=Path, help="the expert's finished MB directory")
   p.add_argument("mbmf_dir", type=Path, help="an MB-MF directory with a finished distill stage")
-  p.add_argument("--iterations", type=int, required=True, help="the cold plans' CEM rounds")
+  p.add_argument("--iterations", type=int, default=None, help="the cold plans' CEM rounds (default: the run's own)")
   p.add_argument("--run-index", type=int, default=0)
   args = p.parse_args()
-  if args.iterations < 1:
+  if args.iterations is not None and args.iterations < 1:
     p.error(f"--iterations: must be an integer >= 1 (got {args.iterations})")
   expert = mbmf.Expert(args.mb_dir, args.run_index)
   returns, rows = drift_rows(expert, args.mbmf_dir, args.iterations, jax.random.PRNGKey(11))

@@ -267,6 +267,20 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
 
 
+def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(distill_run, monkeypatch):
+  """experiments/clone_drift.py: the evaluator's returns as the distill rows give them, and per set
+  of states finite rows; the expert's own states lie at distance 0 from themselves."""
+  out, rows, run, _ = distill_run
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import clone_drift
+
+  returns, drift = clone_drift.drift_rows(mbmf.Expert(run), out, None, jax.random.PRNGKey(0))
+  chosen = [r for r in rows if r["stage"] == "distill" and r["chosen"]]
+  assert returns.shape == (TINY.eval_episodes,) and abs(float(returns.mean()) - chosen[0]["return_mean"]) < 1e-3
+  assert len(drift) == 3 and all(np.isfinite(list(r.values())).all() for r in drift.values())
+  assert list(drift.values())[0]["nearest_sq_distance"] == 0.0
+
+
 @pytest.mark.slow  # the whole pipeline's fixture
 def test_a_stage_asked_alone_writes_every_committed_stages_rows(mbmf_run, mb_run):
   """`mbmf --stages mf` where distill and ppo committed before: metrics.csv keeps their rows (the
