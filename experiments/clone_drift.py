@@ -4,13 +4,14 @@ evaluator episodes.
 
     python experiments/clone_drift.py runs/pets-cpu-s0 runs/relabel30 --iterations 30
 
-MB_DIR is the expert's MB run; MBMF_DIR holds the distilled policy (`mbmf --stages distill`), whose
-labels were cold plans of `--iterations` rounds (`distill.relabel`; default: the run's own). Three sets of states: every
-8th of the expert's last MPC episode, the first 64 steps (half of a shorter episode) of the
-policy's first evaluator episode, and every 15th step after them. Each row: the mean squared difference per action dimension between
-the policy's mode action and one cold plan's first action, the plans' variance over the set, the
-mean |action| of each, and the mean squared distance from each state to the nearest state of the
-expert's last episode. Prints the evaluator's returns and a table.
+MB_DIR is the expert's MB run; MBMF_DIR holds the distilled policy (`mbmf --stages distill`),
+whose labels were cold plans of `--iterations` rounds (`distill.relabel`; default: the run's
+own). Three sets of states: every 8th of the expert's last MPC episode, the first 64 steps (half
+of a shorter episode) of the policy's first evaluator episode, and every 15th step after them.
+Each row: the mean squared difference per action dimension between the policy's mode action and
+one cold plan's first action, the plans' variance over the set, the mean |action| of each, and the
+mean squared distance from each state to the nearest state of the expert's last episode. Prints
+the evaluator's returns and a table.
 """
 
 from __future__ import annotations

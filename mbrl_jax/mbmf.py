@@ -72,11 +72,10 @@ def relabel(expert: Expert, dc, obs, key) -> jax.Array:
   m, out, start = obs.shape[0], [], time.perf_counter()
   for i, lo in enumerate(range(0, m, RELABEL_CHUNK)):
     chunk = obs[lo : lo + RELABEL_CHUNK]
-    pad = RELABEL_CHUNK - chunk.shape[0]
-    chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[-1:], (pad,) + chunk.shape[1:])]) if pad else chunk
-    out.append(jax.block_until_ready(labels(chunk, jax.random.fold_in(key, i)))[: RELABEL_CHUNK - pad])
-    done = lo + RELABEL_CHUNK - pad
-    logger.info(f"[distill] relabelled {done}/{m} states ({time.perf_counter() - start:.0f} s)")
+    n = chunk.shape[0]
+    chunk = jnp.pad(chunk, ((0, RELABEL_CHUNK - n), (0, 0)), mode="edge")  # the last state repeated
+    out.append(jax.block_until_ready(labels(chunk, jax.random.fold_in(key, i)))[:n])
+    logger.info(f"[distill] relabelled {lo + n}/{m} states ({time.perf_counter() - start:.0f} s)")
     interrupts.check()
   return jnp.concatenate(out)
 
