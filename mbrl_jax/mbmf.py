@@ -85,11 +85,17 @@ def distill(
   config: MBMFConfig,
   on_row: Callable[[dict], None] = lambda row: None,
   evaluate: Optional[Callable] = None,
+  data: Optional[tuple] = None,
+  labels_path: Optional[Path] = None,
 ):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   `evaluate`: the jitted `make_evaluator` of the stages (run_stages passes its one, so that every
   stage shares one compiled evaluator); None builds it here.
+  `data`: an earlier distillation's (`mbmf_dir.load_labels`) to start from instead of the expert's
+  MPC episodes; its DAgger rounds' real steps count as this one's. `labels_path`: where each
+  round's data goes before its fit (`mbmf_dir.save_labels`), so that labels that took long to make
+  outlive an interrupted run.
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (docs/RESULTS.md: seed 0's rounds 458.4 -> 238.7), and
@@ -115,13 +121,20 @@ def distill(
       networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta, dc.label_iterations
     )
   )
-  obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
+  if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
+    obs, actions, is_val, meta = data
+    dagger_steps = int(meta["dagger_steps"])
+  else:
+    obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
+    dagger_steps = 0
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)
     actions = relabel(expert, dc, obs, relabel_key)
-  dagger_steps, best = 0, None  # best: (return, round, params)
+  best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
+    if labels_path is not None:
+      mbmf_dir.save_labels(labels_path, obs, actions, is_val, _labels_meta(expert, dc, round_, dagger_steps))
     fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
     row = _round_row(round_, obs.shape[0], m, evaluate(params, eval_key(config)), expert.env_steps + dagger_steps)
@@ -149,6 +162,19 @@ def distill(
       f"{dc.dagger_rounds + 1} rounds"
     )
   return best[2], rows, dagger_steps
+
+
+def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
+  """What labels.npz records of its data: the body, the expert that labelled it and how."""
+  labels = {k: getattr(dc, k) for k in ("relabel", "label_start", "label_iterations", "label_samples", "labels_from")}
+  return {
+    "env": expert.config.env.name,
+    "expert": str(expert.run_dir),
+    "iteration": int(expert.iteration),
+    "round": round_,
+    "dagger_steps": dagger_steps,
+    **labels,
+  }
 
 
 def _round_row(round_: int, samples: int, m, ev: Evaluation, env_steps: int) -> dict:
@@ -259,6 +285,13 @@ def run_stages(
     if labels and "distill" in stages:  # the labeller builds: its errors before any file
       expert.model_planner(config.distill.label_iterations)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
+  data = None
+  to_distill = {"distill", "ppo"} & set(stages) and "distill" not in mbmf_dir.committed_stages(out)
+  if config.distill.labels_from is not None and to_distill:
+    env = expert.env  # read before any file: its errors first
+    data = mbmf_dir.load_labels(
+      config.distill.labels_from, expert.config.env.name, envs.observation_size(env), env.action_size
+    )
   record = mbmf_dir.prepare(out, config, expert, expert.index, stages)
   env = expert.env
   T = expert.config.env.episode_length
@@ -269,7 +302,7 @@ def run_stages(
   results: dict = {}
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, on_row, evaluate)
+    params, rows, dagger_steps = distill(expert, config, on_row, evaluate, data, out / mbmf_dir.LABELS)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   if "distill" in stages or "ppo" in stages:

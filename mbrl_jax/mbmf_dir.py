@@ -1,6 +1,7 @@
 """An MB-MF directory (RUN/mbmf, or wherever `mbmf --out` put it): its config.json, the record of
 its expert (expert.json, `expert.Expert.record`), and one Orbax checkpoint per stage (distill, ppo,
-mf). `prepare` checks a directory against the config and expert that a call brings before
+mf), and labels.npz, the data that distillation's last round fitted (`save_labels`; a later
+distillation starts from it through `distill.labels_from`). `prepare` checks a directory against the config and expert that a call brings before
 anything is written; `stage` reuses a committed stage or saves a new one; `load_policy` reads one
 for render and evaluate. `mbmf.run_stages` runs the stages.
 """
@@ -13,6 +14,7 @@ from pathlib import Path
 from typing import Optional
 
 import jax
+import numpy as np
 
 from mbrl_jax import configs, envs, rundir
 from mbrl_jax import distill as distill_lib
@@ -79,6 +81,45 @@ def load_policy(mbmf_dir: Path, stage: str):
   finally:
     ckpt.close()
   return config, params
+
+
+LABELS = "labels.npz"
+
+
+def save_labels(path: Path, obs, actions, is_val, meta: dict) -> None:
+  """Writes distillation data, obs [M, O], actions [M, A] and is_val [M] (the held-out split), and
+  `meta` (JSON: who labelled them, the real steps their DAgger rounds took) to `path`, whole."""
+
+  def write(tmp: Path) -> None:
+    with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to a path
+      arrays = {"obs": obs, "actions": actions, "is_val": is_val}
+      np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **{k: np.asarray(v) for k, v in arrays.items()})
+
+  rundir.replace_with(path, write)
+
+
+def load_labels(path, env_name: str, obs_dim: int, action_dim: int) -> tuple:
+  """(obs [M, O], actions [M, A], is_val [M], meta) that `save_labels` wrote for env `env_name`.
+  ConfigError('distill.labels_from') where the file is missing or unreadable, or holds another
+  body's data."""
+  field = "distill.labels_from"
+  try:
+    with np.load(Path(path)) as f:
+      obs, actions, is_val = f["obs"], f["actions"], f["is_val"].astype(bool)
+      meta = json.loads(str(f["meta"]))
+  except (OSError, KeyError, ValueError) as e:
+    raise configs.ConfigError(field, f"{path} is not distillation data written by `mbmf` ({e})") from None
+  if meta.get("env") != env_name or obs.shape[1:] != (obs_dim,) or actions.shape[1:] != (action_dim,):
+    raise configs.ConfigError(
+      field,
+      f"{path} holds {meta.get('env')}'s data ({obs.shape[1:]} observations, {actions.shape[1:]} actions), "
+      f"not {env_name}'s (({obs_dim},), ({action_dim},))",
+    )
+  if not obs.shape[0] == actions.shape[0] == is_val.shape[0] or obs.shape[0] == 0:
+    raise configs.ConfigError(
+      field, f"{path}: {obs.shape[0]} states, {actions.shape[0]} labels, {is_val.shape[0]} splits"
+    )
+  return obs, actions, is_val, meta
 
 
 def in_place_out(mbmf_dir: Path, out: Optional[Path]) -> Path:

@@ -267,6 +267,38 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
 
 
+def test_distillation_keeps_its_data_and_a_later_one_goes_on_from_it(distill_run, tmp_path):
+  """OUT/labels.npz holds the data that the last round fitted and the real steps of its DAgger
+  rounds; `distill.labels_from` starts another distillation from it (no labelling again, those
+  steps counted) and refuses a missing file or another body's data by the field, before any file."""
+  out, rows, run, mb = distill_run
+  env = envs.make_env(mb.env)
+  sizes = (mb.env.name, envs.observation_size(env), env.action_size)
+  obs, actions, is_val, meta = mbmf_dir.load_labels(out / mbmf_dir.LABELS, *sizes)
+  rounds = [r for r in rows if r["stage"] == "distill"]
+  assert obs.shape[0] == actions.shape[0] == is_val.shape[0] == rounds[-1]["samples"]
+  assert meta["round"] == TINY.distill.dagger_rounds and meta["expert"] == str(run)
+  assert meta["dagger_steps"] == rounds[-1]["env_steps"] - rounds[0]["env_steps"] > 0
+  again = configs.replace(
+    TINY,
+    **{"distill.labels_from": str(out / mbmf_dir.LABELS), "distill.dagger_rounds": 0, "distill.evaluate_expert": False},
+  )
+  (row,) = mbmf.run_stages(run, again, stages=("distill",), out=tmp_path / "again")[-1:]
+  assert (row["round"], row["samples"], row["env_steps"]) == (0, obs.shape[0], rounds[-1]["env_steps"])
+  copy = mbmf_dir.load_labels(tmp_path / "again" / mbmf_dir.LABELS, *sizes)
+  np.testing.assert_array_equal(copy[0], obs)
+  np.testing.assert_array_equal(copy[1], actions)
+  assert copy[3]["dagger_steps"] == meta["dagger_steps"] and copy[3]["labels_from"] == again.distill.labels_from
+  mbmf_dir.save_labels(tmp_path / "other.npz", obs, actions, is_val, {**meta, "env": "hopper"})
+  for bad in (tmp_path / "missing.npz", tmp_path / "other.npz"):
+    with pytest.raises(configs.ConfigError) as e:
+      mbmf.run_stages(run, configs.replace(again, **{"distill.labels_from": str(bad)}), ("distill",), tmp_path / "no")
+    assert e.value.field == "distill.labels_from" and not (tmp_path / "no").exists()
+  with pytest.raises(configs.ConfigError) as e:
+    configs.replace(again, **{"distill.relabel": True})
+  assert e.value.field == "distill.labels_from"
+
+
 def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(distill_run, monkeypatch):
   """experiments/clone_drift.py: the evaluator's returns as the distill rows give them, and per set
   of states finite rows; the expert's own states lie at distance 0 from themselves."""

@@ -51,6 +51,10 @@ class DistillConfig:
       planner's; None: the run's own): a label from the policy's plan can search further than one
       control step of the warm-started expert does, and a cold plan needs more rounds than a warm
       one to be as good (docs/RESULTS.md).
+    labels_from: an earlier distillation's data (its OUT/labels.npz: the states and labels its last
+      round fitted, and the real steps its DAgger rounds took) to start from instead of the
+      expert's MPC episodes, so that more DAgger rounds go on from it without labelling its
+      states again; None starts from the expert's episodes (`last_iterations`).
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.
@@ -70,6 +74,7 @@ class DistillConfig:
   relabel: bool = False
   label_start: str = "policy"
   label_iterations: Optional[int] = None
+  labels_from: Optional[str] = None
   dagger_beta: float = 0.0
   evaluate_expert: bool = True
 
@@ -94,6 +99,13 @@ class DistillConfig:
     _check_float(self, "dagger_beta", 0.0, 1.0)
     if self.label_iterations is not None:
       _check_int(self, "label_iterations", 1)
+    if self.labels_from is not None:
+      _check(
+        isinstance(self.labels_from, str) and self.labels_from != "", "labels_from", "must be a path", self.labels_from
+      )
+      _check(
+        not self.relabel, "labels_from", "starts from labels already made: relabel must be false", self.labels_from
+      )
     _check_float(self, "learning_rate", 0.0, 1.0, low_open=True)
 
 
