@@ -66,9 +66,13 @@ def _steps_to_reach(steps, returns, target: float) -> Optional[float]:
 
 def mean_curve(rows_by_seed: dict, stage: str):
   """(real steps [N], mean return [N], min [N], max [N]) over seeds of one stage's evaluations, by
-  evaluation index (the seeds share the PPO budget); N is the fewest evaluations any seed has."""
+  evaluation index (the seeds share the PPO budget). ValueError where the seeds have other numbers
+  of evaluations (another budget, or a stage cut short): a mean over the fewest would hide it."""
   parts = [[r for r in rows if r["stage"] == stage] for rows in rows_by_seed.values()]
-  n = min(len(p) for p in parts)
+  counts = {seed: len(p) for seed, p in zip(rows_by_seed, parts)}
+  if len(set(counts.values())) != 1 or not min(counts.values()):
+    raise ValueError(f"the seeds' {stage} evaluations by seed are {counts}: the mean is taken by evaluation")
+  n = len(parts[0])
   steps = np.array([[p[i]["env_steps"] for i in range(n)] for p in parts], dtype=float)
   ret = np.array([[p[i]["return_mean"] for i in range(n)] for p in parts], dtype=float)
   return steps.mean(axis=0), ret.mean(axis=0), ret.min(axis=0), ret.max(axis=0)
@@ -158,6 +162,12 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
     if grid != grids[first]:
       field = "dirs" if mf_rows is None else "mf"
       raise configs.ConfigError(field, f"{d} evaluates MF at {grid}, {first} at {grids[first]} (real steps)")
+  # MB-MF's real steps differ by seed (the MB and DAgger steps before PPO), its evaluations' number not
+  counts = {d: sum(r["stage"] == "ppo" for r in rows) for d, rows in mbmf_rows.items()}
+  first = next(iter(counts))
+  for d, n in counts.items():
+    if n != counts[first]:
+      raise configs.ConfigError("dirs", f"{d} has {n} PPO evaluations, {first} {counts[first]}")
   if plot is not None:
     curves = mbmf_rows
     if mf_rows is not None:  # each stage from its own directories

@@ -575,7 +575,12 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   assert "the mean over 2 seed(s) (MF's over 1 other directories)" in capsys.readouterr().out
   (tmp_path / "mf2").mkdir()  # MF of another budget: its evaluations fall at other steps
   reporting.write_metrics_csv(tmp_path / "mf2" / "metrics.csv", [{**r, "env_steps": 2 * r["env_steps"]} for r in fast])
+  (tmp_path / "short").mkdir()  # a seed whose PPO stopped an evaluation early: no mean over the fewest
+  reporting.write_metrics_csv(tmp_path / "short" / "metrics.csv", rows([400.0, 500.0]))
+  with pytest.raises(ValueError, match="evaluations by seed are"):
+    mbmf_compare.compare_curves({0: by_seed[0], 1: rows([400.0, 500.0])})
   for dirs_, kw, field, says in (
+    ([*dirs, tmp_path / "short"], {}, "dirs", "has 2 PPO evaluations"),
     ([tmp_path / "mf"], dict(mf_dirs=dirs), "dirs", "no ppo evaluations"),  # DIRS need PPO, --mf's MF
     (dirs, dict(mf_dirs=[tmp_path]), "mf", "holds no metrics.csv"),
     (dirs, dict(mf_dirs=[]), "mf", "at least one"),
