@@ -14,6 +14,10 @@
 #   envs             every registered body at the paper and pets presets, 3 seeds each (env table)
 #   mbmf             MB vs MB-MF vs MF over 3 seeds at brax's PPO scale ($STEPS PPO steps, default 20 M);
 #                    its state comes back as $OUT/mbmf.tgz, and STATE=that file (carried) goes on from it
+#   clone            RUN=DIR (a carried MB run: config.json, metrics.csv and its last checkpoint are
+#                    enough): `mbmf RUN --stages distill ARGS` at the cpu MB-MF preset ($PRESET) into
+#                    /tmp/mbrl-clone-$TAG, which comes back as $OUT/clone-$TAG.tgz (labels.npz included:
+#                    `--set distill.labels_from=` it goes on with more DAgger rounds)
 #   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
 #   env-options      MJX defaults against line search 4 + tolerance 1e-5, 3 seeds
 #   solver           MJX step traces per solver setting, then a paper run at line search 4 + tolerance 1e-5
@@ -122,6 +126,16 @@ sys.exit(any('distill' not in mbmf_dir.committed_stages('$out/run%d' % i) for i 
     if [ -f "$out/finished" ]; then echo "mbmf: finished"
     elif grep -q "'s mbmf exited" "$OUT/mbmf_log.txt"; then echo "mbmf: not finished: a run's mbmf failed (its error above)"
     else echo "mbmf: not finished; run the same command again"; fi | tee -a "$OUT/mbmf_log.txt" ;;
+  clone)  # SIGTERM at $LIMIT stops it at a relabelled chunk or a DAgger round; labels.npz keeps the data so far
+    [ -f "${RUN:-}/config.json" ] || { echo "gpu.sh clone: RUN=an MB run directory in the working tree" >&2; exit 2; }
+    out=/tmp/mbrl-clone-${TAG:-clone}
+    pack() { tar czf "$OUT/clone-${TAG:-clone}.tgz.part" -C /tmp "mbrl-clone-${TAG:-clone}" 2>/dev/null &&
+      mv -f "$OUT/clone-${TAG:-clone}.tgz.part" "$OUT/clone-${TAG:-clone}.tgz"; }
+    ( trap exit TERM; while sleep 30 & wait $!; do pack; done ) &
+    pid=$!
+    timeout --foreground -s TERM "${LIMIT:-500}" python -m mbrl_jax mbmf "$RUN" --preset "${PRESET:-cpu}" \
+      --stages distill --out "$out" "$@" 2>&1 | quiet | tee -a "$OUT/clone-${TAG:-clone}_log.txt"
+    kill "$pid"; wait "$pid" 2>/dev/null; pack ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds

@@ -1,5 +1,6 @@
-"""experiments/gpu.sh, the GPU entry point, runs its sweep task on the CPU as on a device: results
-in $OUT (at most 8 files), the sweep left resumable; an unknown task is refused."""
+"""experiments/gpu.sh, the GPU entry point, runs its sweep and clone tasks on the CPU as on a device:
+results in $OUT (at most 8 files), the sweep left resumable, the clone's directory packed with its
+labels; an unknown task and a clone without its run are refused."""
 
 import os
 import subprocess
@@ -26,5 +27,36 @@ def test_gpu_sh_sweep_task_writes_at_most_8_files_and_finishes(tmp_path):
   files = sorted(p.name for p in out.iterdir())
   assert 1 <= len(files) <= 8 and "summary.md" in files and f"{tag}_log.txt" in files, files
   subprocess.run(["rm", "-rf", f"/tmp/mbrl-{tag}"])
-  bad = subprocess.run(["bash", "experiments/gpu.sh", "nope"], cwd=ROOT, env=env, capture_output=True, text=True)
-  assert bad.returncode == 2 and "unknown task" in bad.stderr
+
+
+def _env(out: Path, **more) -> dict:
+  path = f"{Path(sys.executable).parent}:{os.environ['PATH']}"  # the script's `python` is this one
+  return dict(os.environ, OUT=str(out), MBRL_JAX_CACHE=str(ROOT / ".jax_cache"), PATH=path, **more)
+
+
+def test_gpu_sh_refuses_an_unknown_task_and_a_clone_without_its_run(tmp_path):
+  for argv, says in ((["nope"], "unknown task"), (["clone"], "RUN=an MB run directory")):
+    bad = subprocess.run(
+      ["bash", "experiments/gpu.sh", *argv], cwd=ROOT, env=_env(tmp_path), capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and says in bad.stderr, bad.stderr
+
+
+@pytest.mark.slow  # a distillation in a fresh process
+def test_gpu_sh_clone_task_packs_the_distillation_and_its_labels(full_run, tmp_path):
+  import tarfile
+
+  out = tmp_path / "out"
+  out.mkdir()
+  tag = f"test-{os.getpid()}"
+  env = _env(out, RUN=str(full_run[0]), TAG=tag, LIMIT="300")
+  small = ["distill.dagger_rounds=1", "distill.dagger_episodes=1", "distill.epochs=2", "distill.last_iterations=1"]
+  cmd = ["bash", "experiments/gpu.sh", "clone", "--eval-episodes", "2", "--set", *small]
+  done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+  assert done.returncode == 0, done.stderr[-2000:]
+  assert sorted(p.name for p in out.iterdir()) == [f"clone-{tag}.tgz", f"clone-{tag}_log.txt"]
+  with tarfile.open(out / f"clone-{tag}.tgz") as t:
+    names = t.getnames()
+  assert f"mbrl-clone-{tag}/labels.npz" in names and f"mbrl-clone-{tag}/distill/0/commit_success.txt" in names
+  assert "[distill 1/1]" in (out / f"clone-{tag}_log.txt").read_text()
+  subprocess.run(["rm", "-rf", f"/tmp/mbrl-clone-{tag}"])
