@@ -16,8 +16,8 @@
 #                    its state comes back as $OUT/mbmf.tgz, and STATE=that file (carried) goes on from it
 #   clone            RUN=DIR (a carried MB run: config.json, metrics.csv and its last checkpoint are
 #                    enough): `mbmf RUN --stages distill ARGS` at the cpu MB-MF preset ($PRESET) into
-#                    /tmp/mbrl-clone-$TAG, which comes back as $OUT/clone-$TAG.tgz (labels.npz included:
-#                    `--set distill.labels_from=` it goes on with more DAgger rounds)
+#                    /tmp/mbrl-clone-$TAG, which comes back as $OUT/clone-$TAG.tgz (its labels/ included:
+#                    `--labels-from` one goes on with more DAgger rounds)
 #   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
 #   env-options      MJX defaults against line search 4 + tolerance 1e-5, 3 seeds
 #   solver           MJX step traces per solver setting, then a paper run at line search 4 + tolerance 1e-5
@@ -98,7 +98,8 @@ case "$task" in
     if [ -n "${STATE:-}" ] && [ ! -d "$out" ]; then tar xzf "$STATE" -C /tmp || exit 1; fi
     mkdir -p "$out"
     pack() {  # the sweep's results apart: a sweep directory with them alone is refused as not empty
-      tar czf "$OUT/mbmf.tgz.part" -C /tmp mbrl-mbmf 2>/dev/null &&
+      # without the distillations' labels (~4 MB a seed at the paper preset, and floats hardly compress)
+      tar czf "$OUT/mbmf.tgz.part" --exclude=labels -C /tmp mbrl-mbmf 2>/dev/null &&
         mv -f "$OUT/mbmf.tgz.part" "$OUT/mbmf.tgz" || rm -f "$OUT/mbmf.tgz.part"
       cp -f "$mb/results/summary.md" "$OUT/mb_summary.md" 2>/dev/null
       cp -f "$mb/results/runs.tgz" "$OUT/mb_runs.tgz" 2>/dev/null
@@ -126,16 +127,21 @@ sys.exit(any('distill' not in mbmf_dir.committed_stages('$out/run%d' % i) for i 
     if [ -f "$out/finished" ]; then echo "mbmf: finished"
     elif grep -q "'s mbmf exited" "$OUT/mbmf_log.txt"; then echo "mbmf: not finished: a run's mbmf failed (its error above)"
     else echo "mbmf: not finished; run the same command again"; fi | tee -a "$OUT/mbmf_log.txt" ;;
-  clone)  # SIGTERM at $LIMIT stops it at a relabelled chunk or a DAgger round; labels.npz keeps the data so far
+  clone)  # SIGTERM at $LIMIT stops it between relabelled chunks or DAgger rounds; labels/ keeps each round's data
     [ -f "${RUN:-}/config.json" ] || { echo "gpu.sh clone: RUN=an MB run directory in the working tree" >&2; exit 2; }
-    out=/tmp/mbrl-clone-${TAG:-clone}
-    pack() { tar czf "$OUT/clone-${TAG:-clone}.tgz.part" -C /tmp "mbrl-clone-${TAG:-clone}" 2>/dev/null &&
-      mv -f "$OUT/clone-${TAG:-clone}.tgz.part" "$OUT/clone-${TAG:-clone}.tgz"; }
+    tag=${TAG:-clone}; out=/tmp/mbrl-clone-$tag
+    pack() { [ -d "$out" ] || return 0
+      tar czf "$OUT/clone-$tag.tgz.part" -C /tmp "mbrl-clone-$tag" 2>/dev/null &&
+        mv -f "$OUT/clone-$tag.tgz.part" "$OUT/clone-$tag.tgz" || rm -f "$OUT/clone-$tag.tgz.part"; }
     ( trap exit TERM; while sleep 30 & wait $!; do pack; done ) &
     pid=$!
     timeout --foreground -s TERM "${LIMIT:-500}" python -m mbrl_jax mbmf "$RUN" --preset "${PRESET:-cpu}" \
-      --stages distill --out "$out" "$@" 2>&1 | quiet | tee -a "$OUT/clone-${TAG:-clone}_log.txt"
-    kill "$pid"; wait "$pid" 2>/dev/null; pack ;;
+      --stages distill --out "$out" "$@" 2>&1 | quiet | tee -a "$OUT/clone-${tag}_log.txt"
+    code=${PIPESTATUS[0]}
+    kill "$pid"; wait "$pid" 2>/dev/null; pack
+    if [ "$code" = 0 ]; then echo "clone $tag: finished"
+    else echo "clone $tag: not finished (exit $code); its labels/ go on with --labels-from"; fi | tee -a "$OUT/clone-${tag}_log.txt"
+    exit "$code" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})
     [ -f "$run/config.json" ] && what=(--resume)  # its saved config and seeds

@@ -86,16 +86,17 @@ def distill(
   on_row: Callable[[dict], None] = lambda row: None,
   evaluate: Optional[Callable] = None,
   data: Optional[tuple] = None,
-  labels_path: Optional[Path] = None,
+  out: Optional[Path] = None,
 ):
   """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
 
   `evaluate`: the jitted `make_evaluator` of the stages (run_stages passes its one, so that every
   stage shares one compiled evaluator); None builds it here.
   `data`: an earlier distillation's (`mbmf_dir.load_labels`) to start from instead of the expert's
-  MPC episodes; its DAgger rounds' real steps count as this one's. `labels_path`: where each
-  round's data goes before its fit (`mbmf_dir.save_labels`), so that labels that took long to make
-  outlive an interrupted run.
+  MPC episodes; its DAgger rounds' real steps count as this one's. None reads `distill.labels_from`
+  where it is set. `out`: where each round's data goes before its fit (`mbmf_dir.save_labels`), so
+  that relabelled and DAgger labels, once made, outlive an interrupted call (an interruption
+  during relabelling keeps none of it).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (docs/RESULTS.md: seed 0's rounds 458.4 -> 238.7), and
@@ -121,6 +122,8 @@ def distill(
       networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta, dc.label_iterations
     )
   )
+  if data is None and dc.labels_from is not None:
+    data = mbmf_dir.load_labels(dc.labels_from, expert)
   if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
     obs, actions, is_val, meta = data
     dagger_steps = int(meta["dagger_steps"])
@@ -133,8 +136,8 @@ def distill(
   best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
-    if labels_path is not None:
-      mbmf_dir.save_labels(labels_path, obs, actions, is_val, _labels_meta(expert, dc, round_, dagger_steps))
+    if out is not None:
+      mbmf_dir.save_labels(out, round_, obs, actions, is_val, _labels_meta(expert, dc, round_, dagger_steps))
     fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
     params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
     row = _round_row(round_, obs.shape[0], m, evaluate(params, eval_key(config)), expert.env_steps + dagger_steps)
@@ -165,12 +168,12 @@ def distill(
 
 
 def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
-  """What labels.npz records of its data: the body, the expert that labelled it and how."""
+  """What a labels file records of its data: the body, the expert that labelled it and how."""
   labels = {k: getattr(dc, k) for k in ("relabel", "label_start", "label_iterations", "label_samples", "labels_from")}
   return {
     "env": expert.config.env.name,
-    "expert": str(expert.run_dir),
-    "iteration": int(expert.iteration),
+    "expert": mbmf_dir.expert_identity(expert),
+    "expert_dir": str(expert.run_dir),  # where it was, for the reader: the identity is "expert"
     "round": round_,
     "dagger_steps": dagger_steps,
     **labels,
@@ -287,11 +290,8 @@ def run_stages(
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
   data = None
   to_distill = {"distill", "ppo"} & set(stages) and "distill" not in mbmf_dir.committed_stages(out)
-  if config.distill.labels_from is not None and to_distill:
-    env = expert.env  # read before any file: its errors first
-    data = mbmf_dir.load_labels(
-      config.distill.labels_from, expert.config.env.name, envs.observation_size(env), env.action_size
-    )
+  if config.distill.labels_from is not None and to_distill:  # read before any file: its errors first
+    data = mbmf_dir.load_labels(config.distill.labels_from, expert)
   record = mbmf_dir.prepare(out, config, expert, expert.index, stages)
   env = expert.env
   T = expert.config.env.episode_length
@@ -302,7 +302,7 @@ def run_stages(
   results: dict = {}
 
   def run_distill():
-    params, rows, dagger_steps = distill(expert, config, on_row, evaluate, data, out / mbmf_dir.LABELS)
+    params, rows, dagger_steps = distill(expert, config, on_row, evaluate, data, out)
     return params, {"rows": rows, "dagger_steps": dagger_steps}
 
   if "distill" in stages or "ppo" in stages:

@@ -146,8 +146,9 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
   """`compare_curves` of MB-MF output directories, one per seed, against MF's stages in them or in
   `mf_dirs` (one per MF seed); `plot`: a PNG of the curves (mean and band). ConfigError('dirs',
   'mf' or 'plot') naming a directory given twice, without metrics.csv, without the stage it is read
-  for or with MF evaluated at other steps than the others (another budget or evaluation count: the
-  mean is taken by evaluation), or a plot whose directory does not exist."""
+  for, with MF evaluated at other steps than the others or with another number of PPO evaluations
+  (another budget or evaluation count: the mean is taken by evaluation), or a plot whose directory
+  does not exist."""
   from mbrl_jax import configs, reporting
 
   if plot is not None and not Path(plot).parent.is_dir():

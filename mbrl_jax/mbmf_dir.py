@@ -1,15 +1,17 @@
 """An MB-MF directory (RUN/mbmf, or wherever `mbmf --out` put it): its config.json, the record of
-its expert (expert.json, `expert.Expert.record`), and one Orbax checkpoint per stage (distill, ppo,
-mf), and labels.npz, the data that distillation's last round fitted (`save_labels`; a later
-distillation starts from it through `distill.labels_from`). `prepare` checks a directory against the config and expert that a call brings before
-anything is written; `stage` reuses a committed stage or saves a new one; `load_policy` reads one
-for render and evaluate. `mbmf.run_stages` runs the stages.
+its expert (expert.json, `expert.Expert.record`), one Orbax checkpoint per stage (distill, ppo,
+mf), and labels/roundK.npz, the data that distillation's round K fitted (`save_labels`; a later
+distillation starts from it through `distill.labels_from`). `prepare` checks a directory against
+the config and expert that a call brings before anything is written; `stage` reuses a committed
+stage or saves a new one; `load_policy` reads one for render and evaluate. `mbmf.run_stages` runs
+the stages.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import zipfile
 from pathlib import Path
 from typing import Optional
 
@@ -83,12 +85,23 @@ def load_policy(mbmf_dir: Path, stage: str):
   return config, params
 
 
-LABELS = "labels.npz"
+LABELS = "labels"  # OUT/labels/roundK.npz: the data that distillation's round K fitted
 
 
-def save_labels(path: Path, obs, actions, is_val, meta: dict) -> None:
-  """Writes distillation data, obs [M, O], actions [M, A] and is_val [M] (the held-out split), and
-  `meta` (JSON: who labelled them, the real steps their DAgger rounds took) to `path`, whole."""
+def labels_path(out: Path, round_: int) -> Path:
+  return Path(out) / LABELS / f"round{round_}.npz"
+
+
+def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Path:
+  """Writes round `round_`'s distillation data, obs [M, O], actions [M, A] and is_val [M] (the
+  held-out split), and `meta` (JSON: who labelled them, the real steps their DAgger rounds took)
+  to OUT/labels/roundK.npz, whole; returns its path.
+
+  The files of earlier rounds go (this round's data holds theirs). A later round's file, left by an
+  interrupted call of the same config in the same OUT (`prepare`), stays until this call reaches
+  that round, so relabelling done before an interruption is not lost to the next call."""
+  path = labels_path(out, round_)
+  path.parent.mkdir(parents=True, exist_ok=True)
 
   def write(tmp: Path) -> None:
     with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to a path
@@ -96,28 +109,50 @@ def save_labels(path: Path, obs, actions, is_val, meta: dict) -> None:
       np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **{k: np.asarray(v) for k, v in arrays.items()})
 
   rundir.replace_with(path, write)
+  for old in path.parent.glob("round*.npz"):
+    if old.stem[len("round") :].isdigit() and int(old.stem[len("round") :]) < round_:
+      old.unlink()
+  return path
 
 
-def load_labels(path, env_name: str, obs_dim: int, action_dim: int) -> tuple:
-  """(obs [M, O], actions [M, A], is_val [M], meta) that `save_labels` wrote for env `env_name`.
-  ConfigError('distill.labels_from') where the file is missing or unreadable, or holds another
-  body's data."""
+def expert_identity(expert: Expert) -> dict:
+  """What labels record of the expert that labelled them (`Expert.record`'s who and its MB returns)."""
+  record = expert.record(expert.index)
+  return {k: record[k] for k in ("run_index", "iteration", "returns")}
+
+
+def load_labels(path, expert: Expert) -> tuple:
+  """(obs [M, O], actions [M, A], is_val [M], meta) that `save_labels` wrote, for `expert`.
+
+  ConfigError('distill.labels_from') where the file is missing or unreadable, holds another body's
+  data, or was labelled for another expert: the real steps behind its states would not be this
+  expert's (`distill` counts the file's DAgger steps on top of this expert's)."""
   field = "distill.labels_from"
   try:
     with np.load(Path(path)) as f:
       obs, actions, is_val = f["obs"], f["actions"], f["is_val"].astype(bool)
       meta = json.loads(str(f["meta"]))
-  except (OSError, KeyError, ValueError) as e:
-    raise configs.ConfigError(field, f"{path} is not distillation data written by `mbmf` ({e})") from None
-  if meta.get("env") != env_name or obs.shape[1:] != (obs_dim,) or actions.shape[1:] != (action_dim,):
+    steps = meta["dagger_steps"]
+    if not isinstance(steps, int) or steps < 0:
+      raise ValueError(f"dagger_steps {steps!r}")
+  except (OSError, KeyError, ValueError, TypeError, AttributeError, zipfile.BadZipFile) as e:
+    raise configs.ConfigError(field, f"{path} is not distillation data written by `mbmf` ({e!r})") from None
+  env, obs_dim, action_dim = expert.config.env.name, envs.observation_size(expert.env), expert.env.action_size
+  if meta.get("env") != env or obs.shape[1:] != (obs_dim,) or actions.shape[1:] != (action_dim,):
     raise configs.ConfigError(
       field,
       f"{path} holds {meta.get('env')}'s data ({obs.shape[1:]} observations, {actions.shape[1:]} actions), "
-      f"not {env_name}'s (({obs_dim},), ({action_dim},))",
+      f"not {env}'s (({obs_dim},), ({action_dim},))",
     )
   if not obs.shape[0] == actions.shape[0] == is_val.shape[0] or obs.shape[0] == 0:
     raise configs.ConfigError(
       field, f"{path}: {obs.shape[0]} states, {actions.shape[0]} labels, {is_val.shape[0]} splits"
+    )
+  if meta.get("expert") != expert_identity(expert):
+    raise configs.ConfigError(
+      field,
+      f"{path} was labelled for another expert than run {expert.index} of {expert.run_dir} at iteration "
+      f"{expert.iteration}: the real steps of its states are not this expert's",
     )
   return obs, actions, is_val, meta
 

@@ -57,6 +57,7 @@ def test_gpu_sh_clone_task_packs_the_distillation_and_its_labels(full_run, tmp_p
   assert sorted(p.name for p in out.iterdir()) == [f"clone-{tag}.tgz", f"clone-{tag}_log.txt"]
   with tarfile.open(out / f"clone-{tag}.tgz") as t:
     names = t.getnames()
-  assert f"mbrl-clone-{tag}/labels.npz" in names and f"mbrl-clone-{tag}/distill/0/commit_success.txt" in names
-  assert "[distill 1/1]" in (out / f"clone-{tag}_log.txt").read_text()
+  assert f"mbrl-clone-{tag}/labels/round1.npz" in names and f"mbrl-clone-{tag}/distill/0/commit_success.txt" in names
+  log = (out / f"clone-{tag}_log.txt").read_text()
+  assert "[distill 1/1]" in log and f"clone {tag}: finished" in log
   subprocess.run(["rm", "-rf", f"/tmp/mbrl-clone-{tag}"])

@@ -268,31 +268,41 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
 
 
 def test_distillation_keeps_its_data_and_a_later_one_goes_on_from_it(distill_run, tmp_path):
-  """OUT/labels.npz holds the data that the last round fitted and the real steps of its DAgger
-  rounds; `distill.labels_from` starts another distillation from it (no labelling again, those
-  steps counted) and refuses a missing file or another body's data by the field, before any file."""
-  out, rows, run, mb = distill_run
-  env = envs.make_env(mb.env)
-  sizes = (mb.env.name, envs.observation_size(env), env.action_size)
-  obs, actions, is_val, meta = mbmf_dir.load_labels(out / mbmf_dir.LABELS, *sizes)
+  """OUT/labels/roundK.npz holds the data that round K fitted (the last round's file alone stays)
+  and the real steps of its DAgger rounds; `distill.labels_from` starts another distillation from
+  it (no labelling again, those steps counted) and refuses, by the field and before any file, a
+  missing or broken file, another body's data and another expert's."""
+  out, rows, run, _ = distill_run
+  expert = mbmf.Expert(run)
+  last = mbmf_dir.labels_path(out, TINY.distill.dagger_rounds)
+  assert sorted(p.name for p in (out / mbmf_dir.LABELS).iterdir()) == [last.name]
+  obs, actions, is_val, meta = mbmf_dir.load_labels(last, expert)
   rounds = [r for r in rows if r["stage"] == "distill"]
   assert obs.shape[0] == actions.shape[0] == is_val.shape[0] == rounds[-1]["samples"]
-  assert meta["round"] == TINY.distill.dagger_rounds and meta["expert"] == str(run)
+  assert meta["round"] == TINY.distill.dagger_rounds and meta["expert_dir"] == str(run)
   assert meta["dagger_steps"] == rounds[-1]["env_steps"] - rounds[0]["env_steps"] > 0
   again = configs.replace(
-    TINY,
-    **{"distill.labels_from": str(out / mbmf_dir.LABELS), "distill.dagger_rounds": 0, "distill.evaluate_expert": False},
+    TINY, **{"distill.labels_from": str(last), "distill.dagger_rounds": 0, "distill.evaluate_expert": False}
   )
   (row,) = mbmf.run_stages(run, again, stages=("distill",), out=tmp_path / "again")[-1:]
   assert (row["round"], row["samples"], row["env_steps"]) == (0, obs.shape[0], rounds[-1]["env_steps"])
-  copy = mbmf_dir.load_labels(tmp_path / "again" / mbmf_dir.LABELS, *sizes)
+  copy = mbmf_dir.load_labels(mbmf_dir.labels_path(tmp_path / "again", 0), expert)
   np.testing.assert_array_equal(copy[0], obs)
   np.testing.assert_array_equal(copy[1], actions)
   assert copy[3]["dagger_steps"] == meta["dagger_steps"] and copy[3]["labels_from"] == again.distill.labels_from
-  mbmf_dir.save_labels(tmp_path / "other.npz", obs, actions, is_val, {**meta, "env": "hopper"})
-  for bad in (tmp_path / "missing.npz", tmp_path / "other.npz"):
-    with pytest.raises(configs.ConfigError) as e:
-      mbmf.run_stages(run, configs.replace(again, **{"distill.labels_from": str(bad)}), ("distill",), tmp_path / "no")
+  other_expert = {**meta["expert"], "iteration": meta["expert"]["iteration"] + 1}
+  bad = {}
+  for name, changed in (("body", {"env": "hopper"}), ("expert", {"expert": other_expert})):
+    bad[name] = mbmf_dir.save_labels(tmp_path / name, 0, obs, actions, is_val, {**meta, **changed})
+  (tmp_path / "broken.npz").write_bytes(b"PK not a zip")
+  for path, says in (
+    (tmp_path / "missing.npz", "not distillation data"),
+    (tmp_path / "broken.npz", "not distillation data"),
+    (bad["body"], "holds hopper's data"),
+    (bad["expert"], "labelled for another expert"),
+  ):
+    with pytest.raises(configs.ConfigError, match=says) as e:
+      mbmf.run_stages(run, configs.replace(again, **{"distill.labels_from": str(path)}), ("distill",), tmp_path / "no")
     assert e.value.field == "distill.labels_from" and not (tmp_path / "no").exists()
   with pytest.raises(configs.ConfigError) as e:
     configs.replace(again, **{"distill.relabel": True})
@@ -494,6 +504,10 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
   ):
     assert cli.main(["mbmf", str(run), "--set", bad]) == cli.EXIT_USAGE
     assert said in capsys.readouterr().err, bad
+  missing = str(tmp_path / "labels" / "round2.npz")  # a path: --set would need it JSON-quoted
+  assert cli.main(["mbmf", str(run), "--labels-from", missing, "--out", str(run / "mbmf-cli")]) == cli.EXIT_USAGE
+  err = capsys.readouterr().err
+  assert "--labels-from" in err and "is not distillation data" in err, err
   assert not (run / "mbmf-cli").exists()
 
 

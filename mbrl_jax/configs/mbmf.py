@@ -51,10 +51,11 @@ class DistillConfig:
       planner's; None: the run's own): a label from the policy's plan can search further than one
       control step of the warm-started expert does, and a cold plan needs more rounds than a warm
       one to be as good (docs/RESULTS.md).
-    labels_from: an earlier distillation's data (its OUT/labels.npz: the states and labels its last
-      round fitted, and the real steps its DAgger rounds took) to start from instead of the
-      expert's MPC episodes, so that more DAgger rounds go on from it without labelling its
-      states again; None starts from the expert's episodes (`last_iterations`).
+    labels_from: an earlier distillation's data of the same expert (its OUT/labels/roundK.npz:
+      the states and labels round K fitted, and the real steps its DAgger rounds took) to start
+      from instead of the expert's MPC episodes, so that more DAgger rounds go on from it without
+      labelling its states again (`mbmf --labels-from`); None starts from the expert's episodes
+      (`last_iterations`).
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.

@@ -72,6 +72,7 @@ MBMF_OPTIONS = (
   O("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)"),
   O("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning"),
   O("--epochs", "distill.epochs", "behaviour-cloning epochs"),
+  O("--labels-from", "distill.labels_from", "start distilling from OUT/labels/roundK.npz of an earlier one"),
   O("--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts)"),
   O("--seed", "seed", "PRNG seed of the MB-MF stages"),
 )
