@@ -113,8 +113,7 @@ case "$task" in
     left() { echo $(( ${LIMIT:-480} - ($(date +%s) - start) )); }
     # Once every run has distilled, the later stages read only what each run's expert.json recorded,
     # so the sweep is not run again (mbmf_seeds.py without its MB directory).
-    distilled() { python -c "import sys; from mbrl_jax import mbmf_dir
-sys.exit(any('distill' not in mbmf_dir.committed_stages('$out/run%d' % i) for i in (0, 1, 2)))"; }
+    distilled() { python "$here/mbmf_seeds.py" --runs 0 1 2 --out "$out" --undistilled > /dev/null; }
     # ARGS go to the sweep: other ones than the first call's change its plan, which it then refuses.
     { if distilled; then echo "mbmf: every run has distilled; the MB sweep is not needed"; expert=()
       else python -m mbrl_jax sweep --preset "${PRESET:-paper}" --seeds 0 1 2 --out "$mb" --time-limit "${LIMIT:-480}" "$@" &&

@@ -173,6 +173,8 @@ def main() -> None:
     "--time-limit", type=float, default=None, metavar="S", help="leave a stage that would not fit for the next call"
   )
   p.add_argument("--stage-s", nargs="+", default=[], metavar="STAGE=S", help="with --time-limit: a stage's least time")
+  undistilled = "print the runs not yet distilled and exit 1 if any, 0 if none (gpu.sh: is the MB sweep needed?)"
+  p.add_argument("--undistilled", action="store_true", help=undistilled)
   args = p.parse_args()
   if len(set(args.runs)) != len(args.runs) or min(args.runs) < 0:
     p.error(f"--runs: must be distinct integers >= 0 (got {args.runs})")
@@ -182,10 +184,12 @@ def main() -> None:
     budget = Budget(args.time_limit, stage_floors(args.stage_s))
   except ValueError as e:
     p.error(f"--stage-s: {e}")
-  if args.mb_dir is None:
-    waiting = [i for i in args.runs if "distill" not in mbmf_dir.committed_stages(args.out / f"run{i}")]
-    if waiting:
-      p.error(f"mb_dir: needed until every run has distilled (runs {waiting} have not, in {args.out})")
+  waiting = [i for i in args.runs if "distill" not in mbmf_dir.committed_stages(args.out / f"run{i}")]
+  if args.undistilled:
+    print(" ".join(map(str, waiting)))
+    raise SystemExit(1 if waiting else 0)
+  if args.mb_dir is None and waiting:
+    p.error(f"mb_dir: needed until every run has distilled (runs {waiting} have not, in {args.out})")
   command = " ".join(["python"] + sys.argv)
   args.out.mkdir(parents=True, exist_ok=True)
   (args.out / "finished").unlink(missing_ok=True)

@@ -420,6 +420,15 @@ def test_the_seed_study_distils_every_run_first(tmp_path, monkeypatch, capsys):
     "not finished: run 2's mbmf exited 2",
   ]
   assert capsys.readouterr().out.splitlines() == exited + waits
+  for distilled, code, says in ((False, 1, "2"), (True, 0, "")):  # gpu.sh's check: is the MB sweep needed?
+    if distilled:
+      done[str(tmp_path / "run2")].add("distill")
+    monkeypatch.setattr(
+      sys, "argv", ["mbmf_seeds.py", "--runs", "0", "1", "2", "--out", str(tmp_path), "--undistilled"]
+    )
+    with pytest.raises(SystemExit) as e:
+      mbmf_seeds.main()
+    assert e.value.code == code and capsys.readouterr().out.strip() == says
 
 
 def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_path, monkeypatch, capsys):
