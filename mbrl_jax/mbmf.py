@@ -289,9 +289,9 @@ def run_stages(
       expert.model_planner(config.distill.label_iterations)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
   data = None
-  to_distill = {"distill", "ppo"} & set(stages) and "distill" not in mbmf_dir.committed_stages(out)
-  if config.distill.labels_from is not None and to_distill:  # read before any file: its errors first
-    data = mbmf_dir.load_labels(config.distill.labels_from, expert)
+  if config.distill.labels_from is not None and {"distill", "ppo"} & set(stages):
+    if "distill" not in mbmf_dir.committed_stages(out):  # read before any file: its errors first
+      data = mbmf_dir.load_labels(config.distill.labels_from, expert)
   record = mbmf_dir.prepare(out, config, expert, expert.index, stages)
   env = expert.env
   T = expert.config.env.episode_length

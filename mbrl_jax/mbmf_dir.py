@@ -110,7 +110,8 @@ def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Pat
 
   rundir.replace_with(path, write)
   for old in path.parent.glob("round*.npz"):
-    if old.stem[len("round") :].isdigit() and int(old.stem[len("round") :]) < round_:
+    k = old.stem.removeprefix("round")
+    if k.isdigit() and int(k) < round_:
       old.unlink()
   return path
 
