@@ -201,7 +201,8 @@ def _expert_row(expert: Expert, config: MBMFConfig) -> dict:
   row["time_s"] = time.perf_counter() - start
   logger.info(
     f"[expert] the MPC expert (iteration {expert.iteration}) on the evaluator's {config.eval_episodes} episodes: "
-    f"return {row['return_mean']:.1f} [{row['return_min']:.1f}, {row['return_max']:.1f}] ({row['time_s']:.0f}s)"
+    f"return {row['return_mean']:.1f} [{row['return_min']:.1f}, {row['return_max']:.1f}], "
+    f"quartiles {row['return_q25']:.1f} / {row['return_median']:.1f} / {row['return_q75']:.1f} ({row['time_s']:.0f}s)"
   )
   return row
 

@@ -27,15 +27,21 @@ def write_metrics_csv(path: Path, history: Sequence[dict]) -> None:
 
 
 def return_columns(returns) -> dict:
-  """An evaluation's return columns (mean, std, min, max, episodes) from E episodes' returns [E]."""
+  """An evaluation's return columns (mean, std, min, max, quartiles, episodes) from E episodes'
+  returns [E]. The quartiles show what the mean hides: an MPC expert's returns can be a wide or
+  two-humped spread (falls and fast runs) where its clone's are narrow."""
   import numpy as np
 
   returns = np.asarray(returns, dtype=np.float64)
+  q25, median, q75 = np.quantile(returns, (0.25, 0.5, 0.75))
   return {
     "return_mean": float(returns.mean()),
     "return_std": float(returns.std()),
     "return_min": float(returns.min()),
     "return_max": float(returns.max()),
+    "return_q25": float(q25),
+    "return_median": float(median),
+    "return_q75": float(q75),
     "eval_episodes": int(returns.size),
   }
 

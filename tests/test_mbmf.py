@@ -126,8 +126,11 @@ def test_mbmf_writes_every_stage(mbmf_run):
   # One evaluator: PPO's first evaluation (before any update) scores the distilled policy it starts
   # from exactly as distillation did, episode for episode.
   (chosen,) = [r for r in distill_rows if r["chosen"]]
-  columns = ("return_mean", "return_std", "return_min", "return_max", "eval_episodes")
+  columns = ("return_mean", "return_std", "return_min", "return_max", "return_median", "eval_episodes")
   assert {k: ppo_rows[0][k] for k in columns} == {k: chosen[k] for k in columns}
+  for r in rows:
+    if r["stage"] not in ("mb", "critic"):
+      assert r["return_min"] <= r["return_q25"] <= r["return_median"] <= r["return_q75"] <= r["return_max"]
   assert all(r["eval_episodes"] == TINY.eval_episodes for r in rows if r["stage"] not in ("mb", "critic"))
 
 
@@ -156,6 +159,14 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
   evaluate = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, TINY.eval_episodes))
   again = reporting.return_columns(evaluate(params, mbmf.eval_key(TINY))[0])
   assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
+
+
+def test_return_columns_carry_the_quartiles():
+  # A two-humped spread (falls and fast runs), whose mean no episode is near.
+  row = reporting.return_columns([-400.0, -300.0, 4000.0, 4100.0, 4200.0])
+  keys = ("return_min", "return_q25", "return_median", "return_q75", "return_max")
+  assert [row[k] for k in keys] == [-400.0, -300.0, 4000.0, 4100.0, 4200.0]
+  assert row["return_mean"] == pytest.approx(2320.0) and row["eval_episodes"] == 5
 
 
 def _dagger_setup(distill_run, planner: str):
