@@ -164,11 +164,12 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
       field = "dirs" if mf_rows is None else "mf"
       raise configs.ConfigError(field, f"{d} evaluates MF at {grid}, {first} at {grids[first]} (real steps)")
   # MB-MF's real steps differ by seed (the MB and DAgger steps before PPO), its evaluations' number not
-  counts = {d: sum(r["stage"] == "ppo" for r in rows) for d, rows in mbmf_rows.items()}
-  first = next(iter(counts))
-  for d, n in counts.items():
-    if n != counts[first]:
-      raise configs.ConfigError("dirs", f"{d} has {n} PPO evaluations, {first} {counts[first]}")
+  for stage, name in (("ppo", "PPO evaluations"), ("mb", "MB iterations")):
+    counts = {d: sum(r["stage"] == stage for r in rows) for d, rows in mbmf_rows.items()}
+    first = next(iter(counts))
+    for d, n in counts.items():
+      if n != counts[first]:
+        raise configs.ConfigError("dirs", f"{d} has {n} {name}, {first} {counts[first]}")
   if plot is not None:
     curves = mbmf_rows
     if mf_rows is not None:  # each stage from its own directories

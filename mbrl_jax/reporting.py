@@ -200,7 +200,8 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
 
 
 def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
-  """MB, MB-MF and MF against real env steps (log x past 10 k): the mean over seeds with the min-max band."""
+  """MB, MB-MF and MF against real env steps (log x past 10 k): the mean over seeds with the min-max band.
+  ValueError where the seeds have other numbers of one stage's evaluations (as `mean_curve`)."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -221,7 +222,9 @@ def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
     parts = [p for p in parts if p]
     if not parts:
       continue
-    n = min(len(p) for p in parts)
+    if len({len(p) for p in parts}) != 1:  # a band over the fewest evaluations would hide the rest
+      raise ValueError(f"the seeds' {stage} evaluations are {[len(p) for p in parts]}: the curve is by evaluation")
+    n = len(parts[0])
     steps = np.array([p[i]["env_steps"] for p in parts for i in range(n)]).reshape(len(parts), n).mean(axis=0)
     ret = np.array([[p[i]["return_mean"] for i in range(n)] for p in parts])
     # several MB-MF seeds may share one expert: its curve is then one run, not N seeds

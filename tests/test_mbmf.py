@@ -569,6 +569,9 @@ def test_seeds_compare_finds_the_steps_mf_needs_to_reach_mbmf(tmp_path):
   assert table[1]["mf_steps_to_start"] is None and table[1]["ratio_at_least"] == 4.0
   reporting.plot_mbmf_seeds(tmp_path / "f.png", {0: rows((0.0, 250.0, 310.0)), 1: rows((0.0, 100.0, 200.0))}, "t")
   assert (tmp_path / "f.png").stat().st_size > 0
+  with pytest.raises(ValueError, match="ppo evaluations are"):  # a seed cut short is not truncated away
+    short = [r for r in rows((0.0, 100.0, 200.0)) if r["env_steps"] != 5000 or r["stage"] != "ppo"]
+    reporting.plot_mbmf_seeds(tmp_path / "g.png", {0: rows((0.0, 250.0, 310.0)), 1: short}, "t")
 
 
 def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path, capsys):
@@ -611,10 +614,13 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   reporting.write_metrics_csv(tmp_path / "mf2" / "metrics.csv", [{**r, "env_steps": 2 * r["env_steps"]} for r in fast])
   (tmp_path / "short").mkdir()  # a seed whose PPO stopped an evaluation early: no mean over the fewest
   reporting.write_metrics_csv(tmp_path / "short" / "metrics.csv", rows([400.0, 500.0]))
+  (tmp_path / "longer-mb").mkdir()  # another MB preset before the same PPO: no band over the fewest
+  reporting.write_metrics_csv(tmp_path / "longer-mb" / "metrics.csv", [*rows([400.0, 500.0, 600.0])[:1], *by_seed[0]])
   with pytest.raises(ValueError, match="evaluations by seed are"):
     mbmf_compare.compare_curves({0: by_seed[0], 1: rows([400.0, 500.0])})
   for dirs_, kw, field, says in (
     ([*dirs, tmp_path / "short"], {}, "dirs", "has 2 PPO evaluations"),
+    ([*dirs, tmp_path / "longer-mb"], {}, "dirs", "has 2 MB iterations"),
     ([tmp_path / "mf"], dict(mf_dirs=dirs), "dirs", "no ppo evaluations"),  # DIRS need PPO, --mf's MF
     (dirs, dict(mf_dirs=[tmp_path]), "mf", "holds no metrics.csv"),
     (dirs, dict(mf_dirs=[]), "mf", "at least one"),
