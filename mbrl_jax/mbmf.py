@@ -12,6 +12,7 @@ paper's figures) and RUN/mbmf/mbmf.png draws them.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from pathlib import Path
@@ -61,23 +62,45 @@ def eval_key(config: MBMFConfig) -> jax.Array:
 RELABEL_CHUNK = 512  # states per relabelling call: a progress line and a safe point between calls
 
 
-def relabel(expert: Expert, dc, obs, key) -> jax.Array:
+def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Array:
   """The expert's recorded states obs [M, O] labelled afresh ([M, A]): each label the mean of
   `dc.label_samples` cold plans of `dc.label_iterations` rounds (`Expert.make_labeler`).
 
   A label of many CEM rounds costs seconds on a CPU, so the states go in chunks of RELABEL_CHUNK,
   each logged and followed by `interrupts.check()`. The last chunk is padded to the chunk's size
-  (one compiled program), and chunk i's key is `fold_in(key, i)`."""
+  (one compiled program), and chunk i's key is `fold_in(key, i)`. With `out`, the labels made so
+  far are kept after every chunk (`mbmf_dir.save_relabelled`), and a call for the same states, key,
+  planner and expert goes on after the last kept chunk: an interruption loses one chunk at most,
+  and the labels are those of an uninterrupted call."""
   labels = jax.jit(expert.make_labeler(dc.label_samples, iterations=dc.label_iterations))
-  m, out, start = obs.shape[0], [], time.perf_counter()
+  m, out_labels, start = obs.shape[0], [], time.perf_counter()
+  meta = {
+    "expert": mbmf_dir.expert_identity(expert),
+    "states": hashlib.sha256(np.asarray(obs).tobytes()).hexdigest(),
+    "key": np.asarray(jax.random.key_data(key)).tolist(),
+    "chunk": RELABEL_CHUNK,
+    "label_samples": dc.label_samples,
+    "label_iterations": dc.label_iterations,
+  }
+  kept = None if out is None else mbmf_dir.load_relabelled(out, meta)
+  first = 0
+  if kept is not None and kept.shape[0] <= m:
+    out_labels, first = [jnp.asarray(kept)], -(-kept.shape[0] // RELABEL_CHUNK)  # whole chunks, or all
+    logger.info(
+      f"[distill] relabelling goes on from {kept.shape[0]}/{m} states kept in {mbmf_dir.relabelled_path(out)}"
+    )
   for i, lo in enumerate(range(0, m, RELABEL_CHUNK)):
+    if i < first:
+      continue
     chunk = obs[lo : lo + RELABEL_CHUNK]
     n = chunk.shape[0]
     chunk = jnp.pad(chunk, ((0, RELABEL_CHUNK - n), (0, 0)), mode="edge")  # the last state repeated
-    out.append(jax.block_until_ready(labels(chunk, jax.random.fold_in(key, i)))[:n])
+    out_labels.append(jax.block_until_ready(labels(chunk, jax.random.fold_in(key, i)))[:n])
+    if out is not None:
+      mbmf_dir.save_relabelled(out, jnp.concatenate(out_labels), meta)
     logger.info(f"[distill] relabelled {lo + n}/{m} states ({time.perf_counter() - start:.0f} s)")
     interrupts.check()
-  return jnp.concatenate(out)
+  return jnp.concatenate(out_labels)
 
 
 def distill(
@@ -95,8 +118,8 @@ def distill(
   `data`: an earlier distillation's (`mbmf_dir.load_labels`) to start from instead of the expert's
   MPC episodes; its DAgger rounds' real steps count as this one's. None reads `distill.labels_from`
   where it is set. `out`: where each round's data goes before its fit (`mbmf_dir.save_labels`), so
-  that relabelled and DAgger labels, once made, outlive an interrupted call (an interruption
-  during relabelling keeps none of it).
+  that relabelled and DAgger labels, once made, outlive an interrupted call (relabelling keeps its
+  finished chunks there too, and goes on from them).
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (docs/RESULTS.md: seed 0's rounds 458.4 -> 238.7), and
@@ -132,7 +155,7 @@ def distill(
     dagger_steps = 0
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)
-    actions = relabel(expert, dc, obs, relabel_key)
+    actions = relabel(expert, dc, obs, relabel_key, out)
   best = None  # (return, round, params)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()

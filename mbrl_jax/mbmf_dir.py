@@ -1,7 +1,9 @@
 """An MB-MF directory (RUN/mbmf, or wherever `mbmf --out` put it): its config.json, the record of
 its expert (expert.json, `expert.Expert.record`), one Orbax checkpoint per stage (distill, ppo,
 mf), and labels/roundK.npz, the data that distillation's round K fitted (`save_labels`; a later
-distillation starts from it through `distill.labels_from`). `prepare` checks a directory against
+distillation starts from it through `distill.labels_from`), with labels/relabelled.npz while
+relabelling's chunks are being planned (`save_relabelled`: an interrupted relabelling goes on from
+them). `prepare` checks a directory against
 the config and expert that a call brings before anything is written; `stage` reuses a committed
 stage or saves a new one; `load_policy` reads one for render and evaluate. `mbmf.run_stages` runs
 the stages.
@@ -92,6 +94,45 @@ def labels_path(out: Path, round_: int) -> Path:
   return Path(out) / LABELS / f"round{round_}.npz"
 
 
+RELABELLED = "relabelled.npz"  # OUT/labels/relabelled.npz: relabelling's finished chunks so far
+
+
+def relabelled_path(out: Path) -> Path:
+  return Path(out) / LABELS / RELABELLED
+
+
+def save_relabelled(out: Path, labels, meta: dict) -> None:
+  """Writes the labels [N, A] of relabelling's first N states, whole, with `meta` (what they were
+  planned for: `relabel` compares it before it goes on from them)."""
+  path = relabelled_path(out)
+  path.parent.mkdir(parents=True, exist_ok=True)
+
+  def write(tmp: Path) -> None:
+    with open(tmp, "wb") as f:
+      np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), labels=np.asarray(labels))
+
+  rundir.replace_with(path, write)
+
+
+def load_relabelled(out: Path, meta: dict) -> Optional[np.ndarray]:
+  """The labels that `save_relabelled` kept in `out` for these `meta` (the same states, key,
+  planner and expert), or None where there are none, they are unreadable, or they were planned
+  for something else (relabelling then starts afresh, and the file is replaced)."""
+  path = relabelled_path(out)
+  if not path.is_file():
+    return None
+  try:
+    with np.load(path) as f:
+      saved, labels = json.loads(str(f["meta"])), f["labels"]
+  except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
+    logger.info(f"[distill] {path} is unreadable ({e!r}); relabelling starts afresh")
+    return None
+  if saved != json.loads(json.dumps(meta, sort_keys=True)):
+    logger.info(f"[distill] {path} was planned for other states or another planner; relabelling starts afresh")
+    return None
+  return labels
+
+
 def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Path:
   """Writes round `round_`'s distillation data, obs [M, O], actions [M, A] and is_val [M] (the
   held-out split), and `meta` (JSON: who labelled them, the real steps their DAgger rounds took)
@@ -113,6 +154,7 @@ def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Pat
     k = old.stem.removeprefix("round")
     if k.isdigit() and int(k) < round_:
       old.unlink()
+  relabelled_path(out).unlink(missing_ok=True)  # a round's data holds the relabelled labels
   return path
 
 

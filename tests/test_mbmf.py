@@ -3,6 +3,7 @@ stage pipeline runs end to end from a finished Algorithm-1 run (tiny sizes)."""
 
 import json
 import shutil
+import signal
 import sys
 from pathlib import Path
 
@@ -14,7 +15,21 @@ from sled import MBMF
 from tiny_runs import TINY as TINY_MB
 from tiny_runs import captured_logs
 
-from mbrl_jax import api, cli, configs, critic, distill, envs, finetune, mbmf, mbmf_compare, mbmf_dir, reporting, rundir
+from mbrl_jax import (
+  api,
+  cli,
+  configs,
+  critic,
+  distill,
+  envs,
+  finetune,
+  interrupts,
+  mbmf,
+  mbmf_compare,
+  mbmf_dir,
+  reporting,
+  rundir,
+)
 from mbrl_jax.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -259,7 +274,7 @@ def test_averaged_labels_are_less_noisy_than_one_plan(distill_run):
   assert gap[8] <= 0.5 * gap[1] + 1e-9, gap  # the mean of 8 draws: 1/8 of one draw's variance
 
 
-def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypatch):
+def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypatch, tmp_path):
   """`distill.relabel` labels the states chunk by chunk (the last one padded), each chunk as the
   labeller labels it alone with its folded key, with `label_iterations` CEM rounds per plan."""
   expert, *_ = _dagger_setup(distill_run, "cem")
@@ -276,6 +291,27 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   np.testing.assert_allclose(got[6:], one_round(padded, jax.random.fold_in(key, 2))[:1], rtol=1e-5, atol=1e-6)
   own_rounds = np.asarray(jax.jit(expert.make_labeler())(obs[:3], jax.random.fold_in(key, 0)))
   assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
+  # With an OUT, an interruption after chunk 2 keeps its 6 labels, and the next call goes on from
+  # them to the labels of an uninterrupted call; another key starts afresh.
+  checks = []
+
+  def interrupt_after_two():
+    checks.append(1)
+    if len(checks) == 2:
+      raise interrupts.Interrupted(signal.SIGTERM, "relabelling")
+
+  monkeypatch.setattr(mbmf.interrupts, "check", interrupt_after_two)
+  with pytest.raises(interrupts.Interrupted):
+    mbmf.relabel(expert, dc, obs, key, tmp_path)
+  assert np.load(mbmf_dir.relabelled_path(tmp_path))["labels"].shape == (6, 1)
+  with captured_logs() as logs:
+    np.testing.assert_array_equal(mbmf.relabel(expert, dc, obs, key, tmp_path), got)
+  assert any("goes on from 6/7 states" in line for line in logs) and len(checks) == 3
+  with captured_logs() as logs:
+    mbmf.relabel(expert, dc, obs, jax.random.PRNGKey(4), tmp_path)
+  assert any("starts afresh" in line for line in logs) and len(checks) == 6
+  mbmf_dir.save_labels(tmp_path, 0, obs, got, np.zeros(7, bool), {})  # round 0's data holds them
+  assert not mbmf_dir.relabelled_path(tmp_path).exists()
 
 
 def test_distillation_keeps_its_data_and_a_later_one_goes_on_from_it(distill_run, tmp_path):
