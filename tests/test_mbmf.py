@@ -534,7 +534,7 @@ def test_an_mbmf_directory_goes_on_from_its_recorded_expert(distill_run, tmp_pat
   assert e.value.field == "run_dir"
 
 
-def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
+def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run, monkeypatch):
   run = distill_run[2]
   assert cli.main(["mbmf", str(tmp_path), "--out", str(run / "mbmf-cli")]) == cli.EXIT_USAGE
   assert "not a run directory" in capsys.readouterr().err
@@ -565,6 +565,9 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run):
   err = capsys.readouterr().err
   assert "--labels-from" in err and "is not distillation data" in err, err
   assert not (run / "mbmf-cli").exists()
+  monkeypatch.chdir(tmp_path)  # a relative path: the config names the file itself, absolute
+  assert cli.main(["mbmf", str(run), "--labels-from", "labels/round2.npz", "--out", str(run / "mbmf-cli")]) == 2
+  assert f"{missing} is not distillation data" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # needs the PPO stage of the full pipeline

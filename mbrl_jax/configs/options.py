@@ -7,6 +7,7 @@ which `configs.replace` checks; a ConfigError names a field, and `blame` names t
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Sequence
 
 from mbrl_jax.configs._validate import ConfigError
@@ -18,14 +19,16 @@ from mbrl_jax.configs.schemas import MODEL_KINDS, PLANNER_NAMES, PREDICT_DTYPES,
 
 
 class Option(NamedTuple):
-  """A flag that sets one config field. Its text becomes a value by `choices` (a dict: words ->
-  values; a tuple: the word) or else by `parse_value`; `const` makes it a flag without a value."""
+  """A flag that sets one config field. Its text becomes a value by `convert` (a function of the
+  text), `choices` (a dict: words -> values; a tuple: the word) or else by `parse_value`; `const`
+  makes it a flag without a value."""
 
   flag: str
   field: str
   help: str
   choices: Any = None
   const: Any = None
+  convert: Any = None
 
   @property
   def dest(self) -> str:
@@ -34,10 +37,20 @@ class Option(NamedTuple):
   def value(self, text: Any) -> Any:
     if self.const is not None:
       return text
+    if self.convert is not None:
+      return self.convert(text)
     return self.choices[text] if isinstance(self.choices, dict) else text if self.choices else parse_value(text)
 
 
 O = Option
+
+
+def absolute_path(text: str) -> str:
+  """A path typed on the command line, made absolute against the working directory ('' stays, for
+  the config to refuse)."""
+  return str(Path(text).resolve()) if text else text
+
+
 # `run`'s options; --set FIELD=VALUE and the sweep's --vary take the same dotted fields.
 RUN_OPTIONS = (
   O("--iterations", "iterations", "Algorithm-1 iterations"),
@@ -72,7 +85,12 @@ MBMF_OPTIONS = (
   O("--num-evals", "ppo.num_evals", "PPO evaluations (the first before training)"),
   O("--dagger-rounds", "distill.dagger_rounds", "DAgger rounds after behaviour cloning"),
   O("--epochs", "distill.epochs", "behaviour-cloning epochs"),
-  O("--labels-from", "distill.labels_from", "start distilling from OUT/labels/roundK.npz of an earlier one"),
+  O(
+    "--labels-from",
+    "distill.labels_from",
+    "start distilling from OUT/labels/roundK.npz of an earlier one",
+    convert=absolute_path,  # the config names the file, whichever directory the command ran in
+  ),
   O("--eval-episodes", "eval_episodes", "episodes behind every stage's evaluation (the same starts)"),
   O("--seed", "seed", "PRNG seed of the MB-MF stages"),
 )
