@@ -331,6 +331,7 @@ def run_stages(
 
   if "distill" in stages or "ppo" in stages:
     results["distill"] = mbmf_dir.stage(out, "distill", config, like, run_distill)
+    mbmf_dir.relabelled_path(out).unlink(missing_ok=True)  # committed: no rerun relabels again
   if "ppo" in stages:
     init, meta = results["distill"]
     offset = record["env_steps"] + int(meta["dagger_steps"])

@@ -147,8 +147,9 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
   `mf_dirs` (one per MF seed); `plot`: a PNG of the curves (mean and band). ConfigError('dirs',
   'mf' or 'plot') naming a directory given twice, without metrics.csv, without the stage it is read
   for, with MF evaluated at other steps than the others or with another number of PPO evaluations
-  (another budget or evaluation count: the mean is taken by evaluation), or a plot whose directory
-  does not exist."""
+  (another budget or evaluation count: the mean is taken by evaluation), with another number of
+  MB iterations where there is a plot (its MB curve is by iteration; the comparison reads no MB
+  row), or a plot whose directory does not exist."""
   from mbrl_jax import configs, reporting
 
   if plot is not None and not Path(plot).parent.is_dir():
@@ -163,9 +164,13 @@ def compare_dirs(dirs: Sequence, mf_dirs: Optional[Sequence] = None, plot: Optio
     if grid != grids[first]:
       field = "dirs" if mf_rows is None else "mf"
       raise configs.ConfigError(field, f"{d} evaluates MF at {grid}, {first} at {grids[first]} (real steps)")
-  # MB-MF's real steps differ by seed (the MB and DAgger steps before PPO), its evaluations' number not
-  for stage, name in (("ppo", "PPO evaluations"), ("mb", "MB iterations")):
-    counts = {d: sum(r["stage"] == stage for r in rows) for d, rows in mbmf_rows.items()}
+  # MB-MF's real steps differ by seed (the MB and DAgger steps before PPO), its evaluations' number
+  # not; the plot's MB curve (its iterations after D_RAND) is by iteration too
+  checks = [("PPO evaluations", lambda r: r["stage"] == "ppo")]
+  if plot is not None:
+    checks.append(("MB iterations", lambda r: r["stage"] == "mb" and r["iteration"] != 0))
+  for name, counted in checks:
+    counts = {d: sum(map(counted, rows)) for d, rows in mbmf_rows.items()}
     first = next(iter(counts))
     for d, n in counts.items():
       if n != counts[first]:

@@ -1,9 +1,9 @@
 """An MB-MF directory (RUN/mbmf, or wherever `mbmf --out` put it): its config.json, the record of
 its expert (expert.json, `expert.Expert.record`), one Orbax checkpoint per stage (distill, ppo,
 mf), and labels/roundK.npz, the data that distillation's round K fitted (`save_labels`; a later
-distillation starts from it through `distill.labels_from`), with labels/relabelled.npz while
-relabelling's chunks are being planned (`save_relabelled`: an interrupted relabelling goes on from
-them). `prepare` checks a directory against
+distillation starts from it through `distill.labels_from`), with labels/relabelled.npz from
+relabelling's first chunk until the distillation commits (`save_relabelled`: an interrupted
+distillation goes on from its relabelled chunks). `prepare` checks a directory against
 the config and expert that a call brings before anything is written; `stage` reuses a committed
 stage or saves a new one; `load_policy` reads one for render and evaluate. `mbmf.run_stages` runs
 the stages.
@@ -124,7 +124,7 @@ def load_relabelled(out: Path, meta: dict) -> Optional[np.ndarray]:
   try:
     with np.load(path) as f:
       saved, labels = json.loads(str(f["meta"])), f["labels"]
-  except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
+  except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as e:
     logger.info(f"[distill] {path} is unreadable ({e!r}); relabelling starts afresh")
     return None
   if saved != json.loads(json.dumps(meta, sort_keys=True)):
@@ -154,7 +154,6 @@ def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Pat
     k = old.stem.removeprefix("round")
     if k.isdigit() and int(k) < round_:
       old.unlink()
-  relabelled_path(out).unlink(missing_ok=True)  # a round's data holds the relabelled labels
   return path
 
 

@@ -201,7 +201,8 @@ def plot_mbmf(path: Path, rows: Sequence[dict], title: str) -> None:
 
 def plot_mbmf_seeds(path: Path, rows_by_seed: dict, title: str) -> None:
   """MB, MB-MF and MF against real env steps (log x past 10 k): the mean over seeds with the min-max band.
-  ValueError where the seeds have other numbers of one stage's evaluations (as `mean_curve`)."""
+  ValueError where the seeds that have a stage have other numbers of its evaluations (seeds
+  without it are left out of its curve: MF's own directories hold no MB or PPO rows)."""
   import matplotlib
 
   matplotlib.use("Agg")

@@ -307,11 +307,38 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   with captured_logs() as logs:
     np.testing.assert_array_equal(mbmf.relabel(expert, dc, obs, key, tmp_path), got)
   assert any("goes on from 6/7 states" in line for line in logs) and len(checks) == 3
+  with captured_logs() as logs:  # every chunk kept: nothing planned again
+    np.testing.assert_array_equal(mbmf.relabel(expert, dc, obs, key, tmp_path), got)
+  assert any("goes on from 7/7 states" in line for line in logs) and len(checks) == 3
   with captured_logs() as logs:
     mbmf.relabel(expert, dc, obs, jax.random.PRNGKey(4), tmp_path)
   assert any("starts afresh" in line for line in logs) and len(checks) == 6
-  mbmf_dir.save_labels(tmp_path, 0, obs, got, np.zeros(7, bool), {})  # round 0's data holds them
-  assert not mbmf_dir.relabelled_path(tmp_path).exists()
+
+
+def test_an_interrupted_relabelling_goes_on_where_it_stopped(distill_run, tmp_path, monkeypatch):
+  """`mbmf --stages distill` with `distill.relabel`, stopped by a signal after its first chunk,
+  keeps that chunk's labels; the same call again plans only the rest, and once the distillation
+  has committed the chunk file is gone."""
+  _, _, run, _ = distill_run
+  m = mbmf.Expert(run).latest_mpc_data(TINY.distill.last_iterations)[0].shape[0]
+  monkeypatch.setattr(mbmf, "RELABEL_CHUNK", m // 2 + 1)  # two chunks
+  config = configs.replace(
+    TINY, **{"distill.relabel": True, "distill.dagger_rounds": 0, "distill.evaluate_expert": False}
+  )
+
+  def stop(*_):
+    raise interrupts.Interrupted(signal.SIGINT, "relabelling")
+
+  monkeypatch.setattr(mbmf.interrupts, "check", stop)
+  with pytest.raises(interrupts.Interrupted):
+    mbmf.run_stages(run, config, ("distill",), tmp_path)
+  assert np.load(mbmf_dir.relabelled_path(tmp_path))["labels"].shape[0] == m // 2 + 1
+  monkeypatch.setattr(mbmf.interrupts, "check", lambda *_: None)
+  with captured_logs() as logs:
+    (row,) = [r for r in mbmf.run_stages(run, config, ("distill",), tmp_path) if r["stage"] == "distill"]
+  assert any(f"goes on from {m // 2 + 1}/{m} states" in line for line in logs)
+  assert sum("relabelled" in line and "states (" in line for line in logs) == 1  # the second chunk alone
+  assert row["samples"] == m and not mbmf_dir.relabelled_path(tmp_path).exists()
 
 
 def test_distillation_keeps_its_data_and_a_later_one_goes_on_from_it(distill_run, tmp_path):
@@ -657,9 +684,10 @@ def test_mbmf_compare_reads_the_steps_mf_needs_off_the_seed_mean_curves(tmp_path
   reporting.write_metrics_csv(tmp_path / "longer-mb" / "metrics.csv", [*rows([400.0, 500.0, 600.0])[:1], *by_seed[0]])
   with pytest.raises(ValueError, match="evaluations by seed are"):
     mbmf_compare.compare_curves({0: by_seed[0], 1: rows([400.0, 500.0])})
+  assert api.compare_mbmf([*dirs, tmp_path / "longer-mb"])["seeds"] == 3  # no plot: MB rows unread
   for dirs_, kw, field, says in (
     ([*dirs, tmp_path / "short"], {}, "dirs", "has 2 PPO evaluations"),
-    ([*dirs, tmp_path / "longer-mb"], {}, "dirs", "has 2 MB iterations"),
+    ([*dirs, tmp_path / "longer-mb"], dict(plot=tmp_path / "c.png"), "dirs", "has 2 MB iterations"),
     ([tmp_path / "mf"], dict(mf_dirs=dirs), "dirs", "no ppo evaluations"),  # DIRS need PPO, --mf's MF
     (dirs, dict(mf_dirs=[tmp_path]), "mf", "holds no metrics.csv"),
     (dirs, dict(mf_dirs=[]), "mf", "at least one"),
