@@ -101,17 +101,21 @@ def relabelled_path(out: Path) -> Path:
   return Path(out) / LABELS / RELABELLED
 
 
-def save_relabelled(out: Path, labels, meta: dict) -> None:
-  """Writes the labels [N, A] of relabelling's first N states, whole, with `meta` (what they were
-  planned for: `relabel` compares it before it goes on from them)."""
-  path = relabelled_path(out)
+def _save_npz(path: Path, meta: dict, **arrays) -> None:
+  """`arrays` and `meta` (as JSON) to the .npz `path`, whole: a reader never sees half a file."""
   path.parent.mkdir(parents=True, exist_ok=True)
 
   def write(tmp: Path) -> None:
-    with open(tmp, "wb") as f:
-      np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), labels=np.asarray(labels))
+    with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to a path
+      np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **{k: np.asarray(v) for k, v in arrays.items()})
 
   rundir.replace_with(path, write)
+
+
+def save_relabelled(out: Path, labels, meta: dict) -> None:
+  """Writes the labels [N, A] of relabelling's first N states with `meta` (what they were planned
+  for: `relabel` compares it before it goes on from them)."""
+  _save_npz(relabelled_path(out), meta, labels=labels)
 
 
 def load_relabelled(out: Path, meta: dict) -> Optional[np.ndarray]:
@@ -142,14 +146,7 @@ def save_labels(out: Path, round_: int, obs, actions, is_val, meta: dict) -> Pat
   interrupted call of the same config in the same OUT (`prepare`), stays until this call reaches
   that round, so relabelling done before an interruption is not lost to the next call."""
   path = labels_path(out, round_)
-  path.parent.mkdir(parents=True, exist_ok=True)
-
-  def write(tmp: Path) -> None:
-    with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to a path
-      arrays = {"obs": obs, "actions": actions, "is_val": is_val}
-      np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **{k: np.asarray(v) for k, v in arrays.items()})
-
-  rundir.replace_with(path, write)
+  _save_npz(path, meta, obs=obs, actions=actions, is_val=is_val)
   for old in path.parent.glob("round*.npz"):
     k = old.stem.removeprefix("round")
     if k.isdigit() and int(k) < round_:
