@@ -8,8 +8,10 @@ and the fit (behaviour cloning only, under each variant of the distill config).
 Each `--variant NAME [FIELD=VALUE ...]` sets MB-MF config fields over the `cpu` preset; every
 variant clones the expert without DAgger (`distill.dagger_rounds=0`), scored by the stages' one
 evaluator. The label probe (`--label-episode`, default the last) labels the states of one of the
-expert's recorded MPC episodes twice each way with the run's planner and final model. Writes
-OUT/clone_study.csv and OUT/clone_study.md and prints the table.
+expert's recorded MPC episodes twice each way with the run's planner and final model.
+`--expert-starts cold --expert-iterations 30 --expert-candidates 150 600` scores the planner that
+labels DAgger's states as a controller, each combination on the evaluator's episodes
+(OUT/controllers.csv). Writes OUT/clone_study.csv and OUT/clone_study.md and prints the table.
 """
 
 from __future__ import annotations
@@ -63,17 +65,19 @@ def label_probe(expert: mbmf.Expert, episode: int, key) -> dict:
   return out
 
 
-def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None) -> dict:
+def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None, candidates=None) -> dict:
   """The MPC expert on the evaluator's episodes with every plan started as `start` (a DAgger
-  rollout that executes every label, `beta` = 1), with `iterations` refinement rounds per plan
-  (None: the run's own): how good the expert that labels DAgger's states is."""
+  rollout that executes every label, `beta` = 1), with `iterations` refinement rounds per plan and
+  `candidates` sequences per round (None: the run's own): how good the expert that labels DAgger's
+  states is."""
   env = envs.make_env(expert.config.env)
   obs_dim = envs.observation_size(env)
   nets = distill_lib.make_networks(config.distill, obs_dim, env.action_size)
   params = distill_lib.init_params(nets, obs_dim, jax.random.PRNGKey(0))  # never acts: beta = 1
-  ev, _ = jax.jit(expert.make_dagger_rollout(nets, config.eval_episodes, start=start, beta=1.0, iterations=iterations))(
-    params, mbmf.eval_key(config)
+  rollout = expert.make_dagger_rollout(
+    nets, config.eval_episodes, start=start, beta=1.0, iterations=iterations, candidates=candidates
   )
+  ev, _ = jax.jit(rollout)(params, mbmf.eval_key(config))
   return mbmf.evaluation_columns(ev)
 
 
@@ -100,12 +104,23 @@ def main() -> None:
     metavar="N",
     help="with --expert-starts: the planner's refinement rounds per plan (default: the run's own)",
   )
+  p.add_argument(
+    "--expert-candidates",
+    type=int,
+    nargs="+",
+    default=[None],
+    metavar="K",
+    help="with --expert-starts: the planner's candidate sequences per round (default: the run's own)",
+  )
   p.add_argument("--eval-episodes", type=int, default=None, help="the evaluator's episodes (default: the preset's)")
   args = p.parse_args()
   if any(n is not None and n < 1 for n in args.expert_iterations):
     p.error(f"--expert-iterations: must be integers >= 1 (got {args.expert_iterations})")
-  if args.expert_iterations != [None] and not args.expert_starts:
-    p.error("--expert-iterations: needs --expert-starts")
+  if any(k is not None and k < 1 for k in args.expert_candidates):
+    p.error(f"--expert-candidates: must be integers >= 1 (got {args.expert_candidates})")
+  for flag in ("iterations", "candidates"):
+    if getattr(args, f"expert_{flag}") != [None] and not args.expert_starts:
+      p.error(f"--expert-{flag}: needs --expert-starts")
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
   if args.eval_episodes is not None:
@@ -127,18 +142,25 @@ def main() -> None:
       f"- labels of iteration {episode}'s MPC episode: " + ", ".join(f"{k} {v:.4g}" for k, v in probe.items())
     )
     print(lines[-1], flush=True)
+  controllers = []
   for start in args.expert_starts:
     for n in args.expert_iterations:
-      try:
-        r = expert_by_start(expert, base, start, n)
-      except configs.ConfigError as e:  # e.g. rounds for random shooting, which has none
-        p.error(f"--expert-iterations: {e.message}")
-      rounds = f", {n} rounds per plan" if n is not None else ""
-      lines.append(
-        f"- the expert with {start} plans{rounds} on the evaluator's episodes: "
-        f"{r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}]"
-      )
-      print(lines[-1], flush=True)
+      for k in args.expert_candidates:
+        try:
+          r = expert_by_start(expert, base, start, n, k)
+        except configs.ConfigError as e:  # e.g. rounds for random shooting, which has none
+          flag = "--expert-candidates" if e.field == "distill.label_candidates" else "--expert-iterations"
+          p.error(f"{flag}: {e.message}")
+        rounds = f", {n} rounds per plan" if n is not None else ""
+        rounds += f", {k} candidates per round" if k is not None else ""
+        lines.append(
+          f"- the expert with {start} plans{rounds} on the evaluator's episodes: "
+          f"{r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}], "
+          f"quartiles {r['return_q25']:.1f} / {r['return_median']:.1f} / {r['return_q75']:.1f}"
+        )
+        print(lines[-1], flush=True)
+        controllers.append({"start": start, "iterations": n or "", "candidates": k or "", **r})
+        reporting.write_metrics_csv(args.out / "controllers.csv", controllers)
   rows, expert_row = [], None
   for name, config in variants.items():
     if expert_row is not None:  # one expert evaluation serves every variant (the same evaluator)

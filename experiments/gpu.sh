@@ -18,6 +18,9 @@
 #                    enough): `mbmf RUN --stages distill ARGS` at the cpu MB-MF preset ($PRESET) into
 #                    /tmp/mbrl-clone-$TAG, which comes back as $OUT/clone-$TAG.tgz (its labels/ included:
 #                    `--labels-from` one goes on with more DAgger rounds)
+#   controllers      RUN=DIR: the run's planner as a controller with every plan cold (the labeller of
+#                    `distill.label_start=cold`), per clone_study.py's --expert-iterations/-candidates ARGS;
+#                    $OUT/controllers-$TAG.csv gains a row per combination as it goes
 #   mbpo             MBPO on HalfCheetah at the mbpo preset to 100 k real steps, $SEEDS (default 5) packed
 #   env-options      MJX defaults against line search 4 + tolerance 1e-5, 3 seeds
 #   solver           MJX step traces per solver setting, then a paper run at line search 4 + tolerance 1e-5
@@ -140,6 +143,16 @@ case "$task" in
     kill "$pid"; wait "$pid" 2>/dev/null; pack
     if [ "$code" = 0 ]; then echo "clone $tag: finished"
     else echo "clone $tag: not finished (exit $code); its labels/ go on with --labels-from"; fi | tee -a "$OUT/clone-${tag}_log.txt"
+    exit "$code" ;;
+  controllers)
+    [ -f "${RUN:-}/config.json" ] || { echo "gpu.sh controllers: RUN=an MB run directory in the working tree" >&2; exit 2; }
+    tag=${TAG:-controllers}; out=/tmp/mbrl-controllers-$tag
+    ( trap exit TERM; while sleep 20 & wait $!; do cp -f "$out/controllers.csv" "$OUT/controllers-$tag.csv" 2>/dev/null; done ) &
+    pid=$!
+    timeout --foreground -s TERM "${LIMIT:-500}" python "$here/clone_study.py" "$RUN" --out "$out" --label-episode -1 \
+      --expert-starts cold "$@" 2>&1 | quiet | tee -a "$OUT/controllers-${tag}_log.txt"
+    code=${PIPESTATUS[0]}
+    kill "$pid"; wait "$pid" 2>/dev/null; cp -f "$out/controllers.csv" "$OUT/controllers-$tag.csv" 2>/dev/null
     exit "$code" ;;
   mbpo)  # SIGTERM at $LIMIT stops it after a committed epoch; the same command continues it
     run=/tmp/mbrl-mbpo; what=(halfcheetah --preset mbpo --seeds ${SEEDS:-0 1 2 3 4})

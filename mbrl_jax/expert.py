@@ -120,12 +120,12 @@ class Expert:
     idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
     return d.obs[idx], d.action[idx], d.is_val[idx]
 
-  def make_labeler(self, samples: int = 1, batch: int = 64, iterations=None):
+  def make_labeler(self, samples: int = 1, batch: int = 64, iterations=None, candidates=None):
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model, each the mean of
     `samples` plans with independent keys, every plan from the planner's initial state (cold: the
     states need not be consecutive; `distill.relabel` uses it), with `iterations` refinement
-    rounds per plan (None: the run's own; `model_planner`)."""
-    plan_fn = self.model_planner(iterations)
+    rounds per plan and `candidates` sequences per round (None: the run's own; `model_planner`)."""
+    plan_fn = self.model_planner(iterations, candidates)
     pstate = self.initial_planner_state(())
     params = self.state.model.params
 
@@ -140,7 +140,14 @@ class Expert:
     return labels
 
   def make_dagger_rollout(
-    self, networks, episodes: int, samples: int = 1, start: str = "policy", beta: float = 0.0, iterations=None
+    self,
+    networks,
+    episodes: int,
+    samples: int = 1,
+    start: str = "policy",
+    beta: float = 0.0,
+    iterations=None,
+    candidates=None,
   ):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
@@ -153,10 +160,10 @@ class Expert:
     planner's refinement of what the policy would do (one mode, not the average of several).
     docs/RESULTS.md measures each. beta: the share of steps (drawn per step and episode) that
     execute the planner's label instead of the policy's action (DAgger's mixture policy); the
-    episodes' returns are then the mixture's. iterations: the planner's refinement rounds per
-    label (None: the run's own)."""
+    episodes' returns are then the mixture's. iterations, candidates: the planner's refinement
+    rounds per label and candidate sequences per round (None: the run's own)."""
     env = self.env
-    plan_fn = self.model_planner(iterations)
+    plan_fn = self.model_planner(iterations, candidates)
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
@@ -213,9 +220,11 @@ class Expert:
 
     return evaluate
 
-  def model_planner(self, iterations=None):
+  def model_planner(self, iterations=None, candidates=None):
     """The run's planner over its final model; `iterations` replaces its refinement rounds (a
-    CEM-family planner's; ConfigError('distill.label_iterations') for random shooting)."""
+    CEM-family planner's; ConfigError('distill.label_iterations') for random shooting) and
+    `candidates` its candidate sequences per round (ConfigError('distill.label_candidates') where
+    the planner refuses the number)."""
     config = self.config
     if iterations is not None:
       if not refines(config.planner):
@@ -224,6 +233,11 @@ class Expert:
           "distill.label_iterations", f"the run's planner ({name}) has no iterations", iterations
         )
       config = configs.replace(config, **{"planner.iterations": iterations})
+    if candidates is not None:
+      try:
+        config = configs.replace(config, **{"planner.num_candidates": candidates})
+      except configs.ConfigError as e:  # the planner's own rule (CEM's elites), under the field set
+        raise configs.ConfigError("distill.label_candidates", e.message, candidates) from None
     if config.dynamics.kind == "oracle":
       raise ValueError(
         f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "

@@ -64,7 +64,8 @@ RELABEL_CHUNK = 512  # states per relabelling call: a progress line and a safe p
 
 def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Array:
   """The expert's recorded states obs [M, O] labelled afresh ([M, A]): each label the mean of
-  `dc.label_samples` cold plans of `dc.label_iterations` rounds (`Expert.make_labeler`).
+  `dc.label_samples` cold plans of `dc.label_iterations` rounds of `dc.label_candidates` sequences
+  (`Expert.make_labeler`).
 
   A label of many CEM rounds costs seconds on a CPU, so the states go in chunks of RELABEL_CHUNK,
   each logged and followed by `interrupts.check()`. The last chunk is padded to the chunk's size
@@ -72,7 +73,9 @@ def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Arr
   far are kept after every chunk (`mbmf_dir.save_relabelled`), and a call for the same states, key,
   planner and expert goes on after the last kept chunk: an interruption loses one chunk at most,
   and the labels are those of an uninterrupted call."""
-  labels = jax.jit(expert.make_labeler(dc.label_samples, iterations=dc.label_iterations))
+  labels = jax.jit(
+    expert.make_labeler(dc.label_samples, iterations=dc.label_iterations, candidates=dc.label_candidates)
+  )
   m, out_labels, start = obs.shape[0], [], time.perf_counter()
   meta = {
     "expert": mbmf_dir.expert_identity(expert),
@@ -81,6 +84,7 @@ def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Arr
     "chunk": RELABEL_CHUNK,
     "label_samples": dc.label_samples,
     "label_iterations": dc.label_iterations,
+    "label_candidates": dc.label_candidates,
   }
   kept = None if out is None else mbmf_dir.load_relabelled(out, meta)
   first = 0
@@ -142,7 +146,13 @@ def distill(
     on_row(row)
   dagger = dc.dagger_rounds and jax.jit(
     expert.make_dagger_rollout(
-      networks, dc.dagger_episodes, dc.label_samples, dc.label_start, dc.dagger_beta, dc.label_iterations
+      networks,
+      dc.dagger_episodes,
+      dc.label_samples,
+      dc.label_start,
+      dc.dagger_beta,
+      iterations=dc.label_iterations,
+      candidates=dc.label_candidates,
     )
   )
   if data is None and dc.labels_from is not None:
@@ -192,7 +202,10 @@ def distill(
 
 def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
   """What a labels file records of its data: the body, the expert that labelled it and how."""
-  labels = {k: getattr(dc, k) for k in ("relabel", "label_start", "label_iterations", "label_samples", "labels_from")}
+  labels = {
+    k: getattr(dc, k)
+    for k in ("relabel", "label_start", "label_iterations", "label_candidates", "label_samples", "labels_from")
+  }
   return {
     "env": expert.config.env.name,
     "expert": mbmf_dir.expert_identity(expert),
@@ -310,7 +323,7 @@ def run_stages(
     expert = Expert(run_dir, run_index or 0)
     labels = config.distill.dagger_rounds or config.distill.relabel
     if labels and "distill" in stages:  # the labeller builds: its errors before any file
-      expert.model_planner(config.distill.label_iterations)
+      expert.model_planner(config.distill.label_iterations, config.distill.label_candidates)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
   data = None
   if config.distill.labels_from is not None and {"distill", "ppo"} & set(stages):

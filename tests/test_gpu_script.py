@@ -1,6 +1,6 @@
 """experiments/gpu.sh, the GPU entry point, runs its sweep and clone tasks on the CPU as on a device:
 results in $OUT (at most 8 files), the sweep left resumable, the clone's directory packed with its
-labels; an unknown task and a clone without its run are refused."""
+labels, the controllers' rows in one CSV; an unknown task and a clone without its run are refused."""
 
 import os
 import subprocess
@@ -35,7 +35,11 @@ def _env(out: Path, **more) -> dict:
 
 
 def test_gpu_sh_refuses_an_unknown_task_and_a_clone_without_its_run(tmp_path):
-  for argv, says in ((["nope"], "unknown task"), (["clone"], "RUN=an MB run directory")):
+  for argv, says in (
+    (["nope"], "unknown task"),
+    (["clone"], "RUN=an MB run directory"),
+    (["controllers"], "RUN=an MB run directory"),
+  ):
     bad = subprocess.run(
       ["bash", "experiments/gpu.sh", *argv], cwd=ROOT, env=_env(tmp_path), capture_output=True, text=True
     )
@@ -61,3 +65,22 @@ def test_gpu_sh_clone_task_packs_the_distillation_and_its_labels(full_run, tmp_p
   log = (out / f"clone-{tag}_log.txt").read_text()
   assert "[distill 1/1]" in log and f"clone {tag}: finished" in log
   subprocess.run(["rm", "-rf", f"/tmp/mbrl-clone-{tag}"])
+
+
+@pytest.mark.slow  # planners as controllers in a fresh process
+def test_gpu_sh_controllers_task_writes_a_row_per_planner(full_run, tmp_path):
+  import csv
+
+  out = tmp_path / "out"
+  out.mkdir()
+  tag = f"test-{os.getpid()}"
+  env = _env(out, RUN=str(full_run[0]), TAG=tag, LIMIT="300")
+  cmd = ["bash", "experiments/gpu.sh", "controllers", "--expert-candidates", "4", "8", "--eval-episodes", "2"]
+  done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+  assert done.returncode == 0, done.stderr[-2000:]
+  assert sorted(p.name for p in out.iterdir()) == [f"controllers-{tag}.csv", f"controllers-{tag}_log.txt"]
+  with open(out / f"controllers-{tag}.csv") as f:
+    rows = list(csv.DictReader(f))
+  assert [(r["start"], r["candidates"], r["eval_episodes"]) for r in rows] == [("cold", "4", "2"), ("cold", "8", "2")]
+  assert "4 candidates per round" in (out / f"controllers-{tag}_log.txt").read_text()
+  subprocess.run(["rm", "-rf", f"/tmp/mbrl-controllers-{tag}"])

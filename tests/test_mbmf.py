@@ -291,6 +291,15 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   np.testing.assert_allclose(got[6:], one_round(padded, jax.random.fold_in(key, 2))[:1], rtol=1e-5, atol=1e-6)
   own_rounds = np.asarray(jax.jit(expert.make_labeler())(obs[:3], jax.random.fold_in(key, 0)))
   assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
+  # label_candidates replaces the planner's sequences per round (16 in the expert's CEM)
+  few = configs.replace(TINY, **{"distill.relabel": True, "distill.label_iterations": 1, "distill.label_candidates": 4})
+  four = np.asarray(mbmf.relabel(expert, few.distill, obs[:3], key))
+  want = jax.jit(expert.make_labeler(iterations=1, candidates=4))(obs[:3], jax.random.fold_in(key, 0))
+  np.testing.assert_allclose(four, want, rtol=1e-5, atol=1e-6)
+  assert not np.allclose(four, got[:3])
+  with pytest.raises(configs.ConfigError) as e:  # CEM's elites need 2 candidates: the field set says so
+    expert.model_planner(candidates=1)
+  assert e.value.field == "distill.label_candidates" and "elites" in e.value.message
   # With an OUT, an interruption after chunk 2 keeps its 6 labels, and the next call goes on from
   # them to the labels of an uninterrupted call; another key starts afresh.
   checks = []
@@ -583,6 +592,7 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run, monkeypatch):
       "argument --set: distill.label_iterations: the run's planner (rs) has no iterations",
     ),
     ("distill.label_start=hot", "argument --set: distill.label_start: must be one of warm, cold, policy"),
+    ("distill.label_candidates=0", "argument --set: distill.label_candidates: must be an integer >= 1"),
     ("critic.bogus=1", "argument --set: critic.bogus: is not a field of critic"),
   ):
     assert cli.main(["mbmf", str(run), "--set", bad]) == cli.EXIT_USAGE

@@ -51,6 +51,9 @@ class DistillConfig:
       planner's; None: the run's own): a label from the policy's plan can search further than one
       control step of the warm-started expert does, and a cold plan needs more rounds than a warm
       one to be as good (docs/RESULTS.md).
+    label_candidates: candidate sequences per round of each DAgger or `relabel` label's plan
+      (None: the run's own): a cold label's planner is the controller that DAgger's clone
+      learns to be, and more candidates make it a stronger one (docs/RESULTS.md).
     labels_from: an earlier distillation's data of the same expert (its OUT/labels/roundK.npz:
       the states and labels round K fitted, and the real steps its DAgger rounds took) to start
       from instead of the expert's MPC episodes, so that more DAgger rounds go on from it without
@@ -75,6 +78,7 @@ class DistillConfig:
   relabel: bool = False
   label_start: str = "policy"
   label_iterations: Optional[int] = None
+  label_candidates: Optional[int] = None
   labels_from: Optional[str] = None
   dagger_beta: float = 0.0
   evaluate_expert: bool = True
@@ -98,8 +102,9 @@ class DistillConfig:
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
     _check_float(self, "dagger_beta", 0.0, 1.0)
-    if self.label_iterations is not None:
-      _check_int(self, "label_iterations", 1)
+    for field in ("label_iterations", "label_candidates"):
+      if getattr(self, field) is not None:
+        _check_int(self, field, 1)
     if self.labels_from is not None:
       _check(
         isinstance(self.labels_from, str) and self.labels_from != "", "labels_from", "must be a path", self.labels_from
