@@ -160,6 +160,10 @@ def distill(
   if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
     obs, actions, is_val, meta = data
     dagger_steps = int(meta["dagger_steps"])
+  elif dc.teacher_episodes:  # the label planner's own episodes: its states, the labels it executed
+    teacher_key, split_key, key = jax.random.split(key, 3)
+    obs, actions, is_val = _teacher_data(expert, networks, dc, params, teacher_key, split_key)
+    dagger_steps = int(obs.shape[0])
   else:
     obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
     dagger_steps = 0
@@ -204,7 +208,15 @@ def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
   """What a labels file records of its data: the body, the expert that labelled it and how."""
   labels = {
     k: getattr(dc, k)
-    for k in ("relabel", "label_start", "label_iterations", "label_candidates", "label_samples", "labels_from")
+    for k in (
+      "relabel",
+      "label_start",
+      "label_iterations",
+      "label_candidates",
+      "label_samples",
+      "teacher_episodes",
+      "labels_from",
+    )
   }
   return {
     "env": expert.config.env.name,
@@ -257,10 +269,38 @@ def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
   )
 
 
+def _teacher_data(expert: Expert, networks, dc, params, key, split_key) -> tuple:
+  """`distill.teacher_episodes` episodes of the label planner acting alone (beta = 1, so the policy
+  params are never acted on): their states [M, O], the labels executed there [M, A] and the held-out
+  split [M], as `_dagger_labels` gives them. Logs the planner's return over those episodes."""
+  start = time.perf_counter()
+  teacher = expert.make_dagger_rollout(
+    networks,
+    dc.teacher_episodes,
+    dc.label_samples,
+    dc.label_start,
+    1.0,
+    iterations=dc.label_iterations,
+    candidates=dc.label_candidates,
+  )
+  ev, labels = jax.jit(teacher)(params, key)
+  r = reporting.return_columns(np.asarray(ev.returns))
+  logger.info(
+    f"[distill] the label planner's own {dc.teacher_episodes} episodes: return {r['return_mean']:.1f} "
+    f"[{r['return_min']:.1f}, {r['return_max']:.1f}] ({time.perf_counter() - start:.0f}s)"
+  )
+  return _alive_labels(expert, ev, labels, split_key)
+
+
 def _dagger_labels(expert: Expert, dagger, params, roll_key, split_key) -> tuple:
   """DAgger: the states the policy visits (of living episodes only) [M, O], the expert's labels
   [M, A], and which go to the held-out split [M]."""
   ev, labels = dagger(params, roll_key)
+  return _alive_labels(expert, ev, labels, split_key)
+
+
+def _alive_labels(expert: Expert, ev, labels, split_key) -> tuple:
+  """The living steps' states [M, O] and labels [M, A] of a labelled rollout, and the held-out split [M]."""
   alive = np.asarray(ev.alive)
   visited, labels = jnp.asarray(np.asarray(ev.obs)[alive]), jnp.asarray(np.asarray(labels)[alive])
   new_val = jax.random.uniform(split_key, (visited.shape[0],)) < expert.config.dynamics.val_fraction
@@ -321,7 +361,7 @@ def run_stages(
       )
   else:
     expert = Expert(run_dir, run_index or 0)
-    labels = config.distill.dagger_rounds or config.distill.relabel
+    labels = config.distill.dagger_rounds or config.distill.relabel or config.distill.teacher_episodes
     if labels and "distill" in stages:  # the labeller builds: its errors before any file
       expert.model_planner(config.distill.label_iterations, config.distill.label_candidates)
     out = Path(out) if out is not None else expert.run_dir / "mbmf"

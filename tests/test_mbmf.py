@@ -392,6 +392,38 @@ def test_distillation_keeps_its_data_and_a_later_one_goes_on_from_it(distill_run
   assert e.value.field == "distill.labels_from"
 
 
+def test_the_label_planners_own_episodes_can_start_the_data(distill_run, tmp_path):
+  """`distill.teacher_episodes`: the data starts from episodes of the label planner acting alone
+  (each state's label is the action executed there), not from the expert's MPC episodes; their
+  steps count as DAgger's, and the option refuses to be mixed with another start."""
+  _, _, run, mb = distill_run
+  expert = mbmf.Expert(run)
+  config = configs.replace(
+    TINY, **{"distill.teacher_episodes": 2, "distill.dagger_rounds": 0, "distill.evaluate_expert": False}
+  )
+  with captured_logs() as logs:
+    _, rows, steps = mbmf.distill(expert, config, out=tmp_path)
+  assert any("the label planner's own 2 episodes: return" in line for line in logs)
+  env = envs.make_env(mb.env)  # the same rollout, keyed as distill keys it
+  nets = distill.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  init_key, key = jax.random.split(jax.random.PRNGKey(config.seed))
+  teacher_key = jax.random.split(key, 3)[0]
+  params = distill.init_params(nets, envs.observation_size(env), init_key)
+  ev, labels = jax.jit(expert.make_dagger_rollout(nets, 2, beta=1.0))(params, teacher_key)
+  alive = np.asarray(ev.alive)  # the sled's episodes end when it leaves its track
+  n = int(alive.sum())
+  (row,) = rows
+  assert (row["samples"], steps, row["env_steps"]) == (n, n, expert.env_steps + n) and n > 1
+  obs, actions, _, meta = mbmf_dir.load_labels(mbmf_dir.labels_path(tmp_path, 0), expert)
+  assert meta["teacher_episodes"] == 2 and meta["dagger_steps"] == n
+  np.testing.assert_array_equal(obs, np.asarray(ev.obs)[alive])
+  np.testing.assert_array_equal(actions, np.asarray(labels)[alive])
+  for other in ({"distill.relabel": True}, {"distill.labels_from": "round0.npz"}):
+    with pytest.raises(configs.ConfigError) as e:
+      configs.replace(config, **other)
+    assert e.value.field == "distill.teacher_episodes" and "must be unset" in e.value.message
+
+
 def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(distill_run, monkeypatch):
   """experiments/clone_drift.py: the evaluator's returns as the distill rows give them, and per set
   of states finite rows; the expert's own states lie at distance 0 from themselves."""
@@ -593,6 +625,7 @@ def test_cli_mbmf_rejects_bad_input(tmp_path, capsys, distill_run, monkeypatch):
     ),
     ("distill.label_start=hot", "argument --set: distill.label_start: must be one of warm, cold, policy"),
     ("distill.label_candidates=0", "argument --set: distill.label_candidates: must be an integer >= 1"),
+    ("distill.teacher_episodes=-1", "argument --set: distill.teacher_episodes: must be an integer >= 0"),
     ("critic.bogus=1", "argument --set: critic.bogus: is not a field of critic"),
   ):
     assert cli.main(["mbmf", str(run), "--set", bad]) == cli.EXIT_USAGE

@@ -54,6 +54,12 @@ class DistillConfig:
     label_candidates: candidate sequences per round of each DAgger or `relabel` label's plan
       (None: the run's own): a cold label's planner is the controller that DAgger's clone
       learns to be, and more candidates make it a stronger one (docs/RESULTS.md).
+    teacher_episodes: episodes of the label planner acting alone (every step executes its label,
+      DAgger's mixture at beta = 1) whose states and labels start the data instead of the
+      expert's MPC episodes (`last_iterations`), so that every state and label comes from the one
+      controller that DAgger's labels teach; their real steps count as DAgger's. 0 starts from
+      the expert's episodes. A cold planner with more candidates than the run's own can be a far
+      stronger controller than the warm-started expert (docs/RESULTS.md).
     labels_from: an earlier distillation's data of the same expert (its OUT/labels/roundK.npz:
       the states and labels round K fitted, and the real steps its DAgger rounds took) to start
       from instead of the expert's MPC episodes, so that more DAgger rounds go on from it without
@@ -79,6 +85,7 @@ class DistillConfig:
   label_start: str = "policy"
   label_iterations: Optional[int] = None
   label_candidates: Optional[int] = None
+  teacher_episodes: int = 0
   labels_from: Optional[str] = None
   dagger_beta: float = 0.0
   evaluate_expert: bool = True
@@ -101,6 +108,14 @@ class DistillConfig:
     for field in ("relabel", "evaluate_expert"):
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
+    _check_int(self, "teacher_episodes", 0)
+    for other in ("relabel", "labels_from"):
+      _check(
+        not (self.teacher_episodes and getattr(self, other) not in (False, None)),
+        "teacher_episodes",
+        f"replaces the expert's episodes: {other} must be unset",
+        self.teacher_episodes,
+      )
     _check_float(self, "dagger_beta", 0.0, 1.0)
     for field in ("label_iterations", "label_candidates"):
       if getattr(self, field) is not None:
