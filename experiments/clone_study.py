@@ -22,6 +22,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from _script import ScriptParser
 
 from mbrl_jax import configs, envs, mbmf, reporting
@@ -78,7 +79,11 @@ def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None, ca
     nets, config.eval_episodes, start=start, beta=1.0, iterations=iterations, candidates=candidates
   )
   ev, _ = jax.jit(rollout)(params, mbmf.eval_key(config))
-  return mbmf.evaluation_columns(ev)
+  row = mbmf.evaluation_columns(ev)
+  if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch: past pi/2 it runs on its back
+    alive = np.asarray(ev.alive)
+    row["upside_down_share"] = float(np.mean(np.abs(np.asarray(ev.obs)[..., 1])[alive] > np.pi / 2))
+  return row
 
 
 def main() -> None:
@@ -113,14 +118,24 @@ def main() -> None:
     help="with --expert-starts: the planner's candidate sequences per round (default: the run's own)",
   )
   p.add_argument("--eval-episodes", type=int, default=None, help="the evaluator's episodes (default: the preset's)")
+  p.add_argument(
+    "--controller-steps",
+    type=int,
+    default=None,
+    metavar="T",
+    help="with --expert-starts: the first T steps of each episode alone (default: the whole episode)",
+  )
   args = p.parse_args()
   if any(n is not None and n < 1 for n in args.expert_iterations):
     p.error(f"--expert-iterations: must be integers >= 1 (got {args.expert_iterations})")
   if any(k is not None and k < 1 for k in args.expert_candidates):
     p.error(f"--expert-candidates: must be integers >= 1 (got {args.expert_candidates})")
-  for flag in ("iterations", "candidates"):
-    if getattr(args, f"expert_{flag}") != [None] and not args.expert_starts:
-      p.error(f"--expert-{flag}: needs --expert-starts")
+  if args.controller_steps is not None and args.controller_steps < 1:
+    p.error(f"--controller-steps: must be an integer >= 1 (got {args.controller_steps})")
+  for flag in ("iterations", "candidates", "steps"):
+    name = f"controller_{flag}" if flag == "steps" else f"expert_{flag}"
+    if getattr(args, name) not in ([None], None) and not args.expert_starts:
+      p.error(f"--{name.replace('_', '-')}: needs --expert-starts")
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
   if args.eval_episodes is not None:
@@ -143,23 +158,31 @@ def main() -> None:
     )
     print(lines[-1], flush=True)
   controllers = []
+  scored = expert
+  if args.controller_steps is not None:  # a shorter rollout of the same planner and episodes
+    scored = mbmf.Expert(args.mb_dir, args.run_index)
+    scored.config = configs.replace(expert.config, **{"env.episode_length": args.controller_steps})
   for start in args.expert_starts:
     for n in args.expert_iterations:
       for k in args.expert_candidates:
         try:
-          r = expert_by_start(expert, base, start, n, k)
+          r = expert_by_start(scored, base, start, n, k)
         except configs.ConfigError as e:  # e.g. rounds for random shooting, which has none
           flag = "--expert-candidates" if e.field == "distill.label_candidates" else "--expert-iterations"
           p.error(f"{flag}: {e.message}")
         rounds = f", {n} rounds per plan" if n is not None else ""
         rounds += f", {k} candidates per round" if k is not None else ""
+        steps = f" (their first {args.controller_steps} steps)" if args.controller_steps else ""
+        upside = f", upside down {r['upside_down_share']:.0%} of the steps" if "upside_down_share" in r else ""
         lines.append(
-          f"- the expert with {start} plans{rounds} on the evaluator's episodes: "
+          f"- the expert with {start} plans{rounds} on the evaluator's episodes{steps}: "
           f"{r['return_mean']:.1f} [{r['return_min']:.1f}, {r['return_max']:.1f}], "
-          f"quartiles {r['return_q25']:.1f} / {r['return_median']:.1f} / {r['return_q75']:.1f}"
+          f"quartiles {r['return_q25']:.1f} / {r['return_median']:.1f} / {r['return_q75']:.1f}{upside}"
         )
         print(lines[-1], flush=True)
-        controllers.append({"start": start, "iterations": n or "", "candidates": k or "", **r})
+        controllers.append(
+          {"start": start, "iterations": n or "", "candidates": k or "", "steps": args.controller_steps or "", **r}
+        )
         reporting.write_metrics_csv(args.out / "controllers.csv", controllers)
   rows, expert_row = [], None
   for name, config in variants.items():
