@@ -80,9 +80,9 @@ def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None, ca
   )
   ev, _ = jax.jit(rollout)(params, mbmf.eval_key(config))
   row = mbmf.evaluation_columns(ev)
-  if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch: past pi/2 it runs on its back
+  if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch: cos < 0 is on its back
     alive = np.asarray(ev.alive)
-    row["upside_down_share"] = float(np.mean(np.abs(np.asarray(ev.obs)[..., 1])[alive] > np.pi / 2))
+    row["upside_down_share"] = float(np.mean(np.cos(np.asarray(ev.obs)[..., 1])[alive] < 0))
   return row
 
 

@@ -438,6 +438,18 @@ def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(disti
   assert list(drift.values())[0]["nearest_sq_distance"] == 0.0
 
 
+def test_upside_down_reads_the_pitch_and_refuses_another_body(distill_run, monkeypatch):
+  """experiments/upside_down.py: upside down is a pitch whose cosine is below 0 (a whole turn is
+  upright again); a policy of another body than HalfCheetah is refused by its flag."""
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import upside_down
+
+  pitch = np.array([0.0, 1.0, 2.0, np.pi, -2.5, 2 * np.pi])
+  assert upside_down.upside_down(pitch).tolist() == [False, False, True, True, True, False]
+  with pytest.raises(SystemExit, match="--policy: .* is sled's"):
+    upside_down.policy_rows(distill_run[0], 1)
+
+
 @pytest.mark.slow  # the whole pipeline's fixture
 def test_a_stage_asked_alone_writes_every_committed_stages_rows(mbmf_run, mb_run):
   """`mbmf --stages mf` where distill and ppo committed before: metrics.csv keeps their rows (the
