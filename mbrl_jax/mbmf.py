@@ -144,17 +144,7 @@ def distill(
   expert_return = rows[0]["return_mean"] if rows else None
   for row in rows:
     on_row(row)
-  dagger = dc.dagger_rounds and jax.jit(
-    expert.make_dagger_rollout(
-      networks,
-      dc.dagger_episodes,
-      dc.label_samples,
-      dc.label_start,
-      dc.dagger_beta,
-      iterations=dc.label_iterations,
-      candidates=dc.label_candidates,
-    )
-  )
+  dagger = dc.dagger_rounds and jax.jit(_label_rollout(expert, networks, dc, dc.dagger_episodes, dc.dagger_beta))
   if data is None and dc.labels_from is not None:
     data = mbmf_dir.load_labels(dc.labels_from, expert)
   if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
@@ -204,20 +194,14 @@ def distill(
   return best[2], rows, dagger_steps
 
 
+# the distill fields that say how a labels file's labels were made
+_LABEL_FIELDS = ("relabel", "label_start", "label_iterations", "label_candidates", "label_samples")
+_LABEL_FIELDS += ("teacher_episodes", "labels_from")  # where the data started
+
+
 def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
   """What a labels file records of its data: the body, the expert that labelled it and how."""
-  labels = {
-    k: getattr(dc, k)
-    for k in (
-      "relabel",
-      "label_start",
-      "label_iterations",
-      "label_candidates",
-      "label_samples",
-      "teacher_episodes",
-      "labels_from",
-    )
-  }
+  labels = {k: getattr(dc, k) for k in _LABEL_FIELDS}
   return {
     "env": expert.config.env.name,
     "expert": mbmf_dir.expert_identity(expert),
@@ -269,21 +253,18 @@ def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
   )
 
 
+def _label_rollout(expert: Expert, networks, dc, episodes: int, beta: float):
+  """`Expert.make_dagger_rollout` with the distill config's label fields."""
+  how = {"iterations": dc.label_iterations, "candidates": dc.label_candidates}
+  return expert.make_dagger_rollout(networks, episodes, dc.label_samples, dc.label_start, beta, **how)
+
+
 def _teacher_data(expert: Expert, networks, dc, params, key, split_key) -> tuple:
   """`distill.teacher_episodes` episodes of the label planner acting alone (beta = 1, so the policy
   params are never acted on): their states [M, O], the labels executed there [M, A] and the held-out
   split [M], as `_dagger_labels` gives them. Logs the planner's return over those episodes."""
   start = time.perf_counter()
-  teacher = expert.make_dagger_rollout(
-    networks,
-    dc.teacher_episodes,
-    dc.label_samples,
-    dc.label_start,
-    1.0,
-    iterations=dc.label_iterations,
-    candidates=dc.label_candidates,
-  )
-  ev, labels = jax.jit(teacher)(params, key)
+  ev, labels = jax.jit(_label_rollout(expert, networks, dc, dc.teacher_episodes, 1.0))(params, key)
   r = reporting.return_columns(np.asarray(ev.returns))
   logger.info(
     f"[distill] the label planner's own {dc.teacher_episodes} episodes: return {r['return_mean']:.1f} "
