@@ -16,6 +16,7 @@ labels DAgger's states as a controller, each combination on the evaluator's epis
 
 from __future__ import annotations
 
+import copy
 import logging
 import sys
 from pathlib import Path
@@ -24,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from _script import ScriptParser
+from upside_down import upside_down
 
 from mbrl_jax import configs, envs, mbmf, reporting
 from mbrl_jax import distill as distill_lib
@@ -80,9 +82,8 @@ def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None, ca
   )
   ev, _ = jax.jit(rollout)(params, mbmf.eval_key(config))
   row = mbmf.evaluation_columns(ev)
-  if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch: cos < 0 is on its back
-    alive = np.asarray(ev.alive)
-    row["upside_down_share"] = float(np.mean(np.cos(np.asarray(ev.obs)[..., 1])[alive] < 0))
+  if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch
+    row["upside_down_share"] = float(np.mean(upside_down(np.asarray(ev.obs)[..., 1])[np.asarray(ev.alive)]))
   return row
 
 
@@ -132,10 +133,14 @@ def main() -> None:
     p.error(f"--expert-candidates: must be integers >= 1 (got {args.expert_candidates})")
   if args.controller_steps is not None and args.controller_steps < 1:
     p.error(f"--controller-steps: must be an integer >= 1 (got {args.controller_steps})")
-  for flag in ("iterations", "candidates", "steps"):
-    name = f"controller_{flag}" if flag == "steps" else f"expert_{flag}"
-    if getattr(args, name) not in ([None], None) and not args.expert_starts:
-      p.error(f"--{name.replace('_', '-')}: needs --expert-starts")
+  given = {
+    "--expert-iterations": args.expert_iterations != [None],
+    "--expert-candidates": args.expert_candidates != [None],
+    "--controller-steps": args.controller_steps is not None,
+  }
+  for flag, set_ in given.items():
+    if set_ and not args.expert_starts:
+      p.error(f"{flag}: needs --expert-starts")
   logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' messages, as the CLI prints them
   base = configs.replace(configs.MBMF_PRESETS[args.preset], **{"distill.dagger_rounds": 0})
   if args.eval_episodes is not None:
@@ -160,7 +165,7 @@ def main() -> None:
   controllers = []
   scored = expert
   if args.controller_steps is not None:  # a shorter rollout of the same planner and episodes
-    scored = mbmf.Expert(args.mb_dir, args.run_index)
+    scored = copy.copy(expert)  # the same loaded state; only the rollout's length differs
     scored.config = configs.replace(expert.config, **{"env.episode_length": args.controller_steps})
   for start in args.expert_starts:
     for n in args.expert_iterations:
