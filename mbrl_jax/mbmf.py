@@ -194,9 +194,16 @@ def distill(
   return best[2], rows, dagger_steps
 
 
-# the distill fields that say how a labels file's labels were made
-_LABEL_FIELDS = ("relabel", "label_start", "label_iterations", "label_candidates", "label_samples")
-_LABEL_FIELDS += ("teacher_episodes", "labels_from")  # where the data started
+# the distill fields that say how a labels file's labels were made, and where its data started
+_LABEL_FIELDS = (
+  "relabel",
+  "label_start",
+  "label_iterations",
+  "label_candidates",
+  "label_samples",
+  "teacher_episodes",
+  "labels_from",
+)
 
 
 def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
