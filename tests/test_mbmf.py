@@ -438,6 +438,20 @@ def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(disti
   assert list(drift.values())[0]["nearest_sq_distance"] == 0.0
 
 
+def test_evaluate_clone_scores_the_chosen_round_as_distillation_did(distill_run, monkeypatch):
+  """experiments/evaluate_clone.py: the saved policy on the evaluator's own episodes scores what the
+  chosen distill row says; another evaluator seed draws other start states."""
+  out, rows, _, _ = distill_run
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import evaluate_clone
+
+  (chosen,) = [r for r in rows if r["stage"] == "distill" and r["chosen"]]
+  row = evaluate_clone.score(out, "distill", TINY.eval_episodes, None)
+  assert row["eval_seed"] == TINY.seed and abs(row["return_mean"] - chosen["return_mean"]) < 1e-3
+  other = evaluate_clone.score(out, "distill", TINY.eval_episodes, TINY.seed + 1)
+  assert other["eval_seed"] == TINY.seed + 1 and other["return_mean"] != row["return_mean"]
+
+
 def test_upside_down_reads_the_pitch_and_refuses_another_body(distill_run, monkeypatch):
   """experiments/upside_down.py: upside down is a pitch whose cosine is below 0 (a whole turn is
   upright again); a policy of another body than HalfCheetah is refused by its flag."""
