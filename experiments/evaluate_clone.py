@@ -19,8 +19,8 @@ from pathlib import Path
 import jax
 from _script import ScriptParser
 
+from mbrl_jax import configs, envs, mbmf, mbmf_dir, rundir
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, mbmf, mbmf_dir, rundir
 from mbrl_jax.configs import MBRLConfig
 
 
@@ -48,7 +48,10 @@ def main() -> None:
     p.error("--episodes: must be an integer >= 1")
   rows = []
   for path in args.dirs:
-    r = score(path, args.stage, args.episodes, args.eval_seed)
+    try:
+      r = score(path, args.stage, args.episodes, args.eval_seed)
+    except configs.ConfigError as e:  # a directory without the stage: one line, the field's message
+      p.error(e.message)
     rows.append(r)
     print(
       f"{path} ({args.stage}, evaluator seed {r['eval_seed']}, {args.episodes} episodes): return {r['return_mean']:.1f} "

@@ -450,6 +450,9 @@ def test_evaluate_clone_scores_the_chosen_round_as_distillation_did(distill_run,
   assert row["eval_seed"] == TINY.seed and abs(row["return_mean"] - chosen["return_mean"]) < 1e-3
   other = evaluate_clone.score(out, "distill", TINY.eval_episodes, TINY.seed + 1)
   assert other["eval_seed"] == TINY.seed + 1 and other["return_mean"] != row["return_mean"]
+  with pytest.raises(configs.ConfigError) as e:
+    evaluate_clone.score(out, "mf", TINY.eval_episodes, None)  # the fixture ran no MF stage
+  assert e.value.field == "policy"
 
 
 def test_upside_down_reads_the_pitch_and_refuses_another_body(distill_run, monkeypatch):
