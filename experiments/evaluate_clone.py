@@ -13,21 +13,19 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 from pathlib import Path
 
 import jax
 from _script import ScriptParser
 
-from mbrl_jax import configs, envs, mbmf, mbmf_dir, rundir
+from mbrl_jax import configs, envs, mbmf, mbmf_dir
 from mbrl_jax import distill as distill_lib
-from mbrl_jax.configs import MBRLConfig
 
 
 def score(path: Path, stage: str, episodes: int, eval_seed) -> dict:
   """The evaluator's return columns for `stage`'s policy in MB-MF directory `path`."""
   config, params = mbmf_dir.load_policy(path, stage)
-  env_config = MBRLConfig.from_dict(json.loads((path / rundir.EXPERT_RECORD).read_text())["run"]).env
+  env_config = mbmf_dir.expert_env_config(path)
   env = envs.make_env(env_config)
   networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   evaluate = jax.jit(mbmf.make_evaluator(env, networks, env_config.episode_length, episodes))

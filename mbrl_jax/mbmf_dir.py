@@ -60,6 +60,15 @@ def abstract_params(env_config, config: MBMFConfig):
   return jax.eval_shape(lambda k: distill_lib.init_params(networks, obs_dim, k), jax.random.PRNGKey(0))
 
 
+def expert_env_config(mbmf_dir: Path):
+  """The env config of the expert that an MB-MF directory records (its expert.json), or of RUN's
+  config for the oldest directories, RUN/mbmf without a record."""
+  mbmf_dir = Path(mbmf_dir)
+  if (mbmf_dir / rundir.EXPERT_RECORD).is_file():  # wherever --out put it
+    return MBRLConfig.from_dict(json.loads((mbmf_dir / rundir.EXPERT_RECORD).read_text())["run"]).env
+  return MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
+
+
 def load_policy(mbmf_dir: Path, stage: str):
   """(MBMFConfig, PolicyParams) of a finished stage in an MB-MF directory (RUN/mbmf or another `--out`)."""
   from mbrl_jax.checkpoint import Checkpointer
@@ -72,16 +81,12 @@ def load_policy(mbmf_dir: Path, stage: str):
       "policy", f"{mbmf_dir} holds no finished {stage} stage (run `python -m mbrl_jax mbmf` first)"
     )
   config = MBMFConfig.from_dict(json.loads((mbmf_dir / "config.json").read_text()))
-  if (mbmf_dir / rundir.EXPERT_RECORD).is_file():  # wherever --out put it
-    env_config = MBRLConfig.from_dict(json.loads((mbmf_dir / rundir.EXPERT_RECORD).read_text())["run"]).env
-  else:  # the oldest directories, RUN/mbmf without a record
-    env_config = MBRLConfig.from_json((mbmf_dir.parent / "config.json").read_text()).env
   ckpt = Checkpointer(mbmf_dir / stage)
   try:
     step = ckpt.latest_step()
     if step is None:
       raise configs.ConfigError("policy", f"{mbmf_dir / stage} holds no checkpoint")
-    params, _ = ckpt.restore(step, abstract_params(env_config, config))
+    params, _ = ckpt.restore(step, abstract_params(expert_env_config(mbmf_dir), config))
   finally:
     ckpt.close()
   return config, params
