@@ -12,6 +12,7 @@ paper's figures) and RUN/mbmf/mbmf.png draws them.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import time
@@ -57,6 +58,48 @@ def make_evaluator(env, networks, episode_length: int, episodes: int):
 def eval_key(config: MBMFConfig) -> jax.Array:
   """The evaluator's key: fixed by the seed, shared by every stage and every evaluation."""
   return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5E)
+
+
+def select_key(config: MBMFConfig) -> jax.Array:
+  """The key of the start states that choose among a distillation's fits (`distill.fits`): fixed
+  by the seed, and never the evaluator's."""
+  return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5E1EC7)
+
+
+def make_round_fit(dc, networks, env, episode_length: int):
+  """Returns fit_round(params, obs [M, O], actions [M, A], is_val [M], key, select_key) ->
+  (PolicyParams, DistillMetrics, selection returns [F] or None, selection's real steps), F = `dc.fits`.
+
+  F = 1: `distill.make_fit` alone, `params` one PolicyParams. F > 1: `params` holds F stacked
+  PolicyParams (leading axis F); the F fits run as one vmapped program from their own keys, each
+  is scored on `dc.select_episodes` episodes from `select_key`'s starts, and the best comes back
+  with its metrics, every fit's mean return there and the real steps those episodes took (they
+  choose the policy, so they count as the distillation's real steps)."""
+  fit = distill_lib.make_fit(dc, networks)
+  if dc.fits == 1:
+    return lambda params, obs, actions, is_val, key, select_key: (*fit(params, obs, actions, is_val, key), None, 0)
+  select = make_evaluator(env, networks, episode_length, dc.select_episodes)
+
+  def fit_round(params, obs, actions, is_val, key, select_key):
+    keys = jax.random.split(key, dc.fits)
+    fitted, metrics = jax.vmap(fit, in_axes=(0, None, None, None, 0))(params, obs, actions, is_val, keys)
+    ev = jax.vmap(select, in_axes=(0, None))(fitted, select_key)
+    returns = jnp.mean(ev.returns, axis=-1)
+    best = jnp.argmax(returns)
+    take = functools.partial(jax.tree.map, lambda x: x[best])
+    return take(fitted), take(metrics), returns, jnp.sum(ev.alive)
+
+  return fit_round
+
+
+def _fit_starts(networks, obs_dim: int, fits: int, key: jax.Array):
+  """The first round's `fits` initial PolicyParams, stacked, from their own keys."""
+  return jax.vmap(lambda k: distill_lib.init_params(networks, obs_dim, k))(jax.random.split(key, fits))
+
+
+def _tile(params, fits: int):
+  """`fits` copies of one PolicyParams along a new leading axis (later rounds' starts); 1: as it is."""
+  return params if fits == 1 else jax.tree.map(lambda x: jnp.broadcast_to(x, (fits, *x.shape)), params)
 
 
 RELABEL_CHUNK = 512  # states per relabelling call: a progress line and a safe point between calls
@@ -115,7 +158,8 @@ def distill(
   data: Optional[tuple] = None,
   out: Optional[Path] = None,
 ):
-  """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, dagger steps).
+  """Behaviour cloning (+ DAgger rounds) of the expert. Returns (PolicyParams, rows, real steps):
+  the real steps of its DAgger episodes and of its selection episodes (`distill.fits` > 1).
 
   `evaluate`: the jitted `make_evaluator` of the stages (run_stages passes its one, so that every
   stage shares one compiled evaluator); None builds it here.
@@ -127,7 +171,9 @@ def distill(
 
   The params returned are those of the round whose policy scored best (PPO starts from them): a
   DAgger round can make the policy worse (docs/RESULTS.md: seed 0's rounds 458.4 -> 238.7), and
-  fine-tuning the last round's policy then starts far below the best one.
+  fine-tuning the last round's policy then starts far below the best one. With `distill.fits` > 1
+  each round keeps the best of its fits and the rounds are compared, on the selection episodes
+  (`select_key`), not on the evaluator's.
   The rows mark the round chosen (`chosen` = 1). After each round `on_row(row)` gets its row and
   `interrupts.check()` is called (a safe point)."""
   dc = config.distill
@@ -136,9 +182,11 @@ def distill(
   networks = distill_lib.make_networks(dc, obs_dim, action_dim)
   key = jax.random.PRNGKey(config.seed)
   init_key, key = jax.random.split(key)
-  params = distill_lib.init_params(networks, obs_dim, init_key)
-  fit = jax.jit(distill_lib.make_fit(dc, networks))
   T = expert.config.env.episode_length
+  # fits = 1's start; the teacher's episodes (beta = 1) never act on it
+  params = distill_lib.init_params(networks, obs_dim, init_key)
+  starts = params if dc.fits == 1 else _fit_starts(networks, obs_dim, dc.fits, init_key)
+  fit = jax.jit(make_round_fit(dc, networks, env, T))
   evaluate = evaluate or jax.jit(make_evaluator(env, networks, T, config.eval_episodes))
   rows = [_expert_row(expert, config)] if dc.evaluate_expert else []
   expert_return = rows[0]["return_mean"] if rows else None
@@ -160,21 +208,28 @@ def distill(
   if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
     relabel_key, key = jax.random.split(key)
     actions = relabel(expert, dc, obs, relabel_key, out)
-  best = None  # (return, round, params)
+  best = None  # (score, round, params)
+  select_steps = 0  # the selection episodes' real steps (distill.fits > 1)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
     if out is not None:
       mbmf_dir.save_labels(out, round_, obs, actions, is_val, _labels_meta(expert, dc, round_, dagger_steps))
     fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
-    params, m = jax.block_until_ready(fit(params, obs, actions, is_val, fit_key))
-    row = _round_row(round_, obs.shape[0], m, evaluate(params, eval_key(config)), expert.env_steps + dagger_steps)
+    fitted = fit(starts if round_ == 0 else _tile(params, dc.fits), obs, actions, is_val, fit_key, select_key(config))
+    params, m, selection, steps = jax.block_until_ready(fitted)
+    select_steps += int(steps)
+    real_steps = expert.env_steps + dagger_steps + select_steps
+    row = _round_row(round_, obs.shape[0], m, evaluate(params, eval_key(config)), real_steps)
     row["time_s"] = time.perf_counter() - start
     if expert_return is not None:
       row["expert_fraction"] = row["return_mean"] / expert_return if expert_return > 0 else float("nan")
+    if selection is not None:  # the kept fit's, on the selection episodes: what chooses the round too
+      row["select_return"] = float(jnp.max(selection))
     rows.append(row)
-    if best is None or row["return_mean"] > best[0]:
-      best = (row["return_mean"], round_, params)
-    _log_round(row, dc.dagger_rounds, expert, expert_return)
+    score = row.get("select_return", row["return_mean"])
+    if best is None or score > best[0]:
+      best = (score, round_, params)
+    _log_round(row, dc.dagger_rounds, expert, expert_return, selection)
     on_row(row)
     interrupts.check()
     if round_ == dc.dagger_rounds:
@@ -187,11 +242,11 @@ def distill(
     if row["stage"] == "distill":
       row["chosen"] = int(row["round"] == best[1])
   if dc.dagger_rounds:
+    on = "selection return" if dc.fits > 1 else "policy return"
     logger.info(
-      f"[distill] PPO starts from round {best[1]} (policy return {best[0]:.1f}), the best of "
-      f"{dc.dagger_rounds + 1} rounds"
+      f"[distill] PPO starts from round {best[1]} ({on} {best[0]:.1f}), the best of {dc.dagger_rounds + 1} rounds"
     )
-  return best[2], rows, dagger_steps
+  return best[2], rows, dagger_steps + select_steps
 
 
 # the distill fields that say how a labels file's labels were made, and where its data started
@@ -246,7 +301,7 @@ def _expert_row(expert: Expert, config: MBMFConfig) -> dict:
   return row
 
 
-def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
+def _log_round(row: dict, rounds: int, expert: Expert, expert_return, selection=None) -> None:
   if expert_return is None:
     versus = f"the expert's last MPC episode: {expert.history[-1]['return_mean']:.1f}"
   elif expert_return > 0:
@@ -258,6 +313,9 @@ def _log_round(row: dict, rounds: int, expert: Expert, expert_return) -> None:
     f"{row['loss_last']:.3f}, held-out action MSE {row['val_mse']:.4f}, policy return {row['return_mean']:.1f} "
     f"[{row['return_min']:.1f}, {row['return_max']:.1f}] ({versus}; {row['time_s']:.0f}s)"
   )
+  if selection is not None:
+    fits = ", ".join(f"{r:.1f}" for r in np.asarray(selection))
+    logger.info(f"[distill {row['round']}/{rounds}] the fits on the selection episodes: {fits} (the best kept)")
 
 
 def _label_rollout(expert: Expert, networks, dc, episodes: int, beta: float):

@@ -424,6 +424,35 @@ def test_the_label_planners_own_episodes_can_start_the_data(distill_run, tmp_pat
     assert e.value.field == "distill.teacher_episodes" and "must be unset" in e.value.message
 
 
+def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_path):
+  """`distill.fits`: the round's fits differ, the one kept scores the best of them on the selection
+  episodes (their own start states, not the evaluator's), and the field is checked."""
+  out, _, run, mb = distill_run
+  expert = mbmf.Expert(run)
+  fields = {"distill.fits": 3, "distill.select_episodes": 2, "distill.dagger_rounds": 0}
+  labels = str(mbmf_dir.labels_path(out, TINY.distill.dagger_rounds))
+  config = configs.replace(TINY, **fields, **{"distill.labels_from": labels, "distill.evaluate_expert": False})
+  with captured_logs() as logs:
+    params, (row,), steps = mbmf.distill(expert, config, out=tmp_path)
+  (line,) = [line for line in logs if "the fits on the selection episodes" in line]
+  fits = [float(r) for r in line.split("episodes: ")[1].split(" (")[0].split(", ")]
+  assert len(fits) == 3 and len(set(fits)) > 1  # their own initial parameters and minibatches
+  env = envs.make_env(mb.env)
+  nets = distill.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  select = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, 2))
+  kept = float(np.mean(select(params, mbmf.select_key(config)).returns))
+  np.testing.assert_allclose([kept, row["select_return"]], max(fits), atol=0.051)  # the log rounds to 0.1
+  assert not np.array_equal(mbmf.select_key(config), mbmf.eval_key(config))
+  # the 3 x 2 selection episodes are real steps, counted after the labels' own
+  data_steps = mbmf_dir.load_labels(labels, expert)[3]["dagger_steps"]
+  assert data_steps < steps <= data_steps + 3 * 2 * mb.env.episode_length
+  assert row["env_steps"] == expert.env_steps + steps
+  for field, bad in (("fits", 0), ("select_episodes", 0)):
+    with pytest.raises(configs.ConfigError) as e:
+      configs.replace(config, **{f"distill.{field}": bad})
+    assert e.value.field == f"distill.{field}"
+
+
 def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(distill_run, monkeypatch):
   """experiments/clone_drift.py: the evaluator's returns as the distill rows give them, and per set
   of states finite rows; the expert's own states lie at distance 0 from themselves."""

@@ -68,6 +68,14 @@ class DistillConfig:
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.
+    fits: policies fitted to each round's data from their own keys (round 0: their own initial
+      parameters too; later rounds start each from the round before's kept policy), of which the
+      one that scores best on `select_episodes` episodes is kept. Fits of the same labels differ in
+      whether an episode falls (docs/RESULTS.md); 1 fits one policy and draws no such episodes.
+    select_episodes: the episodes that choose among `fits` policies and among the rounds (with
+      `fits` > 1): from start states of their own key, never the evaluator's, so the evaluator's
+      figure of the policy kept is not the best of several draws on its own episodes. Their steps
+      are real ones: they count in the distillation's real steps, as DAgger's episodes do.
     evaluate_expert: score the MPC expert itself on the evaluator's episodes first (an `expert`
       row; each distillation row then carries `expert_fraction`, its return over the expert's).
   """
@@ -88,6 +96,8 @@ class DistillConfig:
   teacher_episodes: int = 0
   labels_from: Optional[str] = None
   dagger_beta: float = 0.0
+  fits: int = 1
+  select_episodes: int = 32
   evaluate_expert: bool = True
 
   def __post_init__(self):
@@ -100,7 +110,7 @@ class DistillConfig:
         "must be one or more positive integers",
         widths,
       )
-    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples"):
+    for field in ("last_iterations", "epochs", "batch_size", "dagger_episodes", "label_samples", "fits"):
       _check_int(self, field, 1)
     _check(
       self.label_start in LABEL_STARTS, "label_start", f"must be one of {', '.join(LABEL_STARTS)}", self.label_start
@@ -108,6 +118,7 @@ class DistillConfig:
     for field in ("relabel", "evaluate_expert"):
       _check_bool(self, field)
     _check_int(self, "dagger_rounds", 0)
+    _check_int(self, "select_episodes", 1)
     _check_int(self, "teacher_episodes", 0)
     for other in ("relabel", "labels_from"):
       _check(
