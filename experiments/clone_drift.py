@@ -23,7 +23,7 @@ import numpy as np
 from _script import ScriptParser
 
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, mbmf, mbmf_dir
+from mbrl_jax import envs, evaluator, mbmf, mbmf_dir
 
 
 def drift_rows(expert: mbmf.Expert, mbmf_path: Path, iterations: int, key) -> tuple:
@@ -33,7 +33,7 @@ def drift_rows(expert: mbmf.Expert, mbmf_path: Path, iterations: int, key) -> tu
   nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
   T = expert.config.env.episode_length
-  ev = jax.jit(mbmf.make_evaluator(env, nets, T, config.eval_episodes))(params, mbmf.eval_key(config))
+  ev = jax.jit(evaluator.make_evaluator(env, nets, T, config.eval_episodes))(params, evaluator.eval_key(config))
   label = jax.jit(expert.make_labeler(iterations=iterations))
   recorded = np.asarray(expert.latest_mpc_data(1)[0][:T])  # the last episode's states, in order
   early = min(64, T // 2)  # a short episode (the tests' bodies) keeps both of the policy's sets

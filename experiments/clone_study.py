@@ -27,7 +27,7 @@ import numpy as np
 from _script import ScriptParser
 from upside_down import upside_down
 
-from mbrl_jax import configs, envs, mbmf, reporting
+from mbrl_jax import configs, dagger, envs, evaluator, mbmf, reporting
 from mbrl_jax import distill as distill_lib
 
 
@@ -80,8 +80,8 @@ def expert_by_start(expert: mbmf.Expert, config, start: str, iterations=None, ca
   rollout = expert.make_dagger_rollout(
     nets, config.eval_episodes, start=start, beta=1.0, iterations=iterations, candidates=candidates
   )
-  ev, _ = jax.jit(rollout)(params, mbmf.eval_key(config))
-  row = mbmf.evaluation_columns(ev)
+  ev, _ = jax.jit(rollout)(params, evaluator.eval_key(config))
+  row = evaluator.evaluation_columns(ev)
   if expert.config.env.name == "halfcheetah":  # obs[1] is the torso's pitch
     row["upside_down_share"] = float(np.mean(upside_down(np.asarray(ev.obs)[..., 1])[np.asarray(ev.alive)]))
   return row
@@ -193,7 +193,7 @@ def main() -> None:
   for name, config in variants.items():
     if expert_row is not None:  # one expert evaluation serves every variant (the same evaluator)
       config = configs.replace(config, **{"distill.evaluate_expert": False})
-    _, out, _ = mbmf.distill(expert, config)
+    _, out, _ = dagger.distill(expert, config)
     expert_row = expert_row or next((r for r in out if r["stage"] == "expert"), None)
     rows += [{"variant": name, **r} for r in out if r["stage"] == "distill"]
     reporting.write_metrics_csv(

@@ -1,5 +1,5 @@
-"""A finished MB-MF stage's policy scored by the one evaluator (`mbmf.make_evaluator` on the start
-states that `mbmf.eval_key` draws), on this machine: a clone made elsewhere (a GPU's `gpu.sh clone`
+"""A finished MB-MF stage's policy scored by the one evaluator (`evaluator.make_evaluator` on the start
+states that `evaluator.eval_key` draws), on this machine: a clone made elsewhere (a GPU's `gpu.sh clone`
 directory) set beside an expert scored here.
 
     python experiments/evaluate_clone.py runs/clone-t8b runs/clone-t8s1b --episodes 64 --eval-seed 0
@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 from _script import ScriptParser
 
-from mbrl_jax import configs, envs, mbmf, mbmf_dir
+from mbrl_jax import configs, envs, evaluator, mbmf_dir
 from mbrl_jax import distill as distill_lib
 
 
@@ -28,10 +28,10 @@ def score(path: Path, stage: str, episodes: int, eval_seed) -> dict:
   env_config = mbmf_dir.expert_env_config(path)
   env = envs.make_env(env_config)
   networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(mbmf.make_evaluator(env, networks, env_config.episode_length, episodes))
+  evaluate = jax.jit(evaluator.make_evaluator(env, networks, env_config.episode_length, episodes))
   seed = config.seed if eval_seed is None else eval_seed
-  ev = evaluate(params, mbmf.eval_key(dataclasses.replace(config, seed=seed)))
-  return {"dir": str(path), "stage": stage, "eval_seed": seed, **mbmf.evaluation_columns(ev)}
+  ev = evaluate(params, evaluator.eval_key(dataclasses.replace(config, seed=seed)))
+  return {"dir": str(path), "stage": stage, "eval_seed": seed, **evaluator.evaluation_columns(ev)}
 
 
 def main() -> None:

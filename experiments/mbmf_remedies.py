@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from _script import ScriptParser
 
-from mbrl_jax import configs, envs, mbmf, mbmf_dir, reporting
+from mbrl_jax import configs, dagger, envs, evaluator, mbmf, mbmf_dir, reporting
 from mbrl_jax import distill as distill_lib
 from mbrl_jax.checkpoint import Checkpointer
 
@@ -81,7 +81,7 @@ def main() -> None:
   T = expert.config.env.episode_length
   first = next(iter(variants.values()))
   nets = distill_lib.make_networks(first.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(mbmf.make_evaluator(env, nets, T, first.eval_episodes))
+  evaluate = jax.jit(evaluator.make_evaluator(env, nets, T, first.eval_episodes))
   lines = [f"# MB-MF remedies\n\n- command: `{' '.join(['python'] + sys.argv)}`"]
   lines.append(f"- MPC expert: {expert.history[-1]['return_mean']:.1f} (iteration {expert.iteration})")
   if args.label_noise:
@@ -99,7 +99,7 @@ def main() -> None:
     dagger_steps = int(distill_rows[-1]["env_steps"]) - expert.env_steps
     variants = {name: dataclasses.replace(c, distill=saved.distill) for name, c in variants.items()}
   else:
-    init, distill_rows, dagger_steps = mbmf.distill(expert, first, evaluate=evaluate)
+    init, distill_rows, dagger_steps = dagger.distill(expert, first, evaluate=evaluate)
   lines.append(f"- distilled policy: {max(r['return_mean'] for r in distill_rows):.1f} ({len(distill_rows)} rounds)")
   rows = []
   for name, config in variants.items():

@@ -98,7 +98,7 @@ def train_ppo(
     env: the unwrapped env (`envs.make_env`; PPO gets it through `brax_env.BraxEnv` and adds its
       episode, auto-reset and vmap wrappers).
     evaluate: PolicyParams -> the row's evaluation columns (return_mean, ...); scores the initial parameters and the policy after each
-      of PPO's `num_evals - 1` training epochs (mbmf.make_evaluator, the evaluator of every MB-MF
+      of PPO's `num_evals - 1` training epochs (evaluator.make_evaluator, the evaluator of every MB-MF
       stage; brax's own evaluator is switched off so that no stage is scored differently).
     init: start from these parameters (the value network too unless None is passed there); None
       starts from brax's initialization.

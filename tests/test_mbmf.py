@@ -20,8 +20,10 @@ from mbrl_jax import (
   cli,
   configs,
   critic,
+  dagger,
   distill,
   envs,
+  evaluator,
   finetune,
   interrupts,
   mbmf,
@@ -171,8 +173,8 @@ def test_distilled_checkpoint_holds_the_policy_and_its_rows(distill_run):
   # The stages' evaluator, run again on the chosen policy, gives the row's figures (same start states).
   env = envs.make_env(mb.env)
   nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, TINY.eval_episodes))
-  again = reporting.return_columns(evaluate(params, mbmf.eval_key(TINY))[0])
+  evaluate = jax.jit(evaluator.make_evaluator(env, nets, mb.env.episode_length, TINY.eval_episodes))
+  again = reporting.return_columns(evaluate(params, evaluator.eval_key(TINY))[0])
   assert again == {k: chosen[0][k] for k in again} and again["eval_episodes"] == TINY.eval_episodes
 
 
@@ -195,7 +197,7 @@ def _dagger_setup(distill_run, planner: str):
   nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
   params = distill.init_params(nets, envs.observation_size(env), jax.random.PRNGKey(0))
   key = jax.random.PRNGKey(7)
-  ev = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, 2))(params, key)
+  ev = jax.jit(evaluator.make_evaluator(env, nets, mb.env.episode_length, 2))(params, key)
   return expert, env, nets, params, key, ev
 
 
@@ -279,11 +281,11 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   labeller labels it alone with its folded key, with `label_iterations` CEM rounds per plan."""
   expert, *_ = _dagger_setup(distill_run, "cem")
   obs = expert.latest_mpc_data(1)[0][:7]
-  monkeypatch.setattr(mbmf, "RELABEL_CHUNK", 3)
+  monkeypatch.setattr(dagger, "RELABEL_CHUNK", 3)
   dc = configs.replace(TINY, **{"distill.relabel": True, "distill.label_iterations": 1}).distill
   key = jax.random.PRNGKey(3)
   with captured_logs() as logs:
-    got = np.asarray(mbmf.relabel(expert, dc, obs, key))
+    got = np.asarray(dagger.relabel(expert, dc, obs, key))
   assert got.shape == (7, 1) and any("relabelled 7/7 states" in line for line in logs)
   one_round = jax.jit(expert.make_labeler(iterations=1))
   np.testing.assert_allclose(got[3:6], one_round(obs[3:6], jax.random.fold_in(key, 1)), rtol=1e-5, atol=1e-6)
@@ -293,7 +295,7 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
   assert not np.allclose(got[:3], own_rounds)  # the run's own rounds plan otherwise
   # label_candidates replaces the planner's sequences per round (16 in the expert's CEM)
   few = configs.replace(TINY, **{"distill.relabel": True, "distill.label_iterations": 1, "distill.label_candidates": 4})
-  four = np.asarray(mbmf.relabel(expert, few.distill, obs[:3], key))
+  four = np.asarray(dagger.relabel(expert, few.distill, obs[:3], key))
   want = jax.jit(expert.make_labeler(iterations=1, candidates=4))(obs[:3], jax.random.fold_in(key, 0))
   np.testing.assert_allclose(four, want, rtol=1e-5, atol=1e-6)
   assert not np.allclose(four, got[:3])
@@ -309,18 +311,18 @@ def test_relabelling_goes_in_chunks_with_the_labels_rounds(distill_run, monkeypa
     if len(checks) == 2:
       raise interrupts.Interrupted(signal.SIGTERM, "relabelling")
 
-  monkeypatch.setattr(mbmf.interrupts, "check", interrupt_after_two)
+  monkeypatch.setattr(dagger.interrupts, "check", interrupt_after_two)
   with pytest.raises(interrupts.Interrupted):
-    mbmf.relabel(expert, dc, obs, key, tmp_path)
+    dagger.relabel(expert, dc, obs, key, tmp_path)
   assert np.load(mbmf_dir.relabelled_path(tmp_path))["labels"].shape == (6, 1)
   with captured_logs() as logs:
-    np.testing.assert_array_equal(mbmf.relabel(expert, dc, obs, key, tmp_path), got)
+    np.testing.assert_array_equal(dagger.relabel(expert, dc, obs, key, tmp_path), got)
   assert any("goes on from 6/7 states" in line for line in logs) and len(checks) == 3
   with captured_logs() as logs:  # every chunk kept: nothing planned again
-    np.testing.assert_array_equal(mbmf.relabel(expert, dc, obs, key, tmp_path), got)
+    np.testing.assert_array_equal(dagger.relabel(expert, dc, obs, key, tmp_path), got)
   assert any("goes on from 7/7 states" in line for line in logs) and len(checks) == 3
   with captured_logs() as logs:
-    mbmf.relabel(expert, dc, obs, jax.random.PRNGKey(4), tmp_path)
+    dagger.relabel(expert, dc, obs, jax.random.PRNGKey(4), tmp_path)
   assert any("starts afresh" in line for line in logs) and len(checks) == 6
 
 
@@ -330,7 +332,7 @@ def test_an_interrupted_relabelling_goes_on_where_it_stopped(distill_run, tmp_pa
   has committed the chunk file is gone."""
   _, _, run, _ = distill_run
   m = mbmf.Expert(run).latest_mpc_data(TINY.distill.last_iterations)[0].shape[0]
-  monkeypatch.setattr(mbmf, "RELABEL_CHUNK", m // 2 + 1)  # two chunks
+  monkeypatch.setattr(dagger, "RELABEL_CHUNK", m // 2 + 1)  # two chunks
   config = configs.replace(
     TINY, **{"distill.relabel": True, "distill.dagger_rounds": 0, "distill.evaluate_expert": False}
   )
@@ -338,11 +340,11 @@ def test_an_interrupted_relabelling_goes_on_where_it_stopped(distill_run, tmp_pa
   def stop(*_):
     raise interrupts.Interrupted(signal.SIGINT, "relabelling")
 
-  monkeypatch.setattr(mbmf.interrupts, "check", stop)
+  monkeypatch.setattr(dagger.interrupts, "check", stop)
   with pytest.raises(interrupts.Interrupted):
     mbmf.run_stages(run, config, ("distill",), tmp_path)
   assert np.load(mbmf_dir.relabelled_path(tmp_path))["labels"].shape[0] == m // 2 + 1
-  monkeypatch.setattr(mbmf.interrupts, "check", lambda *_: None)
+  monkeypatch.setattr(dagger.interrupts, "check", lambda *_: None)
   with captured_logs() as logs:
     (row,) = [r for r in mbmf.run_stages(run, config, ("distill",), tmp_path) if r["stage"] == "distill"]
   assert any(f"goes on from {m // 2 + 1}/{m} states" in line for line in logs)
@@ -402,7 +404,7 @@ def test_the_label_planners_own_episodes_can_start_the_data(distill_run, tmp_pat
     TINY, **{"distill.teacher_episodes": 2, "distill.dagger_rounds": 0, "distill.evaluate_expert": False}
   )
   with captured_logs() as logs:
-    _, rows, steps = mbmf.distill(expert, config, out=tmp_path)
+    _, rows, steps = dagger.distill(expert, config, out=tmp_path)
   assert any("the label planner's own 2 episodes: return" in line for line in logs)
   env = envs.make_env(mb.env)  # the same rollout, keyed as distill keys it
   nets = distill.make_networks(config.distill, envs.observation_size(env), env.action_size)
@@ -433,16 +435,16 @@ def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_p
   labels = str(mbmf_dir.labels_path(out, TINY.distill.dagger_rounds))
   config = configs.replace(TINY, **fields, **{"distill.labels_from": labels, "distill.evaluate_expert": False})
   with captured_logs() as logs:
-    params, (row,), steps = mbmf.distill(expert, config, out=tmp_path)
+    params, (row,), steps = dagger.distill(expert, config, out=tmp_path)
   (line,) = [line for line in logs if "the fits on the selection episodes" in line]
   fits = [float(r) for r in line.split("episodes: ")[1].split(" (")[0].split(", ")]
   assert len(fits) == 3 and len(set(fits)) > 1  # their own initial parameters and minibatches
   env = envs.make_env(mb.env)
   nets = distill.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  select = jax.jit(mbmf.make_evaluator(env, nets, mb.env.episode_length, 2))
-  kept = float(np.mean(select(params, mbmf.select_key(config)).returns))
+  select = jax.jit(evaluator.make_evaluator(env, nets, mb.env.episode_length, 2))
+  kept = float(np.mean(select(params, evaluator.select_key(config)).returns))
   np.testing.assert_allclose([kept, row["select_return"]], max(fits), atol=0.051)  # the log rounds to 0.1
-  assert not np.array_equal(mbmf.select_key(config), mbmf.eval_key(config))
+  assert not np.array_equal(evaluator.select_key(config), evaluator.eval_key(config))
   # the 3 x 2 selection episodes are real steps, counted after the labels' own
   data_steps = mbmf_dir.load_labels(labels, expert)[3]["dagger_steps"]
   assert data_steps < steps <= data_steps + 3 * 2 * mb.env.episode_length
