@@ -26,25 +26,25 @@ logger = logging.getLogger(__name__)
 
 
 def make_round_fit(dc, networks, env, episode_length: int):
-  """Returns fit_round(params, obs [M, O], actions [M, A], is_val [M], key, select_key) ->
+  """Returns fit_round(params, obs [M, O], actions [M, A], is_val [M], key, starts_key) ->
   (PolicyParams, DistillMetrics, selection returns [F] or None, selection's real steps), F = `dc.fits`.
 
   F = 1: `distill.make_fit` alone, `params` one PolicyParams. F > 1: `params` holds F stacked
   PolicyParams (leading axis F); the F fits run as one vmapped program from their own keys, each
-  is scored on `dc.select_episodes` episodes from `select_key`'s starts, and the best comes back
+  is scored on `dc.select_episodes` episodes from `starts_key`'s starts (`evaluator.select_key`), and the best comes back
   with its metrics, every fit's mean return there and the real steps those episodes took (they
   choose the policy, so they count as the distillation's real steps)."""
   fit = distill_lib.make_fit(dc, networks)
   if dc.fits == 1:
-    return lambda params, obs, actions, is_val, key, select_key: (*fit(params, obs, actions, is_val, key), None, 0)
+    return lambda params, obs, actions, is_val, key, starts_key: (*fit(params, obs, actions, is_val, key), None, 0)
   select = make_evaluator(env, networks, episode_length, dc.select_episodes)
 
-  def fit_round(params, obs, actions, is_val, key, select_key):
+  def fit_round(params, obs, actions, is_val, key, starts_key):
     keys = jax.random.split(key, dc.fits)
     fitted, metrics = jax.vmap(fit, in_axes=(0, None, None, None, 0))(params, obs, actions, is_val, keys)
-    ev = jax.vmap(select, in_axes=(0, None))(fitted, select_key)
+    ev = jax.vmap(select, in_axes=(0, None))(fitted, starts_key)
     returns = jnp.mean(ev.returns, axis=-1)
-    best = jnp.argmax(returns)
+    best = jnp.argmax(jnp.where(jnp.isnan(returns), -jnp.inf, returns))  # a diverged fit never wins
     take = functools.partial(jax.tree.map, lambda x: x[best])
     return take(fitted), take(metrics), returns, jnp.sum(ev.alive)
 
@@ -152,27 +152,13 @@ def distill(
   for row in rows:
     on_row(row)
   dagger = dc.dagger_rounds and jax.jit(_label_rollout(expert, networks, dc, dc.dagger_episodes, dc.dagger_beta))
-  if data is None and dc.labels_from is not None:
-    data = mbmf_dir.load_labels(dc.labels_from, expert)
-  if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
-    obs, actions, is_val, meta = data
-    dagger_steps = int(meta["dagger_steps"])
-  elif dc.teacher_episodes:  # the label planner's own episodes: its states, the labels it executed
-    teacher_key, split_key, key = jax.random.split(key, 3)
-    obs, actions, is_val = _teacher_data(expert, networks, dc, params, teacher_key, split_key)
-    dagger_steps = int(obs.shape[0])
-  else:
-    obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
-    dagger_steps = 0
-  if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
-    relabel_key, key = jax.random.split(key)
-    actions = relabel(expert, dc, obs, relabel_key, out)
+  (obs, actions, is_val), (dagger_steps, select_steps), key = _first_data(expert, networks, dc, params, data, key, out)
   best = None  # (score, round, params)
-  select_steps = 0  # the selection episodes' real steps (distill.fits > 1)
   for round_ in range(dc.dagger_rounds + 1):
     start = time.perf_counter()
     if out is not None:
-      mbmf_dir.save_labels(out, round_, obs, actions, is_val, _labels_meta(expert, dc, round_, dagger_steps))
+      meta = _labels_meta(expert, dc, round_, dagger_steps, select_steps)
+      mbmf_dir.save_labels(out, round_, obs, actions, is_val, meta)
     fit_key, roll_key, _, split_key, key = jax.random.split(key, 5)
     fitted = fit(starts if round_ == 0 else _tile(params, dc.fits), obs, actions, is_val, fit_key, select_key(config))
     params, m, selection, steps = jax.block_until_ready(fitted)
@@ -183,7 +169,7 @@ def distill(
     if expert_return is not None:
       row["expert_fraction"] = row["return_mean"] / expert_return if expert_return > 0 else float("nan")
     if selection is not None:  # the kept fit's, on the selection episodes: what chooses the round too
-      row["select_return"] = float(jnp.max(selection))
+      row["select_return"] = float(jnp.nanmax(selection))
     rows.append(row)
     score = row.get("select_return", row["return_mean"])
     if best is None or score > best[0]:
@@ -220,7 +206,28 @@ _LABEL_FIELDS = (
 )
 
 
-def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
+def _first_data(expert: Expert, networks, dc, params, data, key, out) -> tuple:
+  """Round 0's data: ((obs [M, O], actions [M, A], is_val [M]), (DAgger's real steps, the
+  selections' real steps) behind it, the key left). From `data` or `distill.labels_from` (an
+  earlier distillation's, with the steps it records), the label planner's own episodes
+  (`teacher_episodes`), or the expert's MPC episodes (relabelled with `relabel`)."""
+  if data is None and dc.labels_from is not None:
+    data = mbmf_dir.load_labels(dc.labels_from, expert)
+  if data is not None:  # an earlier distillation's states and labels (distill.labels_from), as they are
+    obs, actions, is_val, meta = data
+    return (obs, actions, is_val), (int(meta["dagger_steps"]), int(meta.get("select_steps", 0))), key
+  if dc.teacher_episodes:  # the label planner's own episodes: its states, the labels it executed
+    teacher_key, split_key, key = jax.random.split(key, 3)
+    obs, actions, is_val = _teacher_data(expert, networks, dc, params, teacher_key, split_key)
+    return (obs, actions, is_val), (int(obs.shape[0]), 0), key
+  obs, actions, is_val = expert.latest_mpc_data(dc.last_iterations)
+  if dc.relabel:  # the expert's own states, labelled afresh with the mean of label_samples plans
+    relabel_key, key = jax.random.split(key)
+    actions = relabel(expert, dc, obs, relabel_key, out)
+  return (obs, actions, is_val), (0, 0), key
+
+
+def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int, select_steps: int) -> dict:
   """What a labels file records of its data: the body, the expert that labelled it and how."""
   labels = {k: getattr(dc, k) for k in _LABEL_FIELDS}
   return {
@@ -229,6 +236,7 @@ def _labels_meta(expert: Expert, dc, round_: int, dagger_steps: int) -> dict:
     "expert_dir": str(expert.run_dir),  # where it was, for the reader: the identity is "expert"
     "round": round_,
     "dagger_steps": dagger_steps,
+    "select_steps": select_steps,  # the selections that chose the policies which gathered the data
     **labels,
   }
 

@@ -104,8 +104,9 @@ def run_stages(
   results: dict = {}
 
   def run_distill():
-    params, rows, dagger_steps = dagger.distill(expert, config, on_row, evaluate, data, out)
-    return params, {"rows": rows, "dagger_steps": dagger_steps}
+    params, rows, real_steps = dagger.distill(expert, config, on_row, evaluate, data, out)
+    # the key's name predates distill.fits: DAgger's real steps and the selections' (PPO's offset)
+    return params, {"rows": rows, "dagger_steps": real_steps}
 
   if "distill" in stages or "ppo" in stages:
     results["distill"] = mbmf_dir.stage(out, "distill", config, like, run_distill)

@@ -170,15 +170,16 @@ def load_labels(path, expert: Expert) -> tuple:
 
   ConfigError('distill.labels_from') where the file is missing or unreadable, holds another body's
   data, or was labelled for another expert: the real steps behind its states would not be this
-  expert's (`distill` counts the file's DAgger steps on top of this expert's)."""
+  expert's (`distill` counts the file's DAgger and selection steps on top of this expert's)."""
   field = "distill.labels_from"
   try:
     with np.load(Path(path)) as f:
       obs, actions, is_val = f["obs"], f["actions"], f["is_val"].astype(bool)
       meta = json.loads(str(f["meta"]))
-    steps = meta["dagger_steps"]
-    if not isinstance(steps, int) or steps < 0:
-      raise ValueError(f"dagger_steps {steps!r}")
+    for name in ("dagger_steps", "select_steps"):  # select_steps: absent from files older than distill.fits
+      steps = meta.get(name, 0) if name == "select_steps" else meta[name]
+      if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"{name} {steps!r}")
   except (OSError, KeyError, ValueError, TypeError, AttributeError, zipfile.BadZipFile) as e:
     raise configs.ConfigError(field, f"{path} is not distillation data written by `mbmf` ({e!r})") from None
   env, obs_dim, action_dim = expert.config.env.name, envs.observation_size(expert.env), expert.env.action_size

@@ -449,6 +449,13 @@ def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_p
   data_steps = mbmf_dir.load_labels(labels, expert)[3]["dagger_steps"]
   assert data_steps < steps <= data_steps + 3 * 2 * mb.env.episode_length
   assert row["env_steps"] == expert.env_steps + steps
+  # a labels file carries the selections that chose its data, and a distillation from it counts them
+  assert mbmf_dir.load_labels(mbmf_dir.labels_path(tmp_path, 0), expert)[3]["select_steps"] == 0
+  obs, actions, is_val, meta = mbmf_dir.load_labels(labels, expert)
+  first = dagger._first_data(
+    expert, None, config.distill, None, (obs, actions, is_val, {**meta, "select_steps": 7}), 0, None
+  )
+  assert first[1] == (meta["dagger_steps"], 7)
   for field, bad in (("fits", 0), ("select_episodes", 0)):
     with pytest.raises(configs.ConfigError) as e:
       configs.replace(config, **{f"distill.{field}": bad})

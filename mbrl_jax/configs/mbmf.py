@@ -75,8 +75,9 @@ class DistillConfig:
     select_episodes: the episodes that choose among `fits` policies and among the rounds (with
       `fits` > 1): from start states of their own key, never the evaluator's, so the evaluator's
       figure of the policy kept is not the best of several draws on its own episodes. Their steps
-      are real ones: they count in the distillation's real steps, as DAgger's episodes do (a labels
-      file records its data's steps alone, so a distillation from it does not count them again).
+      are real ones: they count in the distillation's real steps, as DAgger's episodes do, and a
+      labels file records those that chose the policies which gathered its data, so that a
+      distillation from it (`labels_from`) counts them too.
     evaluate_expert: score the MPC expert itself on the evaluator's episodes first (an `expert`
       row; each distillation row then carries `expert_fraction`, its return over the expert's).
   """
