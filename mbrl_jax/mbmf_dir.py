@@ -176,8 +176,8 @@ def load_labels(path, expert: Expert) -> tuple:
     with np.load(Path(path)) as f:
       obs, actions, is_val = f["obs"], f["actions"], f["is_val"].astype(bool)
       meta = json.loads(str(f["meta"]))
-    for name in ("dagger_steps", "select_steps"):  # select_steps: absent from files older than distill.fits
-      steps = meta.get(name, 0) if name == "select_steps" else meta[name]
+    # select_steps is absent from the files written before distill.fits
+    for name, steps in (("dagger_steps", meta["dagger_steps"]), ("select_steps", meta.get("select_steps", 0))):
       if not isinstance(steps, int) or steps < 0:
         raise ValueError(f"{name} {steps!r}")
   except (OSError, KeyError, ValueError, TypeError, AttributeError, zipfile.BadZipFile) as e:
