@@ -22,13 +22,18 @@ from mbrl_jax import configs, envs, evaluator, mbmf_dir
 from mbrl_jax import distill as distill_lib
 
 
-def score(path: Path, stage: str, episodes: int, eval_seed) -> dict:
-  """The evaluator's return columns for `stage`'s policy in MB-MF directory `path`."""
+def score(path: Path, stage: str, episodes: int, eval_seed, compiled: dict | None = None) -> dict:
+  """The evaluator's return columns for `stage`'s policy in MB-MF directory `path`. `compiled`
+  keeps one jitted evaluator per env and policy network, so that directories alike compile once."""
   config, params = mbmf_dir.load_policy(path, stage)
   env_config = mbmf_dir.expert_env_config(path)
-  env = envs.make_env(env_config)
-  networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  evaluate = jax.jit(evaluator.make_evaluator(env, networks, env_config.episode_length, episodes))
+  compiled = {} if compiled is None else compiled
+  like = (env_config, config.distill.hidden_sizes, config.distill.value_hidden_sizes)
+  if like not in compiled:
+    env = envs.make_env(env_config)
+    networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+    compiled[like] = jax.jit(evaluator.make_evaluator(env, networks, env_config.episode_length, episodes))
+  evaluate = compiled[like]
   seed = config.seed if eval_seed is None else eval_seed
   ev = evaluate(params, evaluator.eval_key(dataclasses.replace(config, seed=seed)))
   return {"dir": str(path), "stage": stage, "eval_seed": seed, **evaluator.evaluation_columns(ev)}
@@ -44,10 +49,10 @@ def main() -> None:
   args = p.parse_args()
   if args.episodes < 1:
     p.error("--episodes: must be an integer >= 1")
-  rows = []
+  rows, compiled = [], {}
   for path in args.dirs:
     try:
-      r = score(path, args.stage, args.episodes, args.eval_seed)
+      r = score(path, args.stage, args.episodes, args.eval_seed, compiled)
     except configs.ConfigError as e:  # a directory without the stage: one line, the field's message
       p.error(e.message)
     rows.append(r)
