@@ -10,8 +10,13 @@ own). Three sets of states: every 8th of the expert's last MPC episode, the firs
 of a shorter episode) of the policy's first evaluator episode, and every 15th step after them.
 Each row: the mean squared difference per action dimension between the policy's mode action and
 one cold plan's first action, the plans' variance over the set, the mean |action| of each, and the
-mean squared distance from each state to the nearest state of the expert's last episode. Prints
-the evaluator's returns and a table.
+mean squared distance from each state to the nearest state of the reference set. `--labels FILE`
+makes a distillation's held-out states (its labels/roundK.npz) the reference set instead, and
+`--candidates`/`--states` size a stronger, slower planner's probe; a second plan of each state with
+another key measures the plans' own noise. Prints the evaluator's returns and a table.
+
+    python experiments/clone_drift.py runs/pets-cpu-s0 runs/clone --iterations 30 --candidates 2000 \
+        --labels runs/clone/labels/round4.npz --states 24
 """
 
 from __future__ import annotations
@@ -22,33 +27,53 @@ import jax
 import numpy as np
 from _script import ScriptParser
 
+from mbrl_jax import configs, envs, evaluator, mbmf, mbmf_dir
 from mbrl_jax import distill as distill_lib
-from mbrl_jax import envs, evaluator, mbmf, mbmf_dir
 
 
-def drift_rows(expert: mbmf.Expert, mbmf_path: Path, iterations: int, key) -> tuple:
-  """(the evaluator's returns [E], {set name: row}) for the distilled policy of `mbmf_path`."""
+def _spaced(x, n):
+  """At most n rows of x, evenly spaced (all of them when n is None or x has fewer)."""
+  return x if n is None or len(x) <= n else x[np.linspace(0, len(x) - 1, n).astype(int)]
+
+
+def drift_rows(
+  expert: mbmf.Expert, mbmf_path: Path, iterations, key, candidates=None, labels=None, states=None
+) -> tuple:
+  """(the evaluator's returns [E], {set name: row}) for the distilled policy of `mbmf_path`.
+
+  The plans are cold, of `iterations` rounds of `candidates` sequences (None: the run's own). The
+  reference set is every 8th state of the expert's last MPC episode, or, with `labels` (a
+  distillation's labels/roundK.npz), that file's held-out states. `states` caps each set (evenly
+  spaced), for a planner too slow to label them all."""
   config, params = mbmf_dir.load_policy(mbmf_path, "distill")
   env = expert.env
   nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
   T = expert.config.env.episode_length
   ev = jax.jit(evaluator.make_evaluator(env, nets, T, config.eval_episodes))(params, evaluator.eval_key(config))
-  label = jax.jit(expert.make_labeler(iterations=iterations))
-  recorded = np.asarray(expert.latest_mpc_data(1)[0][:T])  # the last episode's states, in order
+  label = jax.jit(expert.make_labeler(iterations=iterations, candidates=candidates))
+  if labels is None:
+    reference = np.asarray(expert.latest_mpc_data(1)[0][:T])[::8]  # the last episode's states, in order
+    name = "the expert's last episode, every 8th state"
+  else:
+    obs, _, is_val, _ = mbmf_dir.load_labels(labels, expert)
+    reference, name = obs[is_val], f"{Path(labels).name}'s held-out states"
   early = min(64, T // 2)  # a short episode (the tests' bodies) keeps both of the policy's sets
   sets = {
-    "the expert's last episode, every 8th state": recorded[::8],
-    f"the policy's episode 0, steps 0-{early - 1}": np.asarray(ev.obs[:early, 0]),
-    "the policy's episode 0, every 15th step after": np.asarray(ev.obs[early::15, 0]),
+    name: _spaced(reference, states),
+    f"the policy's episode 0, steps 0-{early - 1}": _spaced(np.asarray(ev.obs[:early, 0]), states),
+    "the policy's episode 0, every 15th step after": _spaced(np.asarray(ev.obs[early::15, 0]), states),
   }
+  first_key, second_key = jax.random.split(key)
   rows = {}
   for name, obs in sets.items():
-    plans, acts = np.asarray(label(obs, key)), np.asarray(act(params, obs))
-    nearest = np.sum(np.square(obs[:, None] - recorded[None]), axis=-1).min(axis=1)
+    plans, acts = np.asarray(label(obs, first_key)), np.asarray(act(params, obs))
+    again = np.asarray(label(obs, second_key))  # the plan's own noise: a second plan of each state
+    nearest = np.sum(np.square(obs[:, None] - reference[None]), axis=-1).min(axis=1)
     rows[name] = {
       "states": obs.shape[0],
       "policy_vs_plan_mse": float(np.mean(np.square(acts - plans))),
+      "two_plans_mse": float(np.mean(np.square(again - plans))),
       "plan_var": float(np.mean(np.var(plans, axis=0))),
       "plan_abs": float(np.mean(np.abs(plans))),
       "policy_abs": float(np.mean(np.abs(acts))),
@@ -62,19 +87,40 @@ def main() -> None:
   p.add_argument("mb_dir", type=Path, help="the expert's finished MB directory")
   p.add_argument("mbmf_dir", type=Path, help="an MB-MF directory with a finished distill stage")
   p.add_argument("--iterations", type=int, default=None, help="the cold plans' CEM rounds (default: the run's own)")
+  p.add_argument(
+    "--candidates", type=int, default=None, help="the cold plans' sequences per round (default: the run's own)"
+  )
+  p.add_argument(
+    "--labels", type=Path, default=None, help="a labels/roundK.npz whose held-out states are the reference set"
+  )
+  p.add_argument("--states", type=int, default=None, help="at most this many states per set, evenly spaced")
   p.add_argument("--run-index", type=int, default=0)
   args = p.parse_args()
-  if args.iterations is not None and args.iterations < 1:
-    p.error(f"--iterations: must be an integer >= 1 (got {args.iterations})")
+  for flag in ("iterations", "candidates", "states"):
+    if getattr(args, flag) is not None and getattr(args, flag) < 1:
+      p.error(f"--{flag}: must be an integer >= 1 (got {getattr(args, flag)})")
   expert = mbmf.Expert(args.mb_dir, args.run_index)
-  returns, rows = drift_rows(expert, args.mbmf_dir, args.iterations, jax.random.PRNGKey(11))
+  try:
+    returns, rows = drift_rows(
+      expert, args.mbmf_dir, args.iterations, jax.random.PRNGKey(11), args.candidates, args.labels, args.states
+    )
+  except configs.ConfigError as e:
+    p.error(f"--labels: {e}")
   print(f"the policy on the evaluator's episodes: {', '.join(f'{r:.1f}' for r in returns)} (mean {returns.mean():.1f})")
   print(
-    "| states | n | policy vs plan MSE | plans' variance | mean abs plan | mean abs policy | sq. distance to the expert's |"
+    "| states | n | policy vs plan MSE | two plans' MSE | plans' variance | mean abs plan | mean abs policy |"
+    " sq. distance to the reference set |"
   )
-  print("| --- | --- | --- | --- | --- | --- | --- |")
+  print("| --- | --- | --- | --- | --- | --- | --- | --- |")
   for name, r in rows.items():
-    cells = (r["policy_vs_plan_mse"], r["plan_var"], r["plan_abs"], r["policy_abs"], r["nearest_sq_distance"])
+    cells = (
+      r["policy_vs_plan_mse"],
+      r["two_plans_mse"],
+      r["plan_var"],
+      r["plan_abs"],
+      r["policy_abs"],
+      r["nearest_sq_distance"],
+    )
     print(f"| {name} | {r['states']} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
 
 

@@ -464,7 +464,8 @@ def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_p
 
 def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(distill_run, monkeypatch):
   """experiments/clone_drift.py: the evaluator's returns as the distill rows give them, and per set
-  of states finite rows; the expert's own states lie at distance 0 from themselves."""
+  of states finite rows; the reference states (the expert's own, or a labels file's held-out ones)
+  lie at distance 0 from themselves."""
   out, rows, run, _ = distill_run
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import clone_drift
@@ -474,6 +475,12 @@ def test_clone_drift_compares_the_clone_with_plans_on_three_sets_of_states(disti
   assert returns.shape == (TINY.eval_episodes,) and abs(float(returns.mean()) - chosen[0]["return_mean"]) < 1e-3
   assert len(drift) == 3 and all(np.isfinite(list(r.values())).all() for r in drift.values())
   assert list(drift.values())[0]["nearest_sq_distance"] == 0.0
+  # A labels file's held-out states as the reference set, each set capped at 2 states.
+  (labels,) = sorted((out / "labels").glob("round*.npz"))
+  _, capped = clone_drift.drift_rows(mbmf.Expert(run), out, None, jax.random.PRNGKey(0), labels=labels, states=2)
+  first = next(iter(capped))
+  assert first.startswith(labels.name) and capped[first]["nearest_sq_distance"] == 0.0
+  assert all(r["states"] == 2 and r["two_plans_mse"] >= 0.0 for r in capped.values())
 
 
 def test_evaluate_clone_scores_the_chosen_round_as_distillation_did(distill_run, monkeypatch):
