@@ -46,28 +46,29 @@ def drift_rows(
   distillation's labels/roundK.npz), that file's held-out states. `states` caps each set (evenly
   spaced), for a planner too slow to label them all."""
   config, params = mbmf_dir.load_policy(mbmf_path, "distill")
-  env = expert.env
-  nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
-  act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
   T = expert.config.env.episode_length
-  ev = jax.jit(evaluator.make_evaluator(env, nets, T, config.eval_episodes))(params, evaluator.eval_key(config))
-  label = jax.jit(expert.make_labeler(iterations=iterations, candidates=candidates))
-  if labels is None:
+  if labels is None:  # read before any compile, so that a bad file is refused at once
     reference = np.asarray(expert.latest_mpc_data(1)[0][:T])[::8]  # the last episode's states, in order
     name = "the expert's last episode, every 8th state"
   else:
     obs, _, is_val, _ = mbmf_dir.load_labels(labels, expert)
     reference, name = obs[is_val], f"{Path(labels).name}'s held-out states"
+  env = expert.env
+  nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
+  act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
+  ev = jax.jit(evaluator.make_evaluator(env, nets, T, config.eval_episodes))(params, evaluator.eval_key(config))
+  label = jax.jit(expert.make_labeler(iterations=iterations, candidates=candidates))
   early = min(64, T // 2)  # a short episode (the tests' bodies) keeps both of the policy's sets
   sets = {
     name: _spaced(reference, states),
     f"the policy's episode 0, steps 0-{early - 1}": _spaced(np.asarray(ev.obs[:early, 0]), states),
     "the policy's episode 0, every 15th step after": _spaced(np.asarray(ev.obs[early::15, 0]), states),
   }
-  first_key, second_key = jax.random.split(key)
+  # The first plans use `key` itself, so the rows documented before the second plan existed stand.
+  second_key = jax.random.fold_in(key, 1)
   rows = {}
   for name, obs in sets.items():
-    plans, acts = np.asarray(label(obs, first_key)), np.asarray(act(params, obs))
+    plans, acts = np.asarray(label(obs, key)), np.asarray(act(params, obs))
     again = np.asarray(label(obs, second_key))  # the plan's own noise: a second plan of each state
     nearest = np.sum(np.square(obs[:, None] - reference[None]), axis=-1).min(axis=1)
     rows[name] = {
@@ -104,8 +105,8 @@ def main() -> None:
     returns, rows = drift_rows(
       expert, args.mbmf_dir, args.iterations, jax.random.PRNGKey(11), args.candidates, args.labels, args.states
     )
-  except configs.ConfigError as e:
-    p.error(f"--labels: {e}")
+  except configs.ConfigError as e:  # e.g. a --labels file of another body or expert, or not one at all
+    p.error(f"--labels: {e.message}{e.got}" if e.field == "distill.labels_from" else str(e))
   print(f"the policy on the evaluator's episodes: {', '.join(f'{r:.1f}' for r in returns)} (mean {returns.mean():.1f})")
   print(
     "| states | n | policy vs plan MSE | two plans' MSE | plans' variance | mean abs plan | mean abs policy |"
