@@ -42,17 +42,20 @@ def drift_rows(
   """(the evaluator's returns [E], {set name: row}) for the distilled policy of `mbmf_path`.
 
   The plans are cold, of `iterations` rounds of `candidates` sequences (None: the run's own). The
-  reference set is every 8th state of the expert's last MPC episode, or, with `labels` (a
-  distillation's labels/roundK.npz), that file's held-out states. `states` caps each set (evenly
+  reference set (what the distances are to) is the expert's last MPC episode, whose row takes
+  every 8th of its states, or, with `labels` (a distillation's labels/roundK.npz), that file's
+  held-out states. `states` caps each set (evenly
   spaced), for a planner too slow to label them all."""
   config, params = mbmf_dir.load_policy(mbmf_path, "distill")
   T = expert.config.env.episode_length
+  # The distances are to the whole reference set; its own row takes every 8th of the expert's states.
   if labels is None:  # read before any compile, so that a bad file is refused at once
-    reference = np.asarray(expert.latest_mpc_data(1)[0][:T])[::8]  # the last episode's states, in order
-    name = "the expert's last episode, every 8th state"
+    reference = np.asarray(expert.latest_mpc_data(1)[0][:T])  # the last episode's states, in order
+    name, first = "the expert's last episode, every 8th state", reference[::8]
   else:
     obs, _, is_val, _ = mbmf_dir.load_labels(labels, expert)
-    reference, name = obs[is_val], f"{Path(labels).name}'s held-out states"
+    reference = first = obs[is_val]
+    name = f"{Path(labels).name}'s held-out states"
   env = expert.env
   nets = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   act = jax.jit(lambda p, o: distill_lib.mode_policy(nets)(p, o, None, ())[0])
@@ -60,7 +63,7 @@ def drift_rows(
   label = jax.jit(expert.make_labeler(iterations=iterations, candidates=candidates))
   early = min(64, T // 2)  # a short episode (the tests' bodies) keeps both of the policy's sets
   sets = {
-    name: _spaced(reference, states),
+    name: _spaced(first, states),
     f"the policy's episode 0, steps 0-{early - 1}": _spaced(np.asarray(ev.obs[:early, 0]), states),
     "the policy's episode 0, every 15th step after": _spaced(np.asarray(ev.obs[early::15, 0]), states),
   }
