@@ -203,6 +203,7 @@ _LABEL_FIELDS = (
   "label_samples",
   "teacher_episodes",
   "labels_from",
+  "action_noise",
 )
 
 
@@ -287,7 +288,7 @@ def _log_round(row: dict, rounds: int, expert: Expert, expert_return, selection=
 
 def _label_rollout(expert: Expert, networks, dc, episodes: int, beta: float):
   """`Expert.make_dagger_rollout` with the distill config's label fields."""
-  how = {"iterations": dc.label_iterations, "candidates": dc.label_candidates}
+  how = {"iterations": dc.label_iterations, "candidates": dc.label_candidates, "noise": dc.action_noise}
   return expert.make_dagger_rollout(networks, episodes, dc.label_samples, dc.label_start, beta, **how)
 
 

@@ -148,6 +148,7 @@ class Expert:
     beta: float = 0.0,
     iterations=None,
     candidates=None,
+    noise: float = 0.0,
   ):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
@@ -161,8 +162,11 @@ class Expert:
     docs/RESULTS.md measures each. beta: the share of steps (drawn per step and episode) that
     execute the planner's label instead of the policy's action (DAgger's mixture policy); the
     episodes' returns are then the mixture's. iterations, candidates: the planner's refinement
-    rounds per label and candidate sequences per round (None: the run's own)."""
+    rounds per label and candidate sequences per round (None: the run's own). noise
+    (`distill.action_noise`): the std of Gaussian noise added to each executed action, clipped to
+    the action box (the labels stay noiseless)."""
     env = self.env
+    low, high = envs.action_bounds(env)
     plan_fn = self.model_planner(iterations, candidates)
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
@@ -180,6 +184,8 @@ class Expert:
       if beta > 0:
         expert_acts = jax.random.uniform(jax.random.fold_in(key, 1), (obs.shape[0], 1)) < beta
         action = jnp.where(expert_acts, label, action)
+      if noise > 0:
+        action = jnp.clip(action + noise * jax.random.normal(jax.random.fold_in(key, 2), action.shape), low, high)
       return action, next_state if start == "warm" else init, label
 
     run = rollout.make_rollout(env, policy, self.config.env.episode_length)

@@ -426,6 +426,28 @@ def test_the_label_planners_own_episodes_can_start_the_data(distill_run, tmp_pat
     assert e.value.field == "distill.teacher_episodes" and "must be unset" in e.value.message
 
 
+def test_action_noise_moves_the_states_and_leaves_the_labels_noiseless(distill_run):
+  """`distill.action_noise` (DART): the executed actions get clipped Gaussian noise, so the episode
+  leaves the noiseless one's path, while each label is still the planner's plan of its state."""
+  _, _, run, mb = distill_run
+  expert = mbmf.Expert(run)
+  env = envs.make_env(mb.env)
+  nets = distill.make_networks(TINY.distill, envs.observation_size(env), env.action_size)
+  params = distill.init_params(nets, envs.observation_size(env), jax.random.PRNGKey(0))
+  key = jax.random.PRNGKey(3)
+  (ev, labels), (noisy, noisy_labels) = (
+    jax.jit(expert.make_dagger_rollout(nets, 2, beta=1.0, noise=noise))(params, key) for noise in (0.0, 0.5)
+  )
+  np.testing.assert_array_equal(noisy.obs[0], ev.obs[0])  # the same starts and keys: the same first plan
+  np.testing.assert_allclose(noisy_labels[0], labels[0], atol=1e-6)
+  assert np.max(np.abs(np.asarray(noisy.obs[1] - ev.obs[1]))) > 1e-3  # the noisy action moved the state
+  low, high = envs.action_bounds(env)
+  assert np.all((np.asarray(noisy_labels) >= low - 1e-6) & (np.asarray(noisy_labels) <= high + 1e-6))
+  with pytest.raises(configs.ConfigError) as e:
+    configs.replace(TINY, **{"distill.action_noise": -0.1})
+  assert e.value.field == "distill.action_noise"
+
+
 def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_path):
   """`distill.fits`: the round's fits differ, the one kept scores the best of them on the selection
   episodes (their own start states, not the evaluator's), and the field is checked."""

@@ -68,6 +68,11 @@ class DistillConfig:
     dagger_beta: the share of a DAgger episode's steps that execute the expert's label instead of
       the policy's action (DAgger's mixture policy: states nearer the expert's own); 0 runs the
       policy alone.
+    action_noise: the std of Gaussian noise added to every action executed in the labelled
+      episodes (the teacher's and DAgger's), clipped to the action box; their labels stay the
+      planner's noiseless ones (DART, Laskey et al. 2017). The states then cover a neighbourhood
+      of the gait instead of its one path, so the labels teach the way back to it after the
+      small errors that a clone makes; 0 executes the actions as they are.
     fits: policies fitted to each round's data from their own keys (round 0: their own initial
       parameters too; later rounds start each from the round before's kept policy), of which the
       one that scores best on `select_episodes` episodes is kept. Fits of the same labels differ in
@@ -98,6 +103,7 @@ class DistillConfig:
   teacher_episodes: int = 0
   labels_from: Optional[str] = None
   dagger_beta: float = 0.0
+  action_noise: float = 0.0
   fits: int = 1
   select_episodes: int = 32
   evaluate_expert: bool = True
@@ -130,6 +136,7 @@ class DistillConfig:
         self.teacher_episodes,
       )
     _check_float(self, "dagger_beta", 0.0, 1.0)
+    _check_float(self, "action_noise", 0.0, 10.0)
     for field in ("label_iterations", "label_candidates"):
       if getattr(self, field) is not None:
         _check_int(self, field, 1)
