@@ -532,6 +532,31 @@ def test_upside_down_reads_the_pitch_and_refuses_another_body(distill_run, monke
   assert upside_down.upside_down(pitch).tolist() == [False, False, True, True, True, False]
   with pytest.raises(SystemExit, match="--policy: .* is sled's"):
     upside_down.policy_rows(distill_run[0], 1)
+  with pytest.raises(SystemExit, match="--policy: .* is sled's"):
+    upside_down.evaluator_summary(distill_run[0], 2, 0)
+
+
+def test_upside_down_reads_the_label_planners_episodes_step_by_step(tmp_path, monkeypatch):
+  """The teacher's episodes of a labels file are stored step by step (row t * E + e); each one's
+  first upside-down step and velocity come back, and a file whose data started elsewhere has none."""
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  import upside_down
+
+  obs = np.zeros((6, 2, 17), np.float32)  # [T, E, O]: episode 1 turns over at step 4
+  obs[4:, 1, 1] = np.pi
+  obs[:, :, 8] = [[4.0, 1.5]]
+  for meta, want in (({"teacher_episodes": 2, "labels_from": None}, 2), ({"teacher_episodes": 0}, 0)):
+    path = tmp_path / f"labels{want}.npz"
+    np.savez(path, obs=np.concatenate([obs.reshape(12, 17), obs[0]]), meta=json.dumps(meta))
+    rows = upside_down.teacher_rows(path, 6)
+    assert len(rows) == want
+  assert [
+    (r["upside_down"], r["first_upside_down"], r["velocity"])
+    for r in upside_down.teacher_rows(tmp_path / "labels2.npz", 6)
+  ] == [
+    (False, 6, 4.0),
+    (True, 4, 1.5),
+  ]
 
 
 @pytest.mark.slow  # the whole pipeline's fixture
