@@ -78,11 +78,12 @@ def evaluator_summary(path: Path, episodes: int, eval_seed: int) -> dict:
 def teacher_rows(labels: Path, episode_length: int) -> list:
   """[{upside_down, first_upside_down, velocity}] of the label planner's own episodes at the start
   of a labels file (its meta's `teacher_episodes`, stored step by step: row t * E + e is episode
-  e's step t); [] where its data started elsewhere."""
+  e's step t); [] where its data started elsewhere or is another body's (a terminating body's
+  episodes have lengths of their own)."""
   with np.load(labels) as f:
     obs, meta = f["obs"], json.loads(str(f["meta"]))
   e = int(meta.get("teacher_episodes") or 0)
-  if not e or meta.get("labels_from") or obs.shape[0] < e * episode_length:
+  if meta.get("env") != "halfcheetah" or not e or meta.get("labels_from") or obs.shape[0] < e * episode_length:
     return []
   steps = obs[: e * episode_length].reshape(episode_length, e, -1)
   first = first_upside_down(upside_down(steps[..., 1]))

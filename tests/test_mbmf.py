@@ -538,21 +538,25 @@ def test_upside_down_reads_the_pitch_and_refuses_another_body(distill_run, monke
 
 def test_upside_down_reads_the_label_planners_episodes_step_by_step(tmp_path, monkeypatch):
   """The teacher's episodes of a labels file are stored step by step (row t * E + e); each one's
-  first upside-down step and velocity come back, and a file whose data started elsewhere has none."""
+  first upside-down step and velocity come back; a file whose data started elsewhere, or another
+  body's, has none."""
   monkeypatch.syspath_prepend(str(ROOT / "experiments"))
   import upside_down
 
   obs = np.zeros((6, 2, 17), np.float32)  # [T, E, O]: episode 1 turns over at step 4
   obs[4:, 1, 1] = np.pi
   obs[:, :, 8] = [[4.0, 1.5]]
-  for meta, want in (({"teacher_episodes": 2, "labels_from": None}, 2), ({"teacher_episodes": 0}, 0)):
-    path = tmp_path / f"labels{want}.npz"
-    np.savez(path, obs=np.concatenate([obs.reshape(12, 17), obs[0]]), meta=json.dumps(meta))
-    rows = upside_down.teacher_rows(path, 6)
-    assert len(rows) == want
+  cases = {  # meta -> the teacher episodes read back
+    "teacher": ({"env": "halfcheetah", "teacher_episodes": 2, "labels_from": None}, 2),
+    "expert": ({"env": "halfcheetah", "teacher_episodes": 0}, 0),
+    "hopper": ({"env": "hopper", "teacher_episodes": 2, "labels_from": None}, 0),
+  }
+  for name, (meta, want) in cases.items():
+    np.savez(tmp_path / f"{name}.npz", obs=np.concatenate([obs.reshape(12, 17), obs[0]]), meta=json.dumps(meta))
+    assert len(upside_down.teacher_rows(tmp_path / f"{name}.npz", 6)) == want
   assert [
     (r["upside_down"], r["first_upside_down"], r["velocity"])
-    for r in upside_down.teacher_rows(tmp_path / "labels2.npz", 6)
+    for r in upside_down.teacher_rows(tmp_path / "teacher.npz", 6)
   ] == [
     (False, 6, 4.0),
     (True, 4, 1.5),

@@ -72,7 +72,8 @@ class DistillConfig:
       episodes (the teacher's and DAgger's), clipped to the action box; their labels stay the
       planner's noiseless ones (DART, Laskey et al. 2017). The states then cover a neighbourhood
       of the gait instead of its one path, so the labels teach the way back to it after the
-      small errors that a clone makes; 0 executes the actions as they are.
+      small errors that a clone makes (docs/RESULTS.md measures it); 0 executes the actions as
+      they are.
     fits: policies fitted to each round's data from their own keys (round 0: their own initial
       parameters too; later rounds start each from the round before's kept policy), of which the
       one that scores best on `select_episodes` episodes is kept. Fits of the same labels differ in
