@@ -61,6 +61,11 @@ def _tile(params, fits: int):
   return params if fits == 1 else jax.tree.map(lambda x: jnp.broadcast_to(x, (fits, *x.shape)), params)
 
 
+def label_pitch(dc):
+  """The label planner's (limit, penalty) on the torso's pitch (`distill.label_pitch_limit`), or None."""
+  return None if dc.label_pitch_limit is None else (dc.label_pitch_limit, dc.label_pitch_penalty)
+
+
 RELABEL_CHUNK = 512  # states per relabelling call: a progress line and a safe point between calls
 
 
@@ -76,7 +81,9 @@ def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Arr
   planner and expert goes on after the last kept chunk: an interruption loses one chunk at most,
   and the labels are those of an uninterrupted call."""
   labels = jax.jit(
-    expert.make_labeler(dc.label_samples, iterations=dc.label_iterations, candidates=dc.label_candidates)
+    expert.make_labeler(
+      dc.label_samples, iterations=dc.label_iterations, candidates=dc.label_candidates, pitch=label_pitch(dc)
+    )
   )
   m, out_labels, start = obs.shape[0], [], time.perf_counter()
   meta = {
@@ -87,6 +94,8 @@ def relabel(expert: Expert, dc, obs, key, out: Optional[Path] = None) -> jax.Arr
     "label_samples": dc.label_samples,
     "label_iterations": dc.label_iterations,
     "label_candidates": dc.label_candidates,
+    "label_pitch_limit": dc.label_pitch_limit,
+    "label_pitch_penalty": dc.label_pitch_penalty,
   }
   kept = None if out is None else mbmf_dir.load_relabelled(out, meta)
   first = 0
@@ -204,6 +213,8 @@ _LABEL_FIELDS = (
   "teacher_episodes",
   "labels_from",
   "action_noise",
+  "label_pitch_limit",
+  "label_pitch_penalty",
 )
 
 
@@ -289,6 +300,7 @@ def _log_round(row: dict, rounds: int, expert: Expert, expert_return, selection=
 def _label_rollout(expert: Expert, networks, dc, episodes: int, beta: float):
   """`Expert.make_dagger_rollout` with the distill config's label fields."""
   how = {"iterations": dc.label_iterations, "candidates": dc.label_candidates, "noise": dc.action_noise}
+  how["pitch"] = label_pitch(dc)
   return expert.make_dagger_rollout(networks, episodes, dc.label_samples, dc.label_start, beta, **how)
 
 

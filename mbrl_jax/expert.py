@@ -120,12 +120,13 @@ class Expert:
     idx = (int(d.cursor) - n + np.arange(n)) % d.capacity
     return d.obs[idx], d.action[idx], d.is_val[idx]
 
-  def make_labeler(self, samples: int = 1, batch: int = 64, iterations=None, candidates=None):
+  def make_labeler(self, samples: int = 1, batch: int = 64, iterations=None, candidates=None, pitch=None):
     """labels(obs [M, O], key) -> MPC actions [M, A] from the run's final model, each the mean of
     `samples` plans with independent keys, every plan from the planner's initial state (cold: the
     states need not be consecutive; `distill.relabel` uses it), with `iterations` refinement
-    rounds per plan and `candidates` sequences per round (None: the run's own; `model_planner`)."""
-    plan_fn = self.model_planner(iterations, candidates)
+    rounds per plan, `candidates` sequences per round (None: the run's own) and the objective's
+    `pitch` (limit, penalty) (`model_planner`)."""
+    plan_fn = self.model_planner(iterations, candidates, pitch)
     pstate = self.initial_planner_state(())
     params = self.state.model.params
 
@@ -149,6 +150,7 @@ class Expert:
     iterations=None,
     candidates=None,
     noise: float = 0.0,
+    pitch=None,
   ):
     """rollout(policy_params, key) -> (Evaluation, labels [T, E, A]): E = `episodes` episodes of the
     policy's mode actions, each visited state labelled by the run's planner with its final model (the
@@ -164,10 +166,11 @@ class Expert:
     episodes' returns are then the mixture's. iterations, candidates: the planner's refinement
     rounds per label and candidate sequences per round (None: the run's own). noise
     (`distill.action_noise`): the std of Gaussian noise added to each executed action, clipped to
-    the action box (the labels stay noiseless)."""
+    the action box (the labels stay noiseless). pitch: the label planner's (limit, penalty) on the
+    torso's pitch (`model_planner`)."""
     env = self.env
     low, high = envs.action_bounds(env)
-    plan_fn = self.model_planner(iterations, candidates)
+    plan_fn = self.model_planner(iterations, candidates, pitch)
     plan_all = jax.vmap(jax.vmap(plan_fn, in_axes=(None, None, 0, 0)), in_axes=(None, 0, 0, 0))  # [E], [E, S]
     act = distill_lib.mode_policy(networks)
     init = self.initial_planner_state((episodes, samples))
@@ -226,11 +229,13 @@ class Expert:
 
     return evaluate
 
-  def model_planner(self, iterations=None, candidates=None):
+  def model_planner(self, iterations=None, candidates=None, pitch=None):
     """The run's planner over its final model; `iterations` replaces its refinement rounds (a
-    CEM-family planner's; ConfigError('distill.label_iterations') for random shooting) and
+    CEM-family planner's; ConfigError('distill.label_iterations') for random shooting),
     `candidates` its candidate sequences per round (ConfigError('distill.label_candidates') where
-    the planner refuses the number)."""
+    the planner refuses the number), and `pitch` = (limit, penalty) makes its objective lose
+    `penalty` per radian of torso pitch past `limit` on each imagined step
+    (`distill.label_pitch_limit`; ConfigError for a body without `EnvSpec.pitch_index`)."""
     config = self.config
     if iterations is not None:
       if not refines(config.planner):
@@ -249,7 +254,26 @@ class Expert:
         f"{self.run_dir} is an oracle run: its expert plans on simulator states, which DAgger's "
         "observations do not give; use --dagger-rounds 0"
       )
-    return mbrl.make_model_planner(config, self.mbrl.model)
+    return mbrl.make_model_planner(config, self.mbrl.model, objective_fn=self._objective(pitch))
+
+  def _objective(self, pitch):
+    """The run's objective, less `penalty` per radian of |next_obs[pitch_index]| past `limit`
+    (pitch = (limit, penalty)); None for pitch None (the run's own objective)."""
+    if pitch is None or pitch[0] is None:
+      return None
+    limit, penalty = pitch
+    index = envs.get_pitch_index(self.config.env)
+    if index is None:
+      raise configs.ConfigError(
+        "distill.label_pitch_limit", f"{self.config.env.name} has no pitch entry (EnvSpec.pitch_index)", limit
+      )
+    base = envs.get_objective_fn(self.config.env)
+
+    def objective(obs, action, next_obs):
+      tilt = jnp.maximum(jnp.abs(next_obs[..., index]) - limit, 0.0)
+      return base(obs, action, next_obs) - penalty * tilt
+
+    return objective
 
   def initial_planner_state(self, batch: tuple = ()):
     """The planner's initial state broadcast to `batch` + its shapes."""

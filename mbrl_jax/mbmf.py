@@ -88,7 +88,9 @@ def run_stages(
     expert = Expert(run_dir, run_index or 0)
     labels = config.distill.dagger_rounds or config.distill.relabel or config.distill.teacher_episodes
     if labels and "distill" in stages:  # the labeller builds: its errors before any file
-      expert.model_planner(config.distill.label_iterations, config.distill.label_candidates)
+      expert.model_planner(
+        config.distill.label_iterations, config.distill.label_candidates, dagger.label_pitch(config.distill)
+      )
     out = Path(out) if out is not None else expert.run_dir / "mbmf"
   data = None
   if config.distill.labels_from is not None and {"distill", "ppo"} & set(stages):

@@ -149,11 +149,12 @@ def open_loop_error(model: DynamicsModel, params: Any, t: Transitions, horizons:
   return err[np.asarray(horizons) - 1]
 
 
-def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
+def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None, objective_fn=None):
   """The run's planner, (params, obs, key, planner_state) -> (action, state, info).
 
   The config's planner over the model's keyed dynamics (its propagation), or, for the oracle
   (`dynamics.kind == 'oracle'`), over copies of `env`: then `obs` is the env's state.
+  objective_fn replaces what a model's planner maximises (None: `envs.get_objective_fn`).
   """
   termination_fn = envs.get_termination_fn(config.env)  # None where the env never terminates
   if config.dynamics.kind == "oracle":
@@ -163,7 +164,7 @@ def make_model_planner(config: MBRLConfig, model: DynamicsModel, env=None):
     if termination_fn is not None:  # the simulator's own done
       termination_fn = lambda state, action, next_state: next_state.done > 0
   else:
-    dynamics_fn, reward_fn = models.make_dynamics_fn(model), envs.get_objective_fn(config.env)
+    dynamics_fn, reward_fn = models.make_dynamics_fn(model), objective_fn or envs.get_objective_fn(config.env)
   return planning.make_planner(config.planner, dynamics_fn, reward_fn, termination_fn)
 
 

@@ -448,6 +448,34 @@ def test_action_noise_moves_the_states_and_leaves_the_labels_noiseless(distill_r
   assert e.value.field == "distill.action_noise"
 
 
+def test_pitch_limit_shapes_the_label_planners_objective(distill_run, monkeypatch):
+  """`distill.label_pitch_limit`: the label planner's objective loses the penalty per radian of
+  pitch past the limit (either way), is the run's own inside it, and so changes a tipping state's
+  label; the fields are checked, and a body without a pitch entry is refused under the field."""
+  _, _, run, mb = distill_run
+  expert = mbmf.Expert(run)
+  with pytest.raises(configs.ConfigError) as e:  # the sled has no pitch entry
+    expert.model_planner(pitch=(0.5, 10.0))
+  assert e.value.field == "distill.label_pitch_limit"
+  # the sled's position as its "pitch", so that its planner can be told to keep near 0
+  monkeypatch.setitem(envs.REGISTRY, mb.env.name, envs.REGISTRY[mb.env.name]._replace(pitch_index=0))
+  base, shaped = envs.get_objective_fn(mb.env), expert._objective((0.1, 10.0))
+  assert expert._objective(None) is None
+  obs = jnp.array([[0.05, 0.0], [0.2, 0.0], [-0.3, 0.0]])
+  action = jnp.full((3, 1), 0.3)
+  np.testing.assert_allclose(
+    shaped(obs, action, obs), base(obs, action, obs) - 10.0 * jnp.array([0.0, 0.1, 0.2]), atol=1e-6
+  )
+  key = jax.random.PRNGKey(0)
+  plain, upright = (jax.jit(expert.make_labeler(pitch=p))(obs, key) for p in (None, (0.01, 1e3)))
+  assert np.max(np.abs(np.asarray(plain - upright))) > 1e-3
+  assert envs.get_pitch_index("swimmer") is None and envs.get_pitch_index("halfcheetah") == 1
+  for field, value in (("label_pitch_limit", 0.0), ("label_pitch_penalty", -1.0)):
+    with pytest.raises(configs.ConfigError) as e:
+      configs.replace(TINY, **{f"distill.{field}": value})
+    assert e.value.field == f"distill.{field}"
+
+
 def test_several_fits_keep_the_one_best_on_their_own_episodes(distill_run, tmp_path):
   """`distill.fits`: the round's fits differ, the one kept scores the best of them on the selection
   episodes (their own start states, not the evaluator's), and the field is checked."""

@@ -74,6 +74,13 @@ class DistillConfig:
       of the gait instead of its one path, so the labels teach the way back to it after the
       small errors that a clone makes (docs/RESULTS.md measures it); 0 executes the actions as
       they are.
+    label_pitch_limit: a torso pitch (radians from upright) past which the label planner's
+      objective loses `label_pitch_penalty` per radian beyond it, on every imagined step: the
+      labels then steer a tipping torso back instead of letting it turn over, which HalfCheetah's
+      reward alone leaves to a horizon too short to see it (docs/RESULTS.md measures it). The
+      body's `EnvSpec.pitch_index` says where the pitch is; None plans for the reward alone. The
+      episodes' returns stay the env's reward.
+    label_pitch_penalty: the objective's loss per radian past `label_pitch_limit`, per step.
     fits: policies fitted to each round's data from their own keys (round 0: their own initial
       parameters too; later rounds start each from the round before's kept policy), of which the
       one that scores best on `select_episodes` episodes is kept. Fits of the same labels differ in
@@ -105,6 +112,8 @@ class DistillConfig:
   labels_from: Optional[str] = None
   dagger_beta: float = 0.0
   action_noise: float = 0.0
+  label_pitch_limit: Optional[float] = None
+  label_pitch_penalty: float = 10.0
   fits: int = 1
   select_episodes: int = 32
   evaluate_expert: bool = True
@@ -138,6 +147,9 @@ class DistillConfig:
       )
     _check_float(self, "dagger_beta", 0.0, 1.0)
     _check_float(self, "action_noise", 0.0, 10.0)
+    if self.label_pitch_limit is not None:
+      _check_float(self, "label_pitch_limit", 0.0, 3.2, low_open=True)
+    _check_float(self, "label_pitch_penalty", 0.0, 1e6)
     for field in ("label_iterations", "label_candidates"):
       if getattr(self, field) is not None:
         _check_int(self, field, 1)

@@ -50,6 +50,9 @@ class EnvSpec(NamedTuple):
     objective_fn: what the planner maximises over imagined steps where that is not `reward_fn`
       (same signature; None: the reward). Returns stay the env's reward; metrics.csv's pred_return
       is the planner's own score, so of this objective.
+    pitch_index: the observation entry that holds the torso's pitch (radians, 0 upright), for a
+      planner told to keep the torso upright (`distill.label_pitch_limit`); None where the body
+      has no such entry.
   """
 
   make: Callable[[EnvConfig], Env]
@@ -59,7 +62,10 @@ class EnvSpec(NamedTuple):
   termination_fn: TerminationFn = never_terminates
   terminates: bool = False
   objective_fn: RewardFn | None = None
+  pitch_index: int | None = None
 
+
+PITCH = 1  # the planar bodies' qpos[1:] observation starts (rootz, rooty): the pitch is entry 1
 
 REGISTRY = {
   "halfcheetah": EnvSpec(
@@ -67,6 +73,7 @@ REGISTRY = {
     halfcheetah_reward,
     halfcheetah.OBSERVATION_SIZE,
     halfcheetah.ACTION_SIZE,
+    pitch_index=PITCH,
   ),
   "swimmer": EnvSpec(
     swimmer.make_swimmer,
@@ -81,6 +88,7 @@ REGISTRY = {
     hopper.ACTION_SIZE,
     hopper.hopper_termination,
     True,
+    pitch_index=PITCH,
   ),
   "walker2d": EnvSpec(
     walker2d.make_walker2d,
@@ -89,6 +97,7 @@ REGISTRY = {
     walker2d.ACTION_SIZE,
     walker2d.walker2d_termination,
     True,
+    pitch_index=PITCH,
   ),
   "ant": EnvSpec(ant.make_ant, ant.ant_reward, ant.OBSERVATION_SIZE, ant.ACTION_SIZE, ant.ant_termination, True),
   "inverted_pendulum": EnvSpec(
@@ -204,6 +213,11 @@ def get_objective_fn(config: EnvConfig | str) -> RewardFn:
   return spec.reward_fn if spec.objective_fn is None else spec.objective_fn
 
 
+def get_pitch_index(config: EnvConfig | str) -> int | None:
+  """The observation entry of the torso's pitch (`EnvSpec.pitch_index`); None where there is none."""
+  return _spec_of(config).pitch_index
+
+
 def get_termination_fn(config: EnvConfig | str) -> TerminationFn | None:
   """The planner's termination from observations; None for an env that never terminates."""
   spec = _spec_of(config)
@@ -263,6 +277,9 @@ def check_spec(name: str, spec: EnvSpec) -> None:
     jax.ShapeDtypeStruct((3, spec.observation_size), np.float32),
     jax.ShapeDtypeStruct((3, spec.action_size), np.float32),
   )
+  pitch = spec.pitch_index
+  if pitch is not None and not (isinstance(pitch, int) and 0 <= pitch < spec.observation_size):
+    raise ConfigError("spec.pitch_index", f"must be an observation entry in [0, {spec.observation_size})", pitch)
   for field in ("reward_fn", "termination_fn", "objective_fn"):
     fn = getattr(spec, field)
     if fn is None:
@@ -326,6 +343,7 @@ __all__ = [
   "make_env",
   "get_reward_fn",
   "get_objective_fn",
+  "get_pitch_index",
   "get_termination_fn",
   "terminates",
   "register",
