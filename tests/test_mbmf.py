@@ -448,7 +448,7 @@ def test_action_noise_moves_the_states_and_leaves_the_labels_noiseless(distill_r
   assert e.value.field == "distill.action_noise"
 
 
-def test_pitch_limit_shapes_the_label_planners_objective(distill_run, monkeypatch):
+def test_pitch_limit_shapes_the_label_planners_objective(distill_run, monkeypatch, tmp_path):
   """`distill.label_pitch_limit`: the label planner's objective loses the penalty per radian of
   pitch past the limit (either way), is the run's own inside it, and so changes a tipping state's
   label; the fields are checked, and a body without a pitch entry is refused under the field."""
@@ -457,6 +457,9 @@ def test_pitch_limit_shapes_the_label_planners_objective(distill_run, monkeypatc
   with pytest.raises(configs.ConfigError) as e:  # the sled has no pitch entry
     expert.model_planner(pitch=(0.5, 10.0))
   assert e.value.field == "distill.label_pitch_limit"
+  with pytest.raises(configs.ConfigError) as e:  # mbmf refuses it before writing anything
+    mbmf.run_stages(run, configs.replace(TINY, **{"distill.label_pitch_limit": 0.5}), ("distill",), tmp_path / "o")
+  assert e.value.field == "distill.label_pitch_limit" and not (tmp_path / "o").exists()
   # the sled's position as its "pitch", so that its planner can be told to keep near 0
   monkeypatch.setitem(envs.REGISTRY, mb.env.name, envs.REGISTRY[mb.env.name]._replace(pitch_index=0))
   base, shaped = envs.get_objective_fn(mb.env), expert._objective((0.1, 10.0))

@@ -195,6 +195,7 @@ def _sled_spec(xml: str, **changes):
     ("terminates off", "spec.terminates", "termination_fn is given"),
     ("missing xml", "spec.make", "is not a file"),
     ("no actuator", "spec.make", "no actuator"),
+    ("pitch index", "spec.pitch_index", "must be an observation entry in [0, 2)"),
   ],
 )
 def test_register_names_a_wrong_spec_in_one_line(tmp_path, case, field, text):
@@ -211,6 +212,7 @@ def test_register_names_a_wrong_spec_in_one_line(tmp_path, case, field, text):
     "terminates off": _sled_spec(str(xml), termination_fn=lambda o, a, n: n[..., 0] > 1),
     "missing xml": _sled_spec(str(tmp_path / "nowhere" / "sled.xml")),
     "no actuator": _sled_spec(str(bare), action_size=0),
+    "pitch index": _sled_spec(str(xml), pitch_index=2),
   }
   with pytest.raises(mbrl_jax.ConfigError) as e:
     envs.register("sled-check", specs[case])
