@@ -259,7 +259,7 @@ class Expert:
   def _objective(self, pitch):
     """The run's objective, less `penalty` per radian of |next_obs[pitch_index]| past `limit`
     (pitch = (limit, penalty)); None for pitch None (the run's own objective)."""
-    if pitch is None or pitch[0] is None:
+    if pitch is None:
       return None
     limit, penalty = pitch
     index = envs.get_pitch_index(self.config.env)

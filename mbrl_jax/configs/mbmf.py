@@ -75,11 +75,11 @@ class DistillConfig:
       small errors that a clone makes (docs/RESULTS.md measures it); 0 executes the actions as
       they are.
     label_pitch_limit: a torso pitch (radians from upright) past which the label planner's
-      objective loses `label_pitch_penalty` per radian beyond it, on every imagined step: the
-      labels then steer a tipping torso back instead of letting it turn over, which HalfCheetah's
-      reward alone leaves to a horizon too short to see it (docs/RESULTS.md measures it). The
-      body's `EnvSpec.pitch_index` says where the pitch is; None plans for the reward alone. The
-      episodes' returns stay the env's reward.
+      objective loses `label_pitch_penalty` per radian beyond it, on every imagined step, so that
+      the labels steer a tipping torso back: HalfCheetah's clones of labels planned for the reward
+      alone turn over onto their backs, and those of this objective stay upright
+      (docs/RESULTS.md). The body's `EnvSpec.pitch_index` says where the pitch is; None plans for
+      the reward alone. The episodes' returns stay the env's reward.
     label_pitch_penalty: the objective's loss per radian past `label_pitch_limit`, per step.
     fits: policies fitted to each round's data from their own keys (round 0: their own initial
       parameters too; later rounds start each from the round before's kept policy), of which the
