@@ -31,8 +31,10 @@ from _script import ScriptParser
 from mbrl_jax import distill as distill_lib
 from mbrl_jax import envs, evaluator, mbmf, mbmf_dir
 from mbrl_jax.configs import MBRLConfig
+from mbrl_jax.envs import halfcheetah
 
-XVEL = 8  # HalfCheetah's observation of the root's forward velocity
+XVEL = halfcheetah.XVEL  # the observation of the root's forward velocity
+PITCH = envs.get_pitch_index("halfcheetah")  # the torso's pitch
 
 
 def upside_down(pitch) -> np.ndarray:
@@ -63,7 +65,7 @@ def evaluator_summary(path: Path, episodes: int, eval_seed: int) -> dict:
   networks = distill_lib.make_networks(config.distill, envs.observation_size(env), env.action_size)
   evaluate = jax.jit(evaluator.make_evaluator(env, networks, env_config.episode_length, episodes))
   ev = evaluate(params, evaluator.eval_key(dataclasses.replace(config, seed=eval_seed)))
-  returns, first = np.asarray(ev.returns), first_upside_down(upside_down(np.asarray(ev.obs)[..., 1]))
+  returns, first = np.asarray(ev.returns), first_upside_down(upside_down(np.asarray(ev.obs)[..., PITCH]))
   upright = first == env_config.episode_length
   mean = lambda x: float(x.mean()) if x.size else float("nan")  # noqa: E731
   return {
@@ -86,7 +88,7 @@ def teacher_rows(labels: Path, episode_length: int) -> list:
   if meta.get("env") != "halfcheetah" or not e or meta.get("labels_from") or obs.shape[0] < e * episode_length:
     return []
   steps = obs[: e * episode_length].reshape(episode_length, e, -1)
-  first = first_upside_down(upside_down(steps[..., 1]))
+  first = first_upside_down(upside_down(steps[..., PITCH]))
   return [
     {"upside_down": bool(t < episode_length), "first_upside_down": int(t), "velocity": float(v)}
     for t, v in zip(first, steps[..., XVEL].mean(axis=0))
@@ -134,7 +136,7 @@ def main() -> None:
   if args.labels is not None:
     with np.load(args.labels) as f:
       obs = f["obs"]
-    down = upside_down(obs[:, 1])
+    down = upside_down(obs[:, PITCH])
     blocks = [f"{down[i : i + args.episode_length].mean():.0%}" for i in range(0, len(down), args.episode_length)]
     print(f"{args.labels}: {len(down)} states, upside down {down.mean():.1%}; by block: {' '.join(blocks)}")
     for i, r in enumerate(teacher_rows(args.labels, args.episode_length)):
